@@ -50,3 +50,13 @@ def test_straight_through():
 def test_make_ops_default_temperature():
     assert make_ops(True, None, 0.25).temperature == 0.25
     assert make_ops(False, 0.5, 0.25) == Ops(False, 0.5)
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_cummin_equals_pairwise_minima(soft):
+    ops = Ops(soft=soft, temperature=0.3)
+    x = torch.randn(2, 5, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
+    running = [x[:, 0]]
+    for i in range(1, 5):
+        running.append(ops.minimum(torch.stack((running[-1], x[:, i])), dim=0))
+    torch.testing.assert_close(ops.cummin(x, dim=1), torch.stack(running, dim=1), rtol=1e-12, atol=1e-12)

@@ -175,7 +175,7 @@ def _one_sided(points: Tensor, dim: int) -> Tensor:
 
 
 def normals_from_depth(points: Tensor, valid: Tensor | None = None, *,
-                       orthographic: bool = False) -> Tensor:
+                       orthographic: bool = False, far: Tensor | None = None) -> Tensor:
     """Unit normals from view-space positions, not smeared across depth edges.
 
     Per axis the smaller one-sided difference is taken (the common engine choice), then
@@ -186,6 +186,9 @@ def normals_from_depth(points: Tensor, valid: Tensor | None = None, *,
         valid: optional ``(B, 1, H, W)`` bool; background pixels get the normal ``-z``
             (facing the camera), and valid pixels never difference into the background.
         orthographic: face the normals against +z rather than against the pixel's ray.
+        far: the distance background points are pushed to (a scalar tensor, no gradient);
+            None = ``1e3`` times the largest coordinate of ``points`` plus 1. A caller that
+            computes a band of rows passes the whole image's, to get the image's normals.
 
     Returns:
         ``(B, 3, H, W)`` unit normals; finite everywhere, also on 1-pixel-wide images
@@ -199,7 +202,8 @@ def normals_from_depth(points: Tensor, valid: Tensor | None = None, *,
     """
     if valid is not None:
         # Background points are pushed far away so the smaller difference never uses them.
-        far = points.detach().abs().amax() * 1e3 + 1.0
+        if far is None:
+            far = points.detach().abs().amax() * 1e3 + 1.0
         points = torch.where(valid, points, points.detach() * 0 + far)
     du = _one_sided(points, 3)  # (B, 3, H, W), along columns
     dv = _one_sided(points, 2)  # (B, 3, H, W), along rows

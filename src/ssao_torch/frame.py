@@ -20,6 +20,7 @@ from .camera import (
     valid_mask,
     view_directions,
 )
+from .sampling import row_chunks
 
 __all__ = ["Frame", "build_frame"]
 
@@ -54,6 +55,33 @@ class Frame:
         return tuple(self.depth.shape)
 
 
+_NORMAL_FLOATS = 64  # floats per pixel normals_from_depth holds at its peak (about a dozen 3-vectors)
+
+
+def _normals_in_bands(points: Tensor, valid: Tensor, orthographic: bool) -> Tensor:
+    """:func:`~ssao_torch.camera.normals_from_depth` in bands of rows under the memory budget.
+
+    Each band is computed with one row of its neighbours on either side (the one-sided
+    differences reach one row), so the result is the whole image's, with the temporaries of
+    one band at a time.
+
+    Args:
+        points: ``(B, 3, H, W)``; valid: ``(B, 1, H, W)`` bool.
+
+    Returns:
+        ``(B, 3, H, W)`` unit normals.
+    """
+    b, _, h, w = points.shape
+    far = points.detach().abs().amax() * 1e3 + 1.0
+    bands = row_chunks(h, b * w * _NORMAL_FLOATS * points.element_size())
+    parts = []
+    for start, stop in bands:
+        lo, hi = max(0, start - 1), min(h, stop + 1)
+        n = normals_from_depth(points[:, :, lo:hi], valid[:, :, lo:hi], orthographic=orthographic, far=far)
+        parts.append(n[:, :, start - lo:stop - lo])
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
+
+
 def build_frame(depth: Tensor, K: Tensor, normals: Tensor | None = None, *,
                 orthographic: bool = False, with_normals: bool = True) -> Frame:
     """Mask, fill, unproject and (if not given) reconstruct normals.
@@ -74,7 +102,7 @@ def build_frame(depth: Tensor, K: Tensor, normals: Tensor | None = None, *,
     if not with_normals:
         n = None
     elif normals is None:
-        n = normals_from_depth(points, valid, orthographic=orthographic)
+        n = _normals_in_bands(points, valid, orthographic)
     else:
         safe = torch.where(torch.isfinite(normals), normals, torch.zeros_like(normals))
         n = orient_normals(safe, view_directions(points, orthographic))

@@ -25,12 +25,23 @@ def _hash32(x: Tensor) -> Tensor:
     return x
 
 
+def _row_range(height: int, rows: tuple[int, int] | None, device) -> Tensor:
+    """``(h,)`` int64 row indices: all ``height`` rows, or ``rows = (start, stop)``."""
+    start, stop = (0, height) if rows is None else rows
+    if not 0 <= start < stop <= height:
+        raise ValueError(f"rows must be (start, stop) with 0 <= start < stop <= {height}, got {rows}")
+    return torch.arange(start, stop, device=device, dtype=torch.int64)
+
+
 def pixel_noise(height: int, width: int, *, channels: int = 1, seed: int = 0,
-                dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> Tensor:
+                dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
+                rows: tuple[int, int] | None = None) -> Tensor:
     """White noise, uniform in [0, 1), hashed from (seed, channel, row, column).
 
+    ``rows = (start, stop)`` computes those rows of the image's noise only.
+
     Returns:
-        ``(channels, H, W)``.
+        ``(channels, H, W)`` (``H = stop - start`` with ``rows``).
 
     Example:
         >>> a = pixel_noise(4, 5, channels=2, seed=3)
@@ -40,7 +51,7 @@ def pixel_noise(height: int, width: int, *, channels: int = 1, seed: int = 0,
         True
     """
     c = torch.arange(channels, device=device, dtype=torch.int64).view(-1, 1, 1)
-    v = torch.arange(height, device=device, dtype=torch.int64).view(1, -1, 1)
+    v = _row_range(height, rows, device).view(1, -1, 1)
     u = torch.arange(width, device=device, dtype=torch.int64).view(1, 1, -1)
     key = _hash32(torch.full((), int(seed), dtype=torch.int64, device=device) * 0x9E3779B1 + c)
     key = _hash32(key ^ (v * 0x85EBCA6B))
@@ -50,16 +61,18 @@ def pixel_noise(height: int, width: int, *, channels: int = 1, seed: int = 0,
 
 def interleaved_gradient_noise(height: int, width: int, *, seed: int = 0,
                                dtype: torch.dtype = torch.float32,
-                               device: torch.device | str | None = None) -> Tensor:
+                               device: torch.device | str | None = None,
+                               rows: tuple[int, int] | None = None) -> Tensor:
     """Interleaved gradient noise (Jimenez 2014), the low-discrepancy noise of GTAO.
 
     ``frac(52.9829189 * frac(0.06711056 u + 0.00583715 v))`` with the pixel shifted by a
-    seed-dependent offset. It spreads well under a small spatial filter.
+    seed-dependent offset. It spreads well under a small spatial filter. ``rows = (start,
+    stop)`` computes those rows of the image's noise only.
 
     Returns:
-        ``(1, H, W)`` in [0, 1).
+        ``(1, H, W)`` in [0, 1) (``H = stop - start`` with ``rows``).
     """
-    v = torch.arange(height, device=device, dtype=torch.float64).view(-1, 1)
+    v = _row_range(height, rows, device).to(torch.float64).view(-1, 1)
     u = torch.arange(width, device=device, dtype=torch.float64).view(1, -1)
     u = u + 5.588238 * (seed % 4096)
     v = v + 5.588238 * (seed // 4096 % 4096)

@@ -16,6 +16,7 @@ step(x)        ``[x > 0]``                 ``sigmoid(x / tau)``
 window(x,a,b)  ``[a < x < b]``             ``sigmoid((x - a)/tau) * sigmoid((b - x)/tau)``
 clamp(x,a,b)   ``min(max(x, a), b)``       ``a + tau*softplus((x-a)/tau) - tau*softplus((x-b)/tau)``
 maximum(x,d)   ``max over dim d``          ``tau * logsumexp(x / tau, d)``
+cummin(x,d)    running minimum along d     ``-tau * logcumsumexp(-x / tau, d)``
 relu(x)        ``max(x, 0)``               ``tau * softplus(x / tau)``
 =============  ==========================  ===========================================
 
@@ -92,6 +93,15 @@ class Ops:
     def minimum(self, x: Tensor, dim: int, scale: float | Tensor = 1.0) -> Tensor:
         """Minimum over ``dim`` (removed) or ``-tau * logsumexp(-x / tau, dim)``."""
         return -self.maximum(-x, dim, scale)
+
+    def cummin(self, x: Tensor, dim: int, scale: float | Tensor = 1.0) -> Tensor:
+        """Running minimum along ``dim`` (kept) or ``-tau * logcumsumexp(-x / tau, dim)``.
+
+        Element ``i`` equals :meth:`minimum` over elements ``0..i``, also in soft mode
+        (log-sum-exp is associative), so a loop of pairwise minima can be one call.
+        """
+        tau = self._tau(scale)
+        return self._pick(torch.cummin(x, dim=dim).values, lambda: -tau * torch.logcumsumexp(-x / tau, dim=dim))
 
 
 def make_ops(soft: bool, temperature: float | None, default_temperature: float,

@@ -51,8 +51,10 @@ from .horizon import (
     HorizonSettings,
     arc_integral,
     check_range,
+    dot3,
     falloff_weight,
     horizon_angle,
+    over_bands,
     slice_taps,
     slices,
     step_jitter,
@@ -107,45 +109,52 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     k_count = settings.sectors
     dtype, device = frame.depth.dtype, frame.depth.device
     image = tap_image(frame)  # (B, 4, H, W)
-    jitter = step_jitter(frame, settings)  # (1, H, W)
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     thickness = settings.thickness * r  # (B, 1, 1, 1) scene units of z
     index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
     centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    occlusion = torch.zeros_like(frame.depth)  # (B, 1, H, W)
-    for s, sl in slices(frame, radius, settings, ops):
-        n = sl.normal_angle  # (B, 1, H, W)
-        start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
-        edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, H, W)
-        sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, H, W)
-        unoccluded = torch.ones_like(sector_weight)  # (B, K, H, W)
-        for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter, per_pixel=2 * k_count + 16):
-            delta = taps.delta  # (2, B, T, 3, H, W): bilinear and nearest candidates
-            point = frame.points.unsqueeze(1) + delta  # (2, B, T, 3, H, W) front of the occluder
-            if frame.orthographic:
-                ray = torch.zeros_like(point)
-                ray[..., 2, :, :] = 1.0
-                length = thickness.expand_as(point[..., 2, :, :])  # (2, B, T, H, W)
-            else:
-                ray = point * torch.rsqrt((point * point).sum(dim=-3, keepdim=True))  # (2, B, T, 3, H, W)
-                length = thickness * point.norm(dim=-3) / point[..., 2, :, :]  # (2, B, T, H, W): z of thickness
-            # Clip the segment front + t ray, t in [0, length], to the ball of the radius.
-            along = (delta * ray).sum(dim=-3)  # (2, B, T, H, W)
-            dist2 = (delta * delta).sum(dim=-3)  # (2, B, T, H, W)
-            disc = ops.relu(along * along - dist2 + r * r, scale=r * r)
-            exit_t = -along + torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
-            end_t = length - ops.relu(length - ops.relu(exit_t, scale=r), scale=r)  # min(length, exit)
-            back = delta + end_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
-            weight = falloff_weight(dist2.sqrt(), radius, settings, ops) * taps.weight  # (2, B, T, H, W)
-            x_front = (horizon_angle(delta, sl, taps.side) - start) / math.pi  # (2, B, T, H, W) sector units
-            x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi
-            k = taps.half
-            # Positive side: the back point is further from v; negative side: mirrored.
-            lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2).unsqueeze(3)  # (2, B, T, 1, H, W)
-            hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2).unsqueeze(3)
-            cover = weight.unsqueeze(3) * ops.window(centres, lo, hi, scale=1.0 / math.pi)  # (2, B, T, K, H, W)
-            # A sector is hidden by a tap when both of its candidates hide it (the one that
-            # occludes less decides, as in GTAO); the mask is the union over taps.
-            unoccluded = unoccluded * torch.prod(1.0 - cover[0] * cover[1], dim=1)
-        occlusion = occlusion + sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
-    return 1.0 - settings.intensity * occlusion / settings.slice_count
+    per_pixel = 2 * k_count + 16
+
+    def band(rows: tuple[int, int]) -> Tensor:
+        """Visibility ``(B, 1, h, W)`` of output rows ``rows``."""
+        jitter = step_jitter(frame, settings, rows)  # (1, h, W)
+        occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
+        for s, sl in slices(frame, radius, settings, ops, rows):
+            n = sl.normal_angle  # (B, 1, H, W)
+            start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
+            edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, H, W)
+            sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, H, W)
+            unoccluded = torch.ones_like(sector_weight)  # (B, K, H, W)
+            for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter, per_pixel=per_pixel):
+                delta = taps.delta  # (2, B, T, 3, H, W): bilinear and nearest candidates
+                point = sl.points.unsqueeze(1) + delta  # (2, B, T, 3, H, W) front of the occluder
+                if frame.orthographic:
+                    ray = torch.zeros_like(point)
+                    ray[..., 2, :, :] = 1.0
+                    length = thickness.expand_as(point[..., 2, :, :])  # (2, B, T, H, W)
+                else:
+                    norm2 = dot3(point, point)  # (2, B, T, H, W), > 0: points lie in front of the camera
+                    ray = point * torch.rsqrt(norm2).unsqueeze(-3)  # (2, B, T, 3, H, W)
+                    length = thickness * torch.sqrt(norm2) / point[..., 2, :, :]  # (2, B, T, H, W): z of thickness
+                # Clip the segment front + t ray, t in [0, length], to the ball of the radius.
+                along = dot3(delta, ray)  # (2, B, T, H, W)
+                dist2 = dot3(delta, delta)  # (2, B, T, H, W)
+                disc = ops.relu(along * along - dist2 + r * r, scale=r * r)
+                exit_t = -along + torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
+                end_t = length - ops.relu(length - ops.relu(exit_t, scale=r), scale=r)  # min(length, exit)
+                back = delta + end_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
+                weight = falloff_weight(dist2.sqrt(), radius, settings, ops) * taps.weight  # (2, B, T, H, W)
+                x_front = (horizon_angle(delta, sl, taps.side) - start) / math.pi  # (2, B, T, H, W) sector units
+                x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi
+                k = taps.half
+                # Positive side: the back point is further from v; negative side: mirrored.
+                lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2).unsqueeze(3)  # (2, B, T, 1, H, W)
+                hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2).unsqueeze(3)
+                cover = weight.unsqueeze(3) * ops.window(centres, lo, hi, scale=1.0 / math.pi)  # (2, B, T, K, H, W)
+                # A sector is hidden by a tap when both of its candidates hide it (the one that
+                # occludes less decides, as in GTAO); the mask is the union over taps.
+                unoccluded = unoccluded * torch.prod(1.0 - cover[0] * cover[1], dim=1)
+            occlusion = occlusion + sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
+        return 1.0 - settings.intensity * occlusion / settings.slice_count
+
+    return over_bands(frame, radius, settings, ops, band, per_pixel=per_pixel)

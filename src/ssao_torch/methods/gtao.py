@@ -53,8 +53,10 @@ from .horizon import (
     HorizonSettings,
     check_range,
     arc_integral,
+    dot3,
     falloff_weight,
     horizon_angle,
+    over_bands,
     slice_taps,
     slices,
     step_jitter,
@@ -100,33 +102,35 @@ def _moment_v(h: Tensor, n: Tensor) -> Tensor:
     return -torch.cos(n) * c ** 3 / 3.0 + torch.sin(n) * s ** 3 / 3.0
 
 
-def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops,
-          bent: bool) -> tuple[Tensor, Tensor | None]:
-    b, _, h, w = frame.shape
-    image = tap_image(frame)  # (B, 4, H, W)
-    jitter = step_jitter(frame, settings)  # (1, H, W)
+def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool,
+          image: Tensor, rows: tuple[int, int]) -> tuple[Tensor, ...]:
+    """Visibility ``(B, 1, h, W)`` (and bent normals ``(B, 3, h, W)`` if ``bent``) of output
+    rows ``rows``; ``image``: :func:`tap_image` of the frame."""
+    jitter = step_jitter(frame, settings, rows)  # (1, h, W)
     c = settings.thin_occluder_compensation
-    occlusion = torch.zeros_like(frame.depth)  # (B, 1, H, W)
-    moment = torch.zeros_like(frame.points) if bent else None  # (B, 3, H, W)
-    for s, sl in slices(frame, radius, settings, ops):
-        n = sl.normal_angle  # (B, 1, H, W)
+    r0, r1 = rows
+    occlusion = torch.zeros_like(frame.depth[:, :, r0:r1])  # (B, 1, h, W)
+    moment = torch.zeros_like(frame.points[:, :, r0:r1]) if bent else None  # (B, 3, h, W)
+    for s, sl in slices(frame, radius, settings, ops, rows):
+        n = sl.normal_angle  # (B, 1, h, W)
         top, bottom = n + _HALF_PI, n - _HALF_PI  # hemisphere edges on the + and - sides
-        h_pos, h_neg = top, bottom  # (B, 1, H, W) horizons, start at the edges
+        h_pos, h_neg = top, bottom  # (B, 1, h, W) horizons, start at the edges
         for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter):
-            delta = taps.delta  # (2, B, T, 3, H, W)
+            delta = taps.delta  # (2, B, T, 3, h, W)
             if isinstance(c, Tensor) or c != 0.0:
-                view = sl.view.unsqueeze(1)  # (B, 1, 3, H, W)
-                delta_falloff = delta + c * (delta * view).sum(dim=-3, keepdim=True) * view
+                view = sl.view.unsqueeze(1)  # (B, 1, 3, h, W)
+                delta_falloff = delta + c * dot3(delta, view).unsqueeze(-3) * view
             else:
                 delta_falloff = delta
-            distance = delta_falloff.norm(dim=-3)  # (2, B, T, H, W)
-            weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (2, B, T, H, W)
-            theta = horizon_angle(delta, sl, taps.side)  # (2, B, T, H, W)
+            # |delta| > 0 (slice_taps moves a tap on the point itself away): sqrt has a gradient.
+            distance = torch.sqrt(dot3(delta_falloff, delta_falloff))  # (2, B, T, h, W)
+            weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (2, B, T, h, W)
+            theta = horizon_angle(delta, sl, taps.side)  # (2, B, T, h, W)
             k = taps.half
             # A tap's angle pulled towards the hemisphere's edge by its weight; of its two
             # candidates the one further from v (occluding less).
-            pos = ops.maximum(top + weight[:, :, :k] * (theta[:, :, :k] - top), dim=0)  # (B, k, H, W)
-            neg = ops.minimum(bottom + weight[:, :, k:] * (theta[:, :, k:] - bottom), dim=0)  # (B, k, H, W)
+            pos = ops.maximum(top + weight[:, :, :k] * (theta[:, :, :k] - top), dim=0)  # (B, k, h, W)
+            neg = ops.minimum(bottom + weight[:, :, k:] * (theta[:, :, k:] - bottom), dim=0)  # (B, k, h, W)
             # Algorithm 1, lines 17-27: the horizon closest to v on each side.
             h_pos = ops.minimum(torch.cat((h_pos, pos), dim=1), dim=1).unsqueeze(1)
             h_neg = ops.maximum(torch.cat((h_neg, neg), dim=1), dim=1).unsqueeze(1)
@@ -139,13 +143,19 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops,
             mv = _moment_v(h_pos, n) - _moment_v(top, n) + _moment_v(h_neg, n) - _moment_v(bottom, n)
             moment = moment + sl.normal_length * (md * sl.direction + mv * sl.view)
     count = settings.slice_count
-    vis = 1.0 - settings.intensity * occlusion / count  # (B, 1, H, W)
+    vis = 1.0 - settings.intensity * occlusion / count  # (B, 1, h, W)
     if moment is None:
-        return vis, None
+        return (vis,)
     # The open hemisphere's mean cosine-weighted direction is (2/3) N (over all slices).
-    bent_normal = (2.0 / 3.0) * frame.normals + moment / count  # (B, 3, H, W)
+    bent_normal = (2.0 / 3.0) * frame.normals[:, :, r0:r1] + moment / count  # (B, 3, h, W)
     bent_normal = bent_normal * torch.rsqrt((bent_normal * bent_normal).sum(dim=1, keepdim=True).clamp_min(1e-30))
     return vis, bent_normal
+
+
+def _gtao_bands(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool) -> tuple[Tensor, ...]:
+    """:func:`_gtao` over the whole image, in bands of rows (:func:`over_bands`)."""
+    image = tap_image(frame)  # (B, 4, H, W)
+    return over_bands(frame, radius, settings, ops, lambda rows: _gtao(frame, radius, settings, ops, bent, image, rows))
 
 
 def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops) -> Tensor:
@@ -158,7 +168,7 @@ def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: O
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
     """
-    return _gtao(frame, radius, settings, ops, bent=False)[0]
+    return _gtao_bands(frame, radius, settings, ops, bent=False)[0]
 
 
 def gtao_visibility_and_bent_normals(frame: Frame, radius: Tensor, settings: GTAOSettings,
@@ -174,5 +184,5 @@ def gtao_visibility_and_bent_normals(frame: Frame, radius: Tensor, settings: GTA
     Returns:
         ``(B, 1, H, W)`` visibility and ``(B, 3, H, W)`` unit bent normals.
     """
-    vis, bent = _gtao(frame, radius, settings, ops, bent=True)
+    vis, bent = _gtao_bands(frame, radius, settings, ops, bent=True)
     return vis, bent

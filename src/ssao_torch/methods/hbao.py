@@ -68,7 +68,8 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import sample_offsets
 from .common import CommonSettings
-from .horizon import HorizonSettings, arc_integral, check_range, horizon_angle, slice_taps, slices, step_jitter, tap_image
+from .horizon import (HorizonSettings, arc_integral, check_range, dot3, horizon_angle, over_bands, slice_taps, slices,
+                      step_jitter, tap_image)
 
 __all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS", "check_int", "on_screen", "safe_power"]
 
@@ -200,36 +201,44 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     sampling = HorizonSettings(slices=settings.directions, steps=settings.steps, search_scale=settings.search,
                                seed=settings.seed)
     image = tap_image(frame)  # (B, 4, H, W)
-    jitter = step_jitter(frame, sampling)  # (1, H, W)
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     cosine = settings.weighting == "cosine"
-    total = torch.zeros_like(frame.depth)  # (B, 1, H, W)
-    for s, sl in slices(frame, radius, sampling, ops):
-        for sign in (1.0, -1.0):
-            n_side = sign * sl.normal_angle  # (B, 1, H, W): the projected normal, this side positive
-            tangent = n_side + 0.5 * math.pi  # angle of the tangent plane from v
-            horizon = tangent - settings.bias  # (B, 1, H, W): paper's angle bias
-            occ = torch.zeros_like(frame.depth)
-            for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
-                k = taps.half
-                part = slice(0, k) if sign > 0 else slice(k, 2 * k)
-                delta = taps.delta[:, :, part]  # (2, B, k, 3, H, W): bilinear and nearest candidates
-                theta = horizon_angle(delta, sl, 1.0)  # (2, B, k, H, W): unsigned angle from v, in [0, pi]
-                # An off-screen or background candidate is pulled down to the tangent (no occlusion);
-                # of the two candidates the one that occludes less is taken, as "gtao" does.
-                theta = ops.maximum(tangent + taps.weight[:, :, part] * (theta - tangent), dim=0)  # (B, k, H, W)
-                dist2 = (delta * delta).sum(dim=3)  # (2, B, k, H, W)
-                atten = ops.minimum(ops.clamp((1.0 - dist2 / (r * r)) / settings.falloff, 0.0, 1.0), dim=0)
-                for i in range(k):
-                    rising = ops.minimum(torch.stack((horizon, theta[:, i:i + 1])), dim=0)  # (B, 1, H, W)
+
+    def band(rows: tuple[int, int]) -> Tensor:
+        """Occlusion ``(B, 1, h, W)`` of output rows ``rows``."""
+        jitter = step_jitter(frame, sampling, rows)  # (1, h, W)
+        total = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
+        for s, sl in slices(frame, radius, sampling, ops, rows):
+            for sign in (1.0, -1.0):
+                n_side = sign * sl.normal_angle  # (B, 1, h, W): the projected normal, this side positive
+                tangent = n_side + 0.5 * math.pi  # angle of the tangent plane from v
+                horizon = tangent - settings.bias  # (B, 1, h, W): paper's angle bias
+                occ = torch.zeros_like(horizon)
+                for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
+                    k = taps.half
+                    part = slice(0, k) if sign > 0 else slice(k, 2 * k)
+                    delta = taps.delta[:, :, part]  # (2, B, k, 3, h, W): bilinear and nearest candidates
+                    theta = horizon_angle(delta, sl, 1.0)  # (2, B, k, h, W): unsigned angle from v, in [0, pi]
+                    # An off-screen or background candidate is pulled down to the tangent (no
+                    # occlusion); of the two candidates the one that occludes less is taken, as
+                    # "gtao" does.
+                    theta = ops.maximum(tangent + taps.weight[:, :, part] * (theta - tangent), dim=0)  # (B, k, h, W)
+                    dist2 = dot3(delta, delta)  # (2, B, k, h, W)
+                    atten = ops.minimum(ops.clamp((1.0 - dist2 / (r * r)) / settings.falloff, 0.0, 1.0), dim=0)
+                    # The running horizon before and after each step (the paper's loop over
+                    # steps, as one running minimum); a step adds W(r) (g(before) - g(after)).
+                    running = ops.cummin(torch.cat((horizon, theta), dim=1), dim=1)  # (B, k + 1, h, W)
+                    before, after = running[:, :-1], running[:, 1:]
                     if cosine:
-                        gain = arc_integral(horizon, n_side) - arc_integral(rising, n_side)
+                        gain = arc_integral(before, n_side) - arc_integral(after, n_side)
                     else:
-                        gain = torch.cos(rising) - torch.cos(horizon)
-                    occ = occ + atten[:, i:i + 1] * gain
-                    horizon = rising
-            total = total + (2.0 * sl.normal_length * occ if cosine else occ)
-    return total / (2 * settings.directions)
+                        gain = torch.cos(after) - torch.cos(before)
+                    occ = occ + (atten * gain).sum(dim=1, keepdim=True)
+                    horizon = running[:, -1:]
+                total = total + (2.0 * sl.normal_length * occ if cosine else occ)
+        return total / (2 * settings.directions)
+
+    return over_bands(frame, radius, sampling, ops, band)
 
 
 def _per_sample_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:

@@ -52,7 +52,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
-from ..sampling import sample_offsets
+from ..sampling import get_memory_budget, row_chunks, sample_offsets
 from .common import CommonSettings
 
 __all__ = [
@@ -69,6 +69,8 @@ __all__ = [
     "tap_image",
     "step_jitter",
     "view_vectors",
+    "over_bands",
+    "dot3",
 ]
 
 #: ``quality`` name -> (slices, steps per side). ``"low"`` to ``"ultra"`` are XeGTAO's
@@ -84,7 +86,8 @@ QUALITY_PRESETS: dict[str, tuple[int, int]] = {
 }
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
-_TAP_BUDGET = 1 << 22  # elements of one chunk of taps (chunk size = budget / pixels)
+_SLICE_FLOATS = 48  # floats per pixel a slice keeps besides its taps (frame, angles, screen)
+_TAP_FLOATS = 32  # floats per tap candidate inside slice_taps (offsets, reads, margins, masks)
 _EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (0.1: -0.3 dB, 0.25: -0.15 dB on 4 scenes)
 _ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on screen
 
@@ -189,9 +192,11 @@ class HorizonSettings(CommonSettings):
 
 @dataclass(frozen=True)
 class Slice:
-    """One slice at every pixel (all tensors ``(B, ., H, W)``, view space).
+    """One slice at every pixel of a band of rows (tensors ``(B, ., h, W)``, view space).
 
     Attributes:
+        rows: ``(start, stop)``: the band of output rows, ``h = stop - start``.
+        points: ``(B, 3, h, W)`` the band's view-space positions.
         view: ``(B, 3, H, W)`` unit vector ``v`` from the point towards the eye.
         direction: ``(B, 3, H, W)`` unit slice direction ``d``, perpendicular to ``v``.
         screen: ``(B, H, W, 2)`` unit screen direction (pixels) in which ``d`` projects.
@@ -201,6 +206,8 @@ class Slice:
         normal_length: ``(B, 1, H, W)`` length ``|pn|`` of the projected normal, in [0, 1].
     """
 
+    rows: tuple[int, int]
+    points: Tensor
     view: Tensor
     direction: Tensor
     screen: Tensor
@@ -213,17 +220,26 @@ def _dot(a: Tensor, b: Tensor, dim: int = 1) -> Tensor:
     return (a * b).sum(dim=dim, keepdim=True)
 
 
+def dot3(a: Tensor, b: Tensor) -> Tensor:
+    """Dot product over the 3-vector dimension ``-3`` of broadcastable ``(..., 3, H, W)``
+    tensors, removed: ``(..., H, W)``. Written by components (two fused multiply-adds), it
+    makes no 3-vector temporary and reduces over no strided dimension (about 3x faster
+    than ``(a * b).sum(-3)`` on tap tensors)."""
+    first = a[..., 0, :, :] * b[..., 0, :, :]
+    return torch.addcmul(torch.addcmul(first, a[..., 1, :, :], b[..., 1, :, :]), a[..., 2, :, :], b[..., 2, :, :])
+
+
 def _unit(x: Tensor, dim: int = 1) -> Tensor:
     return x * torch.rsqrt(_dot(x, x, dim).clamp_min(1e-30))
 
 
-def view_vectors(frame: Frame) -> Tensor:
-    """``(B, 3, H, W)`` unit vectors from each point towards the eye (``-z`` orthographic)."""
-    if frame.orthographic:
-        v = torch.zeros_like(frame.points)
+def view_vectors(points: Tensor, orthographic: bool) -> Tensor:
+    """``(B, 3, H, W)`` unit vectors from each of ``points`` towards the eye (``-z`` orthographic)."""
+    if orthographic:
+        v = torch.zeros_like(points)
         v[:, 2] = -1.0
         return v
-    return _unit(-frame.points)
+    return _unit(-points)
 
 
 def _screen_jacobian(points: Tensor, direction: Tensor, K: Tensor, orthographic: bool) -> Tensor:
@@ -246,8 +262,9 @@ def _screen_jacobian(points: Tensor, direction: Tensor, K: Tensor, orthographic:
     return torch.cat((fx * gx + skew * gy, fy * gy), dim=1)
 
 
-def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops) -> Iterator[tuple[int, Slice]]:
-    """The ``settings.slice_count`` slices of every pixel, one at a time (memory: one slice).
+def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
+           rows: tuple[int, int] | None = None) -> Iterator[tuple[int, Slice]]:
+    """The ``settings.slice_count`` slices of every pixel of a band, one at a time (memory: one slice).
 
     Slice ``s`` of ``S`` is rotated by ``psi = pi (s + xi) / S`` about ``v`` from a per-pixel
     frame, with ``xi`` the pixel's interleaved gradient noise (Jimenez 2014) for ``seed``: the
@@ -255,38 +272,91 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops) ->
 
     Args:
         frame: the views; radius: ``(B,)`` world radius; ops: the operator set.
+        rows: ``(start, stop)`` output rows (one of :func:`over_bands`' bands); None = all.
+            The noise is that of the whole image, so bands give the image's own values.
 
     Yields:
-        ``(s, Slice)``.
+        ``(s, Slice)`` with tensors ``(B, ., stop - start, W)``.
     """
     b, _, h, w = frame.shape
+    r0, r1 = (0, h) if rows is None else rows
     dtype, device = frame.depth.dtype, frame.depth.device
-    view = view_vectors(frame)  # (B, 3, H, W)
+    points = frame.points[:, :, r0:r1]  # (B, 3, h', W)
+    view = view_vectors(points, frame.orthographic)  # (B, 3, h', W)
     # A frame (t1, t2) perpendicular to v: t1 is the x axis made perpendicular (v is never
     # parallel to x for a point in front of a camera with a finite field of view).
     x_axis = torch.zeros_like(view)
     x_axis[:, 0] = 1.0
-    t1 = _unit(x_axis - _dot(x_axis, view) * view)  # (B, 3, H, W)
-    t2 = torch.linalg.cross(view, t1, dim=1)  # (B, 3, H, W)
-    xi = interleaved_gradient_noise(h, w, seed=settings.seed, dtype=dtype, device=device)  # (1, H, W)
+    t1 = _unit(x_axis - _dot(x_axis, view) * view)  # (B, 3, h', W)
+    t2 = torch.linalg.cross(view, t1, dim=1)  # (B, 3, h', W)
+    xi = interleaved_gradient_noise(h, w, seed=settings.seed, dtype=dtype, device=device, rows=(r0, r1))  # (1, h', W)
     radius = radius.view(-1, 1, 1, 1)
     max_px = settings.max_radius_fraction * max(h, w)
-    normal = frame.normals  # (B, 3, H, W)
+    normal = frame.normals[:, :, r0:r1]  # (B, 3, h', W)
     count = settings.slice_count
     for s in range(count):
-        psi = (s + xi.unsqueeze(0)) * (math.pi / count)  # (1, 1, H, W)
-        d = torch.cos(psi) * t1 + torch.sin(psi) * t2  # (B, 3, H, W)
-        velocity = _screen_jacobian(frame.points, d, frame.K, frame.orthographic)  # (B, 2, H, W)
-        speed = velocity.norm(dim=1, keepdim=True).clamp_min(1e-12)  # (B, 1, H, W) px per unit
-        wanted_px = settings.search_scale * radius * speed  # (B, 1, H, W)
+        psi = (s + xi.unsqueeze(0)) * (math.pi / count)  # (1, 1, h', W)
+        d = torch.cos(psi) * t1 + torch.sin(psi) * t2  # (B, 3, h', W)
+        velocity = _screen_jacobian(points, d, frame.K, frame.orthographic)  # (B, 2, h', W)
+        speed = velocity.norm(dim=1, keepdim=True).clamp_min(1e-12)  # (B, 1, h', W) px per unit
+        wanted_px = settings.search_scale * radius * speed  # (B, 1, h', W)
         # min(wanted, max_px) = max_px - relu(max_px - wanted): smooth in soft mode.
         radius_px = max_px - ops.relu(max_px - wanted_px, scale=max_px)
-        axis = torch.linalg.cross(d, view, dim=1)  # (B, 3, H, W) unit: d is perpendicular to v
-        projected = normal - _dot(normal, axis) * axis  # (B, 3, H, W)
+        axis = torch.linalg.cross(d, view, dim=1)  # (B, 3, h', W) unit: d is perpendicular to v
+        projected = normal - _dot(normal, axis) * axis  # (B, 3, h', W)
         # pn . v = N . v > 0 for a normal facing the camera, so n lies in (-pi/2, pi/2).
-        n = torch.atan2(_dot(projected, d), _dot(projected, view))  # (B, 1, H, W)
-        yield s, Slice(view=view, direction=d, screen=(velocity / speed).permute(0, 2, 3, 1),
-                       radius_px=radius_px, normal_angle=n, normal_length=projected.norm(dim=1, keepdim=True))
+        n = torch.atan2(_dot(projected, d), _dot(projected, view))  # (B, 1, h', W)
+        yield s, Slice(rows=(r0, r1), points=points, view=view, direction=d,
+                       screen=(velocity / speed).permute(0, 2, 3, 1), radius_px=radius_px, normal_angle=n,
+                       normal_length=projected.norm(dim=1, keepdim=True))
+
+
+def band_bytes(frame: Frame, settings: HorizonSettings, per_pixel: int = 3, graph: bool = False) -> int:
+    """Estimated bytes per output row of one band: a slice and all its taps (forward), or
+    every slice's (``graph``: what autograd keeps for the backward pass).
+
+    Args:
+        frame: the views; settings: the sampling; per_pixel: as :func:`slice_taps`'.
+    """
+    b, _, _, w = frame.shape
+    floats = _SLICE_FLOATS + 2 * 2 * settings.step_count * (_TAP_FLOATS + per_pixel)
+    if graph:
+        floats *= settings.slice_count
+    return b * w * floats * frame.depth.element_size()
+
+
+def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops, band, per_pixel: int = 3):
+    """Run ``band(rows)`` over bands of output rows sized to the memory budget and join them.
+
+    The bands' results are those of the whole image (every band reads the whole frame), so
+    this changes memory, not values. When autograd records the call and the whole image's
+    graph exceeds the budget (:func:`~ssao_torch.sampling.get_memory_budget`), each band is
+    checkpointed (``torch.utils.checkpoint``): its intermediates are recomputed during the
+    backward pass instead of kept, so backward memory is bounded by the budget as well, for
+    about one more forward pass of time.
+
+    Args:
+        frame, radius, settings, ops: the method's (read to see whether autograd records);
+        per_pixel: as :func:`slice_taps`'.
+        band: ``rows -> Tensor`` or a tuple of tensors, each ``(B, C, stop - start, W)``.
+
+    Returns:
+        ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
+    """
+    h = frame.shape[2]
+    inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *vars(settings).values())
+    recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
+    graph_rows = band_bytes(frame, settings, per_pixel, graph=True)
+    budget = get_memory_budget()
+    if recorded and graph_rows * h > budget:
+        chunks = row_chunks(h, graph_rows, budget)
+        parts = [torch.utils.checkpoint.checkpoint(band, rows, use_reentrant=False) for rows in chunks]
+    else:
+        chunks = row_chunks(h, band_bytes(frame, settings, per_pixel), budget)
+        parts = [band(rows) for rows in chunks]
+    if isinstance(parts[0], Tensor):
+        return torch.cat(parts, dim=2)
+    return tuple(torch.cat(p, dim=2) for p in zip(*parts))
 
 
 @dataclass(frozen=True)
@@ -298,6 +368,8 @@ class SliceTaps:
     a depth edge the bilinear one is a fictitious blend of the two surfaces, in front of the
     far one, while on a smooth surface the bilinear one is exact and the nearest one (off
     the slice plane) errs towards occlusion.
+
+    ``H`` below is the height of the slice's band of rows.
 
     Attributes:
         delta: ``(2, B, T, 3, H, W)`` view-space offset from the point to each tap's surface.
@@ -329,33 +401,38 @@ def _step_fractions(settings: HorizonSettings, s: int, steps: range, jitter: Ten
 
 def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: HorizonSettings, ops: Ops,
                image: Tensor, jitter: Tensor, per_pixel: int = 3) -> Iterator[SliceTaps]:
-    """The taps of slice ``s`` along its screen line, in chunks that fit a memory budget.
+    """The taps of slice ``s`` along its screen line, for the slice's band of rows, in
+    chunks of steps that fit the memory budget.
 
     Step ``j`` lies ``((j + jitter_j) / steps) ** sample_power * radius_px`` pixels from the
     pixel on both sides (bilinear taps below a pixel still see the neighbouring texels).
+    Taps read the whole image, whatever the band.
 
     Args:
-        frame: the views; sl: the slice; s: its index; radius: ``(B,)`` world radius;
-        settings, ops: as the method's.
+        frame: the views; sl: the slice (its ``rows`` are the band); s: its index;
+        radius: ``(B,)`` world radius; settings, ops: as the method's.
         image: ``(B, 4, H, W)`` positions and the foreground mask (:func:`tap_image`).
-        jitter: ``(1, H, W)`` per-pixel step jitter in [0, 1).
+        jitter: ``(1, h, W)`` per-pixel step jitter in [0, 1) of the band's rows
+            (:func:`step_jitter` with the slice's ``rows``).
         per_pixel: how many tensors of a tap's size the caller keeps per tap (chunk sizing).
 
     Yields:
-        :class:`SliceTaps` chunks covering every step.
+        :class:`SliceTaps` chunks covering every step, tensors over the band's rows.
     """
     b, _, h, w = frame.shape
+    r0, r1 = sl.rows
     count = settings.step_count
     radius = radius.view(-1, 1, 1, 1, 1)
-    chunk = max(1, _TAP_BUDGET // max(1, 2 * b * h * w * per_pixel))
+    per_step = 2 * 2 * b * (r1 - r0) * w * (_TAP_FLOATS + per_pixel) * image.element_size()
+    chunk = max(1, get_memory_budget() // per_step)
     u = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
-    v = torch.arange(h, dtype=image.dtype, device=image.device).view(1, 1, h, 1)
+    v = torch.arange(r0, r1, dtype=image.dtype, device=image.device).view(1, 1, r1 - r0, 1)
     for start in range(0, count, chunk):
         steps = range(start, min(count, start + chunk))
-        frac = _step_fractions(settings, s, steps, jitter)  # (1, k, H, W)
-        dist_px = frac ** settings.sample_power * sl.radius_px  # (B, k, H, W)
-        dist_px = torch.cat((dist_px, -dist_px), dim=1)  # (B, T, H, W) signed
-        offsets = dist_px.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, H, W, 2)
+        frac = _step_fractions(settings, s, steps, jitter)  # (1, k, h', W)
+        dist_px = frac ** settings.sample_power * sl.radius_px  # (B, k, h', W)
+        dist_px = torch.cat((dist_px, -dist_px), dim=1)  # (B, T, h', W) signed
+        offsets = dist_px.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h', W, 2)
         t = offsets.shape[1]
         # Two candidates per tap: bilinear (exact on smooth surfaces, but a blend of two
         # surfaces across a depth edge) and the nearest texel (always a real surface
@@ -366,8 +443,9 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
         nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])
         offsets = torch.stack((offsets, nearest))  # (2, B, T, H, W, 2)
-        taps = sample_offsets(image, offsets.transpose(0, 1).reshape(b, 2 * t, h, w, 2))  # (B, 2T, 4, H, W)
-        taps = taps.view(b, 2, t, 4, h, w).transpose(0, 1)  # (2, B, T, 4, H, W)
+        offsets2 = offsets.transpose(0, 1).reshape(b, 2 * t, r1 - r0, w, 2)
+        taps = sample_offsets(image, offsets2, rows=(r0, r1))  # (B, 2T, 4, h', W)
+        taps = taps.view(b, 2, t, 4, r1 - r0, w).transpose(0, 1)  # (2, B, T, 4, h', W)
         # Distance (pixels) inside the rectangle of texel centres [0, W - 1] x [0, H - 1]:
         # beyond it the clamped lookup reads a point off the slice's plane.
         tu, tv = u + offsets[..., 0], v + offsets[..., 1]  # (2, B, T, H, W)
@@ -377,17 +455,18 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         # than EDGE_GAP radii) and when its texel is not the pixel itself (under half a pixel
         # away: the centre texel tells nothing); elsewhere both candidates are the bilinear one.
         away = ops.step((nearest * nearest).sum(dim=-1) - 0.25).unsqueeze(2)  # (B, T, 1, H, W)
-        gap2 = ((taps[1, :, :, :3] - taps[0, :, :, :3]) ** 2).sum(dim=2, keepdim=True)  # (B, T, 1, H, W)
+        apart = taps[1, :, :, :3] - taps[0, :, :, :3]  # (B, T, 3, H, W)
+        gap2 = dot3(apart, apart).unsqueeze(2)  # (B, T, 1, H, W)
         gap = torch.sqrt(gap2 + (1e-12 * radius) ** 2)  # no infinite slope at gap 0
         use = away * ops.step(gap - _EDGE_GAP * radius, scale=radius)  # (B, T, 1, H, W)
         taps = torch.stack((taps[0], taps[0] + use * (taps[1] - taps[0])))
         on_screen = torch.stack((on_screen[0], on_screen[0] + use[:, :, 0] * (on_screen[1] - on_screen[0])))
         foreground = ops.step(taps[:, :, :, 3] - 0.5)  # (2, B, T, H, W)
-        delta = taps[:, :, :, :3] - frame.points.unsqueeze(1)  # (2, B, T, 3, H, W)
+        delta = taps[:, :, :, :3] - sl.points.unsqueeze(1)  # (2, B, T, 3, h', W)
         # A tap clamped back onto the pixel itself (at the border, or rounded to it) has
         # delta = 0, where norms and angles have no derivative: it is moved behind the
         # point, beyond the radius, without a gradient (it cannot occlude anyway).
-        degenerate = (delta * delta).sum(dim=3, keepdim=True) <= (1e-9 * radius) ** 2  # (2, B, T, 1, H, W)
+        degenerate = dot3(delta, delta).unsqueeze(3) <= (1e-9 * radius) ** 2  # (2, B, T, 1, H, W)
         behind = -2.0 * radius * sl.view.unsqueeze(1)  # (B, 1, 3, H, W)
         delta = torch.where(degenerate, behind, delta)
         yield SliceTaps(delta=delta, weight=on_screen * foreground)
@@ -398,10 +477,11 @@ def tap_image(frame: Frame) -> Tensor:
     return torch.cat((frame.points, frame.valid.to(frame.points.dtype)), dim=1)
 
 
-def step_jitter(frame: Frame, settings: HorizonSettings) -> Tensor:
-    """``(1, H, W)`` white per-pixel noise in [0, 1) for the step jitter (``seed``)."""
+def step_jitter(frame: Frame, settings: HorizonSettings, rows: tuple[int, int] | None = None) -> Tensor:
+    """``(1, H, W)`` white per-pixel noise in [0, 1) for the step jitter (``seed``); with
+    ``rows = (start, stop)`` those rows only, ``(1, stop - start, W)``."""
     _, _, h, w = frame.shape
-    return pixel_noise(h, w, seed=settings.seed, dtype=frame.depth.dtype, device=frame.depth.device)
+    return pixel_noise(h, w, seed=settings.seed, dtype=frame.depth.dtype, device=frame.depth.device, rows=rows)
 
 
 def horizon_angle(delta: Tensor, sl: Slice, side: Tensor) -> Tensor:
@@ -418,8 +498,8 @@ def horizon_angle(delta: Tensor, sl: Slice, side: Tensor) -> Tensor:
     Returns:
         ``(..., B, T, H, W)`` in [-pi, pi].
     """
-    along_d = (delta * sl.direction.unsqueeze(1)).sum(dim=-3)  # (..., B, T, H, W)
-    along_v = (delta * sl.view.unsqueeze(1)).sum(dim=-3)  # (..., B, T, H, W)
+    along_d = dot3(delta, sl.direction.unsqueeze(1))  # (..., B, T, H, W)
+    along_v = dot3(delta, sl.view.unsqueeze(1))  # (..., B, T, H, W)
     return side * torch.atan2(along_d.abs(), along_v)
 
 

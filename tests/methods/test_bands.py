@@ -1,0 +1,107 @@
+"""Bands of rows (memory bounding) change memory, never values, for the slice methods.
+
+``horizon.over_bands`` splits the output rows into bands under the memory budget, and each
+band reads the whole frame; under autograd a band whose graph would exceed the budget is
+checkpointed. These tests run each method with a budget so small that every band is one row
+and every chunk one step, and compare with one band for the whole image.
+"""
+
+import pytest
+import torch
+
+import analytic
+import ssao_torch
+from ssao_torch.api import gtao_bent_normals
+from ssao_torch.frame import build_frame
+from ssao_torch.methods import horizon
+from ssao_torch.sampling import memory_budget
+
+#: method -> settings that keep each test fast
+FAST = {
+    "gtao": dict(slices=3, steps=3),
+    "bitmask": dict(slices=2, steps=3, sectors=8),
+    "hbao": dict(directions=3, steps=3),
+}
+HUGE = 2**40
+
+
+def scene(batch=2):
+    """(B, 1, 14, 18) a slot with a background corner and a second, scaled item."""
+    slot, _, K = analytic.slot(14, 18)
+    slot = slot.clone()
+    slot[..., :3, :4] = 0.0  # background
+    depth = torch.cat([slot, 1.3 * slot])[:batch]
+    return depth, K.expand(batch, 3, 3)
+
+
+@pytest.mark.parametrize("method", list(FAST))
+@pytest.mark.parametrize("soft", [False, True])
+def test_bands_equal_one_band(method, soft):
+    depth, K = scene()
+    with memory_budget(HUGE):
+        whole = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=soft, **FAST[method])
+    with memory_budget(1):
+        banded = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=soft, **FAST[method])
+    assert float(whole.min()) < 0.9  # the slot is occluded: the comparison is not of constants
+    torch.testing.assert_close(banded, whole, rtol=0, atol=1e-12)
+
+
+def test_bent_normals_in_bands():
+    depth, K = scene()
+    with memory_budget(HUGE):
+        vis, bent = gtao_bent_normals(depth, K, radius=0.8, slices=3, steps=3)
+    with memory_budget(1):
+        vis1, bent1 = gtao_bent_normals(depth, K, radius=0.8, slices=3, steps=3)
+    torch.testing.assert_close(vis1, vis, rtol=0, atol=1e-12)
+    torch.testing.assert_close(bent1, bent, rtol=0, atol=1e-12)
+
+
+def test_normals_in_bands_equal_whole_image():
+    depth, K = scene()
+    with memory_budget(HUGE):
+        whole = build_frame(depth, K).normals
+    with memory_budget(1):
+        banded = build_frame(depth, K).normals
+    torch.testing.assert_close(banded, whole, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("method", ["gtao", "bitmask"])
+def test_checkpointed_bands_give_the_same_gradient(method, monkeypatch):
+    depth, K = scene(batch=1)
+    radius = torch.tensor(0.8, dtype=depth.dtype, requires_grad=True)
+
+    def grads():
+        d = depth.clone().requires_grad_(True)
+        vis = ssao_torch.ssao(d, K, method=method, radius=radius, soft=True, **FAST[method])
+        gd, gr = torch.autograd.grad((vis * torch.linspace(0, 1, vis.numel()).view_as(vis)).sum(), (d, radius))
+        return gd, gr
+
+    with memory_budget(HUGE):
+        want = grads()
+    calls = []
+    real = torch.utils.checkpoint.checkpoint
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(1) or real(*a, **k))
+    with memory_budget(1):
+        got = grads()
+    assert len(calls) == depth.shape[2]  # one checkpointed band per row
+    assert float(want[0].abs().sum()) > 0
+    for g, w in zip(got, want):
+        torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12)
+
+
+def test_no_checkpoint_without_a_graph(monkeypatch):
+    depth, K = scene(batch=1)
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: pytest.fail("checkpointed"))
+    with memory_budget(1):
+        ssao_torch.ssao(depth, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+
+
+def test_band_bytes_grow_with_steps_and_slices():
+    depth, K = scene(batch=1)
+    frame = build_frame(depth, K)
+    small = horizon.HorizonSettings(slices=2, steps=2)
+    more_steps = horizon.HorizonSettings(slices=2, steps=4)
+    more_slices = horizon.HorizonSettings(slices=4, steps=2)
+    assert horizon.band_bytes(frame, more_steps) > horizon.band_bytes(frame, small)
+    assert horizon.band_bytes(frame, more_slices) == horizon.band_bytes(frame, small)
+    assert horizon.band_bytes(frame, more_slices, graph=True) == 2 * horizon.band_bytes(frame, small, graph=True)
