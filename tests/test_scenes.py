@@ -1,6 +1,7 @@
 """Scenes, mesh loading, look-at and depth/normal rendering against closed forms and an
 independent intersector (trimesh's float64 ray/triangle code instead of Embree)."""
 
+import hashlib
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from analytic import planes_depth, rays
 from ssao_torch.camera import intrinsics_from_fov
 from ssao_torch.reference import ray_traced_ao
 from ssao_torch.scenes import (
+    HELD_OUT,
     SCENES,
     RayCaster,
     Scene,
@@ -192,7 +194,18 @@ class TestScenes:
         with pytest.raises(ValueError, match="scene must be one of"):
             load_scene("moon")
 
-    @pytest.mark.parametrize("name", SCENES)
+    def test_held_out_set_is_disjoint_from_the_built_in_one(self):
+        assert 4 <= len(HELD_OUT) <= 5 and not set(HELD_OUT) & set(SCENES)
+
+        def digest(name):
+            mesh = load_scene(name).mesh
+            return hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
+
+        built_in = {digest(n) for n in SCENES}
+        held_out = {digest(n) for n in HELD_OUT}
+        assert len(held_out) == len(HELD_OUT) and not held_out & built_in
+
+    @pytest.mark.parametrize("name", SCENES + HELD_OUT)
     def test_scene_is_closed_framed_and_occluded(self, name):
         scene = load_scene(name)
         assert isinstance(scene, Scene) and scene.radius == 0.5 and scene.description
@@ -200,6 +213,7 @@ class TestScenes:
         depth, K, normals = scene_views(scene, H, W)
         assert K.shape == (3, 3)
         valid = depth > 0
+        assert bool(torch.isfinite(depth).all())
         assert valid.float().mean() > 0.9  # little background
         assert torch.allclose(normals.norm(dim=1, keepdim=True)[valid], torch.ones(()), atol=1e-5)
         vis = ray_traced_ao(scene.mesh, K, H, W, scene.radius, rays=32, pose=scene.pose)

@@ -17,6 +17,11 @@ floor any method should beat), the two height-field references scored against th
 ray-traced one (what no screen-space method can recover), and a second ray-traced
 reference with another seed (the reference's own Monte Carlo noise).
 
+The scenes are the built-in ones (:data:`~ssao_torch.scenes.SCENES`, where defaults were
+tuned), the held-out ones (:data:`~ssao_torch.scenes.HELD_OUT`, never used to choose a
+default) or any list of names from both. :func:`bars` checks the accuracy bars of issue 4
+on the results (:data:`BEST_PSNR`, :data:`MAX_GAP`); the report prints each as met or not.
+
 Example:
     >>> results = evaluate(methods=("auerbach",), scenes=("corner",), height=12, width=16, rays=8,
     ...                    height_field_rays=4, cache_dir=None)
@@ -48,6 +53,9 @@ __all__ = [
     "Score",
     "SceneResult",
     "Results",
+    "Bar",
+    "bars",
+    "format_bars",
     "evaluate",
     "reference_images",
     "ray_traced_reference",
@@ -63,6 +71,10 @@ HEIGHT_FIELD = "height field"
 ALL_VISIBLE = "all-visible"
 RESEEDED = "ray-traced, seed + 1"
 DEFAULT_CACHE = ".cache/ssao_torch"
+#: issue 4: the best method's mean PSNR against the ray-traced reference must reach this, dB
+BEST_PSNR = 28.0
+#: issue 4: gtao and bitmask may fall at most this far below their height-field reference, dB
+MAX_GAP = 1.5
 
 
 # --------------------------------------------------------------------------- scores
@@ -213,7 +225,7 @@ class SceneResult:
     """Everything measured on one scene.
 
     Attributes:
-        name: the scene; description: what it stresses.
+        name: the scene; description: what it stresses; radius: its AO radius, scene units.
         valid: ``(H, W)`` bool foreground; depth: ``(H, W)`` float32.
         references: ``{reference name: (H, W)}`` visibility.
         predictions: ``{row: (H, W)}`` visibility of each method and of the all-visible guess.
@@ -224,6 +236,7 @@ class SceneResult:
 
     name: str
     description: str
+    radius: float
     valid: np.ndarray
     depth: np.ndarray
     references: dict[str, np.ndarray]
@@ -276,7 +289,8 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
 
     Args:
         methods: names from :data:`ssao_torch.METHODS` (None = all of them).
-        scenes: names from :data:`ssao_torch.scenes.SCENES` (None = all of them).
+        scenes: names from :data:`ssao_torch.scenes.SCENES` or :data:`~ssao_torch.scenes.HELD_OUT`
+            (None = the built-in :data:`~ssao_torch.scenes.SCENES`).
         height, width: image size in pixels.
         rays: ray-traced rays per pixel; height_field_rays, steps: of the height field.
         thickness: the finite height-field thickness in scene units (> 0).
@@ -294,7 +308,7 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
         ValueError: unknown method or scene, or a setting for a method not evaluated.
     """
     from . import METHODS, ssao
-    from .scenes import SCENES, load_scene, scene_views
+    from .scenes import HELD_OUT, SCENES, load_scene, scene_views
 
     methods = tuple(METHODS if methods is None else methods)
     scenes = tuple(SCENES if scenes is None else scenes)
@@ -303,8 +317,8 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
         if m not in METHODS:
             raise ValueError(f"methods must be among {METHODS}, got {m!r}")
     for s in scenes:
-        if s not in SCENES:
-            raise ValueError(f"scenes must be among {SCENES}, got {s!r}")
+        if s not in SCENES + HELD_OUT:
+            raise ValueError(f"scenes must be among {SCENES + HELD_OUT}, got {s!r}")
     if set(settings) - set(methods):
         raise ValueError(f"settings given for methods not evaluated: {sorted(set(settings) - set(methods))}")
     if not (thickness > 0 and math.isfinite(thickness)):
@@ -334,7 +348,8 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
             scores[(row, RAY_TRACED)] = Score(psnr(refs[row], refs[RAY_TRACED], valid),
                                               mae(refs[row], refs[RAY_TRACED], valid))
         results.append(SceneResult(
-            name=name, description=scene.description, valid=valid[0, 0].numpy(), depth=depth[0, 0].numpy(),
+            name=name, description=scene.description, radius=scene.radius, valid=valid[0, 0].numpy(),
+            depth=depth[0, 0].numpy(),
             references={k: v[0, 0].numpy() for k, v in refs.items()},
             predictions={k: v[0, 0].numpy() for k, v in predictions.items()},
             scores=scores, milliseconds=ms))
@@ -343,6 +358,96 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
     config = {"height": height, "width": width, "rays": rays, "height_field_rays": height_field_rays,
               "steps": steps, "thickness": thickness, "seed": seed, "settings": settings}
     return Results(methods=methods, references=names, scenes=tuple(results), config=config, computed=computed)
+
+
+# --------------------------------------------------------------------------- bars
+
+
+@dataclasses.dataclass(frozen=True)
+class Bar:
+    """One accuracy bar of issue 4 and whether some results meet it.
+
+    Attributes:
+        name: the bar in words; met: whether the results meet it;
+        detail: the numbers behind the verdict (the failing scenes with their gaps).
+    """
+
+    name: str
+    met: bool
+    detail: str
+
+
+def _psnr(results: Results, row: str, scene: str) -> float:
+    """PSNR (dB) of ``row`` against the ray-traced reference on one scene."""
+    return results.score(row, RAY_TRACED, scene).psnr
+
+
+def _best_bar(results: Results) -> Bar:
+    best = max(results.methods, key=lambda m: results.score(m, RAY_TRACED).psnr)
+    value = results.score(best, RAY_TRACED).psnr
+    return Bar(f"best method >= {BEST_PSNR:g} dB mean PSNR", value >= BEST_PSNR,
+               f"best: {best}, {value:.1f} dB")
+
+
+def _within_bar(results: Results, method: str, reference: str, note: str) -> Bar:
+    """``method`` at most :data:`MAX_GAP` dB below ``reference`` (PSNR vs ray-traced) on every scene."""
+    gaps = {s.name: _psnr(results, reference, s.name) - _psnr(results, method, s.name) for s in results.scenes}
+    failing = [f"{n} ({g:.1f} dB below)" for n, g in gaps.items() if g > MAX_GAP]
+    worst = max(gaps, key=gaps.get)
+    side = "below" if gaps[worst] > 0 else "above"
+    detail = "failing: " + ", ".join(failing) if failing else f"worst: {worst}, {abs(gaps[worst]):.1f} dB {side}"
+    return Bar(f"{method} within {MAX_GAP:g} dB of the {reference} reference on every scene{note}", not failing,
+               detail)
+
+
+def _bitmask_note(results: Results) -> str:
+    """Whether bitmask's own thickness (in radii, default 1) equals the reference's, in scene units."""
+    from .methods import REGISTRY
+
+    default = REGISTRY["bitmask"].settings().thickness
+    relative = results.config["settings"].get("bitmask", {}).get("thickness", default)
+    own = sorted({float(relative) * s.radius for s in results.scenes})
+    target = results.config["thickness"]
+    same = all(math.isclose(t, target) for t in own)
+    units = ", ".join(f"{t:g}" for t in own)
+    return (f" (bitmask's thickness {float(relative):g} x radius = {units} units, "
+            f"{'equal to' if same else 'NOT equal to'} --thickness {target:g})")
+
+
+def _floor_bar(results: Results) -> Bar:
+    margins = {(m, s.name): _psnr(results, m, s.name) - _psnr(results, ALL_VISIBLE, s.name)
+               for m in results.methods for s in results.scenes}
+    failing = [f"{m} on {n} ({d:+.1f} dB)" for (m, n), d in margins.items() if not d > 0]
+    worst = min(margins, key=margins.get)
+    detail = ("failing: " + ", ".join(failing) if failing
+              else f"smallest margin: {worst[0]} on {worst[1]}, {margins[worst]:+.1f} dB")
+    return Bar(f"every method above {ALL_VISIBLE} on every scene", not failing, detail)
+
+
+def bars(results: Results) -> tuple[Bar, ...]:
+    """The accuracy bars of issue 4, checked on ``results`` (PSNR against the ray-traced reference).
+
+    * the best method's mean PSNR over the scenes is at least :data:`BEST_PSNR` dB;
+    * ``gtao`` is at most :data:`MAX_GAP` dB below the infinite-thickness height field on
+      every scene (above it counts as within), and ``bitmask`` at most that far below the
+      height field of the finite thickness (``results.config["thickness"]``; the bar says
+      whether it equals bitmask's own thickness); each only when the method was scored;
+    * every method scores a higher PSNR than the all-visible guess on every scene.
+
+    Returns:
+        One :class:`Bar` per bar, in that order.
+    """
+    out = [_best_bar(results)]
+    if "gtao" in results.methods:
+        out.append(_within_bar(results, "gtao", results.references[1], ""))
+    if "bitmask" in results.methods:
+        out.append(_within_bar(results, "bitmask", results.references[2], _bitmask_note(results)))
+    return (*out, _floor_bar(results))
+
+
+def format_bars(results: Results) -> str:
+    """:func:`bars` as a Markdown list: ``- **met**: bar: detail`` or ``- **NOT met**: ...``."""
+    return "\n".join(f"- **{'met' if b.met else 'NOT met'}**: {b.name}: {b.detail}" for b in bars(results))
 
 
 # --------------------------------------------------------------------------- output
@@ -408,7 +513,10 @@ def write_report(results: Results, path: str | Path = "docs/ACCURACY.md", comman
     timing = _markdown(
         ["method", *names],
         [[m, *[f"{s.milliseconds[m]:.0f}" for s in results.scenes]] for m in results.methods])
-    scene_lines = "\n".join(f"- `{s.name}`: {s.description}" for s in results.scenes)
+    from .scenes import HELD_OUT
+
+    scene_lines = "\n".join(f"- `{s.name}`{' (held out)' if s.name in HELD_OUT else ''}: {s.description}"
+                             for s in results.scenes)
     figure_lines = ""
     if figures:
         figure_lines = "\n## Figures\n\n" + "\n".join(
@@ -424,7 +532,7 @@ Generated by `ssao_torch.evaluate` with:
 {_config_line(results)}.
 
 Ground truth (CONVENTIONS.md): cosine-weighted ambient visibility with binary visibility
-and rays of length `radius` (0.5 scene units in every built-in scene), ray traced against
+and rays of length `radius` (0.5 scene units in every scene), ray traced against
 the full mesh about each pixel's geometric normal. The *height field* references trace the
 same rays against the depth buffer instead (normals reconstructed from depth), with
 infinite thickness (the model of GTAO) and with a finite thickness (the model of the
@@ -443,6 +551,13 @@ Scenes:
 {format_table(results)}
 
 {mae_table}
+
+## Bars (issue 4)
+
+PSNR against the ray-traced reference; a method above its height-field reference counts as
+within {MAX_GAP:g} dB. Scenes marked "held out" were never used to choose a default.
+
+{format_bars(results)}
 
 ## Time per ssao() call (ms, this machine, CPU)
 
@@ -520,7 +635,9 @@ def _names(text: str) -> list[str]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``ssao-torch eval``."""
     parser.add_argument("--methods", type=_names, default=None, help="comma-separated methods (default: all)")
-    parser.add_argument("--scenes", type=_names, default=None, help="comma-separated scenes (default: all)")
+    parser.add_argument("--scenes", type=_names, default=None,
+                        help="comma-separated scene names or sets: built-in (the tuning scenes, default), held-out "
+                             "(scenes no default was tuned on) or all")
     parser.add_argument("--height", type=int, default=192, help="image height in pixels (default 192)")
     parser.add_argument("--width", type=int, default=256, help="image width in pixels (default 256)")
     parser.add_argument("--rays", type=int, default=256, help="ray-traced rays per pixel (default 256)")
@@ -533,6 +650,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--figures", default="docs/figures", help="folder of per-scene PNGs (default docs/figures)")
     parser.add_argument("--cache", default=DEFAULT_CACHE, help=f"reference cache folder (default {DEFAULT_CACHE})")
     parser.add_argument("--no-cache", action="store_true", help="recompute the references, write no cache")
+
+
+def _scene_names(names: list[str] | None) -> tuple[str, ...] | None:
+    """``--scenes`` with the set names built-in, held-out and all expanded (None stays None)."""
+    from .scenes import HELD_OUT, SCENES
+
+    sets = {"built-in": SCENES, "held-out": HELD_OUT, "all": SCENES + HELD_OUT}
+    return None if names is None else tuple(n for name in names for n in sets.get(name, (name,)))
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -552,11 +677,12 @@ def _command(args: argparse.Namespace) -> str:
 def main(args: argparse.Namespace) -> int:
     """Run the harness, print the tables, write the report and the figures."""
     start = time.perf_counter()
-    results = evaluate(args.methods, args.scenes, height=args.height, width=args.width, rays=args.rays,
+    results = evaluate(args.methods, _scene_names(args.scenes), height=args.height, width=args.width, rays=args.rays,
                        height_field_rays=args.height_field_rays, steps=args.steps, thickness=args.thickness,
                        seed=args.seed, cache_dir=None if args.no_cache else args.cache, log=print)
     figures = write_figures(results, args.figures)
     path = write_report(results, args.out, command=_command(args), figures=figures)
     print(format_table(results))
+    print(format_bars(results))
     print(f"wrote {path} and {len(figures)} figures to {args.figures} in {time.perf_counter() - start:.1f} s")
     return 0

@@ -1,4 +1,4 @@
-"""Built-in procedural scenes, mesh loading, camera placement and depth rendering.
+"""Procedural scenes (built-in and held-out), mesh loading, camera placement and depth rendering.
 
 Spaces (the camera ones are those of CONVENTIONS.md and :mod:`ssao_torch.camera`):
 
@@ -6,6 +6,15 @@ Spaces (the camera ones are those of CONVENTIONS.md and :mod:`ssao_torch.camera`
 * view space: OpenCV camera, x right, y down, z forward;
 * ``pose``: the ``(4, 4)`` camera-to-world matrix, ``X_world = R X_view + t``;
   ``pose=None`` means the mesh is already in view space.
+
+Two sets of procedural scenes, built alike (radius 0.5, z up, OpenCV cameras from :func:`look_at`):
+
+* :data:`SCENES`, the built-in scenes: the tuning set. Defaults of the methods were chosen,
+  and :mod:`ssao_torch.fit` fits, on these (``fit``'s own "held-out" scenes are a split of them).
+* :data:`HELD_OUT`, the held-out scenes: other shapes of the same kinds (contacts, thin legs,
+  overhangs, cavities, a height-field terrain, random clutter). They are for scoring only
+  (``ssao-torch eval --scenes held-out``) and must never be used to choose or fit a default;
+  otherwise they stop measuring how the methods do on scenes they were not tuned on.
 
 Rendering casts one ray per pixel centre, ``d = K^-1 [u, v, 1]`` (so ``d_z = 1`` and the hit
 parameter *is* the linear depth along the optical axis, not the ray length), with Embree
@@ -35,6 +44,7 @@ from .camera import intrinsics_from_fov
 
 __all__ = [
     "SCENES",
+    "HELD_OUT",
     "Scene",
     "load_scene",
     "load_mesh",
@@ -285,10 +295,10 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
 
 @dataclass(frozen=True)
 class Scene:
-    """A built-in scene: a mesh, a camera and the AO radius the harness scores it at.
+    """A built-in or held-out scene: a mesh, a camera and the AO radius the harness scores it at.
 
     Attributes:
-        name: one of :data:`SCENES`.
+        name: one of :data:`SCENES` or :data:`HELD_OUT`.
         mesh: closed, consistently wound ``trimesh.Trimesh`` in world space (z up).
         pose: ``(4, 4)`` camera-to-world (OpenCV camera axes).
         fov_degrees: horizontal field of view in degrees.
@@ -445,18 +455,181 @@ _BUILDERS: dict[str, tuple[Callable, str]] = {
 #: the names of the built-in scenes
 SCENES: tuple[str, ...] = tuple(_BUILDERS)
 
-_RADIUS = 0.5  # AO radius of every built-in scene, scene units (their objects are 0.1 to 2 units)
+
+# --------------------------------------------------------------------------- held-out scenes
+
+
+def _revolved(profile) -> trimesh.Trimesh:
+    """A closed solid of revolution about z from a ``(N, 2)`` (radius, height) profile that
+    starts and ends on the axis."""
+    return trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=64)
+
+
+def _arc(radius: float, centre_z: float, degrees: tuple[float, float], count: int = 12) -> np.ndarray:
+    """``(count, 2)`` (r, z) points of a circle about ``(0, centre_z)``, angles from straight down."""
+    a = np.radians(np.linspace(*degrees, count))
+    return np.stack((radius * np.sin(a), centre_z - radius * np.cos(a)), axis=1)
+
+
+def _height_field_solid(x: np.ndarray, y: np.ndarray, z: np.ndarray, bottom: float) -> trimesh.Trimesh:
+    """A closed solid whose top is the grid ``z[i, j]`` over ``(x[j], y[i])`` and whose sides and
+    base drop to ``z = bottom``."""
+    ny, nx = z.shape
+    gx, gy = np.meshgrid(x, y)  # (ny, nx)
+    top = np.stack((gx, gy, z), axis=-1).reshape(-1, 3)
+    base = np.stack((gx, gy, np.full_like(z, bottom)), axis=-1).reshape(-1, 3)
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]  # (ny-1, nx-1) quad corners
+    quads = np.stack((a, b, c, d), axis=-1).reshape(-1, 4)
+    faces = [quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]  # top
+    n = ny * nx
+    faces += [quads[:, [0, 2, 1]] + n, quads[:, [0, 3, 2]] + n]  # base, reversed
+    ring = np.concatenate((idx[0, :-1], idx[:-1, -1], idx[-1, ::-1][:-1], idx[::-1, 0][:-1]))  # boundary loop
+    nxt = np.roll(ring, -1)
+    faces += [np.stack((ring, nxt + n, nxt), axis=1), np.stack((ring, ring + n, nxt + n), axis=1)]  # sides
+    return trimesh.Trimesh(np.concatenate((top, base)), np.concatenate(faces), process=True)
+
+
+def _open_box(extents, wall: float, centre_xy) -> trimesh.Trimesh:
+    """An open-topped box (a pit) of outer ``extents`` with walls ``wall`` thick, standing on z = 0."""
+    ex, ey, ez = extents
+    x, y = centre_xy
+    parts = [_box((ex, ey, wall), (x, y, wall / 2))]
+    for s in (-1, 1):
+        parts.append(_box((wall, ey, ez), (x + s * (ex - wall) / 2, y, ez / 2)))
+        parts.append(_box((ex - 2 * wall, wall, ez), (x, y + s * (ey - wall) / 2, ez / 2)))
+    return trimesh.util.concatenate(parts)
+
+
+def _tabletop() -> tuple[list, np.ndarray, float]:
+    parts = [
+        _floor(-4, 4, -4, 4),
+        _on(trimesh.creation.torus(0.5, 0.17), -0.9, 0.4),  # lying flat
+        _on(_rotated(trimesh.creation.torus(0.35, 0.1), 90, (1, 0, 0)), 1.35, -0.45),  # standing on edge
+        _on(_box((0.65, 0.65, 0.65), (0, 0, 0), 20.0), 0.55, 0.55),
+        _on(_box((0.4, 0.4, 0.4), (0, 0, 0), -15.0), 0.6, 0.55, 0.65),  # stacked on the cube
+        _on(_box((0.3, 0.3, 0.3), (0, 0, 0), 40.0), 0.05, 0.1),  # in the gap between torus and cube
+        _on(trimesh.creation.cone(radius=0.3, height=0.6, sections=48), -0.3, -0.75),
+        _on(trimesh.creation.cylinder(radius=0.45, height=0.03, sections=48), 0.6, -0.9),  # a thin disc
+    ]
+    return parts, look_at((0.9, -2.3, 3.3), (0.1, 0.05, 0.2)), 55.0
+
+
+def _lounge() -> tuple[list, np.ndarray, float]:
+    parts = [
+        _floor(-3, 4, -4, 2.2),
+        _box((7, 0.3, 3), (0.5, 2.15, 1.5)),  # back wall, inner face y = 2
+        _box((0.3, 6.5, 3), (2.65, -0.95, 1.5)),  # right wall, inner face x = 2.5
+        _box((1.6, 1.1, 0.012), (-0.3, 0.3, 0.006)),  # a rug: a 12 mm step on the floor
+        _box((1.0, 0.6, 0.05), (-0.3, 0.4, 0.425)),  # a low table top at 0.40 to 0.45
+    ]
+    parts += [_box((0.05, 0.05, 0.4), (-0.3 + dx, 0.4 + dy, 0.2)) for dx in (-0.45, 0.45) for dy in (-0.25, 0.25)]
+    parts.append(_on(trimesh.creation.icosphere(subdivisions=3, radius=0.15), -0.4, 0.45))  # a ball under it
+    cx, cy = 1.25, 0.1  # a chair: seat, legs and a back, turned a little
+    chair = [_box((0.45, 0.45, 0.05), (0, 0, 0.45))]
+    chair += [_box((0.04, 0.04, 0.425), (dx, dy, 0.2125)) for dx in (-0.2, 0.2) for dy in (-0.2, 0.2)]
+    chair.append(_box((0.45, 0.04, 0.5), (0, 0.205, 0.725)))
+    for part in chair:
+        part.apply_transform(trimesh.transformations.rotation_matrix(math.radians(-25), (0, 0, 1)))
+        part.apply_translation((cx, cy, 0))
+    parts += chair
+    parts.append(_box((1.3, 0.3, 0.04), (0.2, 1.85, 1.0)))  # a shelf on the back wall
+    parts.append(_on(_box((0.25, 0.2, 0.3), (0, 0, 0)), -0.2, 1.88, 1.02))  # boxes on the shelf
+    parts.append(_on(_box((0.18, 0.18, 0.18), (0, 0, 0), 20.0), 0.5, 1.85, 1.02))
+    parts.append(_on(_box((0.5, 0.4, 0.9), (0, 0, 0)), 2.2, 1.75))  # a cabinet in the corner
+    return parts, look_at((-1.3, -2.6, 1.8), (0.5, 0.8, 0.5)), 60.0
+
+
+def _terrain_height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Ground height of the ``terrain`` scene at world ``(x, y)`` (arrays of one shape)."""
+    z = 0.12 * np.sin(2.1 * x + 0.7) * np.cos(1.7 * y)  # rolling ground
+    for mx, my, h, w in ((-1.2, 1.0, 0.7, 0.4), (1.5, 2.0, 0.9, 0.5), (0.3, -0.9, -0.3, 0.3), (-2.2, 3.2, 1.4, 0.8)):
+        z = z + h * np.exp(-((x - mx) ** 2 + (y - my) ** 2) / (2 * w * w))  # mounds and a pit
+    r = np.hypot(x - 0.4, y - 0.9)
+    z = z + 0.35 * np.exp(-((r - 0.45) ** 2) / (2 * 0.1 ** 2))  # the ring wall of a crater
+    z = z + 0.15 * np.sign(np.sin(3.0 * (x + y))) * np.clip(y + 2.5, 0, 1.2) * (np.abs(x + 2.4) < 1.0)  # terraces
+    z = z + 0.7 * np.clip(y - 3.5, 0.0, None) ** 1.5  # rising to a slope at the back
+    return z + 0.2 * np.clip(1.0 - np.abs(x - 0.8 * y - 1.9) / 0.1, 0.0, None)  # a sharp ridge
+
+
+def _terrain() -> tuple[list, np.ndarray, float]:
+    x, y = np.linspace(-4.5, 4.5, 109), np.linspace(-3.5, 7.5, 133)  # 0.083-unit cells
+    parts = [_height_field_solid(x, y, _terrain_height(*np.meshgrid(x, y)), bottom=-0.5)]
+    for bx, by, r in ((-0.3, 0.1, 0.28), (1.3, -0.4, 0.2), (0.9, 0.6, 0.12)):  # boulders half sunk
+        ground = float(_terrain_height(np.array(bx), np.array(by)))
+        parts.append(_on(trimesh.creation.icosphere(subdivisions=2, radius=r), bx, by, ground - 0.5 * r))
+    return parts, look_at((0.3, -3.0, 2.1), (0.0, 1.3, 0.0)), 60.0
+
+
+def _clutter() -> tuple[list, np.ndarray, float]:
+    rng = np.random.default_rng(2024)
+    parts = [_floor(-4, 4, -4, 2.2), _box((8, 0.3, 3), (0, 2.15, 1.5))]
+    top = None  # the previous object, to stack on
+    for i in range(16):
+        if rng.random() < 0.55:
+            part = _box(rng.uniform(0.12, 0.55, 3), (0, 0, 0), rng.uniform(0, 90))
+        else:
+            part = trimesh.creation.cylinder(radius=rng.uniform(0.06, 0.25), height=rng.uniform(0.2, 0.9), sections=32)
+            if rng.random() < 0.5:  # lying down, turned about z
+                _rotated(_rotated(part, 90, (1, 0, 0)), rng.uniform(0, 180), (0, 0, 1))
+        if top is not None and rng.random() < 0.3:  # stacked on the previous one
+            cx, cy = top.bounds.mean(axis=0)[:2]
+            _on(part, cx + rng.uniform(-0.05, 0.05), cy + rng.uniform(-0.05, 0.05), top.bounds[1, 2])
+        else:
+            _on(part, rng.uniform(-1.7, 1.7), rng.uniform(-1.0, 1.8))
+        parts.append(part)
+        top = part
+    return parts, look_at((0.5, -3.1, 2.1), (0.0, 0.4, 0.3)), 60.0
+
+
+def _cavity() -> tuple[list, np.ndarray, float]:
+    # a bowl 0.08 thick: outer and inner spherical caps about (0, 0.8); a ball rests in it
+    bowl = _revolved(np.concatenate((_arc(0.8, 0.8, (0, 70)), _arc(0.72, 0.8, (70, 0)))))
+    cup = _revolved([(0, 0), (0.2, 0), (0.2, 0.7), (0.17, 0.7), (0.17, 0.04), (0, 0.04)])  # deep and narrow
+    parts = [
+        _floor(-4, 4, -4, 4),
+        _on(bowl, -0.7, 0.3),
+        _on(trimesh.creation.icosphere(subdivisions=3, radius=0.3), -0.7, 0.3, 0.08),  # touching its inside
+        _on(cup, 0.65, 0.9),
+        _on(trimesh.creation.icosphere(subdivisions=2, radius=0.1), 0.65, 0.9, 0.04),
+        _open_box((0.8, 0.8, 0.5), 0.06, (0.8, -0.3)),  # a square pit
+    ]
+    for s in (-1, 1):  # a gutter: two rails with a cylinder lying between them
+        parts.append(_box((1.6, 0.08, 0.25), (-0.3, -1.05 + s * 0.2, 0.125)))
+    log = _rotated(trimesh.creation.cylinder(radius=0.12, height=1.2, sections=32), 90, (0, 1, 0))
+    parts.append(_on(log, -0.3, -1.05))
+    return parts, look_at((0.3, -2.4, 2.9), (0.0, 0.1, 0.1)), 55.0
+
+
+_HELD_OUT_BUILDERS: dict[str, tuple[Callable, str]] = {
+    "tabletop": (_tabletop, "a lying and a standing torus, stacked cubes, a cone and a thin disc, seen steeply "
+                            "from above"),
+    "lounge": (_lounge, "a room with a low table over a rug, a chair, a wall shelf and a cabinet: thin legs, "
+                        "overhangs, a 12 mm step"),
+    "terrain": (_terrain, "a bumpy height-field terrain with mounds, a crater, terraces, a ridge and half-sunk "
+                          "boulders: smooth concavities and cliffs"),
+    "clutter": (_clutter, "16 random boxes and cylinders, some lying or stacked (fixed seed), before a wall: contacts"),
+    "cavity": (_cavity, "a ball in a bowl, a ball in a deep cup, a square pit and a gutter, seen from above: "
+                        "concave cavities"),
+}
+
+#: the names of the held-out scenes: for scoring only, never for choosing a default
+HELD_OUT: tuple[str, ...] = tuple(_HELD_OUT_BUILDERS)
+
+_RADIUS = 0.5  # AO radius of every built-in and held-out scene, scene units (their objects are 0.1 to 2 units)
 
 
 def load_scene(name: str) -> Scene:
-    """A built-in scene by name (see :data:`SCENES`); procedural, nothing is downloaded.
+    """A built-in or held-out scene by name (:data:`SCENES`, :data:`HELD_OUT`); procedural, nothing is
+    downloaded.
 
     Raises:
         ValueError: unknown name.
     """
-    if name not in _BUILDERS:
-        raise ValueError(f"scene must be one of {SCENES}, got {name!r}")
-    build, description = _BUILDERS[name]
+    builders = {**_BUILDERS, **_HELD_OUT_BUILDERS}
+    if name not in builders:
+        raise ValueError(f"scene must be one of {SCENES + HELD_OUT}, got {name!r}")
+    build, description = builders[name]
     parts, pose, fov = build()
     return Scene(name=name, mesh=_merge(parts), pose=pose, fov_degrees=fov, radius=_RADIUS,
                  description=description)
