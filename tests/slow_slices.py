@@ -49,12 +49,14 @@ def kernel(theta, n):
     return torch.cos(theta - n) * torch.sin(theta).abs()
 
 
-def walk(depth, K, radius, slices, steps, falloff, seed=0):
+def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
     """Yields (y, x, p, normal, slices_data) for every valid pixel.
 
     slices_data: per slice a dict with the view vector, slice direction d, projected-normal
     angle n and length, and taps: a list of (side, [(delta, weight, angle), ...]) with the two
     candidates (bilinear; nearest texel across a depth edge, else bilinear again) of each step.
+    cut=False leaves the radius out of the weights (on screen, on foreground only): for a
+    method that clips its occluders to the ball itself.
     """
     frame = build_frame(depth, K.expand(1, 3, 3))
     P, N, valid = frame.points[0], frame.normals[0], frame.valid[0].double()
@@ -112,7 +114,9 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0):
                             if dist <= 1e-9 * radius:
                                 candidates.append((delta, 0.0, ang_n + side * math.pi / 2))
                                 continue
-                            if falloff == 0:
+                            if not cut:
+                                weight = 1.0
+                            elif falloff == 0:
                                 weight = float(dist < radius)
                             else:
                                 weight = min(max((1 - dist / radius) / falloff, 0.0), 1.0)

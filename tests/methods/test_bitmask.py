@@ -67,35 +67,50 @@ def test_bad_settings(field, value, error):
 # --------------------------------------------------------------------------- slow reference
 
 
-def _back_point(front, p, thickness, radius):
-    """The occluder's back end: ``thickness`` further in z along the front point's eye ray,
-    clipped (by bisection) where the segment leaves the ball of the radius around p."""
-    back = front * (1.0 + thickness / float(front[2]))
-    if float((back - p).norm()) <= radius:
-        return back
-    lo, hi = 0.0, 1.0  # fraction of the segment; front inside, back outside
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if float((front + mid * (back - front) - p).norm()) <= radius else (lo, mid)
-    return front + lo * (back - front)
+def _in_ball(front, back, p, radius):
+    """The part of the segment front -> back inside the ball of the radius around p, or None:
+    its nearest point to p by ternary search, then both ends by bisection."""
+    def dist(t):
+        return float((front + t * (back - front) - p).norm())
+
+    lo, hi = 0.0, 1.0
+    for _ in range(100):  # the distance is convex along the segment
+        a, b = lo + (hi - lo) / 3, hi - (hi - lo) / 3
+        lo, hi = (lo, b) if dist(a) <= dist(b) else (a, hi)
+    t_near = 0.5 * (lo + hi)
+    if dist(t_near) >= radius:
+        return None
+
+    def crossing(inside, outside):
+        for _ in range(60):
+            mid = 0.5 * (inside + outside)
+            inside, outside = (mid, outside) if dist(mid) <= radius else (inside, mid)
+        return inside
+
+    t0 = 0.0 if dist(0.0) <= radius else crossing(t_near, 0.0)
+    t1 = 1.0 if dist(1.0) <= radius else crossing(t_near, 1.0)
+    return front + t0 * (back - front), front + t1 * (back - front)
 
 
 def slow_bitmask(depth, K, radius, slices, steps, thickness, sectors):
-    """Per-pixel loops with integer bitmasks (the paper's 32-bit words), hard falloff."""
+    """Per-pixel loops with integer bitmasks (the paper's 32-bit words), hard falloff: each
+    tap's occluder runs ``thickness * radius`` further in z along its eye ray and occludes
+    with the part of it inside the ball of the radius."""
     vis = torch.ones(depth.shape[2:], dtype=torch.float64)
-    for y, x, p, _, data in slow_slices.walk(depth, K, radius, slices, steps, falloff=0):
+    for y, x, p, _, data in slow_slices.walk(depth, K, radius, slices, steps, falloff=0, cut=False):
         occ = 0.0
         for sl in data:
             n, start = sl["n"], sl["n"] - math.pi / 2
             mask = 0
             for side, candidates in sl["taps"]:
                 words = []
-                for delta, weight, angle in candidates:
+                for delta, weight, _ in candidates:
                     word = 0
-                    if weight > 0:
-                        back = _back_point(p + delta, p, thickness * radius, radius)
-                        a = (angle - start) / math.pi
-                        b = (slow_slices.side_angle(back - p, sl["axis"], sl["view"], side) - start) / math.pi
+                    front = p + delta
+                    clipped = _in_ball(front, front * (1.0 + thickness * radius / float(front[2])), p, radius)
+                    if weight > 0 and clipped is not None:
+                        a, b = ((slow_slices.side_angle(q - p, sl["axis"], sl["view"], side) - start) / math.pi
+                                for q in clipped)
                         lo, hi = (a, b) if side > 0 else (b, a)
                         for k in range(sectors):
                             if lo < (k + 0.5) / sectors < hi:

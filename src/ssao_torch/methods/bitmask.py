@@ -13,7 +13,8 @@ marks only the sectors that its surface can hide, read top to bottom:
    occluder runs along the tap's own eye ray from the front point to a *back* point
    ``thickness`` further in view-space z;
 3. the tap occludes the sectors whose centre angle lies between the angles (from ``v``)
-   of its front and back points; the bitmask is the union (OR) over the slice's taps;
+   of the first and last points of that segment inside the ball of ``radius``; the
+   bitmask is the union (OR) over the slice's taps;
 4. visibility is the cosine-weighted measure of the unoccluded sectors: sector ``k``
    weighs ``int cos(theta - n) |sin theta| dtheta`` over its angles (the GTAO integrand).
 
@@ -24,8 +25,12 @@ Departures from the paper, with reasons:
 * a sector is occluded when its centre lies in the tap's angular range (the paper rounds
   the range outwards to whole bits, which biases towards occlusion);
 * the occluder segment is clipped to the ball of ``radius`` around the point (rays are
-  ``radius`` long) and a tap fades with ``falloff`` like GTAO's; a segment that starts
-  outside the ball never occludes (it rarely dips into it);
+  ``radius`` long) at both ends: a segment whose surface point lies outside the ball but
+  which reaches into it (a sphere's front seen beside the floor it touches, an edge seen at
+  a grazing angle) occludes from where it enters. That is the solid the screen-space
+  reference at the same thickness sees (ignoring such segments scored 26.7 instead of 29.6
+  dB on ``corner``); a tap fades with ``falloff`` like GTAO's, by the distance of the
+  segment's nearest point;
 * the occluder is extended along the tap's own eye ray by a view-space z of
   ``thickness`` (the paper pushes it along the centre pixel's view vector): that is the
   solid a depth buffer with a thickness describes;
@@ -74,7 +79,7 @@ class BitmaskSettings(HorizonSettings):
         sectors: angular sectors per slice (the bits of the mask); int >= 2; 32 as in the
             paper (one 32-bit word).
 
-    Defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0.1,
+    Defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
     ``sample_power`` 1, ``search_scale`` 1, ``thickness`` 1) were chosen on the built-in
     scenes against the ray-traced reference; see docs/ACCURACY.md for the measurement.
     """
@@ -89,6 +94,11 @@ class BitmaskSettings(HorizonSettings):
             raise TypeError(f"sectors must be an int, got {type(self.sectors).__name__}")
         if self.sectors < 2:
             raise ValueError(f"sectors must be >= 2, got {self.sectors}")
+
+
+def _smooth_min(a: Tensor, b: Tensor, ops: Ops, scale: Tensor) -> Tensor:
+    """``min(a, b) = a - relu(a - b)``: smooth in soft mode (``scale`` in scene units)."""
+    return a - ops.relu(a - b, scale=scale)
 
 
 def _signed_arc(h: Tensor, n: Tensor) -> Tensor:
@@ -136,15 +146,22 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
                     norm2 = dot3(point, point)  # (2, B, T, H, W), > 0: points lie in front of the camera
                     ray = point * torch.rsqrt(norm2).unsqueeze(-3)  # (2, B, T, 3, H, W)
                     length = thickness * torch.sqrt(norm2) / point[..., 2, :, :]  # (2, B, T, H, W): z of thickness
-                # Clip the segment front + t ray, t in [0, length], to the ball of the radius.
+                # Clip the segment surface + t ray, t in [0, length], to the ball of the radius on
+                # both ends: t in [max(0, entry), min(length, exit)] with entry, exit = -along -+ root.
                 along = dot3(delta, ray)  # (2, B, T, H, W)
                 dist2 = dot3(delta, delta)  # (2, B, T, H, W)
                 disc = ops.relu(along * along - dist2 + r * r, scale=r * r)
-                exit_t = -along + torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
-                end_t = length - ops.relu(length - ops.relu(exit_t, scale=r), scale=r)  # min(length, exit)
+                root = torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
+                end_t = _smooth_min(length, ops.relu(root - along, scale=r), ops, r)  # min(length, exit)
+                begin_t = _smooth_min(end_t, ops.relu(-along - root, scale=r), ops, r)  # max(0, entry), <= end
+                front = delta + begin_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
                 back = delta + end_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
-                weight = falloff_weight(dist2.sqrt(), radius, settings, ops) * taps.weight  # (2, B, T, H, W)
-                x_front = (horizon_angle(delta, sl, taps.side) - start) / math.pi  # (2, B, T, H, W) sector units
+                # The segment's nearest point to the point (t = clamp(-along, 0, length)) decides
+                # whether it reaches into the ball at all, and its falloff.
+                near_t = _smooth_min(length, ops.relu(-along, scale=r), ops, r)  # (2, B, T, H, W)
+                near = torch.sqrt((dist2 + near_t * (2.0 * along + near_t)).clamp_min(1e-30))  # (2, B, T, H, W)
+                weight = falloff_weight(near, radius, settings, ops) * taps.weight  # (2, B, T, H, W)
+                x_front = (horizon_angle(front, sl, taps.side) - start) / math.pi  # (2, B, T, H, W) sector units
                 x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi
                 k = taps.half
                 # Positive side: the back point is further from v; negative side: mirrored.
