@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="timed runs (the median is printed)")
     parser.add_argument("--no-warmup", action="store_true", help="no untimed first run (large frames)")
     parser.add_argument("--radius", type=float, default=0.5)
+    parser.add_argument("--backward", action="store_true",
+                        help="time and measure the soft mode's forward + backward (gradient w.r.t. depth)")
     args = parser.parse_args(argv)
 
     import torch
@@ -66,13 +68,21 @@ def main(argv: list[str] | None = None) -> int:
     import_rss = _rss()
     settings = json.loads(args.settings)
     times = []
-    with torch.no_grad():
-        if not args.no_warmup:
-            ssao(depth, K, method=args.method, radius=args.radius, **settings)
-        for _ in range(max(1, args.repeats)):
-            start = time.perf_counter()
-            ssao(depth, K, method=args.method, radius=args.radius, **settings)
-            times.append(time.perf_counter() - start)
+
+    def call():
+        if not args.backward:
+            with torch.no_grad():
+                ssao(depth, K, method=args.method, radius=args.radius, **settings)
+            return
+        x = depth.clone().requires_grad_(True)
+        ssao(x, K, method=args.method, radius=args.radius, soft=True, **settings).sum().backward()
+
+    if not args.no_warmup:
+        call()
+    for _ in range(max(1, args.repeats)):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
     print(json.dumps({"seconds": statistics.median(times), "peak_rss": _rss(), "import_rss": import_rss}))
     return 0
 

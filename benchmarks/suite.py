@@ -467,7 +467,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     name = views.names[0]
     depth, K, radius = views.depth[name], views.K[name], views.radius[name]
     h, w = cfg.eval_size
-    table = Table("6. Backward", ["method", "soft forward ms", "soft forward + backward ms", "ratio"])
+    table = Table("6. Backward", ["method", "soft forward ms", "soft forward + backward ms", "ratio",
+                                  "forward + backward peak RSS MiB"])
     repeats = cfg.repeats
     ratios = {}
     for method in cfg.method_names:
@@ -480,23 +481,30 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
 
         both = median_seconds(step, repeats)
         ratios[method] = both / fwd
-        table.rows.append([method, _ms(fwd), _ms(both), f"{both / fwd:.2f}"])
+        peak = probe(method, h, w, {}, 1, warmup=False, backward=True)
+        memory = peak.get("error", "")[:60] or f"{peak['peak_rss'] / 2**20:.0f}"
+        table.rows.append([method, _ms(fwd), _ms(both), f"{both / fwd:.2f}", memory])
     table.bars.append(("gtao soft forward + backward <= 4 x forward",
                        None if "gtao" not in ratios else ratios["gtao"] <= 4.0))
-    table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; median of {repeats} runs.")
+    table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; median of {repeats} runs. "
+                       "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
+                       "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
+                       "default memory budget (256 MiB): the slice methods checkpoint bands of rows whose "
+                       "autograd graph would exceed it.")
     return table
 
 
 # --------------------------------------------------------------------------- row 7
 
 
-_PROBE_TIMEOUT_S = 300  # one scaling point; keeps the full run bounded if a method is very slow
+_PROBE_TIMEOUT_S = 900  # one scaling point; keeps the full run bounded if a method is very slow
 
 
-def probe(method: str, h: int, w: int, settings: dict, repeats: int, warmup: bool) -> dict:
-    """One point of row 7 in a fresh Python process (:mod:`benchmarks.probe`)."""
+def probe(method: str, h: int, w: int, settings: dict, repeats: int, warmup: bool, backward: bool = False) -> dict:
+    """One point of row 7 (or row 6's memory) in a fresh Python process (:mod:`benchmarks.probe`)."""
     cmd = [sys.executable, "-m", "benchmarks.probe", "--method", method, "--height", str(h), "--width", str(w),
            "--settings", json.dumps(settings), "--repeats", str(repeats)] + ([] if warmup else ["--no-warmup"])
+    cmd += ["--backward"] if backward else []
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, check=False,

@@ -332,8 +332,11 @@ def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops
     this changes memory, not values. When autograd records the call and the whole image's
     graph exceeds the budget (:func:`~ssao_torch.sampling.get_memory_budget`), each band is
     checkpointed (``torch.utils.checkpoint``): its intermediates are recomputed during the
-    backward pass instead of kept, so backward memory is bounded by the budget as well, for
-    about one more forward pass of time.
+    backward pass instead of kept, so backward memory grows with the budget, not with the
+    image, for about one more forward pass of time. Measured with
+    ``python -m benchmarks.probe --method gtao --height 192 --width 256 --backward`` (soft
+    forward + backward, peak resident memory, torch included): 3665 MiB without bands
+    (budget 1 TiB), 1520 MiB at the default 256 MiB budget, 1118 MiB at 64 MiB.
 
     Args:
         frame, radius, settings, ops: the method's (read to see whether autograd records);
