@@ -96,6 +96,18 @@ def test_no_checkpoint_without_a_graph(monkeypatch):
         ssao_torch.ssao(depth, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
 
 
+def test_a_graph_under_the_factor_is_kept_whole(monkeypatch):
+    depth, K = scene(batch=1)
+    settings = horizon.HorizonSettings(**FAST["gtao"])
+    graph = horizon.band_bytes(build_frame(depth, K), settings, graph=True) * depth.shape[2]
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: pytest.fail("checkpointed"))
+    x = depth.clone().requires_grad_(True)
+    with memory_budget(graph // horizon.GRAPH_FACTOR + 1):
+        vis = ssao_torch.ssao(x, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+    vis.sum().backward()
+    assert float(x.grad.abs().sum()) > 0
+
+
 def test_band_bytes_grow_with_steps_and_slices():
     depth, K = scene(batch=1)
     frame = build_frame(depth, K)

@@ -70,6 +70,8 @@ __all__ = [
     "step_jitter",
     "view_vectors",
     "over_bands",
+    "band_bytes",
+    "GRAPH_FACTOR",
     "dot3",
 ]
 
@@ -86,6 +88,9 @@ QUALITY_PRESETS: dict[str, tuple[int, int]] = {
 }
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
+#: An autograd graph up to this many times the memory budget is kept whole (the fastest
+#: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
+GRAPH_FACTOR = 16
 _SLICE_FLOATS = 48  # floats per pixel a slice keeps besides its taps (frame, angles, screen)
 _TAP_FLOATS = 32  # floats per tap candidate inside slice_taps (offsets, reads, margins, masks)
 _EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (0.1: -0.3 dB, 0.25: -0.15 dB on 4 scenes)
@@ -330,13 +335,17 @@ def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops
 
     The bands' results are those of the whole image (every band reads the whole frame), so
     this changes memory, not values. When autograd records the call and the whole image's
-    graph exceeds the budget (:func:`~ssao_torch.sampling.get_memory_budget`), each band is
-    checkpointed (``torch.utils.checkpoint``): its intermediates are recomputed during the
+    graph would exceed :data:`GRAPH_FACTOR` times the budget
+    (:func:`~ssao_torch.sampling.get_memory_budget`; 4 GiB at the default), bands whose
+    graph fits the budget are each checkpointed (``torch.utils.checkpoint``): its intermediates are recomputed during the
     backward pass instead of kept, so backward memory grows with the budget, not with the
     image, for about one more forward pass of time. Measured with
     ``python -m benchmarks.probe --method gtao --height 192 --width 256 --backward`` (soft
-    forward + backward, peak resident memory, torch included): 3665 MiB without bands
-    (budget 1 TiB), 1520 MiB at the default 256 MiB budget, 1118 MiB at 64 MiB.
+    forward + backward, peak resident memory, torch included): 3665 MiB with the whole
+    graph kept, 1520 MiB with checkpointed bands of 256 MiB, 1118 MiB with bands of 64 MiB;
+    but checkpointing raised soft forward + backward from about 2.9 to 4.7 times the soft
+    forward (``ssao-torch bench``, row 6), hence the factor: a graph of a few GiB is kept
+    whole, a larger one is bounded.
 
     Args:
         frame, radius, settings, ops: the method's (read to see whether autograd records);
@@ -351,7 +360,7 @@ def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
     graph_rows = band_bytes(frame, settings, per_pixel, graph=True)
     budget = get_memory_budget()
-    if recorded and graph_rows * h > budget:
+    if recorded and graph_rows * h > GRAPH_FACTOR * budget:
         chunks = row_chunks(h, graph_rows, budget)
         parts = [torch.utils.checkpoint.checkpoint(band, rows, use_reentrant=False) for rows in chunks]
     else:
