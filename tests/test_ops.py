@@ -60,3 +60,12 @@ def test_cummin_equals_pairwise_minima(soft):
     for i in range(1, 5):
         running.append(ops.minimum(torch.stack((running[-1], x[:, i])), dim=0))
     torch.testing.assert_close(ops.cummin(x, dim=1), torch.stack(running, dim=1), rtol=1e-12, atol=1e-12)
+
+
+def test_cummin_straight_through_is_hard_forward():
+    ops = Ops(soft=True, temperature=0.3, straight_through=True)
+    x = torch.randn(3, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(5), requires_grad=True)
+    y = ops.cummin(x, dim=1)
+    torch.testing.assert_close(y, torch.cummin(x, dim=1).values, rtol=0, atol=1e-12)
+    (g,) = torch.autograd.grad(y.sum(), x)
+    assert bool((g != 0).all())  # the soft gradient reaches every element

@@ -95,13 +95,24 @@ class Ops:
         return -self.maximum(-x, dim, scale)
 
     def cummin(self, x: Tensor, dim: int, scale: float | Tensor = 1.0) -> Tensor:
-        """Running minimum along ``dim`` (kept) or ``-tau * logcumsumexp(-x / tau, dim)``.
+        """Running minimum along ``dim`` (kept) or its soft form ``-tau * logcumsumexp(-x / tau)``.
 
         Element ``i`` equals :meth:`minimum` over elements ``0..i``, also in soft mode
-        (log-sum-exp is associative), so a loop of pairwise minima can be one call.
+        (log-sum-exp is associative), so a method's loop of pairwise minima is one call. It
+        runs as that loop of elementwise minima (``logaddexp`` in soft mode): on the CPU
+        ``torch.cummin`` and ``torch.logcumsumexp`` along a middle dimension were slower
+        (0.2 against 4.5 ms hard, 4.5 against 9.3 ms soft, for ``(1, 7, 192, 256)`` along 1).
         """
         tau = self._tau(scale)
-        return self._pick(torch.cummin(x, dim=dim).values, lambda: -tau * torch.logcumsumexp(-x / tau, dim=dim))
+
+        def running(pair) -> Tensor:
+            out = [x.select(dim, 0)]
+            for i in range(1, x.shape[dim]):
+                out.append(pair(out[-1], x.select(dim, i)))
+            return torch.stack(out, dim=dim)
+
+        return self._pick(running(torch.minimum),
+                          lambda: running(lambda a, b: -tau * torch.logaddexp(-a / tau, -b / tau)))
 
 
 def make_ops(soft: bool, temperature: float | None, default_temperature: float,

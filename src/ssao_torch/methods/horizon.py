@@ -228,10 +228,12 @@ def _dot(a: Tensor, b: Tensor, dim: int = 1) -> Tensor:
 def dot3(a: Tensor, b: Tensor) -> Tensor:
     """Dot product over the 3-vector dimension ``-3`` of broadcastable ``(..., 3, H, W)``
     tensors, removed: ``(..., H, W)``. Written by components (two fused multiply-adds), it
-    makes no 3-vector temporary and reduces over no strided dimension (about 3x faster
-    than ``(a * b).sum(-3)`` on tap tensors)."""
-    first = a[..., 0, :, :] * b[..., 0, :, :]
-    return torch.addcmul(torch.addcmul(first, a[..., 1, :, :], b[..., 1, :, :]), a[..., 2, :, :], b[..., 2, :, :])
+    makes no 3-vector temporary and reduces over no strided dimension (forward about 3x
+    faster than ``(a * b).sum(-3)`` on tap tensors; ``unbind``, not indexing, so that the
+    backward pass stacks the components' gradients once instead of scattering each)."""
+    ax, ay, az = a.unbind(-3)
+    bx, by, bz = b.unbind(-3)
+    return torch.addcmul(torch.addcmul(ax * bx, ay, by), az, bz)
 
 
 def _unit(x: Tensor, dim: int = 1) -> Tensor:
