@@ -13,7 +13,7 @@ TINY = dict(height=24, width=32, rays=32)
 @pytest.fixture(scope="module")
 def result(tmp_path_factory):
     return fit("auerbach", scenes=("contact", "stairs"), held_out=("corner",), params=("strength", RADIUS_SCALE),
-               steps=20, lr=0.1, cache_dir=tmp_path_factory.mktemp("cache"), **TINY)
+               iterations=20, lr=0.1, cache_dir=tmp_path_factory.mktemp("cache"), **TINY)
 
 
 def test_loss_falls_and_held_out_does_not_get_worse(result):
@@ -45,8 +45,18 @@ def test_reparametrisation_starts_at_the_default_and_stays_in_range(lo, hi, defa
 
 def test_errors():
     with pytest.raises(ValueError, match="tunable"):
-        fit("auerbach", params=("angles",), steps=1, cache_dir=None, **TINY)
+        fit("auerbach", params=("angles",), iterations=1, cache_dir=None, **TINY)
     with pytest.raises(ValueError, match="both fitted and fixed"):
-        fit("auerbach", params=("strength",), strength=2.0, steps=1, cache_dir=None, **TINY)
-    with pytest.raises(ValueError, match="steps"):
-        fit("auerbach", params=("strength",), steps=0, cache_dir=None, **TINY)
+        fit("auerbach", params=("strength",), strength=2.0, iterations=1, cache_dir=None, **TINY)
+    with pytest.raises(ValueError, match="iterations"):
+        fit("auerbach", params=("strength",), iterations=0, cache_dir=None, **TINY)
+
+
+def test_a_method_steps_setting_is_held_fixed():
+    def run(steps):
+        return fit("gtao", scenes=("stairs",), held_out=(), params=("intensity",), iterations=1, cache_dir=None,
+                   slices=1, steps=steps, height=12, width=16, rays=8)
+
+    one, three = run(1), run(3)
+    assert len(one.losses) == 1 and set(one.values) == {"intensity"}
+    assert one.train_before != three.train_before  # the method's steps reached the method

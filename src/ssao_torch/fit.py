@@ -17,7 +17,7 @@ validation (a negative value rejected: ``lo = 0``; 1000 rejected: ``hi = 1``).
 
 Example:
     >>> result = fit("auerbach", scenes=("stairs",), held_out=("corner",), params=("strength",),
-    ...              steps=3, height=12, width=16, rays=8, cache_dir=None)
+    ...              iterations=3, height=12, width=16, rays=8, cache_dir=None)
     >>> sorted(result.values)
     ['strength']
 """
@@ -173,7 +173,7 @@ def _mean_psnr(method: str, views: list, values: dict, fixed: dict) -> float:
 
 
 def fit(method: str, scenes: Sequence[str] = TRAIN_SCENES, *, held_out: Sequence[str] = HELD_OUT_SCENES,
-        params: Sequence[str] | None = None, steps: int = 60, lr: float = 0.05, height: int = 96, width: int = 128,
+        params: Sequence[str] | None = None, iterations: int = 60, lr: float = 0.05, height: int = 96, width: int = 128,
         rays: int = 128, bounds: dict[str, tuple[float, float]] | None = None,
         cache_dir=DEFAULT_CACHE, log: Callable[[str], None] | None = None, **fixed) -> FitResult:
     """Fit continuous settings of ``method`` to the ray-traced reference (soft mode, Adam).
@@ -183,7 +183,8 @@ def fit(method: str, scenes: Sequence[str] = TRAIN_SCENES, *, held_out: Sequence
         scenes: training scenes; held_out: scenes scored but not fitted.
         params: settings to fit: names from :func:`tunable_settings` and/or
             ``"radius_scale"``; None = all tunable settings.
-        steps, lr: Adam iterations and learning rate (in the reparametrised ``theta``).
+        iterations, lr: Adam steps and learning rate (in the reparametrised ``theta``); not
+            called ``steps``, so that a method's own ``steps`` setting can be held fixed.
         height, width: image size of the fit; rays: ray-traced rays per pixel.
         bounds: optional ``{name: (lo, hi)}`` ranges (``math.inf`` for open ends) instead
             of the probed ones.
@@ -195,7 +196,7 @@ def fit(method: str, scenes: Sequence[str] = TRAIN_SCENES, *, held_out: Sequence
         :class:`FitResult`.
 
     Raises:
-        ValueError: a parameter that is not a tunable setting, or bad steps/lr.
+        ValueError: a parameter that is not a tunable setting, or bad iterations/lr.
     """
     tunable = tunable_settings(method)
     params = tuple(tunable) if params is None else tuple(params)
@@ -207,8 +208,8 @@ def fit(method: str, scenes: Sequence[str] = TRAIN_SCENES, *, held_out: Sequence
             raise ValueError(f"{name!r} is both fitted and fixed")
     if not params:
         raise ValueError(f"params must name at least one setting of {allowed}, got none")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
     if not (lr > 0 and math.isfinite(lr)):
         raise ValueError(f"lr must be finite and > 0, got {lr}")
     bounds = dict(bounds or {})
@@ -219,7 +220,7 @@ def fit(method: str, scenes: Sequence[str] = TRAIN_SCENES, *, held_out: Sequence
     test = _views(held_out, height, width, rays, cache_dir)
     optimizer = torch.optim.Adam([p.theta for p in fitted], lr=lr)
     losses = []
-    for step in range(steps):
+    for step in range(iterations):
         optimizer.zero_grad()
         values = {p.name: p.value().float() for p in fitted}
         loss = sum(((_run(method, v, values, fixed, soft=True) - v[2])[v[3]] ** 2).mean() for v in train) / len(train)
