@@ -15,6 +15,7 @@ from ssao_torch.camera import (
     intrinsics_from_fov,
     linear_depth_from_buffer,
     normals_from_depth,
+    orthonormal_basis,
     pixels_per_unit,
     valid_mask,
 )
@@ -126,3 +127,16 @@ def test_pixels_per_unit():
     z = torch.full((1, 1, 10, 10), 2.0)
     assert float(pixels_per_unit(z, K)[0, 0, 0, 0]) == pytest.approx(2.5)
     assert float(pixels_per_unit(z, K, orthographic=True)[0, 0, 0, 0]) == pytest.approx(5.0)
+
+
+def test_orthonormal_basis_for_every_normal():
+    n = torch.randn(1, 3, 8, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    n[0, :, 0, 0] = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)  # the branch's edge
+    n[0, :, 0, 1] = torch.tensor([1e-9, 0.0, -1.0], dtype=torch.float64)
+    n = n / n.norm(dim=1, keepdim=True)
+    t, b = orthonormal_basis(n)
+    for u, v in ((t, t), (b, b), (n, n)):
+        torch.testing.assert_close((u * v).sum(1), torch.ones(1, 8, 8, dtype=torch.float64))
+    for u, v in ((t, b), (t, n), (b, n)):
+        torch.testing.assert_close((u * v).sum(1), torch.zeros(1, 8, 8, dtype=torch.float64), atol=1e-12, rtol=0)
+    torch.testing.assert_close(torch.linalg.cross(t, b, dim=1), n)  # right-handed

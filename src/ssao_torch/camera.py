@@ -27,6 +27,7 @@ __all__ = [
     "depth_to_points",
     "normals_from_depth",
     "orient_normals",
+    "orthonormal_basis",
     "view_directions",
     "linear_depth_from_buffer",
     "pixels_per_unit",
@@ -214,6 +215,31 @@ def normals_from_depth(points: Tensor, valid: Tensor | None = None, *,
         facing[:, 2] = -1.0
         n = torch.where(valid, n, facing)
     return n
+
+
+def orthonormal_basis(n: Tensor) -> tuple[Tensor, Tensor]:
+    """A tangent and bitangent of unit normals, without a division by zero for any normal
+    (Duff, Burgess, Christensen, Hery, Kensler, Liani, Villemin 2017, "Building an
+    Orthonormal Basis, Revisited").
+
+    Args:
+        n: ``(B, 3, H, W)`` unit normals.
+
+    Returns:
+        ``t, b``: ``(B, 3, H, W)`` each, with ``(t, b, n)`` right-handed and orthonormal.
+
+    Example:
+        >>> t, b = orthonormal_basis(torch.tensor([0.0, 0.0, 1.0]).view(1, 3, 1, 1))
+        >>> t.flatten().tolist(), b.flatten().tolist()
+        ([1.0, -0.0, -0.0], [-0.0, 1.0, -0.0])
+    """
+    x, y, z = n[:, 0:1], n[:, 1:2], n[:, 2:3]
+    sign = torch.where(z >= 0, 1.0, -1.0).to(n.dtype)
+    a = -1.0 / (sign + z)
+    c = x * y * a
+    t = torch.cat((1.0 + sign * x * x * a, sign * c, -sign * x), dim=1)
+    b = torch.cat((c, sign + y * y * a, -y), dim=1)
+    return t, b
 
 
 def view_directions(points: Tensor, orthographic: bool = False) -> Tensor:

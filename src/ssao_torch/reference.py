@@ -33,6 +33,7 @@ import trimesh
 from torch import Tensor
 
 from .api import _check_depth, _check_image, _check_K
+from .camera import orthonormal_basis
 from .frame import build_frame
 from .noise import pixel_noise
 from .scenes import CHUNK_RAYS, RayCaster, _primary
@@ -53,21 +54,6 @@ _DEPTH_MARGIN = 1e-5
 _CHUNK_ELEMENTS = 1 << 22
 #: ray-traced references with more rays than this show a progress bar by default
 _PROGRESS_RAYS = 1 << 23
-
-
-def _basis(n: Tensor) -> tuple[Tensor, Tensor]:
-    """An orthonormal tangent frame (Duff et al. 2017) of unit normals ``(B, 3, H, W)``.
-
-    Returns:
-        ``t, b``: ``(B, 3, H, W)`` each, with ``(t, b, n)`` right-handed.
-    """
-    x, y, z = n[:, 0:1], n[:, 1:2], n[:, 2:3]
-    sign = torch.where(z >= 0, 1.0, -1.0).to(n.dtype)
-    a = -1.0 / (sign + z)
-    c = x * y * a
-    t = torch.cat((1.0 + sign * x * x * a, sign * c, -sign * x), dim=1)
-    b = torch.cat((c, sign + y * y * a, -y), dim=1)
-    return t, b
 
 
 def cosine_directions(normals: Tensor, first: int, count: int, rays: int, seed: int) -> Tensor:
@@ -96,7 +82,7 @@ def cosine_directions(normals: Tensor, first: int, count: int, rays: int, seed: 
     r, phi = torch.sqrt(x), 2.0 * math.pi * y
     local = torch.stack((r * torch.cos(phi), r * torch.sin(phi), torch.sqrt(1.0 - x)), dim=1)  # (count, 3, H, W)
     local = local.to(dtype).unsqueeze(0)  # (1, count, 3, H, W)
-    t, b = _basis(normals)
+    t, b = orthonormal_basis(normals)
     n = normals.unsqueeze(1)  # (B, 1, 3, H, W)
     return local[:, :, 0:1] * t.unsqueeze(1) + local[:, :, 1:2] * b.unsqueeze(1) + local[:, :, 2:3] * n
 

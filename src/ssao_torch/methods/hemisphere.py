@@ -59,6 +59,7 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
+from ..camera import orthonormal_basis
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
@@ -163,7 +164,7 @@ def hemisphere_kernel(samples: int, kernel: str = "uniform", lengths: str = "vol
 def tangent_frames(normals: Tensor, angle: Tensor) -> tuple[Tensor, Tensor]:
     """Unit tangent and bitangent around each normal, turned by ``angle`` about it.
 
-    The basis is Duff et al.'s (2017, "Building an orthonormal basis, revisited"): no
+    The basis is Duff et al.'s (2017, :func:`ssao_torch.camera.orthonormal_basis`): no
     division by zero for any unit normal.
 
     Args:
@@ -172,12 +173,7 @@ def tangent_frames(normals: Tensor, angle: Tensor) -> tuple[Tensor, Tensor]:
     Returns:
         ``(t, b)``, each ``(B, 3, H, W)``; ``(t, b, n)`` is right-handed.
     """
-    nx, ny, nz = normals[:, 0], normals[:, 1], normals[:, 2]  # (B, H, W)
-    sign = torch.where(nz >= 0, 1.0, -1.0).to(normals.dtype)
-    a = -1.0 / (sign + nz)
-    c = nx * ny * a
-    t0 = torch.stack((1.0 + sign * nx * nx * a, sign * c, -sign * nx), dim=1)  # (B, 3, H, W)
-    b0 = torch.stack((c, sign + ny * ny * a, -ny), dim=1)
+    t0, b0 = orthonormal_basis(normals)  # (B, 3, H, W) each
     cos_a, sin_a = torch.cos(angle).unsqueeze(1), torch.sin(angle).unsqueeze(1)  # (1, 1, H, W)
     return cos_a * t0 + sin_a * b0, cos_a * b0 - sin_a * t0
 
