@@ -29,6 +29,7 @@ test: $(STAMP)
 
 eval: $(STAMP)
 	$(VENV)/bin/ssao-torch eval
+	$(VENV)/bin/ssao-torch eval --scenes held-out --out docs/ACCURACY_HELD_OUT.md --figures docs/figures/held_out
 
 bench: $(STAMP)
 	$(VENV)/bin/ssao-torch bench
