@@ -56,7 +56,8 @@ def test_float32_matches_float64():
 # --------------------------------------------------------------------------- soft mode
 
 
-def test_gradcheck_depth_and_radius():
+@pytest.mark.parametrize("solid_behind", [False, True])
+def test_gradcheck_depth_and_radius(solid_behind):
     depth, K, _ = analytic.crease(5, 6)
     # A generic bump: on exact planes the normals' one-sided differences tie, a kink.
     bump = 0.02 * torch.rand(depth.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
@@ -65,7 +66,8 @@ def test_gradcheck_depth_and_radius():
     falloff = torch.tensor(0.3, dtype=torch.float64, requires_grad=True)
 
     def f(d, r, fo):
-        return gtao(d, K, radius=r, soft=True, slices=2, steps=2, falloff=fo, temperature=0.1)
+        return gtao(d, K, radius=r, soft=True, slices=2, steps=2, falloff=fo, temperature=0.1,
+                    solid_behind=solid_behind)
 
     assert torch.autograd.gradcheck(f, (depth, radius, falloff), eps=1e-6, atol=1e-5)
 
@@ -84,7 +86,7 @@ def test_quality_presets():
 @pytest.mark.parametrize("field, value, error", [
     ("quality", "max", ValueError), ("slices", 0, ValueError), ("steps", 2.5, TypeError),
     ("falloff", 1.5, ValueError), ("sample_power", 0.0, ValueError), ("intensity", -1.0, ValueError),
-    ("thin_occluder_compensation", 1.2, ValueError),
+    ("thin_occluder_compensation", 1.2, ValueError), ("solid_behind", 1, TypeError),
 ])
 def test_bad_settings(field, value, error):
     with pytest.raises(error, match=field):
@@ -171,3 +173,32 @@ def test_slow_reference_agrees():
     assert float(vis_ref.min()) < 0.9  # the case is not trivial
     assert float((vis[0, 0] - vis_ref).abs().max()) < 1e-5
     assert float((bent[0] - bent_ref).abs().max()) < 1e-5
+
+
+
+def test_solid_behind_needs_no_compensation():
+    with pytest.raises(ValueError, match="thin_occluder_compensation must be 0 with solid_behind"):
+        make_settings("gtao", solid_behind=True, thin_occluder_compensation=0.5)
+
+
+def _block_before_wall(h=24, w=32):
+    """A wall at z = 3 with a block face at z = 2.3 over its left third: the block's surface
+    is more than R = 0.5 from the wall beside it, but the solid behind it is not."""
+    K = analytic.camera(h, w)
+    depth = torch.full((1, 1, h, w), 3.0, dtype=torch.float64)
+    depth[..., : w // 3] = 2.3
+    return depth, K.unsqueeze(0)
+
+
+def test_solid_behind_converges_to_the_infinite_thickness_height_field():
+    from ssao_torch.reference import height_field_ao
+
+    depth, K = _block_before_wall()
+    fast = dict(slices=8, steps=12)
+    surface = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, **fast)
+    solid = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, solid_behind=True, **fast)
+    field = height_field_ao(depth, K, 0.5, rays=256, steps=32)
+    wall = (slice(None), slice(None), slice(4, -4), slice(32 // 3 + 1, 32 // 3 + 4))  # beside the block
+    assert float(solid.max()) <= 1.0 and bool((solid <= surface + 1e-9).all())  # only adds occluders
+    assert float((surface - field)[wall].mean()) > 0.1  # the surface rule misses the solid
+    assert float((solid - field)[wall].abs().mean()) < 0.04

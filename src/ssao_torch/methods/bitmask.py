@@ -56,9 +56,9 @@ from .horizon import (
     HorizonSettings,
     arc_integral,
     check_range,
-    dot3,
     falloff_weight,
     horizon_angle,
+    occluder_in_ball,
     over_bands,
     slice_taps,
     slices,
@@ -94,11 +94,6 @@ class BitmaskSettings(HorizonSettings):
             raise TypeError(f"sectors must be an int, got {type(self.sectors).__name__}")
         if self.sectors < 2:
             raise ValueError(f"sectors must be >= 2, got {self.sectors}")
-
-
-def _smooth_min(a: Tensor, b: Tensor, ops: Ops, scale: Tensor) -> Tensor:
-    """``min(a, b) = a - relu(a - b)``: smooth in soft mode (``scale`` in scene units)."""
-    return a - ops.relu(a - b, scale=scale)
 
 
 def _signed_arc(h: Tensor, n: Tensor) -> Tensor:
@@ -137,29 +132,9 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
             unoccluded = torch.ones_like(sector_weight)  # (B, K, H, W)
             for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter, per_pixel=per_pixel):
                 delta = taps.delta  # (2, B, T, 3, H, W): bilinear and nearest candidates
-                point = sl.points.unsqueeze(1) + delta  # (2, B, T, 3, H, W) front of the occluder
-                if frame.orthographic:
-                    ray = torch.zeros_like(point)
-                    ray[..., 2, :, :] = 1.0
-                    length = thickness.expand_as(point[..., 2, :, :])  # (2, B, T, H, W)
-                else:
-                    norm2 = dot3(point, point)  # (2, B, T, H, W), > 0: points lie in front of the camera
-                    ray = point * torch.rsqrt(norm2).unsqueeze(-3)  # (2, B, T, 3, H, W)
-                    length = thickness * torch.sqrt(norm2) / point[..., 2, :, :]  # (2, B, T, H, W): z of thickness
-                # Clip the segment surface + t ray, t in [0, length], to the ball of the radius on
-                # both ends: t in [max(0, entry), min(length, exit)] with entry, exit = -along -+ root.
-                along = dot3(delta, ray)  # (2, B, T, H, W)
-                dist2 = dot3(delta, delta)  # (2, B, T, H, W)
-                disc = ops.relu(along * along - dist2 + r * r, scale=r * r)
-                root = torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
-                end_t = _smooth_min(length, ops.relu(root - along, scale=r), ops, r)  # min(length, exit)
-                begin_t = _smooth_min(end_t, ops.relu(-along - root, scale=r), ops, r)  # max(0, entry), <= end
-                front = delta + begin_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
-                back = delta + end_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
-                # The segment's nearest point to the point (t = clamp(-along, 0, length)) decides
-                # whether it reaches into the ball at all, and its falloff.
-                near_t = _smooth_min(length, ops.relu(-along, scale=r), ops, r)  # (2, B, T, H, W)
-                near = torch.sqrt((dist2 + near_t * (2.0 * along + near_t)).clamp_min(1e-30))  # (2, B, T, H, W)
+                # The occluder's part inside the ball; the nearest point decides whether it
+                # reaches into the ball at all, and its falloff.
+                front, back, near = occluder_in_ball(frame, sl, delta, radius, ops, thickness)
                 weight = falloff_weight(near, radius, settings, ops) * taps.weight  # (2, B, T, H, W)
                 x_front = (horizon_angle(front, sl, taps.side) - start) / math.pi  # (2, B, T, H, W) sector units
                 x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi

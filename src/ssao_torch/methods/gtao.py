@@ -27,6 +27,11 @@ Departures from the paper and from XeGTAO, with reasons:
 * XeGTAO's fudges are left out: the fade for small screen radii, the blend of ``|pn|``
   towards 1, the final power 2.2 (the reference is the physical quantity); ``intensity``
   scales the occlusion instead;
+* a tap is its surface point (the paper's rule), not the solid behind it that the
+  infinite-thickness screen-space reference sees: that solid reaching into the ball from
+  a surface point beyond it (a ridge in front of a crease, a pole before a wall) is
+  missed; ``solid_behind=True`` counts it and converges to that reference, at a lower
+  score against the ray tracer (see the setting);
 * the optional thickness heuristic is XeGTAO's ("thin occluder compensation"): the
   component of a tap's offset along ``v`` counts ``1 + c`` times in its falloff distance,
   so taps far in front of or behind the point fade sooner; off by default (the
@@ -56,6 +61,7 @@ from .horizon import (
     dot3,
     falloff_weight,
     horizon_angle,
+    occluder_in_ball,
     over_bands,
     slice_taps,
     slices,
@@ -76,6 +82,16 @@ class GTAOSettings(HorizonSettings):
         thin_occluder_compensation: XeGTAO's thickness heuristic ``c`` in [0, 1): the
             view-direction component of a tap's offset counts ``1 + c`` times in its
             falloff distance; 0 = off (default, XeGTAO's default too). Learnable.
+        solid_behind: False (default, the paper's and XeGTAO's rule): a tap is its surface
+            point, ignored beyond ``radius``. True: a tap is everything behind its surface
+            point along its eye ray, the solid of the infinite-thickness screen-space
+            reference (:func:`ssao_torch.reference.height_field_ao`); its horizon point is
+            where that ray enters the ball of ``radius``, and its falloff distance the ray's
+            distance to the point, so ``"gtao"`` converges to that reference. Measured
+            (``python benchmarks/gtao_solid_behind.py``): True is within 0.82 dB of that
+            reference on every built-in and held-out scene, but scores 20.8 / 21.2 dB mean
+            against the ray tracer (built-in / held-out) where False scores 24.9 / 25.3
+            (the solid behind a thin pole darkens the wall behind it), hence the default.
 
     The shared defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
     ``sample_power`` 1, ``search_scale`` 1) were chosen on the seven built-in scenes at
@@ -84,10 +100,16 @@ class GTAOSettings(HorizonSettings):
     """
 
     thin_occluder_compensation: float | Tensor = 0.0
+    solid_behind: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_range("thin_occluder_compensation", self.thin_occluder_compensation, 0.0, 1.0)
+        if not isinstance(self.solid_behind, bool):
+            raise TypeError(f"solid_behind must be a bool, got {type(self.solid_behind).__name__}")
+        c = self.thin_occluder_compensation
+        if self.solid_behind and (isinstance(c, Tensor) or c != 0.0):
+            raise ValueError(f"thin_occluder_compensation must be 0 with solid_behind=True, got {c}")
 
 
 def _moment_d(h: Tensor, n: Tensor) -> Tensor:
@@ -117,13 +139,16 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
         h_pos, h_neg = top, bottom  # (B, 1, h, W) horizons, start at the edges
         for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter):
             delta = taps.delta  # (2, B, T, 3, h, W)
-            if isinstance(c, Tensor) or c != 0.0:
+            if settings.solid_behind:
+                # The ray behind the tap's surface: its first point in the ball is the horizon point.
+                delta, _, distance = occluder_in_ball(frame, sl, delta, radius, ops, None)
+            elif isinstance(c, Tensor) or c != 0.0:
                 view = sl.view.unsqueeze(1)  # (B, 1, 3, h, W)
                 delta_falloff = delta + c * dot3(delta, view).unsqueeze(-3) * view
+                distance = torch.sqrt(dot3(delta_falloff, delta_falloff))  # (2, B, T, h, W)
             else:
-                delta_falloff = delta
-            # |delta| > 0 (slice_taps moves a tap on the point itself away): sqrt has a gradient.
-            distance = torch.sqrt(dot3(delta_falloff, delta_falloff))  # (2, B, T, h, W)
+                # |delta| > 0 (slice_taps moves a tap on the point itself away): sqrt has a gradient.
+                distance = torch.sqrt(dot3(delta, delta))  # (2, B, T, h, W)
             weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (2, B, T, h, W)
             theta = horizon_angle(delta, sl, taps.side)  # (2, B, T, h, W)
             k = taps.half

@@ -73,6 +73,7 @@ __all__ = [
     "band_bytes",
     "GRAPH_FACTOR",
     "dot3",
+    "occluder_in_ball",
 ]
 
 #: ``quality`` name -> (slices, steps per side). ``"low"`` to ``"ultra"`` are XeGTAO's
@@ -484,6 +485,60 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         behind = -2.0 * radius * sl.view.unsqueeze(1)  # (B, 1, 3, H, W)
         delta = torch.where(degenerate, behind, delta)
         yield SliceTaps(delta=delta, weight=on_screen * foreground)
+
+
+def _smooth_min(a: Tensor, b: Tensor, ops: Ops, scale: Tensor) -> Tensor:
+    """``min(a, b) = a - relu(a - b)``: smooth in soft mode (``scale`` in scene units)."""
+    return a - ops.relu(a - b, scale=scale)
+
+
+def occluder_in_ball(frame: Frame, sl: Slice, delta: Tensor, radius: Tensor, ops: Ops,
+                     thickness: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+    """The part inside the ball of ``radius`` of each tap's occluder: the segment from the
+    tap's surface point along its own eye ray, ``thickness`` deep in view-space z (the solid
+    a depth buffer with that thickness describes), or unbounded (``thickness=None``, the
+    infinite-thickness height field's solid).
+
+    With the segment ``surface + t ray``, ``t`` in ``[0, length]``, and ``entry, exit =
+    -along -+ root`` where it crosses the sphere, the part inside is ``t`` in ``[max(0, entry),
+    min(length, exit)]``; the nearest point to the pixel's point is at ``t = clamp(-along,
+    0, length)``. Minima and maxima are smooth in soft mode.
+
+    Args:
+        frame: the views; sl: the slice (its band's points); delta: ``(2, B, T, 3, H, W)``
+            offsets from the point to the taps' surfaces; radius: ``(B,)``; ops: the set.
+        thickness: ``(B, 1, 1, 1)`` scene units of view-space z, or None (unbounded).
+
+    Returns:
+        ``front, back``: ``(2, B, T, 3, H, W)`` offsets from the point to the first and last
+        points inside the ball (outside it, both near the nearest point), and ``near``:
+        ``(2, B, T, H, W)`` the distance from the point to the segment (``>= radius``: the
+        occluder misses the ball).
+    """
+    r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
+    point = sl.points.unsqueeze(1) + delta  # (2, B, T, 3, H, W): the tap's surface point
+    if frame.orthographic:
+        ray = torch.zeros_like(point)
+        ray[..., 2, :, :] = 1.0
+        length = None if thickness is None else thickness.expand_as(point[..., 2, :, :])  # (2, B, T, H, W)
+    else:
+        norm2 = dot3(point, point)  # (2, B, T, H, W), > 0: points lie in front of the camera
+        ray = point * torch.rsqrt(norm2).unsqueeze(-3)  # (2, B, T, 3, H, W)
+        length = None if thickness is None else thickness * torch.sqrt(norm2) / point[..., 2, :, :]
+    along = dot3(delta, ray)  # (2, B, T, H, W)
+    dist2 = dot3(delta, delta)  # (2, B, T, H, W)
+    disc = ops.relu(along * along - dist2 + r * r, scale=r * r)
+    root = torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
+    end_t = ops.relu(root - along, scale=r)  # the exit, >= 0
+    near_t = ops.relu(-along, scale=r)
+    if length is not None:
+        end_t = _smooth_min(length, end_t, ops, r)  # min(length, exit)
+        near_t = _smooth_min(length, near_t, ops, r)
+    begin_t = _smooth_min(end_t, ops.relu(-along - root, scale=r), ops, r)  # max(0, entry), <= end
+    front = delta + begin_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
+    back = delta + end_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
+    near = torch.sqrt((dist2 + near_t * (2.0 * along + near_t)).clamp_min(1e-30))  # (2, B, T, H, W)
+    return front, back, near
 
 
 def tap_image(frame: Frame) -> Tensor:
