@@ -130,6 +130,6 @@ def test_slow_reference_agrees():
     depth, K, _ = analytic.crease(7, 9)
     settings = dict(slices=2, steps=3, thickness=0.5, sectors=8)
     ref = slow_bitmask(depth, K, 2.0, **settings)
-    vis = bitmask(depth, K, radius=2.0, falloff=0.0, **settings)
+    vis = bitmask(depth, K, radius=2.0, falloff=0.0, denoise=0, **settings)
     assert float(ref.min()) < 0.9  # the case is not trivial
     assert float((vis[0, 0] - ref).abs().max()) < 1e-5

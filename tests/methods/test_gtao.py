@@ -169,7 +169,7 @@ def test_slow_reference_agrees():
     depth, K, _ = analytic.crease(7, 9)
     radius, slices, steps, falloff = 2.0, 2, 3, 0.3
     vis_ref, bent_ref = slow_gtao(depth, K, radius, slices, steps, falloff)
-    vis, bent = gtao_bent_normals(depth, K, radius=radius, slices=slices, steps=steps, falloff=falloff)
+    vis, bent = gtao_bent_normals(depth, K, radius=radius, slices=slices, steps=steps, falloff=falloff, denoise=0)
     assert float(vis_ref.min()) < 0.9  # the case is not trivial
     assert float((vis[0, 0] - vis_ref).abs().max()) < 1e-5
     assert float((bent[0] - bent_ref).abs().max()) < 1e-5
@@ -194,7 +194,7 @@ def test_solid_behind_converges_to_the_infinite_thickness_height_field():
     from ssao_torch.reference import height_field_ao
 
     depth, K = _block_before_wall()
-    fast = dict(slices=8, steps=12)
+    fast = dict(slices=8, steps=12, denoise=0)  # pixel by pixel against the reference
     surface = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, **fast)
     solid = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, solid_behind=True, **fast)
     field = height_field_ao(depth, K, 0.5, rays=256, steps=32)

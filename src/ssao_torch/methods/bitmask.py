@@ -74,6 +74,11 @@ class BitmaskSettings(HorizonSettings):
     """Settings of method ``"bitmask"`` (plus :class:`~ssao_torch.methods.horizon.HorizonSettings`).
 
     Attributes:
+        denoise: as in :class:`~ssao_torch.methods.common.CommonSettings`, but default 2
+            (XeGTAO also follows its slices with a spatial denoiser): on the built-in scenes
+            radius 2 lifts the mean PSNR from 25.0 to 25.5 dB, radius 4 to 25.3; checked
+            after the choice on the held-out scenes: 24.7 to 25.1 dB (harness,
+            :func:`ssao_torch.evaluate.evaluate` with ``settings``).
         thickness: view-space z depth of every occluder behind its surface, in units of
             ``radius``; > 0. Learnable.
         sectors: angular sectors per slice (the bits of the mask); int >= 2; 32 as in the
@@ -84,6 +89,7 @@ class BitmaskSettings(HorizonSettings):
     scenes against the ray-traced reference; see docs/ACCURACY.md for the measurement.
     """
 
+    denoise: int = 2
     thickness: float | Tensor = 1.0
     sectors: int = 32
 
