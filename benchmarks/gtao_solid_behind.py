@@ -4,7 +4,7 @@ For every built-in and held-out scene, :func:`ssao_torch.evaluate.evaluate` (192
 rays, the harness's defaults and cache) scores ``gtao`` with the paper's rule (a tap is its
 surface point) and with ``solid_behind=True`` (everything behind it on its eye ray, the
 infinite-thickness height field's solid) against the ray-traced reference, beside that
-height field's own score. The second rule tracks the height field (its own model of the
+height field's own score, both without the default denoise. The second rule tracks the height field (its own model of the
 scene); the first scores higher against the ray tracer.
 
 Run: ``python benchmarks/gtao_solid_behind.py`` (a few minutes with the references cached).
@@ -21,8 +21,9 @@ def main() -> None:
     print("|---|---|---|---|")
     for label, scenes in (("built-in", SCENES), ("held-out", HELD_OUT)):
         kw = dict(scenes=scenes, height=192, width=256, rays=256, height_field_rays=64, steps=16, thickness=0.5)
-        surface = evaluate(methods=["gtao"], **kw)
-        solid = evaluate(methods=["gtao"], settings={"gtao": {"solid_behind": True}}, **kw)
+        # No denoise in either row: the rows compare the two models of the scene.
+        surface = evaluate(methods=["gtao"], settings={"gtao": {"denoise": 0}}, **kw)
+        solid = evaluate(methods=["gtao"], settings={"gtao": {"solid_behind": True, "denoise": 0}}, **kw)
         for name in (*scenes, None):
             cells = [surface.score("gtao", RAY_TRACED, name).psnr, solid.score("gtao", RAY_TRACED, name).psnr,
                      surface.score(HEIGHT_FIELD, RAY_TRACED, name).psnr]

@@ -96,7 +96,8 @@ class GTAOSettings(HorizonSettings):
             (``python benchmarks/gtao_solid_behind.py``): True is within 0.82 dB of that
             reference on every built-in and held-out scene, but scores 20.8 / 21.2 dB mean
             against the ray tracer (built-in / held-out) where False scores 24.9 / 25.3
-            (the solid behind a thin pole darkens the wall behind it), hence the default.
+            (both without denoise; the solid behind a thin pole darkens the wall behind
+            it), hence the default.
 
     The shared defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
     ``sample_power`` 1, ``search_scale`` 1) were chosen on the seven built-in scenes at
