@@ -187,3 +187,15 @@ def test_scene_sets_expand():
     assert _scene_names(["held-out"]) == HELD_OUT
     assert _scene_names(["all"]) == SCENES + HELD_OUT
     assert _scene_names(["stairs", "held-out"]) == ("stairs", *HELD_OUT)
+
+
+@pytest.mark.parametrize("flag, value", [("--scenes", "bogus"), ("--scenes", "stairs,nope"), ("--methods", "gtao,nope"),
+                                         ("--methods", ",")])
+def test_cli_rejects_unknown_names_as_a_usage_error(flag, value, capsys):
+    from ssao_torch import cli
+
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["eval", flag, value, "--no-cache"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}: expected comma-separated" in err and repr(value) in err

@@ -632,10 +632,27 @@ def _names(text: str) -> list[str]:
     return [t for t in text.split(",") if t]
 
 
+def _checked(allowed: tuple[str, ...], kind: str) -> Callable[[str], list[str]]:
+    """An argparse ``type``: comma-separated names, each in ``allowed``, else a usage error."""
+    def parse(text: str) -> list[str]:
+        names = _names(text)
+        unknown = [n for n in names if n not in allowed]
+        if unknown or not names:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {kind} among {', '.join(allowed)}; "
+                                             f"got {text!r}")
+        return names
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``ssao-torch eval``."""
-    parser.add_argument("--methods", type=_names, default=None, help="comma-separated methods (default: all)")
-    parser.add_argument("--scenes", type=_names, default=None,
+    from . import METHODS
+    from .scenes import HELD_OUT, SCENES
+
+    parser.add_argument("--methods", type=_checked(METHODS, "methods"), default=None,
+                        help="comma-separated methods (default: all)")
+    parser.add_argument("--scenes", type=_checked(("built-in", "held-out", "all", *SCENES, *HELD_OUT), "scenes"),
+                        default=None,
                         help="comma-separated scene names or sets: built-in (the tuning scenes, default), held-out "
                              "(scenes no default was tuned on) or all")
     parser.add_argument("--height", type=int, default=192, help="image height in pixels (default 192)")
