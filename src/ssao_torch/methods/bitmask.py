@@ -74,11 +74,6 @@ class BitmaskSettings(HorizonSettings):
     """Settings of method ``"bitmask"`` (plus :class:`~ssao_torch.methods.horizon.HorizonSettings`).
 
     Attributes:
-        denoise: as in :class:`~ssao_torch.methods.common.CommonSettings`, but default 2
-            (XeGTAO also follows its slices with a spatial denoiser): on the built-in scenes
-            radius 2 lifts the mean PSNR from 25.0 to 25.5 dB, radius 4 to 25.3; checked
-            after the choice on the held-out scenes: 24.7 to 25.1 dB (harness,
-            :func:`ssao_torch.evaluate.evaluate` with ``settings``).
         thickness: view-space z depth of every occluder behind its surface, in units of
             ``radius``; > 0. Learnable.
         sectors: angular sectors per slice (the bits of the mask); int >= 2; 32 as in the
@@ -89,7 +84,6 @@ class BitmaskSettings(HorizonSettings):
     scenes against the ray-traced reference; see docs/ACCURACY.md for the measurement.
     """
 
-    denoise: int = 2
     thickness: float | Tensor = 1.0
     sectors: int = 32
 
@@ -107,6 +101,49 @@ def _signed_arc(h: Tensor, n: Tensor) -> Tensor:
     return torch.sign(h) * arc_integral(h, n)
 
 
+def _per_pixel(settings: BitmaskSettings) -> int:
+    """Tensors of a tap's size held per tap (the sectors' coverage, two candidates): chunk sizing."""
+    return 2 * settings.sectors + 16
+
+
+def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
+                     rows: tuple[int, int]) -> Tensor:
+    """Visibility ``(B, 1, h, W)`` of output rows ``rows``; ``image``: :func:`tap_image` of the frame."""
+    k_count = settings.sectors
+    dtype, device = frame.depth.dtype, frame.depth.device
+    r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
+    thickness = settings.thickness * r  # (B, 1, 1, 1) scene units of z
+    index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
+    centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
+    jitter = step_jitter(frame, settings, rows)  # (1, h, W)
+    occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
+    for s, sl in slices(frame, radius, settings, ops, rows):
+        n = sl.normal_angle  # (B, 1, h, W)
+        start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
+        edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, h, W)
+        sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
+        unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
+        for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter,
+                               per_pixel=_per_pixel(settings)):
+            delta = taps.delta  # (2, B, T, 3, h, W): bilinear and nearest candidates
+            # The occluder's part inside the ball; the nearest point decides whether it
+            # reaches into the ball at all, and its falloff.
+            front, back, near = occluder_in_ball(frame, sl, delta, radius, ops, thickness)
+            weight = falloff_weight(near, radius, settings, ops) * taps.weight  # (2, B, T, h, W)
+            x_front = (horizon_angle(front, sl, taps.side) - start) / math.pi  # (2, B, T, h, W) sector units
+            x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi
+            k = taps.half
+            # Positive side: the back point is further from v; negative side: mirrored.
+            lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2).unsqueeze(3)  # (2, B, T, 1, h, W)
+            hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2).unsqueeze(3)
+            cover = weight.unsqueeze(3) * ops.window(centres, lo, hi, scale=1.0 / math.pi)  # (2, B, T, K, h, W)
+            # A sector is hidden by a tap when both of its candidates hide it (the one that
+            # occludes less decides, as in GTAO); the mask is the union over taps.
+            unoccluded = unoccluded * torch.prod(1.0 - cover[0] * cover[1], dim=1)
+        occlusion = occlusion + sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
+    return 1.0 - settings.intensity * occlusion / settings.slice_count
+
+
 def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops) -> Tensor:
     """Method ``"bitmask"``: visibility from per-slice sector masks (Therrien et al. 2023).
 
@@ -117,42 +154,7 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
     """
-    k_count = settings.sectors
-    dtype, device = frame.depth.dtype, frame.depth.device
     image = tap_image(frame)  # (B, 4, H, W)
-    r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
-    thickness = settings.thickness * r  # (B, 1, 1, 1) scene units of z
-    index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
-    centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    per_pixel = 2 * k_count + 16
-
-    def band(rows: tuple[int, int]) -> Tensor:
-        """Visibility ``(B, 1, h, W)`` of output rows ``rows``."""
-        jitter = step_jitter(frame, settings, rows)  # (1, h, W)
-        occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
-        for s, sl in slices(frame, radius, settings, ops, rows):
-            n = sl.normal_angle  # (B, 1, H, W)
-            start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
-            edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, H, W)
-            sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, H, W)
-            unoccluded = torch.ones_like(sector_weight)  # (B, K, H, W)
-            for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter, per_pixel=per_pixel):
-                delta = taps.delta  # (2, B, T, 3, H, W): bilinear and nearest candidates
-                # The occluder's part inside the ball; the nearest point decides whether it
-                # reaches into the ball at all, and its falloff.
-                front, back, near = occluder_in_ball(frame, sl, delta, radius, ops, thickness)
-                weight = falloff_weight(near, radius, settings, ops) * taps.weight  # (2, B, T, H, W)
-                x_front = (horizon_angle(front, sl, taps.side) - start) / math.pi  # (2, B, T, H, W) sector units
-                x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi
-                k = taps.half
-                # Positive side: the back point is further from v; negative side: mirrored.
-                lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2).unsqueeze(3)  # (2, B, T, 1, H, W)
-                hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2).unsqueeze(3)
-                cover = weight.unsqueeze(3) * ops.window(centres, lo, hi, scale=1.0 / math.pi)  # (2, B, T, K, H, W)
-                # A sector is hidden by a tap when both of its candidates hide it (the one that
-                # occludes less decides, as in GTAO); the mask is the union over taps.
-                unoccluded = unoccluded * torch.prod(1.0 - cover[0] * cover[1], dim=1)
-            occlusion = occlusion + sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
-        return 1.0 - settings.intensity * occlusion / settings.slice_count
-
-    return over_bands(frame, radius, settings, ops, band, per_pixel=per_pixel)
+    return over_bands(frame, radius, settings, ops,
+                      lambda rows: _band_visibility(frame, radius, settings, ops, image, rows),
+                      per_pixel=_per_pixel(settings))

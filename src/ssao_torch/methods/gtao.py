@@ -79,11 +79,6 @@ class GTAOSettings(HorizonSettings):
     """Settings of method ``"gtao"`` (plus :class:`~ssao_torch.methods.horizon.HorizonSettings`).
 
     Attributes:
-        denoise: as in :class:`~ssao_torch.methods.common.CommonSettings`, but default 2
-            (XeGTAO also follows its slices with a spatial denoiser): on the built-in scenes
-            radius 2 lifts the mean PSNR from 24.9 to 25.6 dB, radius 4 to 25.4; checked
-            after the choice on the held-out scenes: 25.3 to 25.9 dB (harness,
-            :func:`ssao_torch.evaluate.evaluate` with ``settings``).
         thin_occluder_compensation: XeGTAO's thickness heuristic ``c`` in [0, 1): the
             view-direction component of a tap's offset counts ``1 + c`` times in its
             falloff distance; 0 = off (default, XeGTAO's default too). Learnable.
@@ -105,7 +100,6 @@ class GTAOSettings(HorizonSettings):
     documentation gives the alternatives tried), few enough choices not to fit the scenes.
     """
 
-    denoise: int = 2
     thin_occluder_compensation: float | Tensor = 0.0
     solid_behind: bool = False
 

@@ -149,6 +149,11 @@ class HorizonSettings(CommonSettings):
         max_radius_fraction: largest screen search radius as a fraction of the larger image
             side; > 0. Default 0.5 (a sanity bound; 2.0 changed nothing measurable).
         seed: seed of the per-pixel slice rotation and step jitter (int).
+        denoise: as in :class:`CommonSettings`, but default 2 (XeGTAO also follows its
+            slices with a spatial denoiser): on the built-in scenes radius 2 lifted the mean
+            PSNR of ``"gtao"`` from 24.9 to 25.6 dB and of ``"bitmask"`` from 25.0 to 25.5,
+            radius 4 less; on the held-out scenes, checked after the choice, 25.3 to 25.9
+            and 24.7 to 25.1 (``python benchmarks/denoise_defaults.py``).
 
     Soft-mode temperature (``DEFAULT_TEMPERATURE`` 0.02): dimensionless; angles are compared
     in radians, distances in units of ``radius``, screen margins in units of the screen
@@ -164,6 +169,7 @@ class HorizonSettings(CommonSettings):
     intensity: float | Tensor = 1.0
     max_radius_fraction: float = 0.5
     seed: int = 0
+    denoise: int = 2
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.02
 
