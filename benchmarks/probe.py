@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="timed runs (the median is printed)")
     parser.add_argument("--no-warmup", action="store_true", help="no untimed first run (large frames)")
     parser.add_argument("--radius", type=float, default=0.5)
+    parser.add_argument("--memory-budget", type=int, default=None, metavar="MIB",
+                        help="ssao_torch.sampling.set_memory_budget in MiB (default: the library's)")
     parser.add_argument("--backward", action="store_true",
                         help="time and measure the soft mode's forward + backward (gradient w.r.t. depth)")
     args = parser.parse_args(argv)
@@ -63,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from ssao_torch import ssao
+    from ssao_torch.sampling import set_memory_budget
+
+    if args.memory_budget is not None:
+        set_memory_budget(args.memory_budget * 2**20)
 
     depth, K = synthetic_depth(args.height, args.width)
     import_rss = _rss()

@@ -489,8 +489,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; median of {repeats} runs. "
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
-                       "default memory budget (256 MiB): the slice methods checkpoint bands of rows whose "
-                       "autograd graph would exceed it.")
+                       "default memory budget (256 MiB): the slice methods checkpoint bands of rows when the "
+                       "autograd graph would exceed 16 x the budget (`bitmask` here).")
     return table
 
 

@@ -346,15 +346,16 @@ def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops
     this changes memory, not values. When autograd records the call and the whole image's
     graph would exceed :data:`GRAPH_FACTOR` times the budget
     (:func:`~ssao_torch.sampling.get_memory_budget`; 4 GiB at the default), bands whose
-    graph fits the budget are each checkpointed (``torch.utils.checkpoint``): its intermediates are recomputed during the
-    backward pass instead of kept, so backward memory grows with the budget, not with the
+    graph fits the budget are each checkpointed (``torch.utils.checkpoint``): their
+    intermediates are recomputed during the backward pass instead of kept, so backward memory grows with the budget, not with the
     image, for about one more forward pass of time. Measured with
-    ``python -m benchmarks.probe --method gtao --height 192 --width 256 --backward`` (soft
-    forward + backward, peak resident memory, torch included): 3665 MiB with the whole
-    graph kept, 1520 MiB with checkpointed bands of 256 MiB, 1118 MiB with bands of 64 MiB;
-    but checkpointing raised soft forward + backward from about 2.9 to 4.7 times the soft
-    forward (``ssao-torch bench``, row 6), hence the factor: a graph of a few GiB is kept
-    whole, a larger one is bounded.
+    ``python -m benchmarks.probe --method gtao --height 192 --width 256 --backward
+    --memory-budget MIB`` (soft forward + backward, peak resident memory, torch included):
+    3204 MiB with the whole graph kept (MIB = 1048576), 747 MiB with checkpointed bands at
+    64, 781 at 16 (the rest is the frame and allocator noise of about 20 %). Checkpointing
+    every graph over the default 256 MiB raised soft forward + backward from about 2.9 to
+    4.7 times the soft forward (``ssao-torch bench``, row 6), hence the factor: a graph of
+    a few GiB is kept whole, a larger one is bounded.
 
     Args:
         frame, radius, settings, ops: the method's (read to see whether autograd records);
