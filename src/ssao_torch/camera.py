@@ -19,6 +19,8 @@ import math
 import torch
 from torch import Tensor
 
+from .vec3 import cross3, dot3
+
 __all__ = [
     "intrinsics_from_fov",
     "valid_mask",
@@ -208,7 +210,7 @@ def normals_from_depth(points: Tensor, valid: Tensor | None = None, *,
         points = torch.where(valid, points, points.detach() * 0 + far)
     du = _one_sided(points, 3)  # (B, 3, H, W), along columns
     dv = _one_sided(points, 2)  # (B, 3, H, W), along rows
-    n = torch.linalg.cross(dv, du, dim=1)
+    n = cross3(dv, du)
     n = orient_normals(n, view_directions(points, orthographic))
     if valid is not None:
         facing = torch.zeros_like(n)
@@ -270,13 +272,13 @@ def orient_normals(normals: Tensor, view: Tensor, eps: float = 1e-12) -> Tensor:
     Returns:
         ``(B, 3, H, W)`` unit normals.
     """
-    to_eye = -view / view.norm(dim=1, keepdim=True).clamp_min(eps)
-    length2 = (normals * normals).sum(dim=1, keepdim=True)
+    to_eye = -view / torch.sqrt(dot3(view, view)).unsqueeze(1).clamp_min(eps)
+    length2 = dot3(normals, normals).unsqueeze(1)
     degenerate = length2 <= eps * eps
     # Safe normalisation: no gradient through the degenerate branch, no division by 0.
     safe = torch.where(degenerate, to_eye, normals)
-    safe = safe * torch.rsqrt((safe * safe).sum(dim=1, keepdim=True).clamp_min(eps * eps))
-    sign = torch.where((safe * view).sum(dim=1, keepdim=True) > 0, -1.0, 1.0).to(safe.dtype)
+    safe = safe * torch.rsqrt(dot3(safe, safe).unsqueeze(1).clamp_min(eps * eps))
+    sign = torch.where(dot3(safe, view).unsqueeze(1) > 0, -1.0, 1.0).to(safe.dtype)
     return safe * sign
 
 

@@ -53,6 +53,7 @@ from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
 from ..sampling import get_memory_budget, row_chunks, sample_offsets
+from ..vec3 import cross3, dot3
 from .common import CommonSettings
 
 __all__ = [
@@ -228,23 +229,9 @@ class Slice:
     normal_length: Tensor
 
 
-def _dot(a: Tensor, b: Tensor, dim: int = 1) -> Tensor:
-    return (a * b).sum(dim=dim, keepdim=True)
-
-
-def dot3(a: Tensor, b: Tensor) -> Tensor:
-    """Dot product over the 3-vector dimension ``-3`` of broadcastable ``(..., 3, H, W)``
-    tensors, removed: ``(..., H, W)``. Written by components (two fused multiply-adds), it
-    makes no 3-vector temporary and reduces over no strided dimension (forward about 3x
-    faster than ``(a * b).sum(-3)`` on tap tensors; ``unbind``, not indexing, so that the
-    backward pass stacks the components' gradients once instead of scattering each)."""
-    ax, ay, az = a.unbind(-3)
-    bx, by, bz = b.unbind(-3)
-    return torch.addcmul(torch.addcmul(ax * bx, ay, by), az, bz)
-
-
-def _unit(x: Tensor, dim: int = 1) -> Tensor:
-    return x * torch.rsqrt(_dot(x, x, dim).clamp_min(1e-30))
+def _unit(x: Tensor) -> Tensor:
+    """``x / |x|`` over dimension ``-3`` (``(..., 3, H, W)``)."""
+    return x * torch.rsqrt(dot3(x, x).clamp_min(1e-30)).unsqueeze(-3)
 
 
 def view_vectors(points: Tensor, orthographic: bool) -> Tensor:
@@ -299,10 +286,9 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
     view = view_vectors(points, frame.orthographic)  # (B, 3, h', W)
     # A frame (t1, t2) perpendicular to v: t1 is the x axis made perpendicular (v is never
     # parallel to x for a point in front of a camera with a finite field of view).
-    x_axis = torch.zeros_like(view)
-    x_axis[:, 0] = 1.0
-    t1 = _unit(x_axis - _dot(x_axis, view) * view)  # (B, 3, h', W)
-    t2 = torch.linalg.cross(view, t1, dim=1)  # (B, 3, h', W)
+    vx = view[:, 0:1]  # (B, 1, h', W): x_axis . v
+    t1 = _unit(torch.cat((1.0 - vx * vx, -vx * view[:, 1:]), dim=1))  # (B, 3, h', W): x_axis - (x_axis . v) v
+    t2 = cross3(view, t1)  # (B, 3, h', W)
     xi = interleaved_gradient_noise(h, w, seed=settings.seed, dtype=dtype, device=device, rows=(r0, r1))  # (1, h', W)
     radius = radius.view(-1, 1, 1, 1)
     max_px = settings.max_radius_fraction * max(h, w)
@@ -312,17 +298,20 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
         psi = (s + xi.unsqueeze(0)) * (math.pi / count)  # (1, 1, h', W)
         d = torch.cos(psi) * t1 + torch.sin(psi) * t2  # (B, 3, h', W)
         velocity = _screen_jacobian(points, d, frame.K, frame.orthographic)  # (B, 2, h', W)
-        speed = velocity.norm(dim=1, keepdim=True).clamp_min(1e-12)  # (B, 1, h', W) px per unit
+        # (sqrt of the components: norm(dim=1) of a 2-channel tensor was 60 ms at 512 x 400)
+        gu, gv = velocity[:, 0:1], velocity[:, 1:2]
+        speed = torch.sqrt(gu * gu + gv * gv).clamp_min(1e-12)  # (B, 1, h', W) px per unit
         wanted_px = settings.search_scale * radius * speed  # (B, 1, h', W)
         # min(wanted, max_px) = max_px - relu(max_px - wanted): smooth in soft mode.
         radius_px = max_px - ops.relu(max_px - wanted_px, scale=max_px)
-        axis = torch.linalg.cross(d, view, dim=1)  # (B, 3, h', W) unit: d is perpendicular to v
-        projected = normal - _dot(normal, axis) * axis  # (B, 3, h', W)
+        axis = cross3(d, view)  # (B, 3, h', W) unit: d is perpendicular to v
+        projected = normal - dot3(normal, axis).unsqueeze(1) * axis  # (B, 3, h', W)
         # pn . v = N . v > 0 for a normal facing the camera, so n lies in (-pi/2, pi/2).
-        n = torch.atan2(_dot(projected, d), _dot(projected, view))  # (B, 1, h', W)
+        n = torch.atan2(dot3(projected, d), dot3(projected, view)).unsqueeze(1)  # (B, 1, h', W)
+        length = torch.sqrt(dot3(projected, projected).clamp_min(1e-30)).unsqueeze(1)  # (B, 1, h', W)
         yield s, Slice(rows=(r0, r1), points=points, view=view, direction=d,
                        screen=(velocity / speed).permute(0, 2, 3, 1), radius_px=radius_px, normal_angle=n,
-                       normal_length=projected.norm(dim=1, keepdim=True))
+                       normal_length=length)
 
 
 def band_bytes(frame: Frame, settings: HorizonSettings, per_pixel: int = 3, graph: bool = False) -> int:
