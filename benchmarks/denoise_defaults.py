@@ -1,4 +1,4 @@
-"""Where ``denoise=2`` of ``gtao`` and ``bitmask`` comes from: harness PSNR at radius 0, 2, 4.
+"""Where the ``denoise`` defaults of ``gtao`` (3) and ``bitmask`` (2) come from: harness PSNR at radius 0 to 4.
 
 Each row is :func:`ssao_torch.evaluate.evaluate` (192 x 256, 256 rays, the harness's
 defaults and cache) of both methods with one ``denoise`` radius: the mean PSNR (dB)
@@ -19,7 +19,7 @@ METHODS = ("gtao", "bitmask")
 def main() -> None:
     print("| denoise | " + " | ".join(f"{m}, built-in | {m}, held-out" for m in METHODS) + " |")
     print("|---|" + "---|" * (2 * len(METHODS)))
-    for radius in (0, 2, 4):
+    for radius in (0, 2, 3, 4):
         cells = {}
         for label, scenes in (("built-in", SCENES), ("held-out", HELD_OUT)):
             r = evaluate(methods=list(METHODS), scenes=scenes, height=192, width=256, rays=256, height_field_rays=64,

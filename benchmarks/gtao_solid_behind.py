@@ -4,7 +4,8 @@ For every built-in and held-out scene, :func:`ssao_torch.evaluate.evaluate` (192
 rays, the harness's defaults and cache) scores ``gtao`` with the paper's rule (a tap is its
 surface point) and with ``solid_behind=True`` (everything behind it on its eye ray, the
 infinite-thickness height field's solid) against the ray-traced reference, beside that
-height field's own score, both without the default denoise. The second rule tracks the height field (its own model of the
+height field's own score, both at ``quality="accurate"`` with the nearest-texel candidate
+(the settings these figures were first measured at) and without the default denoise. The second rule tracks the height field (its own model of the
 scene); the first scores higher against the ray tracer.
 
 Run: ``python benchmarks/gtao_solid_behind.py`` (a few minutes with the references cached).
@@ -22,8 +23,9 @@ def main() -> None:
     for label, scenes in (("built-in", SCENES), ("held-out", HELD_OUT)):
         kw = dict(scenes=scenes, height=192, width=256, rays=256, height_field_rays=64, steps=16, thickness=0.5)
         # No denoise in either row: the rows compare the two models of the scene.
-        surface = evaluate(methods=["gtao"], settings={"gtao": {"denoise": 0}}, **kw)
-        solid = evaluate(methods=["gtao"], settings={"gtao": {"solid_behind": True, "denoise": 0}}, **kw)
+        base = {"quality": "accurate", "nearest_texel": True, "denoise": 0}
+        surface = evaluate(methods=["gtao"], settings={"gtao": base}, **kw)
+        solid = evaluate(methods=["gtao"], settings={"gtao": {**base, "solid_behind": True}}, **kw)
         for name in (*scenes, None):
             cells = [surface.score("gtao", RAY_TRACED, name).psnr, solid.score("gtao", RAY_TRACED, name).psnr,
                      surface.score(HEIGHT_FIELD, RAY_TRACED, name).psnr]

@@ -54,13 +54,19 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
 
     slices_data: per slice a dict with the view vector, slice direction d, projected-normal
     angle n and length, and taps: a list of (side, [(delta, weight, angle), ...]) with the two
-    candidates (bilinear; nearest texel across a depth edge, else bilinear again) of each step.
+    candidates of each step: the points on the tap's eye ray at its bilinear depth and at its
+    nearest texel's depth (the latter across a depth edge only, else the bilinear one again).
     cut=False leaves the radius out of the weights (on screen, on foreground only): for a
     method that clips its occluders to the ball itself.
     """
     frame = build_frame(depth, K.expand(1, 3, 3))
     P, N, valid = frame.points[0], frame.normals[0], frame.valid[0].double()
-    img = torch.cat((P, valid))
+    img = torch.cat((frame.depth[0], valid))  # (2, H, W): depth and foreground
+    K_inv = torch.linalg.inv(K)
+
+    def on_ray(z, u, v):
+        """The point at depth z on the eye ray through pixel coordinates (u, v)."""
+        return z * (K_inv @ torch.tensor([u, v, 1.0], dtype=torch.float64))
     _, h, w = P.shape
     xi = interleaved_gradient_noise(h, w, seed=seed, dtype=torch.float64)[0]
     jit = pixel_noise(h, w, seed=seed, dtype=torch.float64)[0]
@@ -99,17 +105,19 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
                         du, dv = (side * t * r_px * screen).tolist()
                         nu = math.floor(du) + (du % 1.0 > 0.5)
                         nv = math.floor(dv) + (dv % 1.0 > 0.5)
-                        lookups = [(bilinear, x + du, y + dv)]
-                        gap = float((nearest(img, x + nu, y + nv)[:3] - bilinear(img, x + du, y + dv)[:3]).norm())
+                        u, v = x + du, y + dv  # the tap; both candidates lie on its eye ray
+                        tap_b, tap_n = bilinear(img, u, v), nearest(img, x + nu, y + nv)
+                        point_b, point_n = on_ray(tap_b[0], u, v), on_ray(tap_n[0], u, v)
+                        reads = [(point_b, tap_b[1])]
+                        gap = float((point_n - point_b).norm())
                         if nu * nu + nv * nv > 0.25 and gap > EDGE_GAP * radius:
-                            lookups.append((nearest, x + nu, y + nv))
+                            reads.append((point_n, tap_n[1]))
                         else:  # no depth edge, or the nearest texel is the pixel itself
-                            lookups.append(lookups[0])
+                            reads.append(reads[0])
+                        inside = 0 <= u <= w - 1 and 0 <= v <= h - 1
                         candidates = []
-                        for sampler, u, v in lookups:
-                            inside = 0 <= u <= w - 1 and 0 <= v <= h - 1
-                            tap = sampler(img, u, v)
-                            delta = tap[:3] - p
+                        for point, foreground in reads:
+                            delta = point - p
                             dist = float(delta.norm())
                             if dist <= 1e-9 * radius:
                                 candidates.append((delta, 0.0, ang_n + side * math.pi / 2))
@@ -120,7 +128,7 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
                                 weight = float(dist < radius)
                             else:
                                 weight = min(max((1 - dist / radius) / falloff, 0.0), 1.0)
-                            weight *= float(inside) * float(tap[3] > 0.5)
+                            weight *= float(inside) * float(foreground > 0.5)
                             candidates.append((delta, weight, side_angle(delta, axis, view, side)))
                         taps.append((side, candidates))
                 data.append(dict(view=view, d=d, axis=axis, n=ang_n, length=length, taps=taps))

@@ -20,7 +20,7 @@ from .camera import (
     valid_mask,
     view_directions,
 )
-from .sampling import row_chunks
+from .sampling import fast_row_chunks
 
 __all__ = ["Frame", "build_frame"]
 
@@ -59,7 +59,7 @@ _NORMAL_FLOATS = 64  # floats per pixel normals_from_depth holds at its peak (ab
 
 
 def _normals_in_bands(points: Tensor, valid: Tensor, orthographic: bool) -> Tensor:
-    """:func:`~ssao_torch.camera.normals_from_depth` in bands of rows under the memory budget.
+    """:func:`~ssao_torch.camera.normals_from_depth` in bands of rows (:func:`~ssao_torch.sampling.fast_row_chunks`).
 
     Each band is computed with one row of its neighbours on either side (the one-sided
     differences reach one row), so the result is the whole image's, with the temporaries of
@@ -73,7 +73,7 @@ def _normals_in_bands(points: Tensor, valid: Tensor, orthographic: bool) -> Tens
     """
     b, _, h, w = points.shape
     far = points.detach().abs().amax() * 1e3 + 1.0
-    bands = row_chunks(h, b * w * _NORMAL_FLOATS * points.element_size())
+    bands = fast_row_chunks(h, b * w * _NORMAL_FLOATS * points.element_size())
     parts = []
     for start, stop in bands:
         lo, hi = max(0, start - 1), min(h, stop + 1)

@@ -48,6 +48,8 @@ __all__ = [
     "set_memory_budget",
     "memory_budget",
     "row_chunks",
+    "FAST_CHUNK_BYTES",
+    "fast_row_chunks",
     "sample_offsets",
     "sample_periodic",
     "pixel_to_grid",
@@ -62,6 +64,13 @@ __all__ = [
 #: 3840 x 2160 frame's forward pass well under 1.5 GiB resident (benchmarks/, row 7) while
 #: chunks stay large enough that per-chunk overhead is negligible (>= 1 MiB per chunk).
 DEFAULT_MAX_BYTES: int = 256 * 2**20
+
+#: Chunks of a forward pass hold at most this many bytes even under a larger budget: their
+#: tensors then stay in cache and the allocator serves them without page faults (a fresh
+#: tensor of a few MiB is mapped from the system and faulted in page by page). At 512 x 512,
+#: ``"gtao"`` with 1 slice x 4 steps took 161 ms (best of 9) in chunks of the default
+#: 256 MiB and 112 ms in chunks of 16 MiB (8: 140 ms, 32 and 64: 116 ms).
+FAST_CHUNK_BYTES: int = 16 * 2**20
 
 _budget: list[int] = [DEFAULT_MAX_BYTES]
 _compile: list[bool] = [False]
@@ -129,6 +138,18 @@ def row_chunks(height: int, bytes_per_row: int, max_bytes: int | None = None) ->
     budget = get_memory_budget() if max_bytes is None else max_bytes
     rows = max(1, budget // max(1, bytes_per_row))
     return [(start, min(height, start + rows)) for start in range(0, height, rows)]
+
+
+def fast_row_chunks(height: int, bytes_per_row: int) -> list[tuple[int, int]]:
+    """:func:`row_chunks` under the smaller of the memory budget and :data:`FAST_CHUNK_BYTES`,
+    for computations that keep no autograd graph per chunk (the graph's size is the budget's
+    business, see :func:`~ssao_torch.methods.horizon.over_bands`).
+
+    Example:
+        >>> fast_row_chunks(4, FAST_CHUNK_BYTES // 2)
+        [(0, 2), (2, 4)]
+    """
+    return row_chunks(height, bytes_per_row, min(get_memory_budget(), FAST_CHUNK_BYTES))
 
 
 def pixel_to_grid(coords: Tensor, height: int, width: int) -> Tensor:

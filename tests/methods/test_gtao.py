@@ -140,14 +140,14 @@ def slow_gtao(depth, K, radius, slices, steps, falloff):
         occ, moment = 0.0, torch.zeros(3, dtype=torch.float64)
         for sl in data:
             n = sl["n"]
-            horizon = {1: n + math.pi / 2, -1: n - math.pi / 2}
+            # Horizon cosines (XeGTAO's form): a tap's cosine blended towards its edge's by
+            # its weight; the candidate further from v; the horizon closest to v.
+            best = {side: math.cos(n + side * math.pi / 2) for side in (1, -1)}
             for side, candidates in sl["taps"]:
-                edge = n + side * math.pi / 2
-                effective = [edge + weight * (angle - edge) for _, weight, angle in candidates]
-                if side > 0:  # the candidate further from v; the horizon closest to v
-                    horizon[1] = min(horizon[1], max(effective))
-                else:
-                    horizon[-1] = max(horizon[-1], min(effective))
+                edge = math.cos(n + side * math.pi / 2)
+                effective = [edge + weight * (math.cos(angle) - edge) for _, weight, angle in candidates]
+                best[side] = max(best[side], min(effective))
+            horizon = {side: side * math.acos(min(1.0, best[side])) for side in (1, -1)}
 
             def f(th, n=n):
                 return slow_slices.kernel(th, n)
@@ -194,7 +194,8 @@ def test_solid_behind_converges_to_the_infinite_thickness_height_field():
     from ssao_torch.reference import height_field_ao
 
     depth, K = _block_before_wall()
-    fast = dict(slices=8, steps=12, denoise=0)  # pixel by pixel against the reference
+    # pixel by pixel against the reference; real surfaces at the depth edge (no bilinear skirt)
+    fast = dict(slices=8, steps=12, denoise=0, nearest_texel=True)
     surface = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, **fast)
     solid = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, solid_behind=True, **fast)
     field = height_field_ao(depth, K, 0.5, rays=256, steps=32)

@@ -125,21 +125,21 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
         for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter,
                                per_pixel=_per_pixel(settings)):
-            delta = taps.delta  # (2, B, T, 3, h, W): bilinear and nearest candidates
+            delta = taps.delta  # (C, B, T, 3, h, W): the candidates
             # The occluder's part inside the ball; the nearest point decides whether it
             # reaches into the ball at all, and its falloff.
             front, back, near = occluder_in_ball(frame, sl, delta, radius, ops, thickness)
-            weight = falloff_weight(near, radius, settings, ops) * taps.weight  # (2, B, T, h, W)
-            x_front = (horizon_angle(front, sl, taps.side) - start) / math.pi  # (2, B, T, h, W) sector units
+            weight = falloff_weight(near, radius, settings, ops) * taps.weight  # (C, B, T, h, W)
+            x_front = (horizon_angle(front, sl, taps.side) - start) / math.pi  # (C, B, T, h, W) sector units
             x_back = (horizon_angle(back, sl, taps.side) - start) / math.pi
             k = taps.half
             # Positive side: the back point is further from v; negative side: mirrored.
-            lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2).unsqueeze(3)  # (2, B, T, 1, h, W)
+            lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2).unsqueeze(3)  # (C, B, T, 1, h, W)
             hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2).unsqueeze(3)
-            cover = weight.unsqueeze(3) * ops.window(centres, lo, hi, scale=1.0 / math.pi)  # (2, B, T, K, h, W)
-            # A sector is hidden by a tap when both of its candidates hide it (the one that
+            cover = weight.unsqueeze(3) * ops.window(centres, lo, hi, scale=1.0 / math.pi)  # (C, B, T, K, h, W)
+            # A sector is hidden by a tap when all its candidates hide it (the one that
             # occludes less decides, as in GTAO); the mask is the union over taps.
-            unoccluded = unoccluded * torch.prod(1.0 - cover[0] * cover[1], dim=1)
+            unoccluded = unoccluded * torch.prod(1.0 - cover.prod(dim=0), dim=1)
         occlusion = occlusion + sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
     return 1.0 - settings.intensity * occlusion / settings.slice_count
 
@@ -154,7 +154,7 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
     """
-    image = tap_image(frame)  # (B, 4, H, W)
+    image = tap_image(frame)  # (B, 2, H, W)
     return over_bands(frame, radius, settings, ops,
                       lambda rows: _band_visibility(frame, radius, settings, ops, image, rows),
                       per_pixel=_per_pixel(settings))

@@ -9,11 +9,13 @@ The paper's Algorithm 1, per pixel, read top to bottom (slice machinery in
    ``v``, jittered per pixel), build the slice direction ``d`` and project the normal into
    the slice: length ``|pn|``, signed angle ``n`` from ``v`` (lines 8-15);
 2. march ``steps`` taps along the slice's screen line on both sides (lines 17-24); each tap's
-   horizon angle ``theta`` is the angle from ``v`` of the offset to the tap's surface point;
-   a tap's falloff weight (``falloff``, 1 near the point, 0 at ``radius``) pulls its angle
-   towards the hemisphere's edge ``n +- pi/2`` ("bounding the sampling area", sec. 4.3);
-3. each side's horizon is the tap angle closest to ``v``, clamped to the hemisphere around
-   the normal (line 27; ``ops.minimum``/``ops.maximum``, smooth in soft mode);
+   horizon is the cosine of the angle from ``v`` of the offset to the tap's surface point;
+   a tap's falloff weight (``falloff``, 1 near the point, 0 at ``radius``) pulls its cosine
+   towards that of the hemisphere's edge ``n +- pi/2`` ("bounding the sampling area",
+   sec. 4.3; XeGTAO's ``lerp(lowHorizonCos, shc, weight)``);
+3. each side's horizon is the tap closest to ``v`` (the largest cosine), at least the
+   hemisphere's edge (line 27; ``ops.maximum``, smooth in soft mode), turned into an angle
+   by one ``acos`` per side;
 4. the cosine-weighted visible arc between the two horizons has a closed form (eq. 10).
 
 Departures from the paper and from XeGTAO, with reasons:
@@ -22,8 +24,6 @@ Departures from the paper and from XeGTAO, with reasons:
   of ``|pn| * (visible arc)``: both have the same expectation (an open hemisphere
   integrates to exactly 1 over the slice rotations), but the first is exactly 1 on an
   unoccluded plane at any slice count and has less variance;
-* a tap's falloff blends its *angle* towards the hemisphere's edge (XeGTAO blends cosines,
-  "more correct but too expensive" in its comments);
 * XeGTAO's fudges are left out: the fade for small screen radii, the blend of ``|pn|``
   towards 1, the final power 2.2 (the reference is the physical quantity); ``intensity``
   scales the occlusion instead;
@@ -57,10 +57,7 @@ from ..ops import Ops
 from .horizon import (
     HorizonSettings,
     check_range,
-    arc_integral,
-    dot3,
     falloff_weight,
-    horizon_angle,
     occluder_in_ball,
     over_bands,
     slice_taps,
@@ -94,12 +91,43 @@ class GTAOSettings(HorizonSettings):
             (both without denoise; the solid behind a thin pole darkens the wall behind
             it), hence the default.
 
-    The shared defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
-    ``sample_power`` 1, ``search_scale`` 1) were chosen on the seven built-in scenes at
-    96 x 128 pixels against the ray-traced reference (mean PSNR 23.5 dB; each field's
-    documentation gives the alternatives tried), few enough choices not to fit the scenes.
+        quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default
+            ``"fast"`` (1 slice x 4 steps per side, 8 taps per pixel; see below).
+        nearest_texel: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but
+            default False (see below).
+        denoise: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default 3:
+            with one slice per pixel the blur has more to average; at the defaults above,
+            radius 3 scored 0.3 dB more than 2 on the built-in scenes, and on the held-out
+            scenes too (``python benchmarks/denoise_defaults.py``).
+
+    Defaults: ``quality="fast"`` with ``nearest_texel=False`` is the most accurate of the
+    candidates measured by ``python benchmarks/gtao_defaults.py`` that runs about as fast
+    as the 16-tap tutorial SSAO of ``ssao-torch bench`` row 2 (harness PSNR against the
+    ray tracer, built-in / held-out scenes, all with ``denoise=2``; ms at 512 x 512, best /
+    median of 9 on a 2-core Xeon, in one run where the tutorial took 107 / 121 ms):
+
+    ================  =============  ===============  ==============
+    slices x steps    nearest_texel  PSNR dB          ms
+    ================  =============  ===============  ==============
+    1 x 4 (default)   False          22.84 / 23.85    121 / 145
+    1 x 4             True           22.93 / 23.90    186 / 238
+    1 x 6             False          24.00 / 24.68    162 / 178
+    1 x 8             False          24.48 / 24.87    153 / 197
+    3 x 3 (``high``)  True           22.53 / 23.66    341 / 359
+    8 x 8 (accurate)  True           25.59 / 25.86    1895 / 2156
+    ================  =============  ===============  ==============
+
+    Steps along a slice are worth more than slices once the denoiser averages neighbouring
+    pixels, whose slices are rotated by the interleaved noise. ``quality="accurate",
+    nearest_texel=True`` is the choice for accuracy (2.8 dB more at 15 times the time).
+    The other shared defaults (``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1) were
+    chosen on the seven built-in scenes at 96 x 128 pixels against the ray-traced
+    reference (each field's documentation gives the alternatives tried).
     """
 
+    quality: str = "fast"
+    nearest_texel: bool = False
+    denoise: int = 3
     thin_occluder_compensation: float | Tensor = 0.0
     solid_behind: bool = False
 
@@ -125,6 +153,29 @@ def _moment_v(h: Tensor, n: Tensor) -> Tensor:
     return -torch.cos(n) * c ** 3 / 3.0 + torch.sin(n) * s ** 3 / 3.0
 
 
+def _occluded_arcs(h_pos: Tensor, h_neg: Tensor, n: Tensor, sin_n: Tensor) -> Tensor:
+    """Eq. 10 for the occluded arcs ``[h_pos, n + pi/2]`` and ``[n - pi/2, h_neg]`` of a slice.
+
+    With ``A(h) = (cos n + 2 h sin n - cos(2 h - n)) / 4``
+    (:func:`~ssao_torch.methods.horizon.arc_integral`), the sum ``A(n + pi/2) - A(h_pos) +
+    A(n - pi/2) - A(h_neg)`` simplifies (``cos(2 (n +- pi/2) - n) = -cos n``) to
+    ``(2 sin n (2 n - h_pos - h_neg) + 2 cos n + cos(2 h_pos - n) + cos(2 h_neg - n)) / 4``:
+    one ``cos n`` instead of four ``cos n, sin n`` pairs (tested against the quadrature of
+    the slow reference).
+
+    Args:
+        h_pos, h_neg, n, sin_n: ``(B, 1, h, W)`` horizons, normal angle and its sine.
+    """
+    two_n = 2.0 * n
+    return (2.0 * sin_n * (two_n - h_pos - h_neg) + 2.0 * torch.cos(n)
+            + torch.cos(2.0 * h_pos - n) + torch.cos(2.0 * h_neg - n)) * 0.25
+
+
+def _candidates(x: Tensor, ops: Ops) -> Tensor:
+    """``(C, B, k, h, W)`` candidate cosines -> ``(B, k, h, W)``: the smallest (occluding least)."""
+    return x[0] if x.shape[0] == 1 else ops.minimum(x, dim=0)
+
+
 def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool,
           image: Tensor, rows: tuple[int, int]) -> tuple[Tensor, ...]:
     """Visibility ``(B, 1, h, W)`` (and bent normals ``(B, 3, h, W)`` if ``bent``) of output
@@ -137,31 +188,43 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
     for s, sl in slices(frame, radius, settings, ops, rows):
         n = sl.normal_angle  # (B, 1, h, W)
         top, bottom = n + _HALF_PI, n - _HALF_PI  # hemisphere edges on the + and - sides
-        h_pos, h_neg = top, bottom  # (B, 1, h, W) horizons, start at the edges
+        # Horizons as cosines of their angle from v (XeGTAO's form): they start at the edges,
+        # cos(n + pi/2) = -sin n and cos(n - pi/2) = sin n, and rise towards v (cosine 1).
+        sin_n = torch.sin(n)
+        edge_pos, edge_neg = -sin_n, sin_n  # (B, 1, h, W)
+        c_pos, c_neg = edge_pos, edge_neg
+        vx, vy, vz = (c.unsqueeze(1) for c in sl.view.unbind(1))  # (B, 1, h, W) each
         for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter):
-            delta = taps.delta  # (2, B, T, 3, h, W)
+            dx, dy, dz = taps.parts  # (C, B, T, h, W) each
+            dist2 = taps.dist2
             if settings.solid_behind:
                 # The ray behind the tap's surface: its first point in the ball is the horizon point.
-                delta, _, distance = occluder_in_ball(frame, sl, delta, radius, ops, None)
-            elif isinstance(c, Tensor) or c != 0.0:
-                view = sl.view.unsqueeze(1)  # (B, 1, 3, h, W)
-                delta_falloff = delta + c * dot3(delta, view).unsqueeze(-3) * view
-                distance = torch.sqrt(dot3(delta_falloff, delta_falloff))  # (2, B, T, h, W)
-            else:
-                # |delta| > 0 (slice_taps moves a tap on the point itself away): sqrt has a gradient.
-                distance = torch.sqrt(dot3(delta, delta))  # (2, B, T, h, W)
-            weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (2, B, T, h, W)
-            theta = horizon_angle(delta, sl, taps.side)  # (2, B, T, h, W)
+                front, _, distance = occluder_in_ball(frame, sl, taps.delta, radius, ops, None)
+                dx, dy, dz = front.unbind(-3)
+                dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz).clamp_min(1e-30)
+            along = torch.addcmul(torch.addcmul(dx * vx, dy, vy), dz, vz)  # (C, B, T, h, W): offset . v
+            if not settings.solid_behind:
+                if isinstance(c, Tensor) or c != 0.0:
+                    # |delta + c (delta . v) v|^2 = |delta|^2 + (2 c + c^2) (delta . v)^2
+                    distance = torch.sqrt(dist2 + (2.0 * c + c * c) * along * along)
+                else:
+                    distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
+            cosine = along * torch.rsqrt(dist2)  # (C, B, T, h, W): cosine of the tap's angle from v
+            weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (C, B, T, h, W)
             k = taps.half
-            # A tap's angle pulled towards the hemisphere's edge by its weight; of its two
-            # candidates the one further from v (occluding less).
-            pos = ops.maximum(top + weight[:, :, :k] * (theta[:, :, :k] - top), dim=0)  # (B, k, h, W)
-            neg = ops.minimum(bottom + weight[:, :, k:] * (theta[:, :, k:] - bottom), dim=0)  # (B, k, h, W)
+            # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
+            # candidates the one further from v (occluding less, the smaller cosine).
+            pos = _candidates(edge_pos + weight[:, :, :k] * (cosine[:, :, :k] - edge_pos), ops)  # (B, k, h, W)
+            neg = _candidates(edge_neg + weight[:, :, k:] * (cosine[:, :, k:] - edge_neg), ops)
             # Algorithm 1, lines 17-27: the horizon closest to v on each side.
-            h_pos = ops.minimum(torch.cat((h_pos, pos), dim=1), dim=1).unsqueeze(1)
-            h_neg = ops.maximum(torch.cat((h_neg, neg), dim=1), dim=1).unsqueeze(1)
+            c_pos = ops.maximum(torch.cat((c_pos, pos), dim=1), dim=1).unsqueeze(1)
+            c_neg = ops.maximum(torch.cat((c_neg, neg), dim=1), dim=1).unsqueeze(1)
+        # Back to angles, signed by side (a domain guard: the smooth maximum may pass 1).
+        lim = 1.0 - 16.0 * torch.finfo(c_pos.dtype).eps
+        h_pos = torch.acos(c_pos.clamp(-lim, lim))  # (B, 1, h, W) in [0, top]
+        h_neg = -torch.acos(c_neg.clamp(-lim, lim))  # in [bottom, 0]
         # Eq. 10: the occluded arcs between each horizon and the hemisphere's edge.
-        occluded = (arc_integral(top, n) - arc_integral(h_pos, n)) + (arc_integral(bottom, n) - arc_integral(h_neg, n))
+        occluded = _occluded_arcs(h_pos, h_neg, n, sin_n)  # (B, 1, h, W)
         occlusion = occlusion + sl.normal_length * occluded
         if moment is not None:
             # Visible minus open first moments (d and v components) of the slice.
@@ -180,7 +243,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
 
 def _gtao_bands(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool) -> tuple[Tensor, ...]:
     """:func:`_gtao` over the whole image, in bands of rows (:func:`over_bands`)."""
-    image = tap_image(frame)  # (B, 4, H, W)
+    image = tap_image(frame)  # (B, 2, H, W)
     return over_bands(frame, radius, settings, ops, lambda rows: _gtao(frame, radius, settings, ops, bent, image, rows))
 
 

@@ -200,7 +200,7 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     """
     sampling = HorizonSettings(slices=settings.directions, steps=settings.steps, search_scale=settings.search,
                                seed=settings.seed)
-    image = tap_image(frame)  # (B, 4, H, W)
+    image = tap_image(frame)  # (B, 2, H, W)
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     cosine = settings.weighting == "cosine"
 
@@ -209,33 +209,36 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
         jitter = step_jitter(frame, sampling, rows)  # (1, h, W)
         total = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
         for s, sl in slices(frame, radius, sampling, ops, rows):
-            for sign in (1.0, -1.0):
-                n_side = sign * sl.normal_angle  # (B, 1, h, W): the projected normal, this side positive
-                tangent = n_side + 0.5 * math.pi  # angle of the tangent plane from v
-                horizon = tangent - settings.bias  # (B, 1, h, W): paper's angle bias
-                occ = torch.zeros_like(horizon)
-                for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
-                    k = taps.half
+            signs = (1.0, -1.0)
+            n_sides = {sign: sign * sl.normal_angle for sign in signs}  # (B, 1, h, W): this side positive
+            tangents = {sign: n_sides[sign] + 0.5 * math.pi for sign in signs}  # angle of the tangent plane from v
+            horizons = {sign: tangents[sign] - settings.bias for sign in signs}  # (B, 1, h, W): paper's angle bias
+            occ = {sign: torch.zeros_like(sl.normal_angle) for sign in signs}
+            for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
+                k = taps.half
+                for sign in signs:
                     part = slice(0, k) if sign > 0 else slice(k, 2 * k)
-                    delta = taps.delta[:, :, part]  # (2, B, k, 3, h, W): bilinear and nearest candidates
-                    theta = horizon_angle(delta, sl, 1.0)  # (2, B, k, h, W): unsigned angle from v, in [0, pi]
+                    tangent, n_side = tangents[sign], n_sides[sign]
+                    delta = torch.stack([c[:, :, part] for c in taps.parts], dim=-3)  # (C, B, k, 3, h, W) candidates
+                    theta = horizon_angle(delta, sl, 1.0)  # (C, B, k, h, W): unsigned angle from v, in [0, pi]
                     # An off-screen or background candidate is pulled down to the tangent (no
-                    # occlusion); of the two candidates the one that occludes less is taken, as
+                    # occlusion); of the candidates the one that occludes less is taken, as
                     # "gtao" does.
                     theta = ops.maximum(tangent + taps.weight[:, :, part] * (theta - tangent), dim=0)  # (B, k, h, W)
-                    dist2 = dot3(delta, delta)  # (2, B, k, h, W)
+                    dist2 = taps.dist2[:, :, part]  # (C, B, k, h, W)
                     atten = ops.minimum(ops.clamp((1.0 - dist2 / (r * r)) / settings.falloff, 0.0, 1.0), dim=0)
                     # The running horizon before and after each step (the paper's loop over
                     # steps, as one running minimum); a step adds W(r) (g(before) - g(after)).
-                    running = ops.cummin(torch.cat((horizon, theta), dim=1), dim=1)  # (B, k + 1, h, W)
+                    running = ops.cummin(torch.cat((horizons[sign], theta), dim=1), dim=1)  # (B, k + 1, h, W)
                     before, after = running[:, :-1], running[:, 1:]
                     if cosine:
                         gain = arc_integral(before, n_side) - arc_integral(after, n_side)
                     else:
                         gain = torch.cos(after) - torch.cos(before)
-                    occ = occ + (atten * gain).sum(dim=1, keepdim=True)
-                    horizon = running[:, -1:]
-                total = total + (2.0 * sl.normal_length * occ if cosine else occ)
+                    occ[sign] = occ[sign] + (atten * gain).sum(dim=1, keepdim=True)
+                    horizons[sign] = running[:, -1:]
+            for sign in signs:
+                total = total + (2.0 * sl.normal_length * occ[sign] if cosine else occ[sign])
         return total / (2 * settings.directions)
 
     return over_bands(frame, radius, sampling, ops, band)

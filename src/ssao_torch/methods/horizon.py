@@ -24,13 +24,16 @@ Departures from XeGTAO (Strugar, McCalla 2021, the structure followed here), wit
 * slice rotations are uniform about ``v`` in view space (and the screen direction follows
   from the projection), not uniform in screen space: the integral above assumes the former;
   the two agree at the image centre and differ off axis with a wide field of view;
-* each tap reads the view-space positions ``frame.points`` twice: bilinearly (exact on
-  smooth surfaces, differentiable in the tap position, but across a depth edge a blend of
-  the two surfaces: a fictitious skirt in front of the far one, which darkens the wall
-  behind a thin pole) and at the nearest texel (a real surface point, as XeGTAO snaps, but
-  off the slice plane, which darkens tilted planes). Where the two are more than half a
-  radius apart (a depth edge) the method keeps the one that occludes less, elsewhere the
-  bilinear one. In soft mode the snapping and that test are smooth steps;
+* a tap reads the depth (and the foreground mask) at its position on the slice's screen
+  line and places its surface point on that position's eye ray, so it lies exactly on the
+  slice plane (XeGTAO reconstructs a tap's position from its depth the same way, at the
+  texel it snaps to). The bilinear depth is exact on smooth surfaces and differentiable in
+  the tap position, but across a depth edge it blends the two surfaces: a fictitious skirt
+  in front of the far one, which darkens the wall behind a thin pole. With
+  ``nearest_texel`` the tap also reads the nearest texel's depth (a real surface, as
+  XeGTAO snaps, but a staircase on tilted planes, which darkens them); where the two
+  points are more than half a radius apart (a depth edge) the method keeps the one that
+  occludes less, elsewhere the bilinear one. In soft mode that test is a smooth step;
 * a tap beyond the outermost texel centres, or on a background pixel, gets weight 0: it
   never occludes (clamp-to-edge addressing would repeat the border's surface, off the
   slice plane);
@@ -52,7 +55,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
-from ..sampling import get_memory_budget, row_chunks, sample_offsets
+from ..sampling import fast_row_chunks, get_memory_budget, row_chunks, sample_offsets
 from ..vec3 import cross3, dot3
 from .common import CommonSettings
 
@@ -79,13 +82,15 @@ __all__ = [
 
 #: ``quality`` name -> (slices, steps per side). ``"low"`` to ``"ultra"`` are XeGTAO's
 #: presets (XeGTAO.h, Strugar & McCalla 2021), meant for a spatio-temporal denoiser after
-#: them; ``"accurate"`` is this library's default, chosen against the references (see the
-#: settings classes).
+#: them; ``"fast"`` (the default of ``"gtao"``) and ``"accurate"`` (the default of
+#: ``"bitmask"``) are this library's, chosen against the references (see the settings
+#: classes).
 QUALITY_PRESETS: dict[str, tuple[int, int]] = {
     "low": (1, 2),
     "medium": (2, 2),
     "high": (3, 3),
     "ultra": (9, 3),
+    "fast": (1, 4),
     "accurate": (8, 8),
 }
 
@@ -94,9 +99,14 @@ _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates st
 #: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
 GRAPH_FACTOR = 16
 _SLICE_FLOATS = 48  # floats per pixel a slice keeps besides its taps (frame, angles, screen)
-_TAP_FLOATS = 32  # floats per tap candidate inside slice_taps (offsets, reads, margins, masks)
+_TAP_FLOATS = 16  # floats per tap candidate inside slice_taps (offsets, reads, rays, offsets, masks)
 _EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (0.1: -0.3 dB, 0.25: -0.15 dB on 4 scenes)
 _ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on screen
+
+
+def _is_one(x) -> bool:
+    """``x`` is the plain number 1 (a tensor setting is never skipped)."""
+    return not isinstance(x, Tensor) and float(x) == 1.0
 
 
 def _is_number(x) -> bool:
@@ -129,9 +139,9 @@ class HorizonSettings(CommonSettings):
 
     Attributes:
         quality: a key of :data:`QUALITY_PRESETS` giving (slices, steps); XeGTAO's
-            ``"low"`` 1x2, ``"medium"`` 2x2, ``"high"`` 3x3, ``"ultra"`` 9x3, and
-            ``"accurate"`` 8x8 (default: for ``"gtao"`` 8x12 scored 0.1 dB lower, 16x8
-            0.1 dB higher on two scenes at twice the cost).
+            ``"low"`` 1x2, ``"medium"`` 2x2, ``"high"`` 3x3, ``"ultra"`` 9x3, and this
+            library's ``"fast"`` 1x4 and ``"accurate"`` 8x8 (default here; for ``"gtao"``
+            8x12 scored 0.1 dB lower, 16x8 0.1 dB higher on two scenes at twice the cost).
         slices: number of slices (int >= 1), overriding the preset; None = the preset's.
         steps: taps per side of a slice (int >= 1), overriding the preset; None = the preset's.
         falloff: fraction of the radius over which a tap's weight fades linearly from 1 (at
@@ -152,9 +162,15 @@ class HorizonSettings(CommonSettings):
         seed: seed of the per-pixel slice rotation and step jitter (int).
         denoise: as in :class:`CommonSettings`, but default 2 (XeGTAO also follows its
             slices with a spatial denoiser): on the built-in scenes radius 2 lifted the mean
-            PSNR of ``"gtao"`` from 24.9 to 25.6 dB and of ``"bitmask"`` from 25.0 to 25.5,
-            radius 4 less; on the held-out scenes, checked after the choice, 25.3 to 25.9
-            and 24.7 to 25.1 (``python benchmarks/denoise_defaults.py``).
+            PSNR of ``"bitmask"`` from 25.0 to 25.5 dB, radius 4 less; on the held-out
+            scenes, checked after the choice, 24.7 to 25.1 (``python
+            benchmarks/denoise_defaults.py``). ``"gtao"`` redeclares it.
+
+        nearest_texel: True (default here): each tap also reads the depth at its nearest
+            texel and, across a depth edge, keeps the candidate that occludes less (see
+            :class:`SliceTaps`); False: the bilinear depth only, about 40 % less time per
+            tap. For ``"gtao"`` at 8 x 8 the second candidate is worth 0.3 dB (2 dB on
+            ``thin``), at 1 x 4 under 0.1 dB (``python benchmarks/gtao_defaults.py``).
 
     Soft-mode temperature (``DEFAULT_TEMPERATURE`` 0.02): dimensionless; angles are compared
     in radians, distances in units of ``radius``, screen margins in units of the screen
@@ -171,6 +187,7 @@ class HorizonSettings(CommonSettings):
     max_radius_fraction: float = 0.5
     seed: int = 0
     denoise: int = 2
+    nearest_texel: bool = True
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.02
 
@@ -178,6 +195,8 @@ class HorizonSettings(CommonSettings):
         super().__post_init__()
         if self.quality not in QUALITY_PRESETS:
             raise ValueError(f"quality must be one of {tuple(QUALITY_PRESETS)}, got {self.quality!r}")
+        if not isinstance(self.nearest_texel, bool):
+            raise TypeError(f"nearest_texel must be a bool, got {type(self.nearest_texel).__name__}")
         for name in ("slices", "steps", "seed"):
             value = getattr(self, name)
             if value is None and name != "seed":
@@ -322,7 +341,8 @@ def band_bytes(frame: Frame, settings: HorizonSettings, per_pixel: int = 3, grap
         frame: the views; settings: the sampling; per_pixel: as :func:`slice_taps`'.
     """
     b, _, _, w = frame.shape
-    floats = _SLICE_FLOATS + 2 * 2 * settings.step_count * (_TAP_FLOATS + per_pixel)
+    candidates = 2 if settings.nearest_texel else 1
+    floats = _SLICE_FLOATS + 2 * candidates * settings.step_count * (_TAP_FLOATS + per_pixel)
     if graph:
         floats *= settings.slice_count
     return b * w * floats * frame.depth.element_size()
@@ -363,7 +383,7 @@ def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops
         chunks = row_chunks(h, graph_rows, budget)
         parts = [torch.utils.checkpoint.checkpoint(band, rows, use_reentrant=False) for rows in chunks]
     else:
-        chunks = row_chunks(h, band_bytes(frame, settings, per_pixel), budget)
+        chunks = fast_row_chunks(h, band_bytes(frame, settings, per_pixel))
         parts = [band(rows) for rows in chunks]
     if isinstance(parts[0], Tensor):
         return torch.cat(parts, dim=2)
@@ -373,33 +393,43 @@ def over_bands(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops
 @dataclass(frozen=True)
 class SliceTaps:
     """A chunk of taps of one slice: ``T = 2 k`` taps, the ``k`` steps on the positive side
-    (towards ``d``) first, then the same steps on the negative side; each tap has two
-    candidates (index 0: bilinear; 1: the nearest texel across a depth edge, the bilinear
-    tap again elsewhere). A method takes, per tap, the candidate that occludes less: across
-    a depth edge the bilinear one is a fictitious blend of the two surfaces, in front of the
-    far one, while on a smooth surface the bilinear one is exact and the nearest one (off
-    the slice plane) errs towards occlusion.
+    (towards ``d``) first, then the same steps on the negative side. A tap is a point of the
+    slice's screen line; its surface point lies on that position's eye ray at the depth read
+    there, so it lies on the slice plane. Each tap has ``C`` candidates (index 0: the
+    bilinear depth; with ``nearest_texel``, index 1: the nearest texel's depth across a depth
+    edge, the bilinear one again elsewhere). A method takes, per tap, the candidate that
+    occludes less: across a depth edge the bilinear depth is a fictitious blend of the two
+    surfaces, in front of the far one, while on a smooth surface it is exact and the nearest
+    texel's depth (a staircase) errs towards occlusion.
 
     ``H`` below is the height of the slice's band of rows.
 
     Attributes:
-        delta: ``(2, B, T, 3, H, W)`` view-space offset from the point to each tap's surface.
-        weight: ``(2, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff).
+        parts: ``(dx, dy, dz)``, each ``(C, B, T, H, W)``: the view-space offset from the
+            point to each candidate's surface point, by components.
+        dist2: ``(C, B, T, H, W)`` its squared length (> 0).
+        weight: ``(C, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff).
     """
 
-    delta: Tensor
+    parts: tuple[Tensor, Tensor, Tensor]
+    dist2: Tensor
     weight: Tensor
+
+    @property
+    def delta(self) -> Tensor:
+        """``(C, B, T, 3, H, W)``: :attr:`parts` stacked."""
+        return torch.stack(self.parts, dim=-3)
 
     @property
     def half(self) -> int:
         """``k``: taps per side in this chunk."""
-        return self.delta.shape[2] // 2
+        return self.dist2.shape[2] // 2
 
     @property
     def side(self) -> Tensor:
         """``(1, T, 1, 1)``: +1 for the first ``k`` taps, -1 for the others."""
         k = self.half
-        return torch.cat((torch.ones(k), -torch.ones(k))).to(self.delta).view(1, 2 * k, 1, 1)
+        return torch.cat((torch.ones(k), -torch.ones(k))).to(self.dist2).view(1, 2 * k, 1, 1)
 
 
 def _step_fractions(settings: HorizonSettings, s: int, steps: range, jitter: Tensor) -> Tensor:
@@ -410,6 +440,46 @@ def _step_fractions(settings: HorizonSettings, s: int, steps: range, jitter: Ten
     return (j + offset) / count
 
 
+def _exits(u: Tensor, su: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """Pixels along ``+su`` and ``-su`` (a screen direction component) from texel coordinate
+    ``u`` to the outermost texel centre, ``0`` or ``size - 1``, each moves towards, plus
+    :data:`_ON_TEXEL`; about 1e6 px or more where ``su = 0``."""
+    scale = 1.0 / su.abs().clamp_min(1e-12)
+    up, down = ((size - 1) - u + _ON_TEXEL) * scale, (u + _ON_TEXEL) * scale  # towards size - 1, towards 0
+    forward = su > 0
+    return torch.where(forward, up, down), torch.where(forward, down, up)
+
+
+def line_geometry(frame: Frame, sl: Slice) -> tuple[Tensor, ...]:
+    """Per pixel of a slice's band, what every tap along its screen line shares.
+
+    A tap ``t`` pixels along the unit screen direction ``(su, sv)`` has the pixel's ray
+    ``K^-1 (u, v, 1)`` plus ``t`` times its derivative (the ray is affine in the pixel).
+
+    Returns:
+        ``rx, ry, drx, dry``: ``(B, 1, H, W)`` the ray's x and y components at the pixel and
+        per pixel along the line (perspective: the point is ``z (rx, ry, 1)``; orthographic:
+        ``(rx, ry, z)``); ``exit_pos, exit_neg``: ``(B, 1, H, W)`` pixels from the pixel to
+        the rectangle of texel centres along ``+-(su, sv)``; ``centre``: ``(B, 1, H, W)``
+        pixels after which a tap's nearest texel is no longer the pixel itself.
+    """
+    _, _, h, w = frame.shape
+    r0, r1 = sl.rows
+    dtype, device = frame.points.dtype, frame.points.device
+    kinv = torch.linalg.inv(frame.K).view(-1, 3, 3, 1, 1, 1)  # (B, 3, 3, 1, 1, 1)
+    u = torch.arange(w, dtype=dtype, device=device).view(1, 1, 1, w)
+    v = torch.arange(r0, r1, dtype=dtype, device=device).view(1, 1, r1 - r0, 1)
+    su, sv = sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1)  # (B, 1, H, W)
+    rx = kinv[:, 0, 0] * u + kinv[:, 0, 1] * v + kinv[:, 0, 2]
+    ry = kinv[:, 1, 0] * u + kinv[:, 1, 1] * v + kinv[:, 1, 2]
+    drx = kinv[:, 0, 0] * su + kinv[:, 0, 1] * sv
+    dry = kinv[:, 1, 0] * su + kinv[:, 1, 1] * sv
+    (u_pos, u_neg), (v_pos, v_neg) = _exits(u, su, w), _exits(v, sv, h)
+    exit_pos, exit_neg = torch.minimum(u_pos, v_pos), torch.minimum(u_neg, v_neg)
+    centre = 0.5 / torch.maximum(su.abs(), sv.abs())  # max(|su|, |sv|) >= 1/sqrt(2)
+    return rx, ry, drx, dry, exit_pos, exit_neg, centre
+
+
 def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: HorizonSettings, ops: Ops,
                image: Tensor, jitter: Tensor, per_pixel: int = 3) -> Iterator[SliceTaps]:
     """The taps of slice ``s`` along its screen line, for the slice's band of rows, in
@@ -417,15 +487,18 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
 
     Step ``j`` lies ``((j + jitter_j) / steps) ** sample_power * radius_px`` pixels from the
     pixel on both sides (bilinear taps below a pixel still see the neighbouring texels).
-    Taps read the whole image, whatever the band.
+    Each tap reads the depth and the foreground mask there (:func:`tap_image`), bilinearly
+    and, with ``nearest_texel``, at the nearest texel, and places its surface point on its
+    own eye ray at that depth. Taps read the whole image, whatever the band.
 
     Args:
         frame: the views; sl: the slice (its ``rows`` are the band); s: its index;
         radius: ``(B,)`` world radius; settings, ops: as the method's.
-        image: ``(B, 4, H, W)`` positions and the foreground mask (:func:`tap_image`).
+        image: ``(B, 2, H, W)`` depth and foreground mask (:func:`tap_image`).
         jitter: ``(1, h, W)`` per-pixel step jitter in [0, 1) of the band's rows
             (:func:`step_jitter` with the slice's ``rows``).
-        per_pixel: how many tensors of a tap's size the caller keeps per tap (chunk sizing).
+        per_pixel: how many tensors of a tap candidate's size the caller keeps per tap
+            candidate (chunk sizing).
 
     Yields:
         :class:`SliceTaps` chunks covering every step, tensors over the band's rows.
@@ -433,54 +506,57 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
     b, _, h, w = frame.shape
     r0, r1 = sl.rows
     count = settings.step_count
-    radius = radius.view(-1, 1, 1, 1, 1)
-    per_step = 2 * 2 * b * (r1 - r0) * w * (_TAP_FLOATS + per_pixel) * image.element_size()
+    candidates = 2 if settings.nearest_texel else 1
+    radius = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
+    per_step = 2 * candidates * b * (r1 - r0) * w * (_TAP_FLOATS + per_pixel) * image.element_size()
     chunk = max(1, get_memory_budget() // per_step)
-    u = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
-    v = torch.arange(r0, r1, dtype=image.dtype, device=image.device).view(1, 1, r1 - r0, 1)
+    rx0, ry0, drx, dry, exit_pos, exit_neg, centre = line_geometry(frame, sl)
+    neg_px, neg_py, neg_pz = (-c.unsqueeze(1) for c in sl.points.unbind(1))  # (B, 1, h, W) each
     for start in range(0, count, chunk):
         steps = range(start, min(count, start + chunk))
-        frac = _step_fractions(settings, s, steps, jitter)  # (1, k, h', W)
-        dist_px = frac ** settings.sample_power * sl.radius_px  # (B, k, h', W)
-        dist_px = torch.cat((dist_px, -dist_px), dim=1)  # (B, T, h', W) signed
-        offsets = dist_px.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h', W, 2)
-        t = offsets.shape[1]
-        # Two candidates per tap: bilinear (exact on smooth surfaces, but a blend of two
-        # surfaces across a depth edge) and the nearest texel (always a real surface
-        # point, but off the slice's plane). Both are read in one lookup.
-        # Snapping: floor + [frac > 1/2]; in soft mode a smooth step of the fraction (in
-        # pixels), rescaled to go exactly from 0 to 1 so that it is continuous at integers.
-        whole = torch.floor(offsets)
-        ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
-        nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])
-        offsets = torch.stack((offsets, nearest))  # (2, B, T, H, W, 2)
-        offsets2 = offsets.transpose(0, 1).reshape(b, 2 * t, r1 - r0, w, 2)
-        taps = sample_offsets(image, offsets2, rows=(r0, r1))  # (B, 2T, 4, h', W)
-        taps = taps.view(b, 2, t, 4, r1 - r0, w).transpose(0, 1)  # (2, B, T, 4, h', W)
-        # Distance (pixels) inside the rectangle of texel centres [0, W - 1] x [0, H - 1]:
-        # beyond it the clamped lookup reads a point off the slice's plane.
-        tu, tv = u + offsets[..., 0], v + offsets[..., 1]  # (2, B, T, H, W)
-        margins = torch.stack((tu, w - 1 - tu, tv, h - 1 - tv)) + _ON_TEXEL  # (4, 2, B, T, H, W)
-        on_screen = ops.step(ops.minimum(margins, dim=0, scale=sl.radius_px), scale=sl.radius_px)  # (2, B, T, H, W)
-        # The nearest candidate counts only across a depth edge (the candidates further apart
-        # than EDGE_GAP radii) and when its texel is not the pixel itself (under half a pixel
-        # away: the centre texel tells nothing); elsewhere both candidates are the bilinear one.
-        away = ops.step((nearest * nearest).sum(dim=-1) - 0.25).unsqueeze(2)  # (B, T, 1, H, W)
-        apart = taps[1, :, :, :3] - taps[0, :, :, :3]  # (B, T, 3, H, W)
-        gap2 = dot3(apart, apart).unsqueeze(2)  # (B, T, 1, H, W)
-        gap = torch.sqrt(gap2 + (1e-12 * radius) ** 2)  # no infinite slope at gap 0
-        use = away * ops.step(gap - _EDGE_GAP * radius, scale=radius)  # (B, T, 1, H, W)
-        taps = torch.stack((taps[0], taps[0] + use * (taps[1] - taps[0])))
-        on_screen = torch.stack((on_screen[0], on_screen[0] + use[:, :, 0] * (on_screen[1] - on_screen[0])))
-        foreground = ops.step(taps[:, :, :, 3] - 0.5)  # (2, B, T, H, W)
-        delta = taps[:, :, :, :3] - sl.points.unsqueeze(1)  # (2, B, T, 3, h', W)
-        # A tap clamped back onto the pixel itself (at the border, or rounded to it) has
-        # delta = 0, where norms and angles have no derivative: it is moved behind the
-        # point, beyond the radius, without a gradient (it cannot occlude anyway).
-        degenerate = dot3(delta, delta).unsqueeze(3) <= (1e-9 * radius) ** 2  # (2, B, T, 1, H, W)
-        behind = -2.0 * radius * sl.view.unsqueeze(1)  # (B, 1, 3, H, W)
-        delta = torch.where(degenerate, behind, delta)
-        yield SliceTaps(delta=delta, weight=on_screen * foreground)
+        frac = _step_fractions(settings, s, steps, jitter)  # (1, k, h, W)
+        reach = (frac if _is_one(settings.sample_power) else frac ** settings.sample_power) * sl.radius_px  # (B, k, h, W)
+        dist = torch.cat((reach, -reach), dim=1)  # (B, T, h, W) signed pixels along the line
+        offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
+        taps = sample_offsets(image, offsets, rows=(r0, r1))  # (B, T, 2, h, W)
+        rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
+        ry = torch.addcmul(ry0, dist, dry)
+        z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
+        if candidates == 2:
+            snapped = sample_offsets(image, offsets, rows=(r0, r1), mode="nearest")  # (B, T, 2, h, W)
+            zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
+            # The nearest texel counts only when it is not the pixel itself (it tells nothing)
+            # and across a depth edge: its surface point further than EDGE_GAP radii from the
+            # bilinear one (both on the tap's ray).
+            away = ops.step(reach - centre)  # (B, k, h, W), in pixels
+            away = torch.cat((away, away), dim=1)  # (B, T, h, W)
+            ray2 = 1.0 if frame.orthographic else torch.addcmul(rx * rx, ry, ry) + 1.0
+            gap = torch.sqrt((zn - z) ** 2 * ray2 + (1e-12 * radius) ** 2)  # no infinite slope at gap 0
+            use = away * ops.step(gap - _EDGE_GAP * radius, scale=radius)  # (B, T, h, W)
+            z = torch.stack((z, z + use * (zn - z)))  # (2, B, T, h, W)
+            fg = torch.stack((fg, fg + use * (fgn - fg)))
+        else:
+            z, fg = z.unsqueeze(0), fg.unsqueeze(0)  # (1, B, T, h, W)
+        if frame.orthographic:
+            dx, dy = (rx + neg_px).expand_as(z), (ry + neg_py).expand_as(z)
+        else:
+            dx, dy = torch.addcmul(neg_px, z, rx), torch.addcmul(neg_py, z, ry)  # (C, B, T, h, W)
+        dz = z + neg_pz
+        dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz)  # (C, B, T, h, W)
+        # A tap whose surface point is the pixel's own (a step of 0 pixels) has delta = 0,
+        # where norms and angles have no derivative: it is moved behind the point, beyond the
+        # radius, without a gradient (it cannot occlude anyway).
+        degenerate = dist2 <= (1e-9 * radius) ** 2
+        if bool(degenerate.any()):
+            behind = -2.0 * radius * sl.view  # (B, 3, h, W)
+            dx, dy, dz = (torch.where(degenerate, c.unsqueeze(1), d) for c, d in zip(behind.unbind(1), (dx, dy, dz)))
+            dist2 = torch.where(degenerate, 4.0 * radius * radius, dist2)
+        # On screen: not beyond the outermost texel centres along the line (there the
+        # clamped lookup reads the border's surface, off the slice).
+        margin = torch.cat((exit_pos - reach, exit_neg - reach), dim=1)  # (B, T, h, W) pixels
+        on_screen = ops.step(margin, scale=sl.radius_px)  # (B, T, h, W)
+        weight = on_screen * ops.step(fg - 0.5)  # (C, B, T, h, W)
+        yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, weight=weight)
 
 
 def _smooth_min(a: Tensor, b: Tensor, ops: Ops, scale: Tensor) -> Tensor:
@@ -538,8 +614,8 @@ def occluder_in_ball(frame: Frame, sl: Slice, delta: Tensor, radius: Tensor, ops
 
 
 def tap_image(frame: Frame) -> Tensor:
-    """``(B, 4, H, W)``: the positions and the foreground mask, sampled together."""
-    return torch.cat((frame.points, frame.valid.to(frame.points.dtype)), dim=1)
+    """``(B, 2, H, W)``: the depth and the foreground mask, sampled together."""
+    return torch.cat((frame.depth, frame.valid.to(frame.depth.dtype)), dim=1)
 
 
 def step_jitter(frame: Frame, settings: HorizonSettings, rows: tuple[int, int] | None = None) -> Tensor:
