@@ -175,7 +175,8 @@ PRESETS: dict[str, list[tuple[str, dict]]] = {
     "hemisphere": [("16 samples", {}), ("8 samples", {"samples": 8}), ("32 samples", {"samples": 32})],
     "hbao": [("8 x 6", {}), ("4 x 4", {"directions": 4, "steps": 4}), ("16 x 8", {"directions": 16, "steps": 8})],
     "sao": [("11 samples", {}), ("6 samples", {"samples": 6}), ("22 samples", {"samples": 22})],
-    "gtao": [("accurate", {}), ("low", {"quality": "low"}), ("high", {"quality": "high"})],
+    "gtao": [("fast", {}), ("low", {"quality": "low"}), ("high", {"quality": "high"}),
+             ("accurate", {"quality": "accurate", "nearest_texel": True})],
     "bitmask": [("accurate", {}), ("low", {"quality": "low"}), ("high", {"quality": "high"})],
 }
 
@@ -394,7 +395,8 @@ def row_floor(cfg: BenchConfig, scores: list[Score]) -> Table:
         table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}"])
     table.notes.append(f"At {w}x{h}, defaults; floor = one batched `grid_sample` (bilinear, border, 1 channel) "
                        "of the same number of taps per pixel, so 'x floor' is the arithmetic overhead around "
-                       "the reads (methods that read 3 or 4 channels per tap pay more than the floor).")
+                       "the reads (methods that read more channels per tap pay more than the floor: the slice methods "
+                       "read depth and mask, 2 channels, and with nearest_texel a second, nearest read).")
     return table
 
 

@@ -167,14 +167,13 @@ def _one_sided(points: Tensor, dim: int) -> Tensor:
     n = points.shape[dim]
     if n < 2:
         return torch.zeros_like(points)
-    fwd = points.narrow(dim, 1, n - 1) - points.narrow(dim, 0, n - 1)  # p[i+1] - p[i]
-    zero = torch.zeros_like(points.narrow(dim, 0, 1))
-    forward = torch.cat((fwd, zero), dim=dim)  # p[i+1] - p[i], 0 at the last
-    backward = torch.cat((zero, fwd), dim=dim)  # p[i] - p[i-1], 0 at the first
-    idx = torch.arange(n, device=points.device).view([-1 if d == dim else 1 for d in range(4)])
-    smaller = forward[:, 2:3].abs() <= backward[:, 2:3].abs()  # (B, 1, H, W)
-    take_forward = (idx == 0) | (smaller & (idx != n - 1))
-    return torch.where(take_forward, forward, backward)
+    fwd = points.narrow(dim, 1, n - 1) - points.narrow(dim, 0, n - 1)  # p[i+1] - p[i], i < n - 1
+    # Inside, element i chooses between forward fwd[i] and backward fwd[i - 1]; the first
+    # element has only the forward difference, the last only the backward one.
+    forward, backward = fwd.narrow(dim, 1, n - 2), fwd.narrow(dim, 0, n - 2)  # i = 1 .. n - 2
+    smaller = forward[:, 2:3].abs() <= backward[:, 2:3].abs()  # (B, 1, ., .)
+    inner = torch.where(smaller, forward, backward)
+    return torch.cat((fwd.narrow(dim, 0, 1), inner, fwd.narrow(dim, n - 2, 1)), dim=dim)
 
 
 def normals_from_depth(points: Tensor, valid: Tensor | None = None, *,

@@ -245,8 +245,11 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
     if offsets.dim() != 5 or offsets.shape[0] not in (1, b) or offsets.shape[-1] != 2:
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
-    dv = offsets.detach()[..., 1]
-    lo, hi = (0, h) if rows is None else _band(start, stop, float(dv.min()), float(dv.max()), h)
+    if rows is None:
+        lo, hi = 0, h
+    else:
+        dv_min, dv_max = torch.aminmax(offsets.detach()[..., 1])
+        lo, hi = _band(start, stop, float(dv_min), float(dv_max), h)
     return _grid_sample_taps(image, _to_grid(offsets, start, stop, w, lo, hi), lo, hi, mode)
 
 

@@ -56,7 +56,7 @@ from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
 from ..sampling import fast_row_chunks, get_memory_budget, row_chunks, sample_offsets
-from ..vec3 import cross3, dot3
+from ..vec3 import dot3
 from .common import CommonSettings
 
 __all__ = [
@@ -303,31 +303,39 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
     dtype, device = frame.depth.dtype, frame.depth.device
     points = frame.points[:, :, r0:r1]  # (B, 3, h', W)
     view = view_vectors(points, frame.orthographic)  # (B, 3, h', W)
-    # A frame (t1, t2) perpendicular to v: t1 is the x axis made perpendicular (v is never
-    # parallel to x for a point in front of a camera with a finite field of view).
-    vx = view[:, 0:1]  # (B, 1, h', W): x_axis . v
-    t1 = _unit(torch.cat((1.0 - vx * vx, -vx * view[:, 1:]), dim=1))  # (B, 3, h', W): x_axis - (x_axis . v) v
-    t2 = cross3(view, t1)  # (B, 3, h', W)
+    # A right-handed orthonormal frame (t1, t2, v): t1 is the x axis made perpendicular to v,
+    # x - (x . v) v = (1 - vx^2, -vx vy, -vx vz) of length sqrt(1 - vx^2), and t2 = v x t1 =
+    # (0, vz, -vy) / sqrt(1 - vx^2) (v is never parallel to x for a point in front of a
+    # camera with a finite field of view).
+    vx, vy, vz = (c.unsqueeze(1) for c in view.unbind(1))  # (B, 1, h', W) each
+    inv = torch.rsqrt((1.0 - vx * vx).clamp_min(1e-30))
+    t1 = ((1.0 - vx * vx) * inv, -vx * vy * inv, -vx * vz * inv)
+    t2 = (torch.zeros_like(vx), vz * inv, -vy * inv)
+    normal = frame.normals[:, :, r0:r1]  # (B, 3, h', W)
+    nx, ny, nz = (c.unsqueeze(1) for c in normal.unbind(1))
+    n_t1 = nx * t1[0] + ny * t1[1] + nz * t1[2]  # (B, 1, h', W): the normal in the frame
+    n_t2 = ny * t2[1] + nz * t2[2]
+    n_v = nx * vx + ny * vy + nz * vz
     xi = interleaved_gradient_noise(h, w, seed=settings.seed, dtype=dtype, device=device, rows=(r0, r1))  # (1, h', W)
     radius = radius.view(-1, 1, 1, 1)
     max_px = settings.max_radius_fraction * max(h, w)
-    normal = frame.normals[:, :, r0:r1]  # (B, 3, h', W)
     count = settings.slice_count
     for s in range(count):
         psi = (s + xi.unsqueeze(0)) * (math.pi / count)  # (1, 1, h', W)
-        d = torch.cos(psi) * t1 + torch.sin(psi) * t2  # (B, 3, h', W)
+        c, sn = torch.cos(psi), torch.sin(psi)
+        d = torch.cat([c * a + sn * b for a, b in zip(t1, t2)], dim=1)  # (B, 3, h', W)
         velocity = _screen_jacobian(points, d, frame.K, frame.orthographic)  # (B, 2, h', W)
-        # (sqrt of the components: norm(dim=1) of a 2-channel tensor was 60 ms at 512 x 400)
         gu, gv = velocity[:, 0:1], velocity[:, 1:2]
         speed = torch.sqrt(gu * gu + gv * gv).clamp_min(1e-12)  # (B, 1, h', W) px per unit
         wanted_px = settings.search_scale * radius * speed  # (B, 1, h', W)
         # min(wanted, max_px) = max_px - relu(max_px - wanted): smooth in soft mode.
         radius_px = max_px - ops.relu(max_px - wanted_px, scale=max_px)
-        axis = cross3(d, view)  # (B, 3, h', W) unit: d is perpendicular to v
-        projected = normal - dot3(normal, axis).unsqueeze(1) * axis  # (B, 3, h', W)
+        # The normal projected into the slice plane (spanned by the orthonormal d and v) has
+        # components N . d and N . v: its angle from v and its length follow directly.
+        n_d = c * n_t1 + sn * n_t2  # (B, 1, h', W)
         # pn . v = N . v > 0 for a normal facing the camera, so n lies in (-pi/2, pi/2).
-        n = torch.atan2(dot3(projected, d), dot3(projected, view)).unsqueeze(1)  # (B, 1, h', W)
-        length = torch.sqrt(dot3(projected, projected).clamp_min(1e-30)).unsqueeze(1)  # (B, 1, h', W)
+        n = torch.atan2(n_d, n_v)  # (B, 1, h', W)
+        length = torch.sqrt((n_d * n_d + n_v * n_v).clamp_min(1e-30))  # (B, 1, h', W)
         yield s, Slice(rows=(r0, r1), points=points, view=view, direction=d,
                        screen=(velocity / speed).permute(0, 2, 3, 1), radius_px=radius_px, normal_angle=n,
                        normal_length=length)
