@@ -1,7 +1,7 @@
 """Where the defaults of ``"gtao"`` come from: accuracy and time of candidate settings.
 
 For each candidate (slices x steps per side, with or without the nearest-texel candidate,
-all with the default ``denoise=2``) it prints the harness's mean PSNR against the
+all with ``gtao``'s default ``denoise``) it prints the harness's mean PSNR against the
 ray-traced reference (:func:`ssao_torch.evaluate.evaluate`, 192 x 256, 256 rays, the
 harness's cache) over the built-in scenes and over the held-out ones, and the time at
 512 x 512 on the first built-in scene beside the 16-tap tutorial SSAO of

@@ -1,5 +1,6 @@
 """The harness end to end on a small scene: scores, cache reuse, report, figures, CLI."""
 
+import argparse
 import math
 
 import numpy as np
@@ -199,3 +200,40 @@ def test_cli_rejects_unknown_names_as_a_usage_error(flag, value, capsys):
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert f"argument {flag}: expected comma-separated" in err and repr(value) in err
+
+
+def test_set_parses_method_settings():
+    from ssao_torch.evaluate import _setting, _settings
+
+    assert _setting("gtao.quality=accurate") == ("gtao", "quality", "accurate")
+    assert _setting("gtao.nearest_texel=True") == ("gtao", "nearest_texel", True)
+    assert _setting("gtao.steps=6") == ("gtao", "steps", 6) and _setting("sao.radius_scale=0.5")[2] == 0.5
+    assert _settings([("gtao", "steps", 6), ("gtao", "slices", 2)]) == {"gtao": {"steps": 6, "slices": 2}}
+    for bad in ("gtao", "gtao.steps", "steps=6", ".steps=6", "gtao.=6"):
+        with pytest.raises(argparse.ArgumentTypeError, match="METHOD.FIELD=VALUE"):
+            _setting(bad)
+    with pytest.raises(TypeError):
+        _settings([("gtao", "no_such_field", 1)])
+
+
+def test_set_reaches_the_method_and_the_report(tmp_path, capsys):
+    def run(*extra):
+        out = tmp_path / f"ACC{len(extra)}.md"
+        status = cli_main(["eval", "--methods", "auerbach", "--scenes", "stairs", "--height", "12", "--width", "16",
+                           "--rays", "8", "--height-field-rays", "4", "--steps", "4", *extra, "--out", str(out),
+                           "--figures", str(tmp_path / "figs"), "--cache", str(tmp_path / "cache")])
+        assert status == 0
+        return out.read_text()
+
+    default, silenced = run(), run("--set", "auerbach.strength=0")
+    assert "--set auerbach.strength=0" in silenced and "--set" not in default
+
+    def mae(text, row):  # "| **auerbach** |  16.6 / 0.079 | ..." -> 0.079
+        line = next(l for l in text.splitlines() if l.startswith(f"| {row} |"))
+        return float(line.split("|")[2].split("/")[1])
+
+    # strength 0: visibility 1 everywhere, the all-visible guess
+    assert mae(silenced, "**auerbach**") == mae(silenced, "all-visible") != mae(default, "**auerbach**")
+    capsys.readouterr()
+    assert cli_main(["eval", "--set", "auerbach.no_such_field=1", "--no-cache"]) == 2
+    assert "--set" in capsys.readouterr().err

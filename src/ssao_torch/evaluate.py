@@ -39,6 +39,7 @@ import hashlib
 import io
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -644,6 +645,40 @@ def _checked(allowed: tuple[str, ...], kind: str) -> Callable[[str], list[str]]:
     return parse
 
 
+def _setting(text: str) -> tuple[str, str, object]:
+    """``METHOD.FIELD=VALUE`` -> ``(method, field, value)``: VALUE as a bool (true/false), an
+    int, a float or else a string; the method and field are checked by :func:`_settings`."""
+    name, sep, raw = text.partition("=")
+    method, dot, field = name.partition(".")
+    if not (sep and dot and method and field and raw):
+        raise argparse.ArgumentTypeError(f"expected METHOD.FIELD=VALUE, e.g. gtao.quality=accurate; got {text!r}")
+    value: object = raw
+    if raw.lower() in ("true", "false"):
+        value = raw.lower() == "true"
+    else:
+        for kind in (int, float):
+            try:
+                value = kind(raw)
+                break
+            except ValueError:
+                pass
+    return method, field, value
+
+
+def _settings(pairs: list[tuple[str, str, object]] | None) -> dict[str, dict] | None:
+    """``--set`` values as ``{method: {field: value}}``, each checked by the method's settings class."""
+    from .api import make_settings
+
+    if not pairs:
+        return None
+    out: dict[str, dict] = {}
+    for method, field, value in pairs:
+        out.setdefault(method, {})[field] = value
+    for method, fields in out.items():
+        make_settings(method, **fields)  # ValueError / TypeError naming the method or field
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``ssao-torch eval``."""
     from . import METHODS
@@ -663,6 +698,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--thickness", type=float, default=0.5,
                         help="finite height-field thickness, scene units (default 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the references (default 0)")
+    parser.add_argument("--set", dest="settings", type=_setting, action="append", metavar="METHOD.FIELD=VALUE",
+                        help="a method's setting instead of its default, e.g. gtao.quality=accurate (repeatable)")
     parser.add_argument("--out", default="docs/ACCURACY.md", help="report to write (default docs/ACCURACY.md)")
     parser.add_argument("--figures", default="docs/figures", help="folder of per-scene PNGs (default docs/figures)")
     parser.add_argument("--cache", default=DEFAULT_CACHE, help=f"reference cache folder (default {DEFAULT_CACHE})")
@@ -686,17 +723,23 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--scenes " + ",".join(args.scenes))
     parts += [f"--height {args.height}", f"--width {args.width}", f"--rays {args.rays}",
               f"--height-field-rays {args.height_field_rays}", f"--steps {args.steps}",
-              f"--thickness {args.thickness:g}", f"--seed {args.seed}", f"--out {args.out}",
-              f"--figures {args.figures}"]
+              f"--thickness {args.thickness:g}", f"--seed {args.seed}"]
+    parts += [f"--set {m}.{f}={str(v).lower() if isinstance(v, bool) else v}" for m, f, v in args.settings or ()]
+    parts += [f"--out {args.out}", f"--figures {args.figures}"]
     return " ".join(parts)
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the harness, print the tables, write the report and the figures."""
     start = time.perf_counter()
+    try:
+        settings = _settings(args.settings)
+    except (TypeError, ValueError) as err:
+        print(f"ssao-torch eval: error: --set: {err}", file=sys.stderr)
+        return 2
     results = evaluate(args.methods, _scene_names(args.scenes), height=args.height, width=args.width, rays=args.rays,
                        height_field_rays=args.height_field_rays, steps=args.steps, thickness=args.thickness,
-                       seed=args.seed, cache_dir=None if args.no_cache else args.cache, log=print)
+                       seed=args.seed, cache_dir=None if args.no_cache else args.cache, settings=settings, log=print)
     figures = write_figures(results, args.figures)
     path = write_report(results, args.out, command=_command(args), figures=figures)
     print(format_table(results))

@@ -96,30 +96,37 @@ class GTAOSettings(HorizonSettings):
         nearest_texel: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but
             default False (see below).
         denoise: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default 3:
-            with one slice per pixel the blur has more to average; at the defaults above,
-            radius 3 scored 0.3 dB more than 2 on the built-in scenes, and on the held-out
-            scenes too (``python benchmarks/denoise_defaults.py``).
+            with one slice per pixel the blur has more to average. At the defaults above,
+            on the built-in scenes, radius 0 / 2 / 3 / 4 scored 16.1 / 22.8 / 23.1 / 23.1 dB
+            (4 only 0.03 dB above 3, with a wider filter); on the held-out scenes 17.1 /
+            23.9 / 24.1 / 24.1 (``python benchmarks/denoise_defaults.py``). Without it the
+            single slice per pixel is plain noise: ``denoise=0`` needs more slices.
 
     Defaults: ``quality="fast"`` with ``nearest_texel=False`` is the most accurate of the
     candidates measured by ``python benchmarks/gtao_defaults.py`` that runs about as fast
     as the 16-tap tutorial SSAO of ``ssao-torch bench`` row 2 (harness PSNR against the
-    ray tracer, built-in / held-out scenes, all with ``denoise=2``; ms at 512 x 512, best /
-    median of 9 on a 2-core Xeon, in one run where the tutorial took 107 / 121 ms):
+    ray tracer, built-in / held-out scenes, all with ``denoise=3``; ms at 512 x 512, best /
+    median of 9 on a 2-core Xeon, in one run where the tutorial took 123 / 177 ms; this
+    machine's times vary by up to 1.5x between runs):
 
     ================  =============  ===============  ==============
     slices x steps    nearest_texel  PSNR dB          ms
     ================  =============  ===============  ==============
-    1 x 4 (default)   False          22.84 / 23.85    121 / 145
-    1 x 4             True           22.93 / 23.90    186 / 238
-    1 x 6             False          24.00 / 24.68    162 / 178
-    1 x 8             False          24.48 / 24.87    153 / 197
-    3 x 3 (``high``)  True           22.53 / 23.66    341 / 359
-    8 x 8 (accurate)  True           25.59 / 25.86    1895 / 2156
+    1 x 4 (default)   False          23.11 / 24.11    110 / 148
+    1 x 4             True           23.14 / 24.11    167 / 175
+    1 x 6             False          24.34 / 24.98    129 / 142
+    2 x 4             False          23.35 / 24.30    170 / 209
+    1 x 8             False          24.84 / 25.19    151 / 200
+    3 x 3 (``high``)  True           22.52 / 23.63    349 / 371
+    8 x 8 (accurate)  False          25.24 / 25.48    833 / 1039
+    8 x 8 (accurate)  True           25.53 / 25.80    1894 / 2321
     ================  =============  ===============  ==============
 
     Steps along a slice are worth more than slices once the denoiser averages neighbouring
-    pixels, whose slices are rotated by the interleaved noise. ``quality="accurate",
-    nearest_texel=True`` is the choice for accuracy (2.8 dB more at 15 times the time).
+    pixels, whose slices are rotated by the interleaved noise; but one slice per pixel
+    leaves blotchy noise after the blur. ``quality="accurate", nearest_texel=True,
+    denoise=2`` is the choice for accuracy and for figures (25.6 / 25.9 dB, about 15 times
+    the time).
     The other shared defaults (``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1) were
     chosen on the seven built-in scenes at 96 x 128 pixels against the ray-traced
     reference (each field's documentation gives the alternatives tried).
