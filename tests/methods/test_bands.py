@@ -1,4 +1,4 @@
-"""Bands of rows (memory bounding) change memory, never values, for the slice methods.
+"""Bands of rows (memory bounding) change memory, never values, for the slice methods and hbao's per-sample form.
 
 ``horizon.over_bands`` splits the output rows into bands under the memory budget, and each
 band reads the whole frame; under autograd a band whose graph would exceed the budget is
@@ -21,6 +21,7 @@ FAST = {
     "gtao": dict(slices=3, steps=3),
     "bitmask": dict(slices=2, steps=3, sectors=8),
     "hbao": dict(directions=3, steps=3),
+    "hbao per_sample": dict(directions=3, steps=3, form="per_sample"),
 }
 HUGE = 2**40
 
@@ -39,9 +40,9 @@ def scene(batch=2):
 def test_bands_equal_one_band(method, soft):
     depth, K = scene()
     with memory_budget(HUGE):
-        whole = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=soft, **FAST[method])
+        whole = ssao_torch.ssao(depth, K, method=method.split()[0], radius=0.8, soft=soft, **FAST[method])
     with memory_budget(1):
-        banded = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=soft, **FAST[method])
+        banded = ssao_torch.ssao(depth, K, method=method.split()[0], radius=0.8, soft=soft, **FAST[method])
     assert float(whole.min()) < 0.9  # the slot is occluded: the comparison is not of constants
     torch.testing.assert_close(banded, whole, rtol=0, atol=1e-12)
 

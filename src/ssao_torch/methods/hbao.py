@@ -66,7 +66,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from ..sampling import sample_offsets
+from ..sampling import row_chunks, sample_offsets
 from .common import CommonSettings
 from .horizon import (HorizonSettings, arc_integral, check_range, dot3, horizon_angle, over_bands, slice_taps, slices,
                       step_jitter, tap_image)
@@ -79,6 +79,7 @@ FORMS = ("horizon", "per_sample")
 WEIGHTINGS = ("cosine", "uniform")
 
 _EPS_DISTANCE = 1e-4  # guard of |v| in units of the radius (a tap on the pixel itself)
+_PER_SAMPLE_FLOATS = 24  # floats per tap of one row band of the per-sample form (offsets, reads, products)
 
 
 def check_int(name: str, value, lo: int) -> None:
@@ -89,16 +90,18 @@ def check_int(name: str, value, lo: int) -> None:
         raise ValueError(f"{name} must be an int >= {lo}, got {value!r}")
 
 
-def on_screen(offsets: Tensor, height: int, width: int) -> Tensor:
+def on_screen(offsets: Tensor, height: int, width: int, rows: tuple[int, int] | None = None) -> Tensor:
     """Whether each tap lands inside the image (pixel centres at integers, edges at -1/2).
 
     Args:
-        offsets: ``(B, S, H, W, 2)`` tap offsets in pixels.
+        offsets: ``(B, S, h, W, 2)`` tap offsets in pixels of output rows ``rows``
+            (``(start, stop)``, ``h = stop - start``; None = all ``height`` rows).
 
     Returns:
-        ``(B, S, H, W)`` bool.
+        ``(B, S, h, W)`` bool.
     """
-    v, u = torch.meshgrid(torch.arange(height, dtype=offsets.dtype, device=offsets.device),
+    r0, r1 = (0, height) if rows is None else rows
+    v, u = torch.meshgrid(torch.arange(r0, r1, dtype=offsets.dtype, device=offsets.device),
                           torch.arange(width, dtype=offsets.dtype, device=offsets.device), indexing="ij")
     tu, tv = offsets[..., 0] + u, offsets[..., 1] + v  # (B, S, H, W)
     return (tu > -0.5) & (tu < width - 0.5) & (tv > -0.5) & (tv < height - 0.5)
@@ -258,25 +261,32 @@ def _per_sample_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, 
     nd, ns = settings.directions, settings.steps
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     r2 = r * r
-    radius_px = r * frame.pixels_per_unit  # (B, 1, H, W)
-    rotation, jitter = pixel_noise(h, w, channels=2, seed=settings.seed, dtype=dtype, device=device)  # (H, W)
     j = torch.arange(ns, dtype=dtype, device=device).view(1, ns, 1, 1)
-    distance_px = (j + jitter) / ns * settings.search * radius_px  # (B, Ns, H, W)
-    p = frame.points.unsqueeze(1)  # (B, 1, 3, H, W)
-    n = frame.normals.unsqueeze(1)  # (B, 1, 3, H, W)
-    total = torch.zeros_like(frame.depth)  # (B, 1, H, W)
-    for d in range(nd):
-        theta = 2.0 * math.pi * (d + rotation) / nd  # (H, W)
-        direction = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # (H, W, 2)
-        offsets = distance_px.unsqueeze(-1) * direction  # (B, Ns, H, W, 2)
-        inside = on_screen(offsets, h, w).to(dtype)  # (B, Ns, H, W)
-        v = sample_offsets(frame.points, offsets) - p  # (B, Ns, 3, H, W)
-        vv = (v * v).sum(dim=2)  # (B, Ns, H, W)
-        sine = (v * n).sum(dim=2) * torch.rsqrt(vv + (_EPS_DISTANCE ** 2) * r2)  # (B, Ns, H, W)
-        atten = ops.clamp((1.0 - vv / r2) / settings.falloff, 0.0, 1.0)  # (B, Ns, H, W)
-        per_tap = ops.relu((sine - settings.bias) / (1.0 - settings.bias)) * atten * inside
-        total = total + 2.0 * per_tap.mean(dim=1, keepdim=True)  # HBAO+'s 1 - 2 AO
-    return total / nd
+    parts = []
+    # Bands of rows, so that memory does not grow with taps x pixels (each band's taps read
+    # the whole frame: the bands give the image's own values).
+    for r0, r1 in row_chunks(h, b * ns * w * _PER_SAMPLE_FLOATS * frame.depth.element_size()):
+        rows = (r0, r1)
+        radius_px = r * frame.pixels_per_unit[:, :, r0:r1]  # (B, 1, h, W)
+        rotation, jitter = pixel_noise(h, w, channels=2, seed=settings.seed, dtype=dtype, device=device,
+                                       rows=rows)  # (h, W) each
+        distance_px = (j + jitter) / ns * settings.search * radius_px  # (B, Ns, h, W)
+        p = frame.points[:, :, r0:r1].unsqueeze(1)  # (B, 1, 3, h, W)
+        n = frame.normals[:, :, r0:r1].unsqueeze(1)  # (B, 1, 3, h, W)
+        total = torch.zeros_like(frame.depth[:, :, r0:r1])  # (B, 1, h, W)
+        for d in range(nd):
+            theta = 2.0 * math.pi * (d + rotation) / nd  # (h, W)
+            direction = torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)  # (h, W, 2)
+            offsets = distance_px.unsqueeze(-1) * direction  # (B, Ns, h, W, 2)
+            inside = on_screen(offsets, h, w, rows).to(dtype)  # (B, Ns, h, W)
+            v = sample_offsets(frame.points, offsets, rows=rows) - p  # (B, Ns, 3, h, W)
+            vv = dot3(v, v)  # (B, Ns, h, W)
+            sine = dot3(v, n) * torch.rsqrt(vv + (_EPS_DISTANCE ** 2) * r2)  # (B, Ns, h, W)
+            atten = ops.clamp((1.0 - vv / r2) / settings.falloff, 0.0, 1.0)  # (B, Ns, h, W)
+            per_tap = ops.relu((sine - settings.bias) / (1.0 - settings.bias)) * atten * inside
+            total = total + 2.0 * per_tap.mean(dim=1, keepdim=True)  # HBAO+'s 1 - 2 AO
+        parts.append(total / nd)
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
 
 
 def hbao_visibility(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:
