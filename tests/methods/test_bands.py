@@ -1,4 +1,5 @@
-"""Bands of rows (memory bounding) change memory, never values, for the slice methods and hbao's per-sample form.
+"""Bands of rows (memory bounding) change memory, never values, for the slice methods and
+hbao's per-sample form.
 
 ``horizon.over_bands`` splits the output rows into bands under the memory budget, and each
 band reads the whole frame; under autograd a band whose graph would exceed the budget is

@@ -29,7 +29,8 @@ Departures from the paper, with reasons:
   which reaches into it (a sphere's front seen beside the floor it touches, an edge seen at
   a grazing angle) occludes from where it enters. That is the solid the screen-space
   reference at the same thickness sees (ignoring such segments scored 26.7 instead of 29.6
-  dB on ``corner``); a tap fades with ``falloff`` like GTAO's, by the distance of the
+  dB on ``corner``: the harness, ``denoise=0``, at commit ``82a73c0^`` and at ``82a73c0``,
+  which added the clip, each checked out with ``git worktree``); a tap fades with ``falloff`` like GTAO's, by the distance of the
   segment's nearest point;
 * the occluder is extended along the tap's own eye ray by a view-space z of
   ``thickness`` (the paper pushes it along the centre pixel's view vector): that is the
