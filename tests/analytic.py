@@ -68,3 +68,13 @@ def slot(height=48, width=64, half_width=0.25, dtype=torch.float64):
     walls = [((1.0, 0.0, 0.0), half_width), ((-1.0, 0.0, 0.0), half_width)]
     return (planes_depth([floor, back, *walls], K, height, width),
             planes_depth([floor, back], K, height, width), K)
+
+
+def block_before_wall(height=24, width=32, dtype=torch.float64):
+    """A wall at z = 3 with a block face at z = 2.3 over its left third: a depth edge. The
+    block's surface is more than R = 0.5 from the wall beside it, but the solid behind it is
+    not. Returns depth ``(1, 1, H, W)`` and K ``(1, 3, 3)``."""
+    K = camera(height, width, dtype=dtype)
+    depth = torch.full((1, 1, height, width), 3.0, dtype=dtype)
+    depth[..., : width // 3] = 2.3
+    return depth, K.unsqueeze(0)

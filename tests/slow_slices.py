@@ -16,6 +16,7 @@ from ssao_torch.noise import interleaved_gradient_noise, pixel_noise
 
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 EDGE_GAP = 0.5  # radii: a nearest-texel candidate counts when this far from the bilinear one
+MIN_REACH = 0.01  # pixels: a tap nearer to the pixel is ignored
 
 
 def bilinear(img, u, v):
@@ -49,7 +50,7 @@ def kernel(theta, n):
     return torch.cos(theta - n) * torch.sin(theta).abs()
 
 
-def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
+def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True, snap=True):
     """Yields (y, x, p, normal, slices_data) for every valid pixel.
 
     slices_data: per slice a dict with the view vector, slice direction d, projected-normal
@@ -57,7 +58,8 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
     candidates of each step: the points on the tap's eye ray at its bilinear depth and at its
     nearest texel's depth (the latter across a depth edge only, else the bilinear one again).
     cut=False leaves the radius out of the weights (on screen, on foreground only): for a
-    method that clips its occluders to the ball itself.
+    method that clips its occluders to the ball itself. snap=False: the bilinear
+    candidate only (the methods' ``nearest_texel=False``).
     """
     frame = build_frame(depth, K.expand(1, 3, 3))
     P, N, valid = frame.points[0], frame.normals[0], frame.valid[0].double()
@@ -110,7 +112,9 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
                         point_b, point_n = on_ray(tap_b[0], u, v), on_ray(tap_n[0], u, v)
                         reads = [(point_b, tap_b[1])]
                         gap = float((point_n - point_b).norm())
-                        if nu * nu + nv * nv > 0.25 and gap > EDGE_GAP * radius:
+                        if not snap:
+                            pass
+                        elif nu * nu + nv * nv > 0.25 and gap > EDGE_GAP * radius:
                             reads.append((point_n, tap_n[1]))
                         else:  # no depth edge, or the nearest texel is the pixel itself
                             reads.append(reads[0])
@@ -119,7 +123,7 @@ def walk(depth, K, radius, slices, steps, falloff, seed=0, cut=True):
                         for point, foreground in reads:
                             delta = point - p
                             dist = float(delta.norm())
-                            if dist <= 1e-9 * radius:
+                            if t * r_px < MIN_REACH:  # a tap on the pixel itself tells nothing
                                 candidates.append((delta, 0.0, ang_n + side * math.pi / 2))
                                 continue
                             if not cut:

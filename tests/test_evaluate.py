@@ -212,8 +212,11 @@ def test_set_parses_method_settings():
     for bad in ("gtao", "gtao.steps", "steps=6", ".steps=6", "gtao.=6"):
         with pytest.raises(argparse.ArgumentTypeError, match="METHOD.FIELD=VALUE"):
             _setting(bad)
+    assert _setting("gtao.slices=None") == ("gtao", "slices", None)
     with pytest.raises(TypeError):
         _settings([("gtao", "no_such_field", 1)])
+    with pytest.raises(ValueError, match="--methods leaves out"):
+        _settings([("gtao", "steps", 6)], methods=["auerbach"])
 
 
 def test_set_reaches_the_method_and_the_report(tmp_path, capsys):

@@ -646,8 +646,9 @@ def _checked(allowed: tuple[str, ...], kind: str) -> Callable[[str], list[str]]:
 
 
 def _setting(text: str) -> tuple[str, str, object]:
-    """``METHOD.FIELD=VALUE`` -> ``(method, field, value)``: VALUE as a bool (true/false), an
-    int, a float or else a string; the method and field are checked by :func:`_settings`."""
+    """``METHOD.FIELD=VALUE`` -> ``(method, field, value)``: VALUE as a bool (true/false),
+    None (none), an int, a float or else a string; the method and field are checked by
+    :func:`_settings`."""
     name, sep, raw = text.partition("=")
     method, dot, field = name.partition(".")
     if not (sep and dot and method and field and raw):
@@ -655,6 +656,8 @@ def _setting(text: str) -> tuple[str, str, object]:
     value: object = raw
     if raw.lower() in ("true", "false"):
         value = raw.lower() == "true"
+    elif raw.lower() == "none":
+        value = None
     else:
         for kind in (int, float):
             try:
@@ -665,14 +668,18 @@ def _setting(text: str) -> tuple[str, str, object]:
     return method, field, value
 
 
-def _settings(pairs: list[tuple[str, str, object]] | None) -> dict[str, dict] | None:
-    """``--set`` values as ``{method: {field: value}}``, each checked by the method's settings class."""
+def _settings(pairs: list[tuple[str, str, object]] | None,
+              methods: list[str] | None = None) -> dict[str, dict] | None:
+    """``--set`` values as ``{method: {field: value}}``, each checked by the method's settings
+    class; a method outside ``methods`` (the ``--methods`` given, None = all) is a ValueError."""
     from .api import make_settings
 
     if not pairs:
         return None
     out: dict[str, dict] = {}
     for method, field, value in pairs:
+        if methods is not None and method not in methods:
+            raise ValueError(f"{method}.{field} sets a method that --methods leaves out ({','.join(methods)})")
         out.setdefault(method, {})[field] = value
     for method, fields in out.items():
         make_settings(method, **fields)  # ValueError / TypeError naming the method or field
@@ -724,7 +731,8 @@ def _command(args: argparse.Namespace) -> str:
     parts += [f"--height {args.height}", f"--width {args.width}", f"--rays {args.rays}",
               f"--height-field-rays {args.height_field_rays}", f"--steps {args.steps}",
               f"--thickness {args.thickness:g}", f"--seed {args.seed}"]
-    parts += [f"--set {m}.{f}={str(v).lower() if isinstance(v, bool) else v}" for m, f, v in args.settings or ()]
+    parts += [f"--set {m}.{f}={str(v).lower() if isinstance(v, bool) or v is None else v}"
+              for m, f, v in args.settings or ()]
     parts += [f"--out {args.out}", f"--figures {args.figures}"]
     return " ".join(parts)
 
@@ -733,7 +741,7 @@ def main(args: argparse.Namespace) -> int:
     """Run the harness, print the tables, write the report and the figures."""
     start = time.perf_counter()
     try:
-        settings = _settings(args.settings)
+        settings = _settings(args.settings, args.methods)
     except (TypeError, ValueError) as err:
         print(f"ssao-torch eval: error: --set: {err}", file=sys.stderr)
         return 2

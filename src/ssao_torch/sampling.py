@@ -189,7 +189,7 @@ def _band(start: int, stop: int, dv_min: float, dv_max: float, height: int) -> t
     return lo, max(hi, lo + 1)
 
 
-def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, mode: str = "bilinear") -> Tensor:
+def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
     """``(B, C, H, W)`` image rows ``[lo, hi)`` and ``(B or 1, S, h, W, 2)`` normalised
     coordinates of that band -> ``(B, S, C, h, W)``; one ``grid_sample`` per batch item with
     the taps as its batch (the input expanded, not copied)."""
@@ -201,7 +201,7 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, mode: str =
     for i in range(b):
         src = band[i : i + 1].expand(s, c, hi - lo, w)  # (S, C, hb, W)
         g = grid[min(i, grid.shape[0] - 1)]  # (S, h, W, 2)
-        outs.append(F.grid_sample(src, g, mode=mode, padding_mode="border", align_corners=False))
+        outs.append(F.grid_sample(src, g, mode="bilinear", padding_mode="border", align_corners=False))
     return outs[0].unsqueeze(0) if b == 1 else torch.stack(outs)  # (B, S, C, h, W)
 
 
@@ -217,8 +217,7 @@ def _to_grid(offsets: Tensor, start: int, stop: int, width: int, lo: int, hi: in
     return torch.addcmul(base, offsets, 2.0 / size)  # (..., h, W, 2)
 
 
-def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None,
-                   mode: str = "bilinear") -> Tensor:
+def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:
     """Bilinear samples of ``image`` at per-pixel offsets, for a batch of taps.
 
     Args:
@@ -227,8 +226,6 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
             (``(1, S, h, W, 2)`` broadcasts over the batch); ``h = H`` unless ``rows``.
         rows: optional ``(start, stop)``: compute output rows ``start .. stop - 1`` only
             (``h = stop - start``), e.g. one chunk of :func:`row_chunks`.
-        mode: ``"bilinear"`` (default) or ``"nearest"`` (the texel whose centre is nearest;
-            differentiable in ``image`` only).
 
     Returns:
         ``(B, S, C, h, W)``: ``out[b, s, :, v, u] = image[b, :, v + dv, u + du]`` with
@@ -250,7 +247,7 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
     else:
         dv_min, dv_max = torch.aminmax(offsets.detach()[..., 1])
         lo, hi = _band(start, stop, float(dv_min), float(dv_max), h)
-    return _grid_sample_taps(image, _to_grid(offsets, start, stop, w, lo, hi), lo, hi, mode)
+    return _grid_sample_taps(image, _to_grid(offsets, start, stop, w, lo, hi), lo, hi)
 
 
 def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:

@@ -92,12 +92,12 @@ def _in_ball(front, back, p, radius):
     return front + t0 * (back - front), front + t1 * (back - front)
 
 
-def slow_bitmask(depth, K, radius, slices, steps, thickness, sectors):
+def slow_bitmask(depth, K, radius, slices, steps, thickness, sectors, nearest=True):
     """Per-pixel loops with integer bitmasks (the paper's 32-bit words), hard falloff: each
     tap's occluder runs ``thickness * radius`` further in z along its eye ray and occludes
     with the part of it inside the ball of the radius."""
     vis = torch.ones(depth.shape[2:], dtype=torch.float64)
-    for y, x, p, _, data in slow_slices.walk(depth, K, radius, slices, steps, falloff=0, cut=False):
+    for y, x, p, _, data in slow_slices.walk(depth, K, radius, slices, steps, falloff=0, cut=False, snap=nearest):
         occ = 0.0
         for sl in data:
             n, start = sl["n"], sl["n"] - math.pi / 2
@@ -116,7 +116,10 @@ def slow_bitmask(depth, K, radius, slices, steps, thickness, sectors):
                             if lo < (k + 0.5) / sectors < hi:
                                 word |= 1 << k
                     words.append(word)
-                mask |= words[0] & words[1]  # hidden when both candidates hide it
+                hidden = words[0]
+                for word in words[1:]:
+                    hidden &= word  # hidden when every candidate hides it
+                mask |= hidden
             for k in range(sectors):
                 if mask >> k & 1:
                     occ += sl["length"] * float(slow_slices.quad(
@@ -132,4 +135,15 @@ def test_slow_reference_agrees():
     ref = slow_bitmask(depth, K, 2.0, **settings)
     vis = bitmask(depth, K, radius=2.0, falloff=0.0, denoise=0, **settings)
     assert float(ref.min()) < 0.9  # the case is not trivial
+    assert float((vis[0, 0] - ref).abs().max()) < 1e-5
+
+
+@pytest.mark.parametrize("nearest", [False, True])
+def test_slow_reference_agrees_across_a_depth_edge(nearest):
+    depth, K = analytic.block_before_wall(10, 14)
+    settings = dict(slices=2, steps=3, thickness=0.5, sectors=8)
+    ref = slow_bitmask(depth, K[0], 0.5, **settings, nearest=nearest)
+    vis = bitmask(depth, K, radius=0.5, falloff=0.0, denoise=0, nearest_texel=nearest, **settings)
+    other = bitmask(depth, K, radius=0.5, falloff=0.0, denoise=0, nearest_texel=not nearest, **settings)
+    assert float((vis - other).abs().max()) > 0.01  # the edge makes the nearest texel count
     assert float((vis[0, 0] - ref).abs().max()) < 1e-5

@@ -131,12 +131,12 @@ def test_bent_normal_leans_away_from_the_wall():
 # --------------------------------------------------------------------------- slow reference
 
 
-def slow_gtao(depth, K, radius, slices, steps, falloff):
+def slow_gtao(depth, K, radius, slices, steps, falloff, nearest=True):
     """Per-pixel loops (Algorithm 1 of the paper): visibility (H, W) and bent normals (3, H, W)."""
     frame = build_frame(depth, K.expand(1, 3, 3))
     vis = torch.ones(depth.shape[2:], dtype=torch.float64)
     bent = frame.normals[0].clone()
-    for y, x, _, normal, data in slow_slices.walk(depth, K, radius, slices, steps, falloff):
+    for y, x, _, normal, data in slow_slices.walk(depth, K, radius, slices, steps, falloff, snap=nearest):
         occ, moment = 0.0, torch.zeros(3, dtype=torch.float64)
         for sl in data:
             n = sl["n"]
@@ -165,14 +165,27 @@ def slow_gtao(depth, K, radius, slices, steps, falloff):
     return vis.clamp(0, 1), bent
 
 
-def test_slow_reference_agrees():
+@pytest.mark.parametrize("nearest", [False, True])
+def test_slow_reference_agrees(nearest):
     depth, K, _ = analytic.crease(7, 9)
     radius, slices, steps, falloff = 2.0, 2, 3, 0.3
-    vis_ref, bent_ref = slow_gtao(depth, K, radius, slices, steps, falloff)
-    vis, bent = gtao_bent_normals(depth, K, radius=radius, slices=slices, steps=steps, falloff=falloff, denoise=0)
+    vis_ref, bent_ref = slow_gtao(depth, K, radius, slices, steps, falloff, nearest=nearest)
+    vis, bent = gtao_bent_normals(depth, K, radius=radius, slices=slices, steps=steps, falloff=falloff, denoise=0,
+                                  nearest_texel=nearest)
     assert float(vis_ref.min()) < 0.9  # the case is not trivial
     assert float((vis[0, 0] - vis_ref).abs().max()) < 1e-5
     assert float((bent[0] - bent_ref).abs().max()) < 1e-5
+
+
+@pytest.mark.parametrize("nearest", [False, True])
+def test_slow_reference_agrees_across_a_depth_edge(nearest):
+    depth, K = analytic.block_before_wall(10, 14)
+    radius, slices, steps = 0.5, 2, 4
+    vis_ref, _ = slow_gtao(depth, K[0], radius, slices, steps, 0.0, nearest=nearest)
+    vis = gtao(depth, K, radius=radius, slices=slices, steps=steps, denoise=0, nearest_texel=nearest)
+    other = gtao(depth, K, radius=radius, slices=slices, steps=steps, denoise=0, nearest_texel=not nearest)
+    assert float((vis - other).abs().max()) > 0.01  # the edge makes the nearest texel count
+    assert float((vis[0, 0] - vis_ref).abs().max()) < 1e-5
 
 
 
@@ -181,19 +194,12 @@ def test_solid_behind_needs_no_compensation():
         make_settings("gtao", solid_behind=True, thin_occluder_compensation=0.5)
 
 
-def _block_before_wall(h=24, w=32):
-    """A wall at z = 3 with a block face at z = 2.3 over its left third: the block's surface
-    is more than R = 0.5 from the wall beside it, but the solid behind it is not."""
-    K = analytic.camera(h, w)
-    depth = torch.full((1, 1, h, w), 3.0, dtype=torch.float64)
-    depth[..., : w // 3] = 2.3
-    return depth, K.unsqueeze(0)
 
 
 def test_solid_behind_converges_to_the_infinite_thickness_height_field():
     from ssao_torch.reference import height_field_ao
 
-    depth, K = _block_before_wall()
+    depth, K = analytic.block_before_wall()
     # pixel by pixel against the reference; real surfaces at the depth edge (no bilinear skirt)
     fast = dict(slices=8, steps=12, denoise=0, nearest_texel=True)
     surface = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, **fast)

@@ -133,6 +133,11 @@ class TestHBAO:
             vis = ssao(depth, K, method="hbao", radius=0.5, **form)
             assert float(vis[depth > 0].min()) > 0.99
 
+    def test_float32_plane_unoccluded_at_defaults(self):
+        # a tap on the pixel itself (step 0 at (0, 0), seed 0) is float32 rounding noise
+        depth, K = analytic.fronto_plane(48, 64, dtype=torch.float32)
+        assert float(ssao(depth, K, method="hbao", radius=0.5, denoise=0).min()) > 0.999
+
     @pytest.mark.parametrize("form", FORMS)
     def test_crease_darker_than_open_floor(self, form):
         depth, K, row = analytic.crease()

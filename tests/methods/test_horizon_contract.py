@@ -31,6 +31,24 @@ def test_plane_unoccluded(method, scene):
     assert float(vis[depth > 0].min()) > 0.999
 
 
+@pytest.mark.parametrize("size", [(48, 64), (37, 53)])
+def test_float32_plane_unoccluded_at_defaults(method, size):
+    # With seed 0, step 0 of slice 0 at pixel (0, 0) lies on the pixel itself: in float32 its
+    # offset is rounding noise, which must not occlude (it darkened that pixel to 0.77).
+    depth, K = analytic.fronto_plane(*size, dtype=torch.float32)
+    vis = run(method, depth, K, radius=0.5, denoise=0)
+    assert float(vis.min()) > 0.999
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_orthographic_plane_unoccluded(method, soft):
+    h, w = 16, 20
+    K = torch.tensor([[8.0, 0.0, w / 2], [0.0, 8.0, h / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    depth = torch.full((1, 1, h, w), 3.0, dtype=torch.float64)
+    vis = run(method, depth, K, radius=0.5, orthographic=True, soft=soft, **FAST[method])
+    assert float(vis.min()) > (0.999 if not soft else 0.97)
+
+
 def test_crease_darker_than_open_floor(method):
     depth, K, row = analytic.crease(24, 32)
     vis = run(method, depth, K, radius=1.5, **FAST[method])  # the floor's first row is 0.5 from the wall

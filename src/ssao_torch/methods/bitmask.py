@@ -103,7 +103,7 @@ def _signed_arc(h: Tensor, n: Tensor) -> Tensor:
 
 
 def _per_pixel(settings: BitmaskSettings) -> int:
-    """Tensors of a tap's size held per tap (the sectors' coverage, two candidates): chunk sizing."""
+    """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage): chunk sizing."""
     return 2 * settings.sectors + 16
 
 

@@ -226,8 +226,10 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
             # Algorithm 1, lines 17-27: the horizon closest to v on each side.
             c_pos = ops.maximum(torch.cat((c_pos, pos), dim=1), dim=1).unsqueeze(1)
             c_neg = ops.maximum(torch.cat((c_neg, neg), dim=1), dim=1).unsqueeze(1)
-        # Back to angles, signed by side (a domain guard: the smooth maximum may pass 1).
+        # Back to angles, signed by side. The smooth maximum may pass 1: min(c, 1) = 1 - relu(1 - c)
+        # keeps it below smoothly (exactly c in hard mode); the clamp only guards acos' domain.
         lim = 1.0 - 16.0 * torch.finfo(c_pos.dtype).eps
+        c_pos, c_neg = (1.0 - ops.relu(1.0 - c) for c in (c_pos, c_neg))
         h_pos = torch.acos(c_pos.clamp(-lim, lim))  # (B, 1, h, W) in [0, top]
         h_neg = -torch.acos(c_neg.clamp(-lim, lim))  # in [bottom, 0]
         # Eq. 10: the occluded arcs between each horizon and the hemisphere's edge.

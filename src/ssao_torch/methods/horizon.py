@@ -99,9 +99,10 @@ _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates st
 #: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
 GRAPH_FACTOR = 16
 _SLICE_FLOATS = 48  # floats per pixel a slice keeps besides its taps (frame, angles, screen)
-_TAP_FLOATS = 16  # floats per tap candidate inside slice_taps (offsets, reads, rays, offsets, masks)
+_TAP_FLOATS = 16  # floats per tap candidate inside slice_taps (screen offsets, reads, rays, view-space offsets, masks)
 _EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (0.1: -0.3 dB, 0.25: -0.15 dB on 4 scenes)
 _ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on screen
+_MIN_REACH = 0.01  # pixels: a tap nearer to the pixel is ignored (its float32 offset is rounding noise)
 
 
 def _is_one(x) -> bool:
@@ -165,7 +166,6 @@ class HorizonSettings(CommonSettings):
             PSNR of ``"bitmask"`` from 25.0 to 25.5 dB, radius 4 less; on the held-out
             scenes, checked after the choice, 24.7 to 25.1 (``python
             benchmarks/denoise_defaults.py``). ``"gtao"`` redeclares it.
-
         nearest_texel: True (default here): each tap also reads the depth at its nearest
             texel and, across a depth edge, keeps the candidate that occludes less (see
             :class:`SliceTaps`); False: the bilinear depth only, about 40 % less time per
@@ -531,7 +531,13 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
         if candidates == 2:
-            snapped = sample_offsets(image, offsets, rows=(r0, r1), mode="nearest")  # (B, T, 2, h, W)
+            # The nearest texel: floor + [frac > 1/2], read at its centre; in soft mode a smooth
+            # step of the fraction (pixels), rescaled to go exactly from 0 to 1 so that it is
+            # continuous at integers (and the read moves smoothly between texels).
+            whole = torch.floor(offsets)
+            ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
+            nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
+            snapped = sample_offsets(image, nearest, rows=(r0, r1))  # (B, T, 2, h, W)
             zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
@@ -551,10 +557,11 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
             dx, dy = torch.addcmul(neg_px, z, rx), torch.addcmul(neg_py, z, ry)  # (C, B, T, h, W)
         dz = z + neg_pz
         dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz)  # (C, B, T, h, W)
-        # A tap whose surface point is the pixel's own (a step of 0 pixels) has delta = 0,
-        # where norms and angles have no derivative: it is moved behind the point, beyond the
-        # radius, without a gradient (it cannot occlude anyway).
-        degenerate = dist2 <= (1e-9 * radius) ** 2
+        # A tap (almost) on the pixel itself tells nothing, and its offset is rounding noise
+        # (about 1e-7 |p| in float32, the pixel's point and the tap's ray being computed
+        # differently), or 0, where norms and angles have no derivative: it is moved behind
+        # the point, beyond the radius, without a gradient (it cannot occlude).
+        degenerate = torch.cat((reach, reach), dim=1) < _MIN_REACH  # (B, T, h, W)
         if bool(degenerate.any()):
             behind = -2.0 * radius * sl.view  # (B, 3, h, W)
             dx, dy, dz = (torch.where(degenerate, c.unsqueeze(1), d) for c, d in zip(behind.unbind(1), (dx, dy, dz)))
@@ -585,39 +592,39 @@ def occluder_in_ball(frame: Frame, sl: Slice, delta: Tensor, radius: Tensor, ops
     0, length)``. Minima and maxima are smooth in soft mode.
 
     Args:
-        frame: the views; sl: the slice (its band's points); delta: ``(2, B, T, 3, H, W)``
+        frame: the views; sl: the slice (its band's points); delta: ``(C, B, T, 3, H, W)``
             offsets from the point to the taps' surfaces; radius: ``(B,)``; ops: the set.
         thickness: ``(B, 1, 1, 1)`` scene units of view-space z, or None (unbounded).
 
     Returns:
-        ``front, back``: ``(2, B, T, 3, H, W)`` offsets from the point to the first and last
+        ``front, back``: ``(C, B, T, 3, H, W)`` offsets from the point to the first and last
         points inside the ball (outside it, both near the nearest point), and ``near``:
-        ``(2, B, T, H, W)`` the distance from the point to the segment (``>= radius``: the
+        ``(C, B, T, H, W)`` the distance from the point to the segment (``>= radius``: the
         occluder misses the ball).
     """
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
-    point = sl.points.unsqueeze(1) + delta  # (2, B, T, 3, H, W): the tap's surface point
+    point = sl.points.unsqueeze(1) + delta  # (C, B, T, 3, H, W): the tap's surface point
     if frame.orthographic:
         ray = torch.zeros_like(point)
         ray[..., 2, :, :] = 1.0
-        length = None if thickness is None else thickness.expand_as(point[..., 2, :, :])  # (2, B, T, H, W)
+        length = None if thickness is None else thickness.expand_as(point[..., 2, :, :])  # (C, B, T, H, W)
     else:
-        norm2 = dot3(point, point)  # (2, B, T, H, W), > 0: points lie in front of the camera
-        ray = point * torch.rsqrt(norm2).unsqueeze(-3)  # (2, B, T, 3, H, W)
+        norm2 = dot3(point, point)  # (C, B, T, H, W), > 0: points lie in front of the camera
+        ray = point * torch.rsqrt(norm2).unsqueeze(-3)  # (C, B, T, 3, H, W)
         length = None if thickness is None else thickness * torch.sqrt(norm2) / point[..., 2, :, :]
-    along = dot3(delta, ray)  # (2, B, T, H, W)
-    dist2 = dot3(delta, delta)  # (2, B, T, H, W)
+    along = dot3(delta, ray)  # (C, B, T, H, W)
+    dist2 = dot3(delta, delta)  # (C, B, T, H, W)
     disc = ops.relu(along * along - dist2 + r * r, scale=r * r)
-    root = torch.sqrt(disc.clamp_min(1e-30))  # (2, B, T, H, W)
+    root = torch.sqrt(disc.clamp_min(1e-30))  # (C, B, T, H, W)
     end_t = ops.relu(root - along, scale=r)  # the exit, >= 0
     near_t = ops.relu(-along, scale=r)
     if length is not None:
         end_t = _smooth_min(length, end_t, ops, r)  # min(length, exit)
         near_t = _smooth_min(length, near_t, ops, r)
     begin_t = _smooth_min(end_t, ops.relu(-along - root, scale=r), ops, r)  # max(0, entry), <= end
-    front = delta + begin_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
-    back = delta + end_t.unsqueeze(-3) * ray  # (2, B, T, 3, H, W)
-    near = torch.sqrt((dist2 + near_t * (2.0 * along + near_t)).clamp_min(1e-30))  # (2, B, T, H, W)
+    front = delta + begin_t.unsqueeze(-3) * ray  # (C, B, T, 3, H, W)
+    back = delta + end_t.unsqueeze(-3) * ray  # (C, B, T, 3, H, W)
+    near = torch.sqrt((dist2 + near_t * (2.0 * along + near_t)).clamp_min(1e-30))  # (C, B, T, H, W)
     return front, back, near
 
 
