@@ -5,7 +5,7 @@ For every method of :data:`ssao_torch.METHODS`, hard and soft, it runs the same 
 scene view on the CPU and on CUDA and reports the largest difference and the share of
 pixels differing by more than 1e-3 (a comparison near a threshold may flip between
 devices), then the soft gradients' agreement, then the median of 20 ``gtao`` runs at
-1920x1080 after warm-up (``torch.cuda.synchronize`` around each; XeGTAO's published High
+1920x1080 after warm-up, at its defaults and at XeGTAO's High preset (``torch.cuda.synchronize`` around each; XeGTAO's published High
 preset takes 0.56 ms there on an RTX 2060). Exits with status 1 where a method disagrees.
 """
 
@@ -64,17 +64,22 @@ def main(argv: list[str] | None = None) -> int:
 
     depth_hd, K_hd = synthetic_depth(1080, 1920)
     depth_hd, K_hd = depth_hd.to(cuda), K_hd.to(cuda)
-    times = []
-    with torch.no_grad():
-        for i in range(25):
-            torch.cuda.synchronize()
-            start = time.perf_counter()
-            ssao(depth_hd, K_hd, method="gtao", radius=0.5)
-            torch.cuda.synchronize()
-            if i >= 5:
-                times.append(time.perf_counter() - start)
-    gtao_ms = 1e3 * statistics.median(times)
-    peak = torch.cuda.max_memory_allocated() / 2**20
+    timed = []
+    for label, settings in (("defaults", {}), ('quality="high" (XeGTAO\'s High, 3 x 3), nearest_texel=True',
+                                              {"quality": "high", "nearest_texel": True})):
+        times = []
+        torch.cuda.reset_peak_memory_stats()
+        with torch.no_grad():
+            for i in range(25):
+                torch.cuda.synchronize()
+                start = time.perf_counter()
+                ssao(depth_hd, K_hd, method="gtao", radius=0.5, **settings)
+                torch.cuda.synchronize()
+                if i >= 5:
+                    times.append(time.perf_counter() - start)
+        peak = torch.cuda.max_memory_allocated() / 2**20
+        timed.append(f"- {label}, forward, `torch.no_grad()`: median {1e3 * statistics.median(times):.2f} ms of 20 "
+                     f"runs after 5 warm-up runs; peak allocated {peak:.0f} MiB.")
     report = "\n".join([
         "# CUDA check",
         "",
@@ -88,10 +93,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## gtao at 1920x1080 on the GPU",
         "",
-        f"- defaults, forward, `torch.no_grad()`: median {gtao_ms:.2f} ms of 20 runs after 5 warm-up runs; "
-        f"peak allocated {peak:.0f} MiB.",
-        "- XeGTAO's published High preset: 0.56 ms at 1920x1080 on an RTX 2060 (different GPU, "
-        "different preset: the comparison is indicative only).",
+        *timed,
+        "- XeGTAO's published High preset: 0.56 ms at 1920x1080 on an RTX 2060 (a different GPU; compare "
+        "with the High row, and mind that XeGTAO's shader reads a depth MIP chain and fuses everything).",
         "",
         f"Disagreeing: {', '.join(failed) if failed else 'none'}.",
         "",
