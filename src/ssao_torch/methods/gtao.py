@@ -125,7 +125,7 @@ class GTAOSettings(HorizonSettings):
     Steps along a slice are worth more than slices once the denoiser averages neighbouring
     pixels, whose slices are rotated by the interleaved noise; but one slice per pixel
     leaves blotchy noise after the blur. ``quality="accurate", nearest_texel=True,
-    denoise=2`` is the choice for accuracy and for figures (25.6 / 25.9 dB, about 15 times
+    denoise=2`` is the choice for accuracy and for figures (25.6 / 25.9 dB, about 17 times
     the time).
     The other shared defaults (``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1) were
     chosen on the seven built-in scenes at 96 x 128 pixels against the ray-traced
