@@ -19,19 +19,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .sampling import row_chunks
+from .sampling import fast_row_chunks
 
 __all__ = ["depth_aware_blur"]
 
 
-#: Bytes of one band's intermediates: bands this small stay in the CPU's cache and reuse
-#: the allocator's memory; full-frame temporaries of a few MiB each were dominated by page
-#: faults (radius 2 at 512 x 512 took about 85 ms in one piece, about 15 ms in bands).
-_BAND_BYTES = 2 * 2**20
-
-
 def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: float, dim: int) -> Tensor:
-    """One 1-D pass along ``dim`` (3 = columns, 2 = rows), edge-clamped, in bands of rows."""
+    """One 1-D pass along ``dim`` (3 = columns, 2 = rows), edge-clamped, in bands of rows
+    (:func:`~ssao_torch.sampling.fast_row_chunks`: a 4K frame's temporaries stay bounded)."""
     b, c, h, w = values.shape
     offsets = torch.arange(-radius, radius + 1, dtype=depth.dtype, device=depth.device)
     log_spatial = (-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()  # (2r+1,) log weights
@@ -39,7 +34,7 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
     padded = [F.pad(x, pad, mode="replicate") for x in (values, depth, valid.to(depth.dtype))]
     inv = 1.0 / (sigma * depth)  # (B, 1, H, W)
     parts = []
-    for start, stop in row_chunks(h, b * w * (2 * c + 8) * depth.element_size(), _BAND_BYTES):
+    for start, stop in fast_row_chunks(h, b * w * (2 * c + 8) * depth.element_size()):
         def shifted(x: Tensor, k: int) -> Tensor:
             """Rows ``start:stop`` of ``x`` (padded) shifted by ``k - radius`` along ``dim``."""
             return x[:, :, start:stop, k:k + w] if dim == 3 else x[:, :, start + k:stop + k]
@@ -50,7 +45,7 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
         for k in range(2 * radius + 1):
             v, z, m = (shifted(x, k) for x in padded)
             rel = (z - centre) * scale
-            wgt = torch.exp(torch.addcmul(torch.full_like(rel, log_spatial[k]), rel, rel, value=-0.5)) * m  # (B, 1, h, W)
+            wgt = torch.exp(log_spatial[k] - 0.5 * rel * rel) * m  # (B, 1, h, W)
             num = torch.addcmul(num, wgt, v)
             den = den + wgt
         # The centre tap of a valid pixel has weight 1, so den >= 1 there; background keeps its

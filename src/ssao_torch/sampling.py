@@ -67,9 +67,11 @@ DEFAULT_MAX_BYTES: int = 256 * 2**20
 
 #: Chunks of a forward pass hold at most this many bytes even under a larger budget: their
 #: tensors then stay in cache and the allocator serves them without page faults (a fresh
-#: tensor of a few MiB is mapped from the system and faulted in page by page). At 512 x 512,
-#: ``"gtao"`` with 1 slice x 4 steps took 161 ms (best of 9) in chunks of the default
-#: 256 MiB and 112 ms in chunks of 16 MiB (8: 140 ms, 32 and 64: 116 ms).
+#: tensor of a few MiB is mapped from the system and faulted in page by page). Measured by
+#: ``python benchmarks/chunks.py`` (``"gtao"`` defaults at 512 x 512, best / median ms and
+#: minor faults per call): 8 MiB 126 / 176 and 1.5 k; 16 MiB 120 / 144 and 5.4 k; 32 MiB
+#: 126 / 148 and 40 k; 64 MiB 142 / 188 and 48 k; 256 MiB 180 / 252 and 64 k. Caps of 8 to
+#: 32 MiB are within this machine's noise of each other; the budget's 256 MiB is not.
 FAST_CHUNK_BYTES: int = 16 * 2**20
 
 _budget: list[int] = [DEFAULT_MAX_BYTES]

@@ -2,8 +2,10 @@
 
 Positions, normals and offsets are ``(..., 3, H, W)`` tensors. Reductions and products
 along that dimension (``(a * b).sum(-3)``, ``torch.linalg.cross``, ``norm(dim=-3)``) are
-strided over ``H * W`` and ran 3x to 25x slower on the CPU than the same arithmetic written
-by components, which also makes no 3-vector temporary.
+strided over ``H * W`` and ran 2x to 200x slower on the CPU than the same arithmetic written
+by components, which also makes no 3-vector temporary (``python benchmarks/chunks.py``, on
+``(1, 3, 512, 512)``, best of 9: 0.26 against 0.48 ms for the dot product, 0.24 against
+48 ms for the norm, 0.67 against 4.7 ms for the cross product).
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ __all__ = ["dot3", "cross3"]
 def dot3(a: Tensor, b: Tensor) -> Tensor:
     """Dot product over the 3-vector dimension ``-3`` of broadcastable ``(..., 3, H, W)``
     tensors, removed: ``(..., H, W)``. Written by components (two fused multiply-adds), it
-    makes no 3-vector temporary and reduces over no strided dimension (forward about 3x
-    faster than ``(a * b).sum(-3)`` on tap tensors; ``unbind``, not indexing, so that the
-    backward pass stacks the components' gradients once instead of scattering each)."""
+    makes no 3-vector temporary and reduces over no strided dimension (``unbind``, not
+    indexing, so that the backward pass stacks the components' gradients once instead of
+    scattering each)."""
     ax, ay, az = a.unbind(-3)
     bx, by, bz = b.unbind(-3)
     return torch.addcmul(torch.addcmul(ax * bx, ay, by), az, bz)
@@ -27,8 +29,7 @@ def dot3(a: Tensor, b: Tensor) -> Tensor:
 
 def cross3(a: Tensor, b: Tensor) -> Tensor:
     """Cross product over the 3-vector dimension ``-3`` of broadcastable ``(..., 3, H, W)``
-    tensors, by components (``torch.linalg.cross`` along a channel dimension was about 5x
-    slower on ``(1, 3, 512, 512)``): ``(..., 3, H, W)``."""
+    tensors, by components: ``(..., 3, H, W)``."""
     ax, ay, az = a.unbind(-3)
     bx, by, bz = b.unbind(-3)
     return torch.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), dim=-3)

@@ -86,7 +86,7 @@ def test_quality_presets():
 @pytest.mark.parametrize("field, value, error", [
     ("quality", "max", ValueError), ("slices", 0, ValueError), ("steps", 2.5, TypeError),
     ("falloff", 1.5, ValueError), ("sample_power", 0.0, ValueError), ("intensity", -1.0, ValueError),
-    ("thin_occluder_compensation", 1.2, ValueError), ("solid_behind", 1, TypeError),
+    ("thin_occluder_compensation", 1.2, ValueError), ("solid_behind", 1, TypeError), ("nearest_texel", 1, TypeError),
 ])
 def test_bad_settings(field, value, error):
     with pytest.raises(error, match=field):

@@ -54,6 +54,7 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
+from ..vec3 import dot3
 from .horizon import (
     HorizonSettings,
     check_range,
@@ -208,7 +209,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
                 # The ray behind the tap's surface: its first point in the ball is the horizon point.
                 front, _, distance = occluder_in_ball(frame, sl, taps.delta, radius, ops, None)
                 dx, dy, dz = front.unbind(-3)
-                dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz).clamp_min(1e-30)
+                dist2 = dot3(front, front).clamp_min(1e-30)
             along = torch.addcmul(torch.addcmul(dx * vx, dy, vy), dz, vz)  # (C, B, T, h, W): offset . v
             if not settings.solid_behind:
                 if isinstance(c, Tensor) or c != 0.0:

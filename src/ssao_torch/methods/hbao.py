@@ -219,10 +219,11 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
             occ = {sign: torch.zeros_like(sl.normal_angle) for sign in signs}
             for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
                 k = taps.half
+                deltas = taps.delta  # (C, B, T, 3, h, W): the candidates
                 for sign in signs:
                     part = slice(0, k) if sign > 0 else slice(k, 2 * k)
                     tangent, n_side = tangents[sign], n_sides[sign]
-                    delta = torch.stack([c[:, :, part] for c in taps.parts], dim=-3)  # (C, B, k, 3, h, W) candidates
+                    delta = deltas[:, :, part]  # (C, B, k, 3, h, W)
                     theta = horizon_angle(delta, sl, 1.0)  # (C, B, k, h, W): unsigned angle from v, in [0, pi]
                     # An off-screen or background candidate is pulled down to the tangent (no
                     # occlusion); of the candidates the one that occludes less is taken, as

@@ -105,9 +105,9 @@ _ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on scr
 _MIN_REACH = 0.01  # pixels: a tap nearer to the pixel is ignored (its float32 offset is rounding noise)
 
 
-def _is_one(x) -> bool:
-    """``x`` is the plain number 1 (a tensor setting is never skipped)."""
-    return not isinstance(x, Tensor) and float(x) == 1.0
+def _is_plain(x, value: float) -> bool:
+    """``x`` is the plain number ``value`` (a tensor setting is never skipped)."""
+    return not isinstance(x, Tensor) and float(x) == value
 
 
 def _is_number(x) -> bool:
@@ -236,6 +236,9 @@ class Slice:
         normal_angle: ``(B, 1, H, W)`` signed angle ``n`` (radians) from ``v`` to the
             projected normal, in (-pi/2, pi/2).
         normal_length: ``(B, 1, H, W)`` length ``|pn|`` of the projected normal, in [0, 1].
+        rays: ``(rx, ry)``, each ``(B, 1, H, W)``: the x and y components of the pixel's ray
+            ``K^-1 (u, v, 1)`` (the same for every slice of the band).
+        k_inv: ``(B, 3, 3, 1, 1, 1)`` the inverse intrinsics, broadcastable over pixels.
     """
 
     rows: tuple[int, int]
@@ -246,6 +249,8 @@ class Slice:
     radius_px: Tensor
     normal_angle: Tensor
     normal_length: Tensor
+    rays: tuple[Tensor, Tensor]
+    k_inv: Tensor
 
 
 def _unit(x: Tensor) -> Tensor:
@@ -316,6 +321,12 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
     n_t1 = nx * t1[0] + ny * t1[1] + nz * t1[2]  # (B, 1, h', W): the normal in the frame
     n_t2 = ny * t2[1] + nz * t2[2]
     n_v = nx * vx + ny * vy + nz * vz
+    # The pixel's ray K^-1 (u, v, 1), affine in the pixel: the taps of every slice step along it.
+    k_inv = torch.linalg.inv(frame.K).view(-1, 3, 3, 1, 1, 1)  # (B, 3, 3, 1, 1, 1)
+    u = torch.arange(w, dtype=dtype, device=device).view(1, 1, 1, w)
+    v = torch.arange(r0, r1, dtype=dtype, device=device).view(1, 1, r1 - r0, 1)
+    rays = (k_inv[:, 0, 0] * u + k_inv[:, 0, 1] * v + k_inv[:, 0, 2],
+            k_inv[:, 1, 0] * u + k_inv[:, 1, 1] * v + k_inv[:, 1, 2])  # (B, 1, h', W) each
     xi = interleaved_gradient_noise(h, w, seed=settings.seed, dtype=dtype, device=device, rows=(r0, r1))  # (1, h', W)
     radius = radius.view(-1, 1, 1, 1)
     max_px = settings.max_radius_fraction * max(h, w)
@@ -338,7 +349,7 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
         length = torch.sqrt((n_d * n_d + n_v * n_v).clamp_min(1e-30))  # (B, 1, h', W)
         yield s, Slice(rows=(r0, r1), points=points, view=view, direction=d,
                        screen=(velocity / speed).permute(0, 2, 3, 1), radius_px=radius_px, normal_angle=n,
-                       normal_length=length)
+                       normal_length=length, rays=rays, k_inv=k_inv)
 
 
 def band_bytes(frame: Frame, settings: HorizonSettings, per_pixel: int = 3, graph: bool = False) -> int:
@@ -474,12 +485,11 @@ def line_geometry(frame: Frame, sl: Slice) -> tuple[Tensor, ...]:
     _, _, h, w = frame.shape
     r0, r1 = sl.rows
     dtype, device = frame.points.dtype, frame.points.device
-    kinv = torch.linalg.inv(frame.K).view(-1, 3, 3, 1, 1, 1)  # (B, 3, 3, 1, 1, 1)
     u = torch.arange(w, dtype=dtype, device=device).view(1, 1, 1, w)
     v = torch.arange(r0, r1, dtype=dtype, device=device).view(1, 1, r1 - r0, 1)
     su, sv = sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1)  # (B, 1, H, W)
-    rx = kinv[:, 0, 0] * u + kinv[:, 0, 1] * v + kinv[:, 0, 2]
-    ry = kinv[:, 1, 0] * u + kinv[:, 1, 1] * v + kinv[:, 1, 2]
+    rx, ry = sl.rays
+    kinv = sl.k_inv
     drx = kinv[:, 0, 0] * su + kinv[:, 0, 1] * sv
     dry = kinv[:, 1, 0] * su + kinv[:, 1, 1] * sv
     (u_pos, u_neg), (v_pos, v_neg) = _exits(u, su, w), _exits(v, sv, h)
@@ -523,7 +533,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
     for start in range(0, count, chunk):
         steps = range(start, min(count, start + chunk))
         frac = _step_fractions(settings, s, steps, jitter)  # (1, k, h, W)
-        reach = (frac if _is_one(settings.sample_power) else frac ** settings.sample_power) * sl.radius_px  # (B, k, h, W)
+        reach = (frac if _is_plain(settings.sample_power, 1.0) else frac ** settings.sample_power) * sl.radius_px  # (B, k, h, W)
         dist = torch.cat((reach, -reach), dim=1)  # (B, T, h, W) signed pixels along the line
         offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
         taps = sample_offsets(image, offsets, rows=(r0, r1))  # (B, T, 2, h, W)
@@ -671,7 +681,7 @@ def falloff_weight(distance: Tensor, radius: Tensor, settings: HorizonSettings, 
     """
     inside = 1.0 - distance / radius.view(-1, 1, 1, 1)  # (..., B, T, H, W): 1 at the point, 0 at radius
     f = settings.falloff
-    if not isinstance(f, Tensor) and float(f) == 0.0:
+    if _is_plain(f, 0.0):
         return ops.step(inside)
     return ops.clamp(inside, 0.0, f) / f
 
