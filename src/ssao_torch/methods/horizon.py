@@ -169,8 +169,8 @@ class HorizonSettings(CommonSettings):
         nearest_texel: True (default here): each tap also reads the depth at its nearest
             texel and, across a depth edge, keeps the candidate that occludes less (see
             :class:`SliceTaps`); False: the bilinear depth only, about a third less time per
-            tap. For ``"gtao"`` at 8 x 8 the second candidate is worth 0.3 dB (2 dB on
-            ``thin``), at 1 x 4 under 0.1 dB (``python benchmarks/gtao_defaults.py``).
+            tap. For ``"gtao"`` at 8 x 8 the second candidate is worth 0.3 dB, at 1 x 4
+            under 0.1 dB (``python benchmarks/gtao_defaults.py``).
 
     Soft-mode temperature (``DEFAULT_TEMPERATURE`` 0.02): dimensionless; angles are compared
     in radians, distances in units of ``radius``, screen margins in units of the screen
