@@ -19,9 +19,8 @@ read only the band of input rows that chunk's taps can reach, so forward and bac
 scale with the chunk, not the image.
 
 Compiled kernels (opt-in, :func:`set_compile`): a method may fuse its taps and their
-arithmetic into one ``torch.compile`` kernel (:func:`compiled`), reading taps with
-:func:`gather_bilinear` from a replicate-padded copy of the image (:func:`pad_for_taps`; the
-padding is the clamp-to-edge addressing). Off by default: the first call of each dtype and
+arithmetic into one ``torch.compile`` kernel (:func:`compiled`); a periodic tap pattern
+reads its taps from the image's phase planes (:mod:`ssao_torch.phases`). Off by default: the first call of each dtype and
 device compiles for seconds and needs a C++ compiler (CPU) or Triton (CUDA).
 
 Two samplers, one convention:
@@ -56,8 +55,6 @@ __all__ = [
     "set_compile",
     "get_compile",
     "compiled",
-    "pad_for_taps",
-    "gather_bilinear",
 ]
 
 #: Default budget, in bytes, for the intermediates of one chunk of taps: 256 MiB keeps a
@@ -311,45 +308,9 @@ def compiled(fn):
 
     Static shapes (a new image size compiles again; the specialised kernel ran about 2.5x
     faster than a dynamic-shape one) and no bounds checks on indexed reads (they cost about
-    2x): ``fn`` must keep its indices in range, as :func:`gather_bilinear` does on a
-    :func:`pad_for_taps` image with offsets within the reach.
+    2x): ``fn`` must keep its indices in range, as :mod:`ssao_torch.phases` does with
+    offsets within the layout's reach.
     """
     if fn not in _compiled:
         _compiled[fn] = torch.compile(fn, dynamic=False, options={"assert_indirect_indexing": False})
     return _compiled[fn]
-
-
-def pad_for_taps(image: Tensor, reach: int) -> Tensor:
-    """Replicate-pad ``(B, C, H, W)`` by ``reach + 1`` pixels on each side.
-
-    Bilinear reads of the padded image at offsets up to ``reach`` pixels equal the
-    clamp-to-edge reads of the original (a clamped coordinate and a replicated border give
-    the same value), so a kernel needs no clamping.
-
-    Returns:
-        ``(B, C, H + 2 (reach + 1), W + 2 (reach + 1))``.
-    """
-    p = int(reach) + 1
-    return F.pad(image, (p, p, p, p), mode="replicate")
-
-
-def gather_bilinear(flat: Tensor, index: Tensor, du: Tensor, dv: Tensor, row_stride: int) -> Tensor:
-    """Bilinear taps from a flattened padded image, for use inside compiled kernels.
-
-    Args:
-        flat: the padded image flattened (``pad_for_taps(...).reshape(-1)``).
-        index: integer flat index of each pixel's own texel in ``flat`` (any shape).
-        du, dv: tap offsets in pixels, broadcastable to ``index``; ``|du|, |dv| <= reach``.
-        row_stride: elements per padded row.
-
-    Returns:
-        The taps, shaped like ``index``: ``flat`` read bilinearly at ``index + (du, dv)``.
-    """
-    fu, fv = torch.floor(du), torch.floor(dv)
-    wu, wv = du - fu, dv - fv
-    i00 = index + fv.to(index.dtype) * row_stride + fu.to(index.dtype)
-    a, b = flat[i00], flat[i00 + 1]
-    c, d = flat[i00 + row_stride], flat[i00 + row_stride + 1]
-    top = a + wu * (b - a)
-    bottom = c + wu * (d - c)
-    return top + wv * (bottom - top)

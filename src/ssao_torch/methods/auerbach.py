@@ -30,7 +30,10 @@ The kernel has no notion of normals, so it ignores input normals.
 Speed and memory: rows are processed in chunks under the sampling memory budget; the
 raw kernel's offsets repeat every 8 pixels, so its taps come from one periodic tile
 (:func:`ssao_torch.sampling.sample_periodic`); with ``sampling.set_compile(True)`` and no
-gradient needed the raw kernel is one fused ``torch.compile`` kernel (benchmarks/, row 1).
+gradient needed the raw kernel is one fused ``torch.compile`` kernel over the buffer's 8 x 8
+phase planes (:mod:`ssao_torch.phases`), which reads each tap as contiguous vectors:
+at 1024 x 1024 it took 0.65x the time of the same kernel as a GLSL shader on llvmpipe,
+where the per-pixel gathers it replaced took 2.1x (``ssao-torch bench --rows 1``).
 """
 
 from __future__ import annotations
@@ -44,8 +47,8 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
-from ..sampling import (compiled, gather_bilinear, get_compile, pad_for_taps, row_chunks, sample_offsets,
-                        sample_periodic)
+from ..phases import PhaseLayout, bilinear, windows
+from ..sampling import compiled, get_compile, row_chunks, sample_offsets, sample_periodic
 from .common import CommonSettings
 
 __all__ = ["AuerbachSettings", "depth_ratio_occlusion", "auerbach_visibility", "ANGLE_MODES"]
@@ -97,6 +100,20 @@ def _unit_pairs(angles: str) -> tuple[tuple[float, float], ...]:
     return tuple((j * math.cos(a), j * math.sin(a)) for j in (1.0, 2.0) for a in _angles(angles))
 
 
+def _unit(angles: str, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """``(16, 2)`` tap offsets per pixel of jitter: the q+ taps of :func:`_unit_pairs`, then
+    the q- taps (their negatives)."""
+    unit = torch.tensor(_unit_pairs(angles), dtype=dtype, device=device)
+    return torch.cat((unit, -unit))
+
+
+def _tile(angles: str, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """``(16, 8, 8, 2)`` the pixel offsets of the 16 taps at each jitter phase ``(v mod 8, u mod 8)``."""
+    phase = torch.arange(int(_PERIOD), dtype=dtype, device=device)
+    jitter = _jitter(phase.view(-1, 1), phase.view(1, -1)).unsqueeze(-1)  # (8, 8, 1)
+    return _unit(angles, dtype, device).view(16, 1, 1, 2) * jitter
+
+
 def _jitter(v: Tensor, u: Tensor) -> Tensor:
     """``d = ((u + 1/2) mod 8) + ((v + 1/2) mod 8) + 1`` in pixels, broadcast over ``v``, ``u``."""
     return torch.remainder(u + 0.5, _PERIOD) + torch.remainder(v + 0.5, _PERIOD) + 1.0
@@ -109,36 +126,32 @@ def _ratio_terms(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Ten
     return (_GAIN * r * ops.window(r, *_WINDOW)).sum(dim=1, keepdim=True)
 
 
-def _fused_occlusion(padded: Tensor, height: int, width: int, unit: tuple[tuple[float, float], ...],
+def _fused_occlusion(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
                      ops: Ops) -> Tensor:
-    """The raw kernel (``scale=None``) as one fused loop over pixels, for ``torch.compile``.
+    """The raw kernel (``scale=None``) over the image's 8 x 8 phase planes, for ``torch.compile``.
+
+    The jitter depends on ``(v mod 8, u mod 8)`` only, so every tap of one phase reads one
+    plane at one whole shift (:mod:`ssao_torch.phases`): the compiled loop reads the taps as
+    contiguous vectors, not as per-pixel gathers.
 
     Args:
-        padded: ``(B, 1, H + 2 p, W + 2 p)`` the buffer, ``pad_for_taps(buffer, 32)``.
-        unit: the 8 ``j (cos a, sin a)`` of :func:`_unit_pairs`.
+        flat: ``(B, L)`` the buffer's phase planes (:meth:`PhaseLayout.split`).
+        corner, frac: ``(64, 17, 4)`` and ``(64, 17, 2)`` :meth:`PhaseLayout.tables` of the
+            16 taps (q+ taps, then q- taps) and, last, the pixel itself.
+        hi, wi, row_stride: the layout's.
 
     Returns:
-        ``(B, 1, H, W)`` occlusion.
+        ``(B, 64, hi, wi)`` occlusion per phase (:meth:`PhaseLayout.merge` to an image).
     """
-    b, _, hp, wp = padded.shape
-    pad = (wp - width) // 2
-    flat = padded.reshape(-1)
-    itype = torch.int32 if flat.numel() < 2**31 else torch.int64  # 32-bit index math is faster
-    # One row index over batch and rows, so that the compiled loop runs in parallel over
-    # B * H rows (a leading batch of 1 would leave it on one thread).
-    row = torch.arange(b * height, device=padded.device, dtype=itype).view(-1, 1)  # (B H, 1)
-    v = row % height
-    u = torch.arange(width, device=padded.device, dtype=itype).view(1, width)
-    index = (row // height) * (hp * wp) + (v + pad) * wp + (u + pad)  # (B H, W) flat index of each pixel
-    jitter = _jitter(v.to(padded.dtype), u.to(padded.dtype))  # (B H, W)
-    root = torch.sqrt(flat[index])  # (B H, W): p
+    win = windows(flat, hi, wi, row_stride)
+    root = torch.sqrt(win[:, corner[:, 16, 0]])  # (B, 64, hi, wi): p
     occ = torch.zeros_like(root)
-    for cu, cv in unit:
-        q_plus = torch.sqrt(gather_bilinear(flat, index, cu * jitter, cv * jitter, wp))
-        q_minus = torch.sqrt(gather_bilinear(flat, index, -cu * jitter, -cv * jitter, wp))
+    for k in range(8):
+        q_plus = torch.sqrt(bilinear(win, corner, frac, k))
+        q_minus = torch.sqrt(bilinear(win, corner, frac, k + 8))
         r = root / q_plus - q_minus / root
         occ = occ + _GAIN * r * ops.window(r, *_WINDOW)
-    return occ.view(b, 1, height, width)
+    return occ
 
 
 def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
@@ -151,8 +164,8 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
     taps use :func:`~ssao_torch.sampling.sample_periodic`; otherwise the per-pixel offsets
     of each chunk go through :func:`~ssao_torch.sampling.sample_offsets`. With
     :func:`ssao_torch.sampling.set_compile` on and no gradient needed, ``scale=None`` runs
-    as one fused compiled kernel instead (:func:`_fused_occlusion`; 4 to 5x faster than the
-    eager path on the CPU after its first, compiling, call).
+    as one fused compiled kernel over the buffer's phase planes instead
+    (:func:`_fused_occlusion`), after its first, compiling, call.
 
     Args:
         buffer: ``(B, 1, H, W)`` stored depth ``D``, finite and > 0 (fill background first).
@@ -165,16 +178,17 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
     """
     b, _, h, w = buffer.shape
     dtype, device = buffer.dtype, buffer.device
-    pairs = _unit_pairs(angles)
     if scale is None and get_compile() and not (torch.is_grad_enabled() and buffer.requires_grad):
-        padded = pad_for_taps(buffer, int(_LARGEST_TAP_PIXELS))  # (B, 1, H + 66, W + 66)
-        return compiled(_fused_occlusion)(padded, h, w, pairs, ops)
-    unit = torch.tensor(pairs, dtype=dtype, device=device)  # (8, 2)
-    unit = torch.cat((unit, -unit))  # (16, 2): q+ taps, then q- taps
+        layout = PhaseLayout(h, w, int(_PERIOD), _LARGEST_TAP_PIXELS)
+        tile = torch.cat((_tile(angles, torch.float64, torch.device("cpu")), torch.zeros(1, 8, 8, 2, dtype=torch.float64)))
+        corner, frac = layout.tables(tile, dtype)  # (64, 17, 4), (64, 17, 2): the 16 taps and the pixel
+        occ = compiled(_fused_occlusion)(layout.split(buffer), corner.to(device), frac.to(device), layout.hi,
+                                         layout.wi, layout.row_stride, ops)
+        return layout.merge(occ)
+    unit = _unit(angles, dtype, device)  # (16, 2)
     root = torch.sqrt(buffer)  # (B, 1, H, W): p
     if scale is None:
-        phase = torch.arange(int(_PERIOD), dtype=dtype, device=device)
-        tile = unit.view(16, 1, 1, 2) * _jitter(phase.view(-1, 1), phase.view(1, -1)).unsqueeze(-1)  # (16, 8, 8, 2)
+        tile = _tile(angles, dtype, device)  # (16, 8, 8, 2)
     else:
         u = torch.arange(w, dtype=dtype, device=device).view(1, w)
     # per row: 16 taps, their grid (2), the roots and ratio terms (~4): values of the dtype

@@ -1,0 +1,54 @@
+"""Phase planes (ssao_torch.phases) against sample_periodic, the grid_sample path."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ssao_torch.phases import PhaseLayout, bilinear, windows
+from ssao_torch.sampling import sample_periodic
+
+
+def _tile(s: int, p: int, reach: float, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return (2 * torch.rand(s, p, p, 2, generator=g, dtype=torch.float64) - 1) * reach
+
+
+@pytest.mark.parametrize("h,w,p,reach", [(13, 11, 8, 9.5), (16, 16, 4, 4.0), (7, 20, 3, 7.0), (5, 5, 8, 32.0)])
+def test_taps_match_sample_periodic(h, w, p, reach):
+    """Every tap of every pixel, read from the planes, equals the clamp-to-edge bilinear
+    read; sizes that are not multiples of the period and reaches past the image included."""
+    g = torch.Generator().manual_seed(1)
+    img = torch.rand(2, 1, h, w, generator=g, dtype=torch.float64)
+    tile = _tile(5, p, reach, seed=h)
+    tile[0] = torch.round(tile[0])  # whole offsets, and a reach that is reached exactly
+    tile[1, 0, 0] = torch.tensor([reach, -reach], dtype=torch.float64)
+    layout = PhaseLayout(h, w, p, reach)
+    corner, frac = layout.tables(tile, img.dtype)
+    win = windows(layout.split(img), layout.hi, layout.wi, layout.row_stride)
+    got = torch.stack([layout.merge(bilinear(win, corner, frac, k))[:, 0] for k in range(5)], dim=1)
+    expected = sample_periodic(img, tile)[:, :, 0]  # (B, S, H, W)
+    torch.testing.assert_close(got, expected, atol=1e-12, rtol=0)
+
+
+def test_merge_inverts_split():
+    img = torch.arange(2 * 9 * 10, dtype=torch.float64).view(2, 1, 9, 10)
+    layout = PhaseLayout(9, 10, 4, 3.0)
+    zero = torch.zeros(1, 4, 4, 2, dtype=torch.float64)
+    corner, frac = layout.tables(zero, img.dtype)
+    win = windows(layout.split(img), layout.hi, layout.wi, layout.row_stride)
+    assert torch.equal(layout.merge(win[:, corner[:, 0, 0]]), img)
+
+
+def test_margin_covers_the_reach():
+    assert PhaseLayout(8, 8, 8, 32.0).margin == 5  # 40 pixels >= 32 + 1
+    assert PhaseLayout(8, 8, 8, 31.5).margin == 4  # 32 pixels >= floor(31.5) + 1
+    assert PhaseLayout(8, 8, 4, 3.0).margin == 1
+
+
+def test_bad_tiles_are_refused():
+    layout = PhaseLayout(8, 8, 4, 2.0)
+    with pytest.raises(ValueError, match=r"tile must have shape \(S, 4, 4, 2\), got \(3, 4, 2, 2\)"):
+        layout.tables(torch.zeros(3, 4, 2, 2), torch.float32)
+    with pytest.raises(ValueError, match="within reach 2.0, got 2.5"):
+        layout.tables(torch.full((1, 4, 4, 2), 2.5), torch.float32)
