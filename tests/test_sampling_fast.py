@@ -14,6 +14,7 @@ from ssao_torch.sampling import (
     get_memory_budget,
     memory_budget,
     row_chunks,
+    sample_lines,
     sample_offsets,
     sample_periodic,
     set_compile,
@@ -158,3 +159,33 @@ def test_compiled_kernel_matches_simple():
     finally:
         set_compile(False)
     torch.testing.assert_close(out, expected, atol=1e-9, rtol=0)
+
+
+class TestSampleLines:
+    @pytest.mark.parametrize("rows", [None, (3, 9)])
+    def test_matches_sample_offsets(self, rows):
+        """Taps along per-pixel lines equal sample_offsets at ``dist * direction``, in rows
+        or whole, with a batch of directions and reaches past the border."""
+        img = _image(b=2, c=2, h=13, w=11)
+        h = 13 if rows is None else rows[1] - rows[0]
+        g = torch.Generator().manual_seed(3)
+        angle = 2 * math.pi * torch.rand(2, 1, h, 11, generator=g, dtype=torch.float64)
+        direction = (torch.cos(angle), torch.sin(angle))
+        dist = 12 * torch.rand(2, 5, h, 11, generator=g, dtype=torch.float64) - 6
+        offsets = torch.stack((dist * direction[0], dist * direction[1]), dim=-1)  # (B, S, h, W, 2)
+        got = sample_lines(img, direction, dist, rows=rows)
+        torch.testing.assert_close(got, sample_offsets(img, offsets, rows=rows), atol=1e-12, rtol=0)
+
+    def test_gradients_flow_to_image_direction_and_dist(self):
+        img = _image(b=1, c=1, h=6, w=5).requires_grad_(True)
+        direction = (torch.full((1, 1, 3, 5), 0.6, dtype=torch.float64, requires_grad=True),
+                     torch.full((1, 1, 3, 5), 0.8, dtype=torch.float64, requires_grad=True))
+        dist = (torch.rand(1, 3, 3, 5, dtype=torch.float64) * 2 + 0.25).requires_grad_(True)  # rows 1 to 3
+        assert torch.autograd.gradcheck(lambda *a: sample_lines(a[0], a[1:3], a[3], rows=(1, 4)),
+                                        (img, *direction, dist))
+
+    def test_bad_dist_is_refused(self):
+        img = _image(b=2, c=1, h=6, w=5)
+        line = (torch.ones(2, 1, 6, 5, dtype=torch.float64), torch.zeros(2, 1, 6, 5, dtype=torch.float64))
+        with pytest.raises(ValueError, match=r"dist must have shape \(2 or 1, S, 6, 5\), got \(2, 6, 5\)"):
+            sample_lines(img, line, torch.zeros(2, 6, 5, dtype=torch.float64))

@@ -29,7 +29,7 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
     (:func:`~ssao_torch.sampling.fast_row_chunks`: a 4K frame's temporaries stay bounded)."""
     b, c, h, w = values.shape
     offsets = torch.arange(-radius, radius + 1, dtype=depth.dtype, device=depth.device)
-    log_spatial = (-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()  # (2r+1,) log weights
+    log_spatial = -0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2  # (2r+1,) log weights
     pad = (radius, radius, 0, 0) if dim == 3 else (0, 0, radius, radius)
     padded = [F.pad(x, pad, mode="replicate") for x in (values, depth, valid.to(depth.dtype))]
     inv = 1.0 / (sigma * depth)  # (B, 1, H, W)
@@ -39,13 +39,14 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
             """Rows ``start:stop`` of ``x`` (padded) shifted by ``k - radius`` along ``dim``."""
             return x[:, :, start:stop, k:k + w] if dim == 3 else x[:, :, start + k:stop + k]
 
-        centre, scale = depth[:, :, start:stop], inv[:, :, start:stop]  # (B, 1, h, W)
+        scale = inv[:, :, start:stop]  # (B, 1, h, W)
+        offset = -depth[:, :, start:stop] * scale  # rel = z scale + offset = (z - centre) scale
         num = torch.zeros_like(values[:, :, start:stop])
-        den = torch.zeros_like(centre)
+        den = torch.zeros_like(scale)
         for k in range(2 * radius + 1):
             v, z, m = (shifted(x, k) for x in padded)
-            rel = (z - centre) * scale
-            wgt = torch.exp(log_spatial[k] - 0.5 * rel * rel) * m  # (B, 1, h, W)
+            rel = torch.addcmul(offset, z, scale)
+            wgt = torch.exp(torch.addcmul(log_spatial[k], rel, rel, value=-0.5)) * m  # (B, 1, h, W)
             num = torch.addcmul(num, wgt, v)
             den = den + wgt
         # The centre tap of a valid pixel has weight 1, so den >= 1 there; background keeps its

@@ -65,6 +65,24 @@ class Ops:
         """``[x > 0]`` or ``sigmoid(x / tau)``; same shape as ``x``."""
         return self._pick((x > 0).to(x.dtype), lambda: torch.sigmoid(x / self._tau(scale)))
 
+    def steps(self, *terms: tuple[Tensor, float | Tensor]) -> Tensor:
+        """The product of :meth:`step` over ``(x, scale)`` terms (broadcast together).
+
+        Hard mode makes one boolean mask, ``[x1 > 0 and x2 > 0 ...]``, and turns it into the
+        dtype once (fewer passes over tap-sized tensors); soft and straight-through modes
+        multiply the terms' own :meth:`step`, so their values and gradients are those of
+        the product written out.
+        """
+        if self.soft:
+            out = self.step(*terms[0])
+            for x, scale in terms[1:]:
+                out = out * self.step(x, scale)
+            return out
+        mask = terms[0][0] > 0
+        for x, _ in terms[1:]:
+            mask = mask & (x > 0)
+        return mask.to(terms[0][0].dtype)
+
     def window(self, x: Tensor, lo, hi, scale: float | Tensor = 1.0) -> Tensor:
         """``[lo < x < hi]`` or the product of two sigmoids; same shape as ``x``."""
         hard = ((x > lo) & (x < hi)).to(x.dtype)

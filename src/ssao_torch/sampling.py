@@ -23,9 +23,11 @@ arithmetic into one ``torch.compile`` kernel (:func:`compiled`); a periodic tap 
 reads its taps from the image's phase planes (:mod:`ssao_torch.phases`). Off by default: the first call of each dtype and
 device compiles for seconds and needs a C++ compiler (CPU) or Triton (CUDA).
 
-Two samplers, one convention:
+Three samplers, one convention:
 
 * :func:`sample_offsets`: any per-pixel offsets ``(B, S, H, W, 2)`` (the reference path);
+* :func:`sample_lines`: offsets ``dist * direction`` along one screen line per pixel (the
+  slice methods), without the interleaved offsets; tested against :func:`sample_offsets`;
 * :func:`sample_periodic`: offsets that depend on ``(v mod P, u mod Q)`` only, given as one
   ``(S, P, Q, 2)`` tile (interleaved jitter patterns, the seed kernel): no per-pixel offset
   tensor is built, and the batch shares one grid. Tested against :func:`sample_offsets`.
@@ -51,6 +53,7 @@ __all__ = [
     "fast_row_chunks",
     "sample_offsets",
     "sample_periodic",
+    "sample_lines",
     "pixel_to_grid",
     "set_compile",
     "get_compile",
@@ -206,16 +209,17 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
     return outs[0].unsqueeze(0) if b == 1 else torch.stack(outs)  # (B, S, C, h, W)
 
 
-def _to_grid(offsets: Tensor, start: int, stop: int, width: int, lo: int, hi: int) -> Tensor:
-    """Offsets ``(..., h, W, 2)`` in pixels of output rows ``[start, stop)`` -> normalised
-    ``grid_sample`` coordinates in the input band of rows ``[lo, hi)`` (one fused op)."""
-    dtype, device = offsets.dtype, offsets.device
-    v = torch.arange(start, stop, dtype=dtype, device=device).view(-1, 1, 1) - lo
-    u = torch.arange(width, dtype=dtype, device=device).view(1, -1, 1)
-    h = stop - start
-    size = torch.tensor([width, hi - lo], dtype=dtype, device=device)
-    base = pixel_to_grid(torch.cat((u.expand(h, width, 1), v.expand(h, width, 1)), dim=-1), hi - lo, width)
-    return torch.addcmul(base, offsets, 2.0 / size)  # (..., h, W, 2)
+def _to_grid(du: Tensor, dv: Tensor, start: int, stop: int, width: int, lo: int, hi: int) -> Tensor:
+    """Offsets ``du, dv`` ``(..., h, W)`` in pixels of output rows ``[start, stop)`` ->
+    ``(..., h, W, 2)`` normalised ``grid_sample`` coordinates in the input band of rows
+    ``[lo, hi)``. Each coordinate is one ``add`` on contiguous planes, then one ``stack``:
+    arithmetic on an interleaved last dimension of size 2 ran 3 to 4 times slower on the CPU."""
+    dtype, device = du.dtype, du.device
+    u = torch.arange(width, dtype=dtype, device=device)
+    v = torch.arange(start, stop, dtype=dtype, device=device).view(-1, 1) - lo
+    gu = torch.add((2.0 * u + 1.0) / width - 1.0, du, alpha=2.0 / width)
+    gv = torch.add((2.0 * v + 1.0) / (hi - lo) - 1.0, dv, alpha=2.0 / (hi - lo))
+    return torch.stack((gu, gv), dim=-1)
 
 
 def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:
@@ -243,12 +247,52 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
     if offsets.dim() != 5 or offsets.shape[0] not in (1, b) or offsets.shape[-1] != 2:
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
-    if rows is None:
-        lo, hi = 0, h
-    else:
-        dv_min, dv_max = torch.aminmax(offsets.detach()[..., 1])
+    return _sample_planes(image, offsets[..., 0], offsets[..., 1], start, stop, rows is not None)
+
+
+def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, *,
+                 rows: tuple[int, int] | None = None) -> Tensor:
+    """Bilinear samples along one screen line per pixel: the offsets ``dist * direction``.
+
+    :func:`sample_offsets` with ``offsets[..., 0] = dist * du`` and ``offsets[..., 1] =
+    dist * dv``, without building the interleaved ``(B, S, h, W, 2)`` offsets (the slice
+    methods' taps: every tap of a pixel lies on the pixel's screen line).
+
+    Args:
+        image: ``(B, C, H, W)`` any floating dtype.
+        direction: ``(du, dv)``, each ``(B, 1, h, W)``: the line's step in pixels per unit
+            of ``dist``.
+        dist: ``(B, S, h, W)`` the taps' signed distances along the line.
+        rows: optional ``(start, stop)`` output rows (see :func:`sample_offsets`).
+
+    Returns:
+        ``(B, S, C, h, W)``, as :func:`sample_offsets`.
+
+    Example:
+        >>> img = torch.arange(4.0).view(1, 1, 1, 4)
+        >>> line = (torch.ones(1, 1, 1, 4), torch.zeros(1, 1, 1, 4))  # along +u
+        >>> sample_lines(img, line, torch.full((1, 1, 1, 4), 0.5)).flatten().tolist()
+        [0.5, 1.5, 2.5, 3.0]
+    """
+    b, c, h, w = image.shape
+    start, stop = _rows(rows, h)
+    if dist.dim() != 4 or dist.shape[0] not in (1, b) or dist.shape[2:] != (stop - start, w):
+        raise ValueError(f"dist must have shape ({b} or 1, S, {stop - start}, {w}), got {tuple(dist.shape)}")
+    du, dv = direction
+    return _sample_planes(image, dist * du, dist * dv, start, stop, rows is not None)
+
+
+def _sample_planes(image: Tensor, du: Tensor, dv: Tensor, start: int, stop: int, band: bool) -> Tensor:
+    """The samplers' common tail: offsets ``du, dv`` ``(B or 1, S, h, W)`` in pixels of output
+    rows ``[start, stop)`` -> ``(B, S, C, h, W)``; with ``band``, only the input rows that
+    the offsets reach are read."""
+    h = image.shape[2]
+    if band:
+        dv_min, dv_max = torch.aminmax(dv.detach())
         lo, hi = _band(start, stop, float(dv_min), float(dv_max), h)
-    return _grid_sample_taps(image, _to_grid(offsets, start, stop, w, lo, hi), lo, hi)
+    else:
+        lo, hi = 0, h
+    return _grid_sample_taps(image, _to_grid(du, dv, start, stop, image.shape[3], lo, hi), lo, hi)
 
 
 def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:
@@ -281,7 +325,8 @@ def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | N
     tile = offsets.repeat(*reps)[:, start % p : start % p + stop - start, :w]  # (S, h, W, 2)
     dv = offsets.detach()[..., 1]
     lo, hi = (0, h) if rows is None else _band(start, stop, float(dv.min()), float(dv.max()), h)
-    return _grid_sample_taps(image, _to_grid(tile, start, stop, w, lo, hi).unsqueeze(0), lo, hi)
+    grid = _to_grid(tile[..., 0], tile[..., 1], start, stop, w, lo, hi)  # (S, h, W, 2)
+    return _grid_sample_taps(image, grid.unsqueeze(0), lo, hi)
 
 
 # --------------------------------------------------------------------------- compiled kernels

@@ -208,15 +208,17 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
             if settings.solid_behind:
                 # The ray behind the tap's surface: its first point in the ball is the horizon point.
                 span = occluder_in_ball(sl, taps, radius, ops, None)
-                along, dist2, distance = span.front_v, span.front_dist2.clamp_min(1e-30), span.near
+                along, distance = span.front_v, span.near
+                cosine = along * torch.rsqrt(span.front_dist2.clamp_min(1e-30))  # (C, B, T, h, W)
             else:
                 along = torch.addcmul(torch.addcmul(dx * vx, dy, vy), dz, vz)  # (C, B, T, h, W): offset . v
                 if isinstance(c, Tensor) or c != 0.0:
                     # |delta + c (delta . v) v|^2 = |delta|^2 + (2 c + c^2) (delta . v)^2
                     distance = torch.sqrt(dist2 + (2.0 * c + c * c) * along * along)
+                    cosine = along * torch.rsqrt(dist2)  # (C, B, T, h, W): cosine of the tap's angle from v
                 else:
                     distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
-            cosine = along * torch.rsqrt(dist2)  # (C, B, T, h, W): cosine of the tap's angle from v
+                    cosine = along / distance
             weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (C, B, T, h, W)
             k = taps.half
             # A tap's cosine pulled towards the hemisphere's edge by its weight; of its

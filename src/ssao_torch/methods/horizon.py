@@ -56,7 +56,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
-from ..sampling import fast_row_chunks, get_memory_budget, row_chunks, sample_offsets
+from ..sampling import fast_row_chunks, get_memory_budget, row_chunks, sample_lines, sample_offsets
 from ..vec3 import dot3
 from .common import CommonSettings
 
@@ -553,13 +553,15 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
     rx0, ry0 = sl.rays
     drx, dry, exit_pos, exit_neg, centre = line_geometry(frame, sl)
     neg_px, neg_py, neg_pz = (-c.unsqueeze(1) for c in sl.points.unbind(1))  # (B, 1, h, W) each
+    line = (sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1))  # (B, 1, h, W) each
+    exits = torch.cat((exit_pos, exit_neg), dim=1).unsqueeze(2)  # (B, 2, 1, h, W): per side
+    sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
     for start in range(0, count, chunk):
         steps = range(start, min(count, start + chunk))
         frac = _step_fractions(settings, s, steps, jitter)  # (1, k, h, W)
         reach = (frac if _is_plain(settings.sample_power, 1.0) else frac ** settings.sample_power) * sl.radius_px  # (B, k, h, W)
-        dist = torch.cat((reach, -reach), dim=1)  # (B, T, h, W) signed pixels along the line
-        offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
-        taps = sample_offsets(image, offsets, rows=(r0, r1))  # (B, T, 2, h, W)
+        dist = (sides * reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) signed pixels along the line
+        taps = sample_lines(image, line, dist, rows=(r0, r1))  # (B, T, 2, h, W)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
@@ -568,13 +570,13 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         # differently), or 0, where norms and angles have no derivative: its surface point is
         # moved along its ray 2 radii behind the pixel's depth, without a gradient to the
         # depth read (it cannot occlude: it lies beyond the radius).
-        near = reach < _MIN_REACH  # (B, k, h, W)
-        degenerate = torch.cat((near, near), dim=1)  # (B, T, h, W)
-        z = torch.where(degenerate, (2.0 * radius - neg_pz).detach(), z)
+        near = (reach < _MIN_REACH).unsqueeze(1)  # (B, 1, k, h, W): on both sides
+        z = torch.where(near, (2.0 * radius - neg_pz).detach().unsqueeze(1), z.unflatten(1, (2, -1))).flatten(1, 2)
         if candidates == 2:
             # The nearest texel: floor + [frac > 1/2], read at its centre; in soft mode a smooth
             # step of the fraction (pixels), rescaled to go exactly from 0 to 1 so that it is
             # continuous at integers (and the read moves smoothly between texels).
+            offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
             whole = torch.floor(offsets)
             ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
             nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
@@ -600,9 +602,8 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz)  # (C, B, T, h, W)
         # On screen: not beyond the outermost texel centres along the line (there the
         # clamped lookup reads the border's surface, off the slice).
-        margin = torch.cat((exit_pos - reach, exit_neg - reach), dim=1)  # (B, T, h, W) pixels
-        on_screen = ops.step(margin, scale=sl.radius_px)  # (B, T, h, W)
-        weight = on_screen * ops.step(fg - 0.5)  # (C, B, T, h, W)
+        margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
+        weight = ops.steps((margin, sl.radius_px), (fg - 0.5, 1.0))  # (C, B, T, h, W): on screen, on foreground
         yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, weight=weight, rays=None if frame.orthographic else (rx, ry))
 
 
