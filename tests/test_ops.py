@@ -69,3 +69,24 @@ def test_cummin_straight_through_is_hard_forward():
     torch.testing.assert_close(y, torch.cummin(x, dim=1).values, rtol=0, atol=1e-12)
     (g,) = torch.autograd.grad(y.sum(), x)
     assert bool((g != 0).all())  # the soft gradient reaches every element
+
+
+@pytest.mark.parametrize("ops", [Ops(), Ops(True, 0.3), Ops(True, 0.3, straight_through=True)],
+                         ids=["hard", "soft", "straight-through"])
+def test_steps_is_the_product_of_steps(ops):
+    """Ops.steps: values and gradients of step(a, sa) * step(b, sb), with broadcasting;
+    in hard mode one mask (a float of 0 or 1)."""
+    g = torch.Generator().manual_seed(2)
+    a = (torch.rand(3, 1, 4, generator=g, dtype=torch.float64) - 0.5).requires_grad_(True)
+    b = (torch.rand(2, 3, 5, 4, generator=g, dtype=torch.float64) - 0.5).requires_grad_(True)
+    scale = torch.full((3, 1, 1), 2.0, dtype=torch.float64)
+    got = ops.steps((a, scale), (b, 1.0))
+    expected = ops.step(a, scale) * ops.step(b)
+    assert got.shape == (2, 3, 5, 4) and got.dtype == torch.float64
+    torch.testing.assert_close(got, expected, atol=1e-15, rtol=0)
+    if ops.soft:
+        grads = torch.autograd.grad(got.sum(), (a, b))
+        for g_got, g_exp in zip(grads, torch.autograd.grad(expected.sum(), (a, b))):
+            torch.testing.assert_close(g_got, g_exp, atol=1e-15, rtol=0)
+    else:
+        assert set(got.unique().tolist()) <= {0.0, 1.0}
