@@ -173,8 +173,12 @@ class TestSampleLines:
         direction = (torch.cos(angle), torch.sin(angle))
         dist = 12 * torch.rand(2, 5, h, 11, generator=g, dtype=torch.float64) - 6
         offsets = torch.stack((dist * direction[0], dist * direction[1]), dim=-1)  # (B, S, h, W, 2)
-        got = sample_lines(img, direction, dist, rows=rows)
-        torch.testing.assert_close(got, sample_offsets(img, offsets, rows=rows), atol=1e-12, rtol=0)
+        expected = sample_offsets(img, offsets, rows=rows)
+        torch.testing.assert_close(sample_lines(img, direction, dist, rows=rows), expected, atol=1e-12, rtol=0)
+        # a bound on |dist| per pixel gives the band of rows without a pass over the taps
+        bound = dist.abs().amax(dim=1, keepdim=True) + 0.5
+        torch.testing.assert_close(sample_lines(img, direction, dist, rows=rows, reach=bound), expected,
+                                   atol=1e-12, rtol=0)
 
     def test_gradients_flow_to_image_direction_and_dist(self):
         img = _image(b=1, c=1, h=6, w=5).requires_grad_(True)

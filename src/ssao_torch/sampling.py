@@ -209,17 +209,28 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
     return outs[0].unsqueeze(0) if b == 1 else torch.stack(outs)  # (B, S, C, h, W)
 
 
+def _grid_base(start: int, stop: int, width: int, lo: int, hi: int, like: Tensor) -> tuple[Tensor, Tensor, float, float]:
+    """For output rows ``[start, stop)`` read from the input band of rows ``[lo, hi)``: the
+    normalised ``grid_sample`` coordinates of each pixel's own centre, ``(W,)`` in ``u`` and
+    ``(h, 1)`` in ``v``, and the normalised units per pixel in ``u`` and in ``v``."""
+    u = torch.arange(width, dtype=like.dtype, device=like.device)
+    v = torch.arange(start, stop, dtype=like.dtype, device=like.device).view(-1, 1) - lo
+    return (2.0 * u + 1.0) / width - 1.0, (2.0 * v + 1.0) / (hi - lo) - 1.0, 2.0 / width, 2.0 / (hi - lo)
+
+
+def _planar_grid(gu: Tensor, gv: Tensor) -> Tensor:
+    """Coordinate planes ``(..., h, W)`` -> the ``(..., h, W, 2)`` grid, a view of the two
+    stacked planes: ``grid_sample`` reads it as fast as an interleaved grid, while arithmetic
+    on, or stacking into, an interleaved last dimension of size 2 ran 3 to 4 times slower on
+    the CPU."""
+    return torch.stack((gu, gv)).movedim(0, -1)
+
+
 def _to_grid(du: Tensor, dv: Tensor, start: int, stop: int, width: int, lo: int, hi: int) -> Tensor:
     """Offsets ``du, dv`` ``(..., h, W)`` in pixels of output rows ``[start, stop)`` ->
-    ``(..., h, W, 2)`` normalised ``grid_sample`` coordinates in the input band of rows
-    ``[lo, hi)``. Each coordinate is one ``add`` on contiguous planes, then one ``stack``:
-    arithmetic on an interleaved last dimension of size 2 ran 3 to 4 times slower on the CPU."""
-    dtype, device = du.dtype, du.device
-    u = torch.arange(width, dtype=dtype, device=device)
-    v = torch.arange(start, stop, dtype=dtype, device=device).view(-1, 1) - lo
-    gu = torch.add((2.0 * u + 1.0) / width - 1.0, du, alpha=2.0 / width)
-    gv = torch.add((2.0 * v + 1.0) / (hi - lo) - 1.0, dv, alpha=2.0 / (hi - lo))
-    return torch.stack((gu, gv), dim=-1)
+    ``(..., h, W, 2)`` normalised coordinates in the input band of rows ``[lo, hi)``."""
+    base_u, base_v, unit_u, unit_v = _grid_base(start, stop, width, lo, hi, du)
+    return _planar_grid(torch.add(base_u, du, alpha=unit_u), torch.add(base_v, dv, alpha=unit_v))
 
 
 def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:
@@ -247,11 +258,17 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
     if offsets.dim() != 5 or offsets.shape[0] not in (1, b) or offsets.shape[-1] != 2:
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
-    return _sample_planes(image, offsets[..., 0], offsets[..., 1], start, stop, rows is not None)
+    du, dv = offsets[..., 0], offsets[..., 1]
+    if rows is None:
+        lo, hi = 0, h
+    else:
+        dv_min, dv_max = torch.aminmax(dv.detach())
+        lo, hi = _band(start, stop, float(dv_min), float(dv_max), h)
+    return _grid_sample_taps(image, _to_grid(du, dv, start, stop, w, lo, hi), lo, hi)
 
 
 def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, *,
-                 rows: tuple[int, int] | None = None) -> Tensor:
+                 rows: tuple[int, int] | None = None, reach: Tensor | None = None) -> Tensor:
     """Bilinear samples along one screen line per pixel: the offsets ``dist * direction``.
 
     :func:`sample_offsets` with ``offsets[..., 0] = dist * du`` and ``offsets[..., 1] =
@@ -264,6 +281,8 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
             of ``dist``.
         dist: ``(B, S, h, W)`` the taps' signed distances along the line.
         rows: optional ``(start, stop)`` output rows (see :func:`sample_offsets`).
+        reach: optional ``(B, 1, h, W)`` bound on ``|dist|`` at each pixel: the band of
+            input rows read is then found from it, without a pass over the taps.
 
     Returns:
         ``(B, S, C, h, W)``, as :func:`sample_offsets`.
@@ -278,21 +297,17 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
     start, stop = _rows(rows, h)
     if dist.dim() != 4 or dist.shape[0] not in (1, b) or dist.shape[2:] != (stop - start, w):
         raise ValueError(f"dist must have shape ({b} or 1, S, {stop - start}, {w}), got {tuple(dist.shape)}")
-    du, dv = direction
-    return _sample_planes(image, dist * du, dist * dv, start, stop, rows is not None)
-
-
-def _sample_planes(image: Tensor, du: Tensor, dv: Tensor, start: int, stop: int, band: bool) -> Tensor:
-    """The samplers' common tail: offsets ``du, dv`` ``(B or 1, S, h, W)`` in pixels of output
-    rows ``[start, stop)`` -> ``(B, S, C, h, W)``; with ``band``, only the input rows that
-    the offsets reach are read."""
-    h = image.shape[2]
-    if band:
-        dv_min, dv_max = torch.aminmax(dv.detach())
-        lo, hi = _band(start, stop, float(dv_min), float(dv_max), h)
-    else:
+    su, sv = direction
+    if rows is None:
         lo, hi = 0, h
-    return _grid_sample_taps(image, _to_grid(du, dv, start, stop, image.shape[3], lo, hi), lo, hi)
+    elif reach is None:
+        lo, hi = _band(start, stop, *(float(x) for x in torch.aminmax((dist * sv).detach())), h)
+    else:
+        bound = float((reach * sv.abs()).detach().amax())
+        lo, hi = _band(start, stop, -bound, bound, h)
+    base_u, base_v, unit_u, unit_v = _grid_base(start, stop, w, lo, hi, dist)
+    grid = _planar_grid(torch.addcmul(base_u, dist, su * unit_u), torch.addcmul(base_v, dist, sv * unit_v))
+    return _grid_sample_taps(image, grid, lo, hi)
 
 
 def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:

@@ -63,7 +63,6 @@ from .horizon import (
     arc_integral,
     check_range,
     _is_plain,
-    falloff_weight,
     horizon_angle,
     occluder_in_ball,
     over_bands,
@@ -71,6 +70,7 @@ from .horizon import (
     slices,
     step_jitter,
     tap_image,
+    tap_weight,
 )
 
 __all__ = ["BitmaskSettings", "bitmask_visibility"]
@@ -168,7 +168,7 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
             # The occluder's part inside the ball; the nearest point decides whether it
             # reaches into the ball at all, and its falloff.
             span = occluder_in_ball(sl, taps, radius, ops, thickness)
-            weight = falloff_weight(span.near, radius, settings, ops) * taps.weight  # (C, B, T, h, W)
+            weight = tap_weight(taps, span.near, radius, settings, ops)  # (C, B, T, h, W)
             side = taps.side
             x_front = (horizon_angle(span.front_d, span.front_v, side) - start) / math.pi  # (C, B, T, h, W) sector units
             x_back = (horizon_angle(span.back_d, span.back_v, side) - start) / math.pi

@@ -57,13 +57,13 @@ from ..ops import Ops
 from .horizon import (
     HorizonSettings,
     check_range,
-    falloff_weight,
     occluder_in_ball,
     over_bands,
     slice_taps,
     slices,
     step_jitter,
     tap_image,
+    tap_weight,
 )
 
 __all__ = ["GTAOSettings", "gtao_visibility", "gtao_visibility_and_bent_normals"]
@@ -219,7 +219,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
                 else:
                     distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
                     cosine = along / distance
-            weight = falloff_weight(distance, radius, settings, ops) * taps.weight  # (C, B, T, h, W)
+            weight = tap_weight(taps, distance, radius, settings, ops)  # (C, B, T, h, W)
             k = taps.half
             # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
             # candidates the one further from v (occluding less, the smaller cosine).

@@ -70,6 +70,7 @@ __all__ = [
     "horizon_angle",
     "arc_integral",
     "falloff_weight",
+    "tap_weight",
     "check_range",
     "tap_image",
     "step_jitter",
@@ -433,7 +434,9 @@ class SliceTaps:
         parts: ``(dx, dy, dz)``, each ``(C, B, T, H, W)``: the view-space offset from the
             point to each candidate's surface point, by components.
         dist2: ``(C, B, T, H, W)`` its squared length (> 0).
-        weight: ``(C, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff).
+        terms: the factors of the taps' weight, ``(x, scale)`` pairs whose ``ops.step(x,
+            scale)`` is 1 on screen and on a foreground pixel (:attr:`weight`).
+        ops: the operator set the weight is made with.
         rays: ``(rx, ry)``, each ``(B, T, H, W)``: the x and y components of the tap's eye
             ray ``K^-1 (u, v, 1)`` (every candidate of a tap lies on it), or None for an
             orthographic camera (whose rays are ``+z``).
@@ -441,8 +444,19 @@ class SliceTaps:
 
     parts: tuple[Tensor, Tensor, Tensor]
     dist2: Tensor
-    weight: Tensor
+    terms: tuple[tuple[Tensor, Tensor | float], ...]
+    ops: Ops
     rays: tuple[Tensor, Tensor] | None
+
+    @cached_property
+    def weight(self) -> Tensor:
+        """``(C, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff)."""
+        return self.ops.steps(*self.terms)
+
+    def weight_with(self, *terms: tuple[Tensor, Tensor | float]) -> Tensor:
+        """:attr:`weight` times ``ops.step(x, scale)`` of more ``(x, scale)`` terms; in hard
+        mode one mask (:meth:`~ssao_torch.ops.Ops.steps`)."""
+        return self.ops.steps(*self.terms, *terms)
 
     @cached_property
     def ray_length(self) -> Tensor | float:
@@ -561,7 +575,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         frac = _step_fractions(settings, s, steps, jitter)  # (1, k, h, W)
         reach = (frac if _is_plain(settings.sample_power, 1.0) else frac ** settings.sample_power) * sl.radius_px  # (B, k, h, W)
         dist = (sides * reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) signed pixels along the line
-        taps = sample_lines(image, line, dist, rows=(r0, r1))  # (B, T, 2, h, W)
+        taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px)  # (B, T, 2, h, W)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
@@ -603,8 +617,9 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         # On screen: not beyond the outermost texel centres along the line (there the
         # clamped lookup reads the border's surface, off the slice).
         margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
-        weight = ops.steps((margin, sl.radius_px), (fg - 0.5, 1.0))  # (C, B, T, h, W): on screen, on foreground
-        yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, weight=weight, rays=None if frame.orthographic else (rx, ry))
+        terms = ((margin, sl.radius_px), (fg - 0.5, 1.0))  # on screen, on a foreground pixel
+        yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
+                        rays=None if frame.orthographic else (rx, ry))
 
 
 def _smooth_min(a: Tensor, b: Tensor, ops: Ops, scale: Tensor) -> Tensor:
@@ -744,6 +759,19 @@ def falloff_weight(distance: Tensor, radius: Tensor, settings: HorizonSettings, 
     if _is_plain(f, 0.0):
         return ops.step(inside)
     return ops.clamp(inside, 0.0, f) / f
+
+
+def tap_weight(taps: SliceTaps, distance: Tensor, radius: Tensor, settings: HorizonSettings, ops: Ops) -> Tensor:
+    """``falloff_weight(distance, ...) * taps.weight``: ``(C, B, T, H, W)``.
+
+    With ``falloff`` 0 the falloff is the step ``[distance < radius]`` (soft:
+    ``sigmoid((radius - distance) / (tau radius))``, the same function as
+    :func:`falloff_weight`'s), made in hard mode with the taps' own steps as one mask.
+    """
+    if _is_plain(settings.falloff, 0.0):
+        r = radius.view(-1, 1, 1, 1)
+        return taps.weight_with((r - distance, r))
+    return falloff_weight(distance, radius, settings, ops) * taps.weight
 
 
 def arc_integral(h: Tensor, n: Tensor) -> Tensor:
