@@ -274,24 +274,28 @@ def view_vectors(points: Tensor, orthographic: bool) -> Tensor:
     return _unit(-points)
 
 
-def _screen_jacobian(points: Tensor, direction: Tensor, K: Tensor, orthographic: bool) -> Tensor:
+def _screen_velocity(points: Tensor, direction: tuple[Tensor, Tensor, Tensor], rays: tuple[Tensor, Tensor],
+                     K: Tensor, orthographic: bool) -> Tensor:
     """Pixels moved per scene unit of motion along ``direction`` at ``points``.
 
     Args:
-        points, direction: ``(B, 3, H, W)``; K: ``(B, 3, 3)``.
+        points: ``(B, 3, H, W)``; direction: its ``(dx, dy, dz)``, each ``(B, 1, H, W)``;
+        rays: the points' rays ``(x / z, y / z)``, each ``(B, 1, H, W)`` (unused orthographic);
+        K: ``(B, 3, 3)``.
 
     Returns:
-        ``(B, 2, H, W)`` screen velocity ``(du, dv)`` of the projection ``u = K X / Z``.
+        ``(B, 2, H, W)`` screen velocity ``(du, dv)`` of the projection ``u = K X / Z``:
+        ``d(X / Z) = (dx - (x / z) dz) / z`` and the same in ``y``.
     """
-    fx, skew, fy = (K[:, 0, 0], K[:, 0, 1], K[:, 1, 1])
-    fx, skew, fy = (t.view(-1, 1, 1, 1) for t in (fx, skew, fy))
-    dx, dy, dz = direction[:, 0:1], direction[:, 1:2], direction[:, 2:3]
+    fx, skew, fy = (K[:, i, j].view(-1, 1, 1, 1) for i, j in ((0, 0), (0, 1), (1, 1)))
+    dx, dy, dz = direction
     if orthographic:
-        return torch.cat((fx * dx + skew * dy, fy * dy), dim=1)
-    x, y, z = points[:, 0:1], points[:, 1:2], points[:, 2:3]
-    gx = (dx * z - x * dz) / (z * z)  # d(X/Z)
-    gy = (dy * z - y * dz) / (z * z)  # d(Y/Z)
-    return torch.cat((fx * gx + skew * gy, fy * gy), dim=1)
+        gx, gy = dx, dy
+    else:
+        inv_z = 1.0 / points[:, 2:3]
+        gx = torch.addcmul(dx, rays[0], dz, value=-1.0) * inv_z  # d(X/Z)
+        gy = torch.addcmul(dy, rays[1], dz, value=-1.0) * inv_z  # d(Y/Z)
+    return torch.cat((torch.addcmul(fx * gx, skew, gy), fy * gy), dim=1)
 
 
 def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
@@ -314,26 +318,33 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
     r0, r1 = (0, h) if rows is None else rows
     dtype, device = frame.depth.dtype, frame.depth.device
     points = frame.points[:, :, r0:r1]  # (B, 3, h', W)
-    view = view_vectors(points, frame.orthographic)  # (B, 3, h', W)
-    # A right-handed orthonormal frame (t1, t2, v): t1 is the x axis made perpendicular to v,
-    # x - (x . v) v = (1 - vx^2, -vx vy, -vx vz) of length sqrt(1 - vx^2), and t2 = v x t1 =
-    # (0, vz, -vy) / sqrt(1 - vx^2) (v is never parallel to x for a point in front of a
-    # camera with a finite field of view).
-    vx, vy, vz = (c.unsqueeze(1) for c in view.unbind(1))  # (B, 1, h', W) each
-    inv = torch.rsqrt((1.0 - vx * vx).clamp_min(1e-30))
-    t1 = ((1.0 - vx * vx) * inv, -vx * vy * inv, -vx * vz * inv)
-    t2 = (torch.zeros_like(vx), vz * inv, -vy * inv)
-    normal = frame.normals[:, :, r0:r1]  # (B, 3, h', W)
-    nx, ny, nz = (c.unsqueeze(1) for c in normal.unbind(1))
-    n_t1 = nx * t1[0] + ny * t1[1] + nz * t1[2]  # (B, 1, h', W): the normal in the frame
-    n_t2 = ny * t2[1] + nz * t2[2]
-    n_v = nx * vx + ny * vy + nz * vz
     # The pixel's ray K^-1 (u, v, 1), affine in the pixel: the taps of every slice step along it.
     k_inv = frame.k_inv.view(-1, 3, 3, 1, 1, 1)  # (B, 3, 3, 1, 1, 1)
     u = torch.arange(w, dtype=dtype, device=device).view(1, 1, 1, w)
     v = torch.arange(r0, r1, dtype=dtype, device=device).view(1, 1, r1 - r0, 1)
-    rays = (k_inv[:, 0, 0] * u + k_inv[:, 0, 1] * v + k_inv[:, 0, 2],
-            k_inv[:, 1, 0] * u + k_inv[:, 1, 1] * v + k_inv[:, 1, 2])  # (B, 1, h', W) each
+    rx, ry = (k_inv[:, i, 0] * u + k_inv[:, i, 1] * v + k_inv[:, i, 2] for i in (0, 1))  # (B, 1, h', W) each
+    if frame.orthographic:
+        view = view_vectors(points, True)  # (B, 3, h', W): -z
+        vx, vy, vz = (c.unsqueeze(1) for c in view.unbind(1))
+    else:
+        # The point is z (rx, ry, 1), so v = -(rx, ry, 1) / |(rx, ry, 1)|, whatever the depth.
+        neg_inv = -torch.rsqrt(torch.addcmul(rx * rx + 1.0, ry, ry))  # (B, 1, h', W)
+        vx, vy, vz = rx * neg_inv, ry * neg_inv, neg_inv
+        view = torch.cat((vx, vy, vz), dim=1)  # (B, 3, h', W)
+    # A right-handed orthonormal frame (t1, t2, v): t1 is the x axis made perpendicular to v,
+    # x - (x . v) v = (1 - vx^2, -vx vy, -vx vz) of length sqrt(1 - vx^2), and t2 = v x t1 =
+    # (0, vz, -vy) / sqrt(1 - vx^2) (v is never parallel to x for a point in front of a
+    # camera with a finite field of view).
+    q = 1.0 - vx * vx
+    inv = torch.rsqrt(q.clamp_min(1e-30))
+    neg_vx = -vx * inv
+    t1 = (q * inv, neg_vx * vy, neg_vx * vz)
+    t2 = (vz * inv, -vy * inv)  # its y and z (its x is 0)
+    nx, ny, nz = (c.unsqueeze(1) for c in frame.normals[:, :, r0:r1].unbind(1))  # (B, 1, h', W) each
+    # The normal in the frame: N . v, and N . t1 = (nx - vx (N . v)) / |.|, N . t2 = (ny vz - nz vy) / |.|.
+    n_v = torch.addcmul(torch.addcmul(nx * vx, ny, vy), nz, vz)  # (B, 1, h', W)
+    n_t1 = torch.addcmul(nx, vx, n_v, value=-1.0) * inv
+    n_t2 = torch.addcmul(ny * vz, nz, vy, value=-1.0) * inv
     xi = interleaved_gradient_noise(h, w, seed=settings.seed, dtype=dtype, device=device, rows=(r0, r1))  # (1, h', W)
     radius = radius.view(-1, 1, 1, 1)
     max_px = settings.max_radius_fraction * max(h, w)
@@ -341,22 +352,22 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
     for s in range(count):
         psi = (s + xi.unsqueeze(0)) * (math.pi / count)  # (1, 1, h', W)
         c, sn = torch.cos(psi), torch.sin(psi)
-        d = torch.cat([c * a + sn * b for a, b in zip(t1, t2)], dim=1)  # (B, 3, h', W)
-        velocity = _screen_jacobian(points, d, frame.K, frame.orthographic)  # (B, 2, h', W)
+        d = (c * t1[0], torch.addcmul(c * t1[1], sn, t2[0]), torch.addcmul(c * t1[2], sn, t2[1]))  # (B, 1, h', W) each
+        velocity = _screen_velocity(points, d, (rx, ry), frame.K, frame.orthographic)  # (B, 2, h', W)
         gu, gv = velocity[:, 0:1], velocity[:, 1:2]
-        speed = torch.sqrt(gu * gu + gv * gv).clamp_min(1e-12)  # (B, 1, h', W) px per unit
+        speed = torch.sqrt(torch.addcmul(gu * gu, gv, gv)).clamp_min(1e-12)  # (B, 1, h', W) px per unit
         wanted_px = settings.search_scale * radius * speed  # (B, 1, h', W)
         # min(wanted, max_px) = max_px - relu(max_px - wanted): smooth in soft mode.
         radius_px = max_px - ops.relu(max_px - wanted_px, scale=max_px)
         # The normal projected into the slice plane (spanned by the orthonormal d and v) has
         # components N . d and N . v: its angle from v and its length follow directly.
-        n_d = c * n_t1 + sn * n_t2  # (B, 1, h', W)
+        n_d = torch.addcmul(c * n_t1, sn, n_t2)  # (B, 1, h', W)
         # pn . v = N . v > 0 for a normal facing the camera, so n lies in (-pi/2, pi/2).
         n = torch.atan2(n_d, n_v)  # (B, 1, h', W)
-        length = torch.sqrt((n_d * n_d + n_v * n_v).clamp_min(1e-30))  # (B, 1, h', W)
-        yield s, Slice(rows=(r0, r1), points=points, view=view, direction=d,
+        length = torch.sqrt(torch.addcmul(n_v * n_v, n_d, n_d).clamp_min(1e-30))  # (B, 1, h', W)
+        yield s, Slice(rows=(r0, r1), points=points, view=view, direction=torch.cat(d, dim=1),
                        screen=(velocity / speed).permute(0, 2, 3, 1), radius_px=radius_px, normal_angle=n,
-                       normal_length=length, rays=rays)
+                       normal_length=length, rays=(rx, ry))
 
 
 def band_bytes(frame: Frame, settings: HorizonSettings, per_pixel: int = 3, graph: bool = False) -> int:
