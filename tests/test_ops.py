@@ -74,14 +74,15 @@ def test_cummin_straight_through_is_hard_forward():
 @pytest.mark.parametrize("ops", [Ops(), Ops(True, 0.3), Ops(True, 0.3, straight_through=True)],
                          ids=["hard", "soft", "straight-through"])
 def test_steps_is_the_product_of_steps(ops):
-    """Ops.steps: values and gradients of step(a, sa) * step(b, sb), with broadcasting;
-    in hard mode one mask (a float of 0 or 1)."""
+    """Ops.steps: values and gradients of step(a - 0, sa) * step(b - c, 1) * step(0.25 - b), with
+    broadcasting; in hard mode one mask (a float of 0 or 1)."""
     g = torch.Generator().manual_seed(2)
     a = (torch.rand(3, 1, 4, generator=g, dtype=torch.float64) - 0.5).requires_grad_(True)
     b = (torch.rand(2, 3, 5, 4, generator=g, dtype=torch.float64) - 0.5).requires_grad_(True)
     scale = torch.full((3, 1, 1), 2.0, dtype=torch.float64)
-    got = ops.steps((a, scale), (b, 1.0))
-    expected = ops.step(a, scale) * ops.step(b)
+    c = torch.full((5, 1), 0.1, dtype=torch.float64)
+    got = ops.steps((a, 0.0, scale), (b, c, 1.0), (0.25, b, 1.0))
+    expected = ops.step(a, scale) * ops.step(b - c) * ops.step(0.25 - b)
     assert got.shape == (2, 3, 5, 4) and got.dtype == torch.float64
     torch.testing.assert_close(got, expected, atol=1e-15, rtol=0)
     if ops.soft:

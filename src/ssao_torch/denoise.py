@@ -15,6 +15,8 @@ of the time on a CPU.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -29,9 +31,10 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
     (:func:`~ssao_torch.sampling.fast_row_chunks`: a 4K frame's temporaries stay bounded)."""
     b, c, h, w = values.shape
     offsets = torch.arange(-radius, radius + 1, dtype=depth.dtype, device=depth.device)
-    log_spatial = -0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2  # (2r+1,) log weights
+    spatial = torch.exp(-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()  # (2r+1,) weights
     pad = (radius, radius, 0, 0) if dim == 3 else (0, 0, radius, radius)
-    padded = [F.pad(x, pad, mode="replicate") for x in (values, depth, valid.to(depth.dtype))]
+    log_mask = torch.zeros_like(depth).masked_fill(~valid, -math.inf)  # exp(-inf) = 0: no weight on background
+    padded = [F.pad(x, pad, mode="replicate") for x in (values, depth, log_mask)]
     inv = 1.0 / (sigma * depth)  # (B, 1, H, W)
     parts = []
     for start, stop in fast_row_chunks(h, b * w * (2 * c + 8) * depth.element_size()):
@@ -44,11 +47,11 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
         num = torch.zeros_like(values[:, :, start:stop])
         den = torch.zeros_like(scale)
         for k in range(2 * radius + 1):
-            v, z, m = (shifted(x, k) for x in padded)
+            v, z, lm = (shifted(x, k) for x in padded)
             rel = torch.addcmul(offset, z, scale)
-            wgt = torch.exp(torch.addcmul(log_spatial[k], rel, rel, value=-0.5)) * m  # (B, 1, h, W)
-            num = torch.addcmul(num, wgt, v)
-            den = den + wgt
+            wgt = torch.exp(torch.addcmul(lm, rel, rel, value=-0.5))  # (B, 1, h, W), times spatial[k]:
+            num = torch.addcmul(num, wgt, v, value=spatial[k])
+            den = torch.add(den, wgt, alpha=spatial[k])
         # The centre tap of a valid pixel has weight 1, so den >= 1 there; background keeps its
         # value (its den may be a denormal from far-away valid neighbours: not a weight to divide by).
         parts.append(torch.where(valid[:, :, start:stop], num / den.clamp_min(1e-12), values[:, :, start:stop]))

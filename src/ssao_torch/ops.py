@@ -65,23 +65,26 @@ class Ops:
         """``[x > 0]`` or ``sigmoid(x / tau)``; same shape as ``x``."""
         return self._pick((x > 0).to(x.dtype), lambda: torch.sigmoid(x / self._tau(scale)))
 
-    def steps(self, *terms: tuple[Tensor, float | Tensor]) -> Tensor:
-        """The product of :meth:`step` over ``(x, scale)`` terms (broadcast together).
+    def steps(self, *terms: tuple[Tensor | float, Tensor | float, float | Tensor]) -> Tensor:
+        """The product of ``step(a - b, scale)`` over ``(a, b, scale)`` terms (broadcast together).
 
-        Hard mode makes one boolean mask, ``[x1 > 0 and x2 > 0 ...]``, and turns it into the
-        dtype once (fewer passes over tap-sized tensors); soft and straight-through modes
-        multiply the terms' own :meth:`step`, so their values and gradients are those of
-        the product written out.
+        Hard mode compares, ``[a1 > b1 and a2 > b2 ...]``, into one boolean mask and turns it
+        into the dtype once (fewer passes over tap-sized tensors); soft and straight-through
+        modes multiply the terms' own :meth:`step`, so their values and gradients are those
+        of the product written out.
         """
         if self.soft:
-            out = self.step(*terms[0])
-            for x, scale in terms[1:]:
-                out = out * self.step(x, scale)
+            out = None
+            for a, b, scale in terms:
+                factor = self.step(a - b, scale)
+                out = factor if out is None else out * factor
             return out
-        mask = terms[0][0] > 0
-        for x, _ in terms[1:]:
-            mask = mask & (x > 0)
-        return mask.to(terms[0][0].dtype)
+        mask = None
+        for a, b, _ in terms:
+            factor = a > b if isinstance(a, Tensor) else b < a
+            mask = factor if mask is None else mask & factor
+        dtype = next(x.dtype for term in terms for x in term[:2] if isinstance(x, Tensor))
+        return mask.to(dtype)
 
     def window(self, x: Tensor, lo, hi, scale: float | Tensor = 1.0) -> Tensor:
         """``[lo < x < hi]`` or the product of two sigmoids; same shape as ``x``."""

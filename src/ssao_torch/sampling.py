@@ -306,7 +306,14 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         bound = float((reach * sv.abs()).detach().amax())
         lo, hi = _band(start, stop, -bound, bound, h)
     base_u, base_v, unit_u, unit_v = _grid_base(start, stop, w, lo, hi, dist)
-    grid = _planar_grid(torch.addcmul(base_u, dist, su * unit_u), torch.addcmul(base_v, dist, sv * unit_v))
+    su, sv = su * unit_u, sv * unit_v
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (dist, su, sv)):
+        grid = _planar_grid(torch.addcmul(base_u, dist, su), torch.addcmul(base_v, dist, sv))
+    else:  # the planes written in place: no copy into the stack
+        planes = dist.new_empty((2, *torch.broadcast_shapes(dist.shape, su.shape)))
+        torch.addcmul(base_u, dist, su, out=planes[0])
+        torch.addcmul(base_v, dist, sv, out=planes[1])
+        grid = planes.movedim(0, -1)
     return _grid_sample_taps(image, grid, lo, hi)
 
 

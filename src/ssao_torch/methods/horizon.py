@@ -445,8 +445,8 @@ class SliceTaps:
         parts: ``(dx, dy, dz)``, each ``(C, B, T, H, W)``: the view-space offset from the
             point to each candidate's surface point, by components.
         dist2: ``(C, B, T, H, W)`` its squared length (> 0).
-        terms: the factors of the taps' weight, ``(x, scale)`` pairs whose ``ops.step(x,
-            scale)`` is 1 on screen and on a foreground pixel (:attr:`weight`).
+        terms: the factors of the taps' weight, ``(a, b, scale)`` terms whose ``ops.step(a -
+            b, scale)`` is 1 on screen and on a foreground pixel (:attr:`weight`).
         ops: the operator set the weight is made with.
         rays: ``(rx, ry)``, each ``(B, T, H, W)``: the x and y components of the tap's eye
             ray ``K^-1 (u, v, 1)`` (every candidate of a tap lies on it), or None for an
@@ -455,7 +455,7 @@ class SliceTaps:
 
     parts: tuple[Tensor, Tensor, Tensor]
     dist2: Tensor
-    terms: tuple[tuple[Tensor, Tensor | float], ...]
+    terms: tuple[tuple[Tensor | float, Tensor | float, Tensor | float], ...]
     ops: Ops
     rays: tuple[Tensor, Tensor] | None
 
@@ -464,9 +464,9 @@ class SliceTaps:
         """``(C, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff)."""
         return self.ops.steps(*self.terms)
 
-    def weight_with(self, *terms: tuple[Tensor, Tensor | float]) -> Tensor:
-        """:attr:`weight` times ``ops.step(x, scale)`` of more ``(x, scale)`` terms; in hard
-        mode one mask (:meth:`~ssao_torch.ops.Ops.steps`)."""
+    def weight_with(self, *terms: tuple[Tensor | float, Tensor | float, Tensor | float]) -> Tensor:
+        """:attr:`weight` times ``ops.step(a - b, scale)`` of more ``(a, b, scale)`` terms; in
+        hard mode one mask (:meth:`~ssao_torch.ops.Ops.steps`)."""
         return self.ops.steps(*self.terms, *terms)
 
     @cached_property
@@ -628,7 +628,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, settings: Horizo
         # On screen: not beyond the outermost texel centres along the line (there the
         # clamped lookup reads the border's surface, off the slice).
         margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
-        terms = ((margin, sl.radius_px), (fg - 0.5, 1.0))  # on screen, on a foreground pixel
+        terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
         yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
                         rays=None if frame.orthographic else (rx, ry))
 
@@ -781,7 +781,7 @@ def tap_weight(taps: SliceTaps, distance: Tensor, radius: Tensor, settings: Hori
     """
     if _is_plain(settings.falloff, 0.0):
         r = radius.view(-1, 1, 1, 1)
-        return taps.weight_with((r - distance, r))
+        return taps.weight_with((r, distance, r))
     return falloff_weight(distance, radius, settings, ops) * taps.weight
 
 
