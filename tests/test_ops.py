@@ -91,3 +91,8 @@ def test_steps_is_the_product_of_steps(ops):
             torch.testing.assert_close(g_got, g_exp, atol=1e-15, rtol=0)
     else:
         assert set(got.unique().tolist()) <= {0.0, 1.0}
+
+
+def test_steps_needs_a_tensor():
+    with pytest.raises(TypeError, match="at least one tensor"):
+        Ops().steps((1.0, 0.0, 1.0))

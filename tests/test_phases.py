@@ -52,3 +52,5 @@ def test_bad_tiles_are_refused():
         layout.tables(torch.zeros(3, 4, 2, 2), torch.float32)
     with pytest.raises(ValueError, match="within reach 2.0, got 2.5"):
         layout.tables(torch.full((1, 4, 4, 2), 2.5), torch.float32)
+    with pytest.raises(ValueError, match="finite and within reach 2.0, got nan"):
+        layout.tables(torch.full((1, 4, 4, 2), float("nan")), torch.float32)

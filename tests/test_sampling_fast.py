@@ -146,6 +146,35 @@ class TestAuerbachFastPath:
             assert torch.autograd.gradcheck(lambda x: depth_ratio_occlusion(x, soft), (buf,))
 
 
+@pytest.mark.parametrize("angles,soft,dtype,size", [("seed", False, torch.float64, (21, 26)),
+                                                     ("even", True, torch.float64, (3, 5)),
+                                                     ("seed", True, torch.float32, (8, 8)),
+                                                     ("even", False, torch.float32, (9, 17))])
+def test_phase_kernel_matches_simple(monkeypatch, angles, soft, dtype, size):
+    """The fused kernel over phase planes, run eagerly (torch.compile replaced by the
+    function itself), against the simple path: both angle modes, hard and soft, sizes below
+    and not a multiple of the period, batch of 2."""
+    import ssao_torch.methods.auerbach as auerbach
+
+    monkeypatch.setattr(auerbach, "compiled", lambda fn: fn)
+    g = torch.Generator().manual_seed(6)
+    buf = (1.0 + torch.rand(2, 1, *size, generator=g, dtype=torch.float64)).to(dtype)
+    ops = make_ops(soft, None, 0.01)
+    expected = depth_ratio_occlusion(buf, ops, angles=angles)
+    set_compile(True)
+    try:
+        with torch.no_grad():
+            out = depth_ratio_occlusion(buf, ops, angles=angles)
+    finally:
+        set_compile(False)
+    if dtype == torch.float64:
+        torch.testing.assert_close(out, expected, atol=1e-9, rtol=0)
+    else:  # a tap's r within rounding of the window's ends flips it: few pixels, by <= 1.5
+        differ = (out - expected).abs() > 1e-3
+        assert float(differ.float().mean()) < 0.02
+        torch.testing.assert_close(out[~differ], expected[~differ], atol=1e-3, rtol=0)
+
+
 @pytest.mark.slow
 def test_compiled_kernel_matches_simple():
     """The fused torch.compile kernel (opt-in) against the simple path, batch of 2, float64."""
@@ -175,10 +204,24 @@ class TestSampleLines:
         offsets = torch.stack((dist * direction[0], dist * direction[1]), dim=-1)  # (B, S, h, W, 2)
         expected = sample_offsets(img, offsets, rows=rows)
         torch.testing.assert_close(sample_lines(img, direction, dist, rows=rows), expected, atol=1e-12, rtol=0)
-        # a bound on |dist| per pixel gives the band of rows without a pass over the taps
-        bound = dist.abs().amax(dim=1, keepdim=True) + 0.5
-        torch.testing.assert_close(sample_lines(img, direction, dist, rows=rows, reach=bound), expected,
-                                   atol=1e-12, rtol=0)
+
+    def test_reach_bounds_the_band(self):
+        """With ``reach`` (the exact bound on |dist|), a band of a tall image reads the rows it
+        needs, no fewer: the same taps as sample_offsets; a bound that does not hold reads
+        clamped values (documented), which this test must be able to see."""
+        img = _image(b=1, c=1, h=60, w=9)
+        rows, h = (28, 32), 4
+        g = torch.Generator().manual_seed(4)
+        angle = 2 * math.pi * torch.rand(1, 1, h, 9, generator=g, dtype=torch.float64)
+        direction = (torch.cos(angle), torch.sin(angle))
+        dist = 6 * torch.rand(1, 5, h, 9, generator=g, dtype=torch.float64) - 3
+        offsets = torch.stack((dist * direction[0], dist * direction[1]), dim=-1)
+        expected = sample_offsets(img, offsets, rows=rows)
+        bound = dist.abs().amax(dim=1, keepdim=True)
+        got = sample_lines(img, direction, dist, rows=rows, reach=bound)
+        torch.testing.assert_close(got, expected, atol=1e-12, rtol=0)
+        too_small = sample_lines(img, direction, dist, rows=rows, reach=0.25 * bound)
+        assert float((too_small - expected).abs().max()) > 0.01
 
     def test_gradients_flow_to_image_direction_and_dist(self):
         img = _image(b=1, c=1, h=6, w=5).requires_grad_(True)

@@ -73,10 +73,12 @@ class Ops:
         modes multiply the terms' own :meth:`step`, so their values and gradients are those
         of the product written out.
         """
+        if not any(isinstance(x, Tensor) for term in terms for x in term[:2]):
+            raise TypeError("steps needs at least one tensor among its terms' a and b")
         if self.soft:
             out = None
             for a, b, scale in terms:
-                factor = self.step(a - b, scale)
+                factor = self.step(a if isinstance(b, (int, float)) and b == 0 else a - b, scale)
                 out = factor if out is None else out * factor
             return out
         mask = None

@@ -16,8 +16,8 @@ Used inside ``torch.compile`` kernels (:func:`ssao_torch.sampling.compiled`):
    ``bilinear(win, corner, frac, k)`` for tap ``k``: ``(B, P P, hi, wi)``;
 4. ``layout.merge(out)`` back to ``(B, 1, H, W)``.
 
-The planes are cut from the image replicate-padded by at least ``reach + 1`` pixels, so
-bilinear reads up to ``reach`` pixels away equal the clamp-to-edge reads of the texture
+The planes are cut from the image replicate-padded by at least ``floor(reach) + 1`` pixels,
+so bilinear reads up to ``reach`` pixels away equal the clamp-to-edge reads of the texture
 convention (a replicated border and a clamped coordinate give the same value); no index
 is clamped in the kernel.
 """
@@ -110,8 +110,9 @@ class PhaseLayout:
         s, p = tile.shape[0], self.period
         if tile.shape != (s, p, p, 2):
             raise ValueError(f"tile must have shape (S, {p}, {p}, 2), got {tuple(tile.shape)}")
-        if float(tile.abs().max()) > self.reach:
-            raise ValueError(f"tile offsets must be within reach {self.reach}, got {float(tile.abs().max())}")
+        largest = float(tile.abs().max())
+        if not largest <= self.reach:  # NaN included: the kernels read without bounds checks
+            raise ValueError(f"tile offsets must be finite and within reach {self.reach}, got {largest}")
         tile = tile.to(torch.float64).permute(1, 2, 0, 3).reshape(p * p, s, 2)  # (P^2, S, 2)
         whole = torch.floor(tile)
         phase = torch.arange(p * p, dtype=torch.int64)
@@ -135,6 +136,7 @@ def windows(flat: Tensor, hi: int, wi: int, row_stride: int) -> Tensor:
         ``flat[b, n + i row_stride + j]``, so indexing dim 1 with a corner of
         :meth:`PhaseLayout.tables` reads one tap of every phase with a whole shift.
     """
+    flat = flat.contiguous()  # the windows index its storage from offset 0
     b, length = flat.shape
     return flat.as_strided((b, length - (hi - 1) * row_stride - (wi - 1), hi, wi), (length, 1, row_stride, 1))
 

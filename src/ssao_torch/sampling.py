@@ -14,7 +14,7 @@ Memory: ``S`` taps of an ``H x W`` image are ``S H W`` values, so a method that 
 taps at once grows with taps x pixels. :func:`row_chunks` splits the output rows into chunks
 whose intermediates fit a byte budget (:func:`get_memory_budget`, default
 :data:`DEFAULT_MAX_BYTES`, set with :func:`set_memory_budget` or the :func:`memory_budget`
-context manager); both samplers take ``rows=(start, stop)`` to compute one chunk, and then
+context manager); each sampler takes ``rows=(start, stop)`` to compute one chunk, and then
 read only the band of input rows that chunk's taps can reach, so forward and backward both
 scale with the chunk, not the image.
 
@@ -282,7 +282,9 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         dist: ``(B, S, h, W)`` the taps' signed distances along the line.
         rows: optional ``(start, stop)`` output rows (see :func:`sample_offsets`).
         reach: optional ``(B, 1, h, W)`` bound on ``|dist|`` at each pixel: the band of
-            input rows read is then found from it, without a pass over the taps.
+            input rows read is then found from it, without a pass over the taps. It must
+            hold (``|dist| <= reach``): a tap beyond the band is read clamped to the band's
+            edge, a wrong value, not an error.
 
     Returns:
         ``(B, S, C, h, W)``, as :func:`sample_offsets`.

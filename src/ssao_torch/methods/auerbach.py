@@ -119,11 +119,11 @@ def _jitter(v: Tensor, u: Tensor) -> Tensor:
     return torch.remainder(u + 0.5, _PERIOD) + torch.remainder(v + 0.5, _PERIOD) + 1.0
 
 
-def _ratio_terms(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Tensor:
-    """``(B, 1, h, W)`` p and ``(B, 8, h, W)`` q+, q- -> ``(B, 1, h, W)`` the summed ``30 r``
-    of the taps whose ``r = p / q+ - q- / p`` lies in the window."""
-    r = torch.addcmul(root / q_plus, q_minus, root.reciprocal(), value=-1.0)  # (B, 8, h, W): p/q+ - q-/p
-    return (_GAIN * r * ops.window(r, *_WINDOW)).sum(dim=1, keepdim=True)
+def _ratio_term(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Tensor:
+    """p and the taps' q+, q- (broadcast) -> ``30 r`` where ``r = p / q+ - q- / p`` lies in
+    the window, else 0 (soft: the windowed value)."""
+    r = root / q_plus - q_minus / root
+    return _GAIN * r * ops.window(r, *_WINDOW)
 
 
 def _fused_occlusion(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
@@ -149,8 +149,7 @@ def _fused_occlusion(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: in
     for k in range(8):
         q_plus = torch.sqrt(bilinear(win, corner, frac, k))
         q_minus = torch.sqrt(bilinear(win, corner, frac, k + 8))
-        r = root / q_plus - q_minus / root
-        occ = occ + _GAIN * r * ops.window(r, *_WINDOW)
+        occ = occ + _ratio_term(root, q_plus, q_minus, ops)
     return occ
 
 
@@ -204,7 +203,7 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
             taps = sample_offsets(buffer, offsets, rows=(start, stop))[:, :, 0]  # (B, 16, h, W)
         # q = sqrt(D(t +- o)): interpolate the buffer, then take the root (not the reverse).
         q = torch.sqrt(taps)  # (B, 16, h, W)
-        occ.append(_ratio_terms(root[:, :, start:stop], q[:, :8], q[:, 8:], ops))
+        occ.append(_ratio_term(root[:, :, start:stop], q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True))  # (B, 1, h, W)
     return occ[0] if len(occ) == 1 else torch.cat(occ, dim=2)
 
 

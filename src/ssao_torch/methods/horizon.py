@@ -327,7 +327,8 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
         view = view_vectors(points, True)  # (B, 3, h', W): -z
         vx, vy, vz = (c.unsqueeze(1) for c in view.unbind(1))
     else:
-        # The point is z (rx, ry, 1), so v = -(rx, ry, 1) / |(rx, ry, 1)|, whatever the depth.
+        # The point is z (rx, ry, 1), so v = -(rx, ry, 1) / |(rx, ry, 1)|, whatever the depth
+        # (K's last row is (0, 0, 1), api's check of K, so the ray's z is 1).
         neg_inv = -torch.rsqrt(torch.addcmul(rx * rx + 1.0, ry, ry))  # (B, 1, h', W)
         vx, vy, vz = rx * neg_inv, ry * neg_inv, neg_inv
         view = torch.cat((vx, vy, vz), dim=1)  # (B, 3, h', W)
