@@ -33,7 +33,7 @@ def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: floa
     offsets = torch.arange(-radius, radius + 1, dtype=depth.dtype, device=depth.device)
     spatial = torch.exp(-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()  # (2r+1,) weights
     pad = (radius, radius, 0, 0) if dim == 3 else (0, 0, radius, radius)
-    log_mask = torch.zeros_like(depth).masked_fill(~valid, -math.inf)  # exp(-inf) = 0: no weight on background
+    log_mask = torch.zeros_like(depth).masked_fill_(~valid, -math.inf)  # exp(-inf) = 0: no weight on background
     padded = [F.pad(x, pad, mode="replicate") for x in (values, depth, log_mask)]
     inv = 1.0 / (sigma * depth)  # (B, 1, H, W)
     parts = []

@@ -32,8 +32,9 @@ raw kernel's offsets repeat every 8 pixels, so its taps come from one periodic t
 (:func:`ssao_torch.sampling.sample_periodic`); with ``sampling.set_compile(True)`` and no
 gradient needed the raw kernel is one fused ``torch.compile`` kernel over the buffer's 8 x 8
 phase planes (:mod:`ssao_torch.phases`), which reads each tap as contiguous vectors:
-at 1024 x 1024 it took 0.65x the time of the same kernel as a GLSL shader on llvmpipe,
-where the per-pixel gathers it replaced took 2.1x (``ssao-torch bench --rows 1``).
+at 1024 x 1024 it took 0.81x the time of the same kernel as a GLSL shader on llvmpipe
+(``make bench``; 0.65x in a run of ``ssao-torch bench --rows 1`` the same day), where the
+per-pixel gathers it replaced took 2.1x.
 """
 
 from __future__ import annotations

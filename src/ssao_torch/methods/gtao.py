@@ -103,24 +103,25 @@ class GTAOSettings(HorizonSettings):
             single slice per pixel is plain noise: ``denoise=0`` needs more slices.
 
     Defaults: ``quality="fast"`` with ``nearest_texel=False`` is the most accurate of the
-    candidates measured by ``python benchmarks/gtao_defaults.py`` that runs about as fast as
-    the 16-tap tutorial SSAO of ``ssao-torch bench`` row 2 (harness PSNR against the ray tracer,
-    built-in / held-out scenes, all with ``denoise=3``; median ms at 512 x 512 of 9 runs on
-    a 2-core Xeon, each candidate in turn with the tutorial, and the ratio of the two
-    medians; this machine's times vary by up to 1.5x between runs, the ratios by about
-    0.1):
+    candidates measured by ``python benchmarks/gtao_defaults.py`` that runs clearly faster
+    than the 16-tap tutorial SSAO of ``ssao-torch bench`` row 2, so that row's bar ("no
+    slower") holds on a noisy machine (harness PSNR against the ray tracer, built-in /
+    held-out scenes, all with ``denoise=3``; median ms at 512 x 512 of 9 runs on a 2-core
+    Xeon, each candidate in turn with the tutorial, and the ratio of the two medians; this
+    machine's times vary by up to 1.5x between runs, the ratios by about 0.1). 1 x 6 and
+    1 x 8 are 1.2 and 1.8 dB better at about the tutorial's time:
 
     ================  =============  ===============  ======  ===========
     slices x steps    nearest_texel  PSNR dB          ms      / tutorial
     ================  =============  ===============  ======  ===========
-    1 x 4 (default)   False          23.31 / 24.28    179     0.98
-    1 x 4             True           23.34 / 24.27    348     1.82
-    1 x 6             False          24.55 / 25.14    163     1.19
-    2 x 4             False          23.56 / 24.45    209     1.34
-    1 x 8             False          25.06 / 25.33    157     1.62
-    3 x 3 (``high``)  True           22.72 / 23.78    416     2.76
-    8 x 8 (accurate)  False          25.48 / 25.62    1174    7.49
-    8 x 8 (accurate)  True           25.79 / 25.93    2741    17.38
+    1 x 4 (default)   False          23.31 / 24.28    116     0.74
+    1 x 4             True           23.34 / 24.27    158     1.26
+    1 x 6             False          24.55 / 25.14    590     1.02
+    2 x 4             False          23.56 / 24.45    190     1.42
+    1 x 8             False          25.06 / 25.33    132     1.07
+    3 x 3 (``high``)  True           22.72 / 23.78    437     2.82
+    8 x 8 (accurate)  False          25.48 / 25.62    722     6.50
+    8 x 8 (accurate)  True           25.79 / 25.93    2323    20.26
     ================  =============  ===============  ======  ===========
 
     Steps along a slice are worth more than slices once the denoiser averages neighbouring
@@ -128,7 +129,7 @@ class GTAOSettings(HorizonSettings):
     leaves blotchy noise after the blur. ``quality="accurate", nearest_texel=True,
     denoise=2`` is the choice for accuracy and for figures (25.9 / 26.0 dB, ``ssao-torch eval
     --set gtao.quality=accurate --set gtao.nearest_texel=true --set gtao.denoise=2``; about
-    17 times the time).
+    20 times the time).
     The other shared defaults (``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1) were
     chosen on the seven built-in scenes at 96 x 128 pixels against the ray-traced
     reference (each field's documentation gives the alternatives tried).
