@@ -312,7 +312,13 @@ def test_stale_temp_files_of_a_killed_run_are_removed(tmp_path, capsys):
 
 
 def test_real_sigint_then_resume(tmp_path):
-    """A real ssao-torch process, stopped by SIGINT while blocked reading a pipe, resumed."""
+    """A real ssao-torch process, stopped by SIGINT while blocked reading a pipe, resumed.
+
+    CPython runs a signal's handler between bytecodes or when a system call returns with
+    EINTR: a SIGINT that lands just before the blocking ``open`` of the pipe waits for that
+    call, which never returns (seen once, in a fresh-clone CI run). A user's second Ctrl-C
+    interrupts it; the test sends SIGINT again every 10 s, as the user would.
+    """
     _good_folder(tmp_path / "a", 3)  # sorted before the pipe: done before the stop
     pipe = tmp_path / "m" / "pipe.npy"
     pipe.parent.mkdir()
@@ -329,8 +335,15 @@ def test_real_sigint_then_resume(tmp_path):
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.1)
         assert len(list((tmp_path / "out").glob("good*.png"))) == 3, "the first three outputs never came"
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
+        for _ in range(6):
+            proc.send_signal(signal.SIGINT)
+            try:
+                stdout, stderr = proc.communicate(timeout=10)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        else:
+            raise AssertionError("ssao-torch run did not stop after six SIGINTs in 60 s")
     finally:
         proc.kill()
     assert proc.returncode == 130, (stdout, stderr)
