@@ -314,10 +314,9 @@ def test_stale_temp_files_of_a_killed_run_are_removed(tmp_path, capsys):
 def test_real_sigint_then_resume(tmp_path):
     """A real ssao-torch process, stopped by SIGINT while blocked reading a pipe, resumed.
 
-    CPython runs a signal's handler between bytecodes or when a system call returns with
-    EINTR: a SIGINT that lands just before the blocking ``open`` of the pipe waits for that
-    call, which never returns (seen once, in a fresh-clone CI run). A user's second Ctrl-C
-    interrupts it; the test sends SIGINT again every 10 s, as the user would.
+    The child gets SIGINT's default action back before it starts: a shell starts a
+    background job (``make test &``) with SIGINT ignored, children inherit that, and Python
+    then installs no KeyboardInterrupt handler, so the run would never see the signal.
     """
     _good_folder(tmp_path / "a", 3)  # sorted before the pipe: done before the stop
     pipe = tmp_path / "m" / "pipe.npy"
@@ -328,22 +327,16 @@ def test_real_sigint_then_resume(tmp_path):
     common = ["--out", str(tmp_path / "out"), "--fov", str(FOV), "--workers", "0", "--batch-size", "1",
               "--no-progress"]
     proc = subprocess.Popen([str(exe), "run", str(tmp_path / "a"), str(pipe), str(tmp_path / "z"), *common],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while len(list((tmp_path / "out").glob("good*.png"))) < 3 and time.monotonic() < deadline:
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.1)
         assert len(list((tmp_path / "out").glob("good*.png"))) == 3, "the first three outputs never came"
-        for _ in range(6):
-            proc.send_signal(signal.SIGINT)
-            try:
-                stdout, stderr = proc.communicate(timeout=10)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        else:
-            raise AssertionError("ssao-torch run did not stop after six SIGINTs in 60 s")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert proc.returncode == 130, (stdout, stderr)
