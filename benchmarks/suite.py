@@ -340,7 +340,7 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
         f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset (llvmpipe uses every core)')}.",
         f"Torch: `ssao_torch.auerbach_occlusion` (float32, {torch.get_num_threads()} threads) on the depth "
         "of the `stairs` scene with its background filled, the same buffer as the shader's. Eager: the "
-        "default path (periodic taps through `grid_sample`, rows in chunks). Compiled: "
+        "default path (no gradient: the 8 x 8 phase planes in bands of plane rows). Compiled: "
         "`ssao_torch.sampling.set_compile(True)`, one fused `torch.compile` kernel over the buffer's 8 x 8 "
         "phase planes, where each tap of a phase is a contiguous read (`ssao_torch.phases`; the 'compile s' "
         "column is its first call, compilation included; later calls of that size reuse it).",

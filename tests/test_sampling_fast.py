@@ -135,9 +135,11 @@ class TestAuerbachFastPath:
         assert float((expected > 0).float().mean()) > 0.2  # the window is exercised
         hard = make_ops(False, None, 1.0)
         for budget in (None, 1):  # one chunk; one row per chunk
-            with memory_budget(budget):
-                out = depth_ratio_occlusion(buf, hard, angles=angles, scale=scale)
-            torch.testing.assert_close(out, expected, atol=1e-9, rtol=0)
+            for graph in (False, True):  # without a gradient, scale=None reads phase planes
+                x = buf.clone().requires_grad_(graph)
+                with memory_budget(budget):
+                    out = depth_ratio_occlusion(x, hard, angles=angles, scale=scale)
+                torch.testing.assert_close(out.detach(), expected, atol=1e-9, rtol=0)
 
     def test_soft_gradients_through_chunks(self):
         buf = (1.0 + torch.rand(1, 1, 6, 5, dtype=torch.float64)).requires_grad_(True)
@@ -150,20 +152,22 @@ class TestAuerbachFastPath:
                                                      ("even", True, torch.float64, (3, 5)),
                                                      ("seed", True, torch.float32, (8, 8)),
                                                      ("even", False, torch.float32, (9, 17))])
-def test_phase_kernel_matches_simple(monkeypatch, angles, soft, dtype, size):
-    """The fused kernel over phase planes, run eagerly (torch.compile replaced by the
-    function itself), against the simple path: both angle modes, hard and soft, sizes below
-    and not a multiple of the period, batch of 2."""
+@pytest.mark.parametrize("fused", [False, True], ids=["bands", "one-kernel"])
+def test_phase_kernel_matches_simple(monkeypatch, angles, soft, dtype, size, fused):
+    """The kernel over phase planes, eager in bands of plane rows or as the one kernel that
+    set_compile fuses (torch.compile replaced by the function itself), against the periodic
+    grid_sample path that a gradient takes: both angle modes, hard and soft, sizes below and
+    not a multiple of the period, batch of 2."""
     import ssao_torch.methods.auerbach as auerbach
 
     monkeypatch.setattr(auerbach, "compiled", lambda fn: fn)
     g = torch.Generator().manual_seed(6)
     buf = (1.0 + torch.rand(2, 1, *size, generator=g, dtype=torch.float64)).to(dtype)
     ops = make_ops(soft, None, 0.01)
-    expected = depth_ratio_occlusion(buf, ops, angles=angles)
-    set_compile(True)
+    expected = depth_ratio_occlusion(buf.clone().requires_grad_(True), ops, angles=angles).detach()
+    set_compile(fused)
     try:
-        with torch.no_grad():
+        with torch.no_grad(), memory_budget(None if fused else 1):  # bands: one plane row each
             out = depth_ratio_occlusion(buf, ops, angles=angles)
     finally:
         set_compile(False)

@@ -27,14 +27,18 @@ contribution per tap (at most 1.5), scaled by ``strength``.
 
 The kernel has no notion of normals, so it ignores input normals.
 
-Speed and memory: rows are processed in chunks under the sampling memory budget; the
-raw kernel's offsets repeat every 8 pixels, so its taps come from one periodic tile
-(:func:`ssao_torch.sampling.sample_periodic`); with ``sampling.set_compile(True)`` and no
-gradient needed the raw kernel is one fused ``torch.compile`` kernel over the buffer's 8 x 8
-phase planes (:mod:`ssao_torch.phases`), which reads each tap as contiguous vectors:
-at 1024 x 1024 it took 0.81x the time of the same kernel as a GLSL shader on llvmpipe
-(``make bench``; 0.65x in a run of ``ssao-torch bench --rows 1`` the same day), where the
-per-pixel gathers it replaced took 2.1x.
+Speed and memory: rows are processed in chunks under the sampling memory budget. The raw
+kernel's offsets repeat every 8 pixels: with a gradient its taps come from one periodic
+tile (:func:`ssao_torch.sampling.sample_periodic`, the reference path); without one they
+are read from the buffer's 8 x 8 phase planes (:mod:`ssao_torch.phases`), where each tap of
+a phase is a whole shift of one plane, in bands of plane rows, or, with
+``sampling.set_compile(True)``, as one fused ``torch.compile`` kernel that loads each tap as
+contiguous vectors. At 1024 x 1024 the compiled kernel took 0.81x the time of the same
+kernel as a GLSL shader on llvmpipe (``make bench``; 0.65x in a run of ``ssao-torch bench
+--rows 1`` the same day), where the per-pixel gathers it replaced took 2.1x; the eager
+phase planes took 222-274 ms against 323-463 ms for the periodic tile (medians, two
+alternating process pairs, ``/tmp`` script) and, at 3840 x 2160, 0.97 s and 479 MiB peak
+resident against 3.74 s and 744 MiB (one fresh process each).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..ops import Ops
 from ..phases import PhaseLayout, bilinear, windows
-from ..sampling import compiled, get_compile, row_chunks, sample_offsets, sample_periodic
+from ..sampling import compiled, fast_row_chunks, get_compile, row_chunks, sample_offsets, sample_periodic
 from .common import CommonSettings
 
 __all__ = ["AuerbachSettings", "depth_ratio_occlusion", "auerbach_visibility", "ANGLE_MODES"]
@@ -129,17 +133,18 @@ def _ratio_term(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Tens
 
 def _fused_occlusion(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
                      ops: Ops) -> Tensor:
-    """The raw kernel (``scale=None``) over the image's 8 x 8 phase planes, for ``torch.compile``.
+    """The raw kernel (``scale=None``) over the image's 8 x 8 phase planes.
 
     The jitter depends on ``(v mod 8, u mod 8)`` only, so every tap of one phase reads one
-    plane at one whole shift (:mod:`ssao_torch.phases`): the compiled loop reads the taps as
-    contiguous vectors, not as per-pixel gathers.
+    plane at one whole shift (:mod:`ssao_torch.phases`): a compiled loop reads the taps as
+    contiguous vectors, not as per-pixel gathers, and eager ops read whole shifted planes.
 
     Args:
         flat: ``(B, L)`` the buffer's phase planes (:meth:`PhaseLayout.split`).
         corner, frac: ``(64, 17, 4)`` and ``(64, 17, 2)`` :meth:`PhaseLayout.tables` of the
-            16 taps (q+ taps, then q- taps) and, last, the pixel itself.
-        hi, wi, row_stride: the layout's.
+            16 taps (q+ taps, then q- taps) and, last, the pixel itself; ``corner`` plus
+            ``i row_stride`` starts at plane row ``i``.
+        hi: plane rows to compute; wi, row_stride: the layout's.
 
     Returns:
         ``(B, 64, hi, wi)`` occlusion per phase (:meth:`PhaseLayout.merge` to an image).
@@ -154,18 +159,39 @@ def _fused_occlusion(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: in
     return occ
 
 
+def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
+    """The raw kernel without a gradient, over phase planes: ``(B, 1, H, W)`` occlusion.
+
+    Compiled (:func:`~ssao_torch.sampling.set_compile`), one fused kernel over all plane
+    rows; eager, bands of plane rows whose temporaries (about ten ``(B, 64, rows, wi)``
+    tensors) stay under :func:`~ssao_torch.sampling.fast_row_chunks`' cap.
+    """
+    b, _, h, w = buffer.shape
+    layout = PhaseLayout(h, w, int(_PERIOD), _LARGEST_TAP_PIXELS)
+    tile = torch.cat((_tile(angles, torch.float64, torch.device("cpu")), torch.zeros(1, 8, 8, 2, dtype=torch.float64)))
+    corner, frac = layout.tables(tile, buffer.dtype)  # (64, 17, 4), (64, 17, 2): the 16 taps and the pixel
+    corner, frac = corner.to(buffer.device), frac.to(buffer.device)
+    flat, wi, stride = layout.split(buffer), layout.wi, layout.row_stride
+    if get_compile():
+        return layout.merge(compiled(_fused_occlusion)(flat, corner, frac, layout.hi, wi, stride, ops))
+    bands = fast_row_chunks(layout.hi, b * 64 * wi * 10 * buffer.element_size())
+    parts = [_fused_occlusion(flat, corner + start * stride, frac, stop - start, wi, stride, ops)
+             for start, stop in bands]
+    return layout.merge(parts[0] if len(parts) == 1 else torch.cat(parts, dim=2))
+
+
 def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
                           scale: Tensor | None = None) -> Tensor:
     """The raw accumulated occlusion of the seed kernel.
 
     Rows are processed in chunks under the sampling memory budget
     (:func:`ssao_torch.sampling.row_chunks`), so peak memory does not grow with taps x
-    pixels. With ``scale=None`` the offsets depend on ``(v mod 8, u mod 8)`` only and the
-    taps use :func:`~ssao_torch.sampling.sample_periodic`; otherwise the per-pixel offsets
-    of each chunk go through :func:`~ssao_torch.sampling.sample_offsets`. With
-    :func:`ssao_torch.sampling.set_compile` on and no gradient needed, ``scale=None`` runs
-    as one fused compiled kernel over the buffer's phase planes instead
-    (:func:`_fused_occlusion`), after its first, compiling, call.
+    pixels. With ``scale=None`` the offsets depend on ``(v mod 8, u mod 8)`` only: when a
+    gradient is needed the taps use :func:`~ssao_torch.sampling.sample_periodic`, otherwise
+    the kernel reads the buffer's phase planes (:func:`_phase_occlusion`; with
+    :func:`ssao_torch.sampling.set_compile` on, one fused compiled kernel, after its first,
+    compiling, call). With ``scale`` the per-pixel offsets of each chunk go through
+    :func:`~ssao_torch.sampling.sample_offsets`.
 
     Args:
         buffer: ``(B, 1, H, W)`` stored depth ``D``, finite and > 0 (fill background first).
@@ -178,13 +204,8 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
     """
     b, _, h, w = buffer.shape
     dtype, device = buffer.dtype, buffer.device
-    if scale is None and get_compile() and not (torch.is_grad_enabled() and buffer.requires_grad):
-        layout = PhaseLayout(h, w, int(_PERIOD), _LARGEST_TAP_PIXELS)
-        tile = torch.cat((_tile(angles, torch.float64, torch.device("cpu")), torch.zeros(1, 8, 8, 2, dtype=torch.float64)))
-        corner, frac = layout.tables(tile, dtype)  # (64, 17, 4), (64, 17, 2): the 16 taps and the pixel
-        occ = compiled(_fused_occlusion)(layout.split(buffer), corner.to(device), frac.to(device), layout.hi,
-                                         layout.wi, layout.row_stride, ops)
-        return layout.merge(occ)
+    if scale is None and not (torch.is_grad_enabled() and buffer.requires_grad):
+        return _phase_occlusion(buffer, ops, angles)
     unit = _unit(angles, dtype, device)  # (16, 2)
     root = torch.sqrt(buffer)  # (B, 1, H, W): p
     if scale is None:
