@@ -46,6 +46,16 @@ def test_margin_covers_the_reach():
     assert PhaseLayout(8, 8, 4, 3.0).margin == 1
 
 
+@pytest.mark.parametrize("args,message", [((0, 8, 8, 1.0), "height must be an int >= 1, got 0"),
+                                          ((8, 8.0, 8, 1.0), "width must be an int >= 1, got 8.0"),
+                                          ((8, 8, 0, 1.0), "period must be an int >= 1, got 0"),
+                                          ((8, 8, 8, -1.0), "reach must be a finite number >= 0"),
+                                          ((8, 8, 8, float("nan")), "reach must be a finite number >= 0")])
+def test_bad_layouts_are_refused(args, message):
+    with pytest.raises(ValueError, match=message):
+        PhaseLayout(*args)
+
+
 def test_bad_tiles_are_refused():
     layout = PhaseLayout(8, 8, 4, 2.0)
     with pytest.raises(ValueError, match=r"tile must have shape \(S, 4, 4, 2\), got \(3, 4, 2, 2\)"):

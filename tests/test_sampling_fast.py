@@ -240,3 +240,14 @@ class TestSampleLines:
         line = (torch.ones(2, 1, 6, 5, dtype=torch.float64), torch.zeros(2, 1, 6, 5, dtype=torch.float64))
         with pytest.raises(ValueError, match=r"dist must have shape \(2 or 1, S, 6, 5\), got \(2, 6, 5\)"):
             sample_lines(img, line, torch.zeros(2, 6, 5, dtype=torch.float64))
+
+    def test_bad_direction_and_reach_are_refused(self):
+        img = _image(b=2, c=1, h=6, w=5)
+        dist = torch.zeros(2, 3, 2, 5, dtype=torch.float64)  # rows 1 to 2
+        good = torch.ones(2, 1, 2, 5, dtype=torch.float64)
+        with pytest.raises(TypeError, match="direction must be a pair \\(du, dv\\) of tensors, got Tensor"):
+            sample_lines(img, good, dist, rows=(1, 3))
+        with pytest.raises(ValueError, match=r"direction\[1\] must have shape \(2 or 1, 1, 2, 5\), got \(2, 1, 6, 5\)"):
+            sample_lines(img, (good, torch.ones(2, 1, 6, 5, dtype=torch.float64)), dist, rows=(1, 3))
+        with pytest.raises(ValueError, match=r"reach must have shape \(2 or 1, 1, 2, 5\), got \(2, 3, 2, 5\)"):
+            sample_lines(img, (good, good), dist, rows=(1, 3), reach=dist)

@@ -54,6 +54,14 @@ class PhaseLayout:
     period: int
     reach: float
 
+    def __post_init__(self) -> None:
+        for name in ("height", "width", "period"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        if not (isinstance(self.reach, (int, float)) and 0 <= self.reach < math.inf):
+            raise ValueError(f"reach must be a finite number >= 0 (pixels), got {self.reach!r}")
+
     @property
     def hi(self) -> int:
         """Rows of output per phase plane, ``ceil(H / P)``."""

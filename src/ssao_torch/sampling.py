@@ -69,11 +69,11 @@ DEFAULT_MAX_BYTES: int = 256 * 2**20
 #: tensors then stay in cache and the allocator serves them without page faults (a fresh
 #: tensor of a few MiB is mapped from the system and faulted in page by page). Measured by
 #: ``python benchmarks/chunks.py`` (``"gtao"`` defaults at 512 x 512, best / median ms and
-#: minor faults per call): 8 MiB 205 / 215 and 0.6 k; 16 MiB 123 / 198 and 16 k; 32 MiB
-#: 150 / 214 and 35 k; 64 MiB 160 / 186 and 46 k; 256 MiB 186 / 190 and 66 k. The faults
-#: fall with the cap in every run; the times of that (loaded) run are within its noise of
-#: each other, where a quieter run of the previous version gave 120 ms at 16 MiB against 180
-#: at 256.
+#: minor faults per call): 8 MiB 116 / 123 and 3.2 k; 16 MiB 151 / 170 and 2.4 k; 32 MiB
+#: 155 / 204 and 17 k; 64 MiB 98 / 121 and 30 k; 256 MiB 95 / 169 and 49 k. The faults
+#: fall with the cap in every run; the times favour no cap consistently across runs (this
+#: one: 64 and 256 MiB; a run of an earlier version: 120 ms at 16 MiB against 180 at 256),
+#: so the cap is kept for the faults.
 FAST_CHUNK_BYTES: int = 16 * 2**20
 
 _budget: list[int] = [DEFAULT_MAX_BYTES]
@@ -170,7 +170,12 @@ def pixel_to_grid(coords: Tensor, height: int, width: int) -> Tensor:
         [[-0.75, -0.5], [0.75, 0.5]]
     """
     size = torch.tensor([width, height], dtype=coords.dtype, device=coords.device)
-    return (2.0 * coords + 1.0) / size - 1.0
+    return _normalised(coords, size)
+
+
+def _normalised(x: Tensor, size) -> Tensor:
+    """Pixel coordinate -> ``grid_sample``'s (align_corners=False) for an axis of ``size`` texels."""
+    return (2.0 * x + 1.0) / size - 1.0
 
 
 def _rows(rows: tuple[int, int] | None, height: int) -> tuple[int, int]:
@@ -182,10 +187,15 @@ def _rows(rows: tuple[int, int] | None, height: int) -> tuple[int, int]:
     return int(start), int(stop)
 
 
-def _band(start: int, stop: int, dv_min: float, dv_max: float, height: int) -> tuple[int, int]:
-    """Input rows ``[lo, hi)`` that output rows ``[start, stop)`` read with offsets in
-    ``[dv_min, dv_max]``: outside the band every read is clamped to the image edge anyway,
-    so clamping to the band's edge gives the same values."""
+def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int) -> tuple[int, int]:
+    """Input rows ``[lo, hi)`` that output rows ``[start, stop)`` read: all of them without
+    ``rows``; else those that row offsets in ``span() = (dv_min, dv_max)`` reach (``span``
+    is called only then: it reads the offsets back, a host sync). Outside the band every
+    read is clamped to the image edge anyway, so clamping to the band's edge gives the same
+    values."""
+    if rows is None:
+        return 0, height
+    dv_min, dv_max = (float(x) for x in span())
     if not (math.isfinite(dv_min) and math.isfinite(dv_max)):
         return 0, height
     lo = max(0, min(height - 1, start + math.floor(dv_min)))
@@ -211,18 +221,20 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
 
 def _grid_base(start: int, stop: int, width: int, lo: int, hi: int, like: Tensor) -> tuple[Tensor, Tensor, float, float]:
     """For output rows ``[start, stop)`` read from the input band of rows ``[lo, hi)``: the
-    normalised ``grid_sample`` coordinates of each pixel's own centre, ``(W,)`` in ``u`` and
-    ``(h, 1)`` in ``v``, and the normalised units per pixel in ``u`` and in ``v``."""
+    normalised ``grid_sample`` coordinates of each pixel's own centre (:func:`pixel_to_grid`),
+    ``(W,)`` in ``u`` and ``(h, 1)`` in ``v``, and the normalised units per pixel in ``u``
+    and in ``v``."""
     u = torch.arange(width, dtype=like.dtype, device=like.device)
     v = torch.arange(start, stop, dtype=like.dtype, device=like.device).view(-1, 1) - lo
-    return (2.0 * u + 1.0) / width - 1.0, (2.0 * v + 1.0) / (hi - lo) - 1.0, 2.0 / width, 2.0 / (hi - lo)
+    return _normalised(u, width), _normalised(v, hi - lo), 2.0 / width, 2.0 / (hi - lo)
 
 
 def _planar_grid(gu: Tensor, gv: Tensor) -> Tensor:
     """Coordinate planes ``(..., h, W)`` -> the ``(..., h, W, 2)`` grid, a view of the two
-    stacked planes: ``grid_sample`` reads it as fast as an interleaved grid, while arithmetic
-    on, or stacking into, an interleaved last dimension of size 2 ran 3 to 4 times slower on
-    the CPU."""
+    stacked planes: ``grid_sample`` reads it as fast as an interleaved grid, while building
+    one band of slice taps' grid by arithmetic on an interleaved last dimension of size 2
+    took about twice as long on the CPU (0.84 against 0.38 ms best, ``python
+    benchmarks/chunks.py``)."""
     return torch.stack((gu, gv)).movedim(0, -1)
 
 
@@ -259,11 +271,7 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
     du, dv = offsets[..., 0], offsets[..., 1]
-    if rows is None:
-        lo, hi = 0, h
-    else:
-        dv_min, dv_max = torch.aminmax(dv.detach())
-        lo, hi = _band(start, stop, float(dv_min), float(dv_max), h)
+    lo, hi = _band(rows, start, stop, lambda: torch.aminmax(dv.detach()), h)
     return _grid_sample_taps(image, _to_grid(du, dv, start, stop, w, lo, hi), lo, hi)
 
 
@@ -299,14 +307,22 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
     start, stop = _rows(rows, h)
     if dist.dim() != 4 or dist.shape[0] not in (1, b) or dist.shape[2:] != (stop - start, w):
         raise ValueError(f"dist must have shape ({b} or 1, S, {stop - start}, {w}), got {tuple(dist.shape)}")
+    if not (isinstance(direction, (tuple, list)) and len(direction) == 2
+            and all(isinstance(t, Tensor) for t in direction)):
+        raise TypeError(f"direction must be a pair (du, dv) of tensors, got {type(direction).__name__}")
+    named = [("direction[0]", direction[0]), ("direction[1]", direction[1])] + ([("reach", reach)] if reach is not None else [])
+    for name, t in named:
+        if t.dim() != 4 or t.shape[0] not in (1, b) or t.shape[1:] != (1, stop - start, w):
+            raise ValueError(f"{name} must have shape ({b} or 1, 1, {stop - start}, {w}), got {tuple(t.shape)}")
     su, sv = direction
-    if rows is None:
-        lo, hi = 0, h
-    elif reach is None:
-        lo, hi = _band(start, stop, *(float(x) for x in torch.aminmax((dist * sv).detach())), h)
-    else:
-        bound = float((reach * sv.abs()).detach().amax())
-        lo, hi = _band(start, stop, -bound, bound, h)
+
+    def span():
+        if reach is None:
+            return torch.aminmax((dist * sv).detach())
+        bound = (reach * sv.abs()).detach().amax()
+        return -bound, bound
+
+    lo, hi = _band(rows, start, stop, span, h)
     base_u, base_v, unit_u, unit_v = _grid_base(start, stop, w, lo, hi, dist)
     su, sv = su * unit_u, sv * unit_v
     if torch.is_grad_enabled() and any(t.requires_grad for t in (dist, su, sv)):
@@ -347,8 +363,7 @@ def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | N
     s, p, q = offsets.shape[:3]
     reps = (1, (stop - 1) // p - start // p + 1, -(-w // q), 1)
     tile = offsets.repeat(*reps)[:, start % p : start % p + stop - start, :w]  # (S, h, W, 2)
-    dv = offsets.detach()[..., 1]
-    lo, hi = (0, h) if rows is None else _band(start, stop, float(dv.min()), float(dv.max()), h)
+    lo, hi = _band(rows, start, stop, lambda: torch.aminmax(offsets.detach()[..., 1]), h)
     grid = _to_grid(tile[..., 0], tile[..., 1], start, stop, w, lo, hi)  # (S, h, W, 2)
     return _grid_sample_taps(image, grid.unsqueeze(0), lo, hi)
 

@@ -33,12 +33,10 @@ tile (:func:`ssao_torch.sampling.sample_periodic`, the reference path); without 
 are read from the buffer's 8 x 8 phase planes (:mod:`ssao_torch.phases`), where each tap of
 a phase is a whole shift of one plane, in bands of plane rows, or, with
 ``sampling.set_compile(True)``, as one fused ``torch.compile`` kernel that loads each tap as
-contiguous vectors. At 1024 x 1024 the compiled kernel took 0.81x the time of the same
-kernel as a GLSL shader on llvmpipe (``make bench``; 0.65x in a run of ``ssao-torch bench
---rows 1`` the same day), where the per-pixel gathers it replaced took 2.1x; the eager
-phase planes took 222-274 ms against 323-463 ms for the periodic tile (medians, two
-alternating process pairs, ``/tmp`` script) and, at 3840 x 2160, 0.97 s and 479 MiB peak
-resident against 3.74 s and 744 MiB (one fresh process each).
+contiguous vectors. At 1024 x 1024 (``make bench``, row 1, docs/BENCHMARKS.md) the
+compiled kernel took 0.95x the time of the same kernel as a GLSL shader on llvmpipe, where
+the per-pixel gathers it replaced took 2.1x, and the eager phase planes 4.8x, where the
+periodic tile took 7.6x to 14.8x in the runs before them.
 """
 
 from __future__ import annotations
@@ -131,7 +129,7 @@ def _ratio_term(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Tens
     return _GAIN * r * ops.window(r, *_WINDOW)
 
 
-def _fused_occlusion(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
+def _phase_kernel(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
                      ops: Ops) -> Tensor:
     """The raw kernel (``scale=None``) over the image's 8 x 8 phase planes.
 
@@ -173,9 +171,9 @@ def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
     corner, frac = corner.to(buffer.device), frac.to(buffer.device)
     flat, wi, stride = layout.split(buffer), layout.wi, layout.row_stride
     if get_compile():
-        return layout.merge(compiled(_fused_occlusion)(flat, corner, frac, layout.hi, wi, stride, ops))
+        return layout.merge(compiled(_phase_kernel)(flat, corner, frac, layout.hi, wi, stride, ops))
     bands = fast_row_chunks(layout.hi, b * 64 * wi * 10 * buffer.element_size())
-    parts = [_fused_occlusion(flat, corner + start * stride, frac, stop - start, wi, stride, ops)
+    parts = [_phase_kernel(flat, corner + start * stride, frac, stop - start, wi, stride, ops)
              for start, stop in bands]
     return layout.merge(parts[0] if len(parts) == 1 else torch.cat(parts, dim=2))
 

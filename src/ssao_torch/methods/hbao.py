@@ -67,9 +67,10 @@ from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import row_chunks, sample_offsets
+from ..vec3 import dot3
 from .common import CommonSettings
-from .horizon import (HorizonSettings, arc_integral, check_range, dot3, horizon_angle, over_bands, projections,
-                      slice_taps, slices, step_jitter, tap_image)
+from .horizon import (HorizonSettings, arc_integral, check_range, horizon_angle, over_bands, projections, slice_taps,
+                      slices, step_jitter, tap_image)
 
 __all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS", "check_int", "on_screen", "safe_power"]
 

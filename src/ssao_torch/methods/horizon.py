@@ -57,7 +57,6 @@ from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
 from ..sampling import fast_row_chunks, get_memory_budget, row_chunks, sample_lines, sample_offsets
-from ..vec3 import dot3
 from .common import CommonSettings
 
 __all__ = [
@@ -78,7 +77,6 @@ __all__ = [
     "over_bands",
     "band_bytes",
     "GRAPH_FACTOR",
-    "dot3",
     "occluder_in_ball",
     "OccluderSpan",
     "projections",
@@ -260,18 +258,23 @@ class Slice:
     rays: tuple[Tensor, Tensor]
 
 
-def _unit(x: Tensor) -> Tensor:
-    """``x / |x|`` over dimension ``-3`` (``(..., 3, H, W)``)."""
-    return x * torch.rsqrt(dot3(x, x).clamp_min(1e-30)).unsqueeze(-3)
+def view_vectors(rays: tuple[Tensor, Tensor], orthographic: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """Unit vectors ``v`` from each pixel's point towards the eye, by components.
 
+    Args:
+        rays: ``(rx, ry)``, each ``(B, 1, H, W)``: the pixels' rays ``K^-1 (u, v, 1)``. A
+            perspective point is ``z (rx, ry, 1)`` (K's last row is ``(0, 0, 1)``, api's
+            check of K), so ``v = -(rx, ry, 1) / |(rx, ry, 1)|`` whatever the depth.
 
-def view_vectors(points: Tensor, orthographic: bool) -> Tensor:
-    """``(B, 3, H, W)`` unit vectors from each of ``points`` towards the eye (``-z`` orthographic)."""
+    Returns:
+        ``(vx, vy, vz)``, each ``(B, 1, H, W)`` (``(0, 0, -1)`` orthographic).
+    """
+    rx, ry = rays
     if orthographic:
-        v = torch.zeros_like(points)
-        v[:, 2] = -1.0
-        return v
-    return _unit(-points)
+        zero = torch.zeros_like(rx)
+        return zero, zero, torch.full_like(rx, -1.0)
+    neg_inv = -torch.rsqrt(torch.addcmul(rx * rx + 1.0, ry, ry))  # (B, 1, H, W)
+    return rx * neg_inv, ry * neg_inv, neg_inv
 
 
 def _screen_velocity(points: Tensor, direction: tuple[Tensor, Tensor, Tensor], rays: tuple[Tensor, Tensor],
@@ -323,15 +326,8 @@ def slices(frame: Frame, radius: Tensor, settings: HorizonSettings, ops: Ops,
     u = torch.arange(w, dtype=dtype, device=device).view(1, 1, 1, w)
     v = torch.arange(r0, r1, dtype=dtype, device=device).view(1, 1, r1 - r0, 1)
     rx, ry = (k_inv[:, i, 0] * u + k_inv[:, i, 1] * v + k_inv[:, i, 2] for i in (0, 1))  # (B, 1, h', W) each
-    if frame.orthographic:
-        view = view_vectors(points, True)  # (B, 3, h', W): -z
-        vx, vy, vz = (c.unsqueeze(1) for c in view.unbind(1))
-    else:
-        # The point is z (rx, ry, 1), so v = -(rx, ry, 1) / |(rx, ry, 1)|, whatever the depth
-        # (K's last row is (0, 0, 1), api's check of K, so the ray's z is 1).
-        neg_inv = -torch.rsqrt(torch.addcmul(rx * rx + 1.0, ry, ry))  # (B, 1, h', W)
-        vx, vy, vz = rx * neg_inv, ry * neg_inv, neg_inv
-        view = torch.cat((vx, vy, vz), dim=1)  # (B, 3, h', W)
+    vx, vy, vz = view_vectors((rx, ry), frame.orthographic)  # (B, 1, h', W) each
+    view = torch.cat((vx, vy, vz), dim=1)  # (B, 3, h', W)
     # A right-handed orthonormal frame (t1, t2, v): t1 is the x axis made perpendicular to v,
     # x - (x . v) v = (1 - vx^2, -vx vy, -vx vz) of length sqrt(1 - vx^2), and t2 = v x t1 =
     # (0, vz, -vy) / sqrt(1 - vx^2) (v is never parallel to x for a point in front of a
