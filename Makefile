@@ -14,15 +14,24 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
+DEMO_STAMP := $(VENV)/.installed-demo
+
+# The demo needs the ground truth and the figures only.
+$(DEMO_STAMP): $(PY) pyproject.toml
+	$(PY) -m pip install --quiet "$(TORCH)"
+	$(PY) -m pip install --quiet -e ".[truth,viz]"
+	touch $(DEMO_STAMP)
+
+# The tests need everything, Ray included.
 $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install --quiet "$(TORCH)"
 	$(PY) -m pip install --quiet -e ".[dev,ray]"
-	touch $(STAMP)
+	touch $(STAMP) $(DEMO_STAMP)
 
 install: $(STAMP)
 
-demo: $(STAMP)
-	$(VENV)/bin/ssao-torch demo --out demo.png
+demo: $(DEMO_STAMP)
+	$(VENV)/bin/ssao-torch demo --out docs/demo.png
 
 test: $(STAMP)
 	$(PY) -m pytest src tests
@@ -33,7 +42,7 @@ eval: $(STAMP)
 	$(VENV)/bin/ssao-torch eval --true-normals --out docs/ACCURACY_TRUE_NORMALS.md --figures docs/figures/true_normals
 
 bench: $(STAMP)
-	$(VENV)/bin/ssao-torch bench
+	$(PY) -m benchmarks
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

@@ -17,7 +17,7 @@ from benchmarks.suite import interleaved_medians
 from ssao_torch.frame import build_frame
 from ssao_torch.methods.bitmask import BitmaskSettings, bitmask_visibility
 from ssao_torch.ops import Ops
-from ssao_torch.scenes import SCENES, load_scene, scene_views
+from ssao_torch.truth.scenes import SCENES, load_scene, scene_views
 
 
 def main() -> None:

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 import ssao_torch.sampling as sampling
 from ssao_torch import ssao
-from ssao_torch.scenes import SCENES, load_scene, scene_views
+from ssao_torch.truth.scenes import SCENES, load_scene, scene_views
 from ssao_torch.vec3 import cross3, dot3
 
 

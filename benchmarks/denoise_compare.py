@@ -1,7 +1,7 @@
 """Depth-aware denoise: our separable cross-bilateral blur against kornia's joint bilateral filter.
 
 Both filter the noisy output of ``crytek`` and ``hemisphere`` at 8 samples on the built-in
-scenes (from the harness, :func:`ssao_torch.evaluate.evaluate`), guided by depth, and are
+scenes (from the harness, :func:`ssao_torch.evaluation.harness.evaluate`), guided by depth, and are
 scored by PSNR (dB) against the ray-traced reference; then both are timed.
 
 * ours: :func:`ssao_torch.denoise.depth_aware_blur` (two 1-D passes, relative depth
@@ -21,7 +21,7 @@ from torch.utils import benchmark
 
 from ssao_torch.camera import fill_background
 from ssao_torch.denoise import depth_aware_blur
-from ssao_torch.evaluate import RAY_TRACED, evaluate, psnr
+from ssao_torch.evaluation.harness import RAY_TRACED, evaluate, psnr
 
 RADII = (2, 4)  # pixels
 

@@ -1,6 +1,6 @@
 """Where the ``denoise`` defaults of ``gtao`` (3) and ``bitmask`` (2) come from: harness PSNR at radius 0 to 4.
 
-Each row is :func:`ssao_torch.evaluate.evaluate` (192 x 256, 256 rays, the harness's
+Each row is :func:`ssao_torch.evaluation.harness.evaluate` (192 x 256, 256 rays, the harness's
 defaults and cache) of both methods with one ``denoise`` radius: the mean PSNR (dB)
 against the ray-traced reference over the built-in scenes, on which the radius was
 chosen, and over the held-out scenes, which only check the choice.
@@ -10,8 +10,8 @@ Run: ``python benchmarks/denoise_defaults.py`` (a few minutes with the reference
 
 from __future__ import annotations
 
-from ssao_torch.evaluate import RAY_TRACED, evaluate
-from ssao_torch.scenes import HELD_OUT, SCENES
+from ssao_torch.evaluation.harness import RAY_TRACED, evaluate
+from ssao_torch.truth.scenes import HELD_OUT, SCENES
 
 METHODS = ("gtao", "bitmask")
 

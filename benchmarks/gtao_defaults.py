@@ -2,7 +2,7 @@
 
 For each candidate (slices x steps per side, with or without the nearest-texel candidate,
 all with ``gtao``'s default ``denoise``) it prints the harness's mean PSNR against the
-ray-traced reference (:func:`ssao_torch.evaluate.evaluate`, 192 x 256, 256 rays, the
+ray-traced reference (:func:`ssao_torch.evaluation.harness.evaluate`, 192 x 256, 256 rays, the
 harness's cache) over the built-in scenes and over the held-out ones, and the time at
 512 x 512 on the first built-in scene beside the 16-tap tutorial SSAO of
 :mod:`benchmarks.tutorial` (row 2 of ``ssao-torch bench``): each candidate and the tutorial
@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 
 from ssao_torch import ssao
-from ssao_torch.evaluate import RAY_TRACED, evaluate
-from ssao_torch.scenes import HELD_OUT, SCENES, load_scene, scene_views
+from ssao_torch.evaluation.harness import RAY_TRACED, evaluate
+from ssao_torch.truth.scenes import HELD_OUT, SCENES, load_scene, scene_views
 
 if __package__:
     from .suite import interleaved_medians

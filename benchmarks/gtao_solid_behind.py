@@ -1,6 +1,6 @@
 """Why ``gtao``'s default is ``solid_behind=False``: both rules against both references.
 
-For every built-in and held-out scene, :func:`ssao_torch.evaluate.evaluate` (192 x 256, 256
+For every built-in and held-out scene, :func:`ssao_torch.evaluation.harness.evaluate` (192 x 256, 256
 rays, the harness's defaults and cache) scores ``gtao`` with the paper's rule (a tap is its
 surface point) and with ``solid_behind=True`` (everything behind it on its eye ray, the
 infinite-thickness height field's solid) against the ray-traced reference, beside that
@@ -13,8 +13,8 @@ Run: ``python benchmarks/gtao_solid_behind.py`` (a few minutes with the referenc
 
 from __future__ import annotations
 
-from ssao_torch.evaluate import HEIGHT_FIELD, RAY_TRACED, evaluate
-from ssao_torch.scenes import HELD_OUT, SCENES
+from ssao_torch.evaluation.harness import HEIGHT_FIELD, RAY_TRACED, evaluate
+from ssao_torch.truth.scenes import HELD_OUT, SCENES
 
 
 def main() -> None:

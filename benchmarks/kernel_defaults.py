@@ -1,6 +1,6 @@
 """Where the defaults of ``crytek`` and ``hemisphere`` come from: harness PSNR of the choices.
 
-Every row is :func:`ssao_torch.evaluate.evaluate` (192 x 256, 256 rays, the harness's
+Every row is :func:`ssao_torch.evaluation.harness.evaluate` (192 x 256, 256 rays, the harness's
 defaults and cache) for one method and one set of settings: PSNR (dB) against the
 ray-traced reference per built-in scene, and the mean over scenes.
 
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import torch
 
-from ssao_torch.evaluate import RAY_TRACED, evaluate
+from ssao_torch.evaluation.harness import RAY_TRACED, evaluate
 
 ROWS = [
     ("hemisphere", {"samples": 64, "kernel": "uniform", "lengths": "volume"}),

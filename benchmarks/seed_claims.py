@@ -8,7 +8,7 @@ The original text claims that depth-ratio SSAO is
    interleave the configurations (``torch.utils.benchmark`` timers), so that load from
    other processes on a shared machine hits all of them alike;
 2. "equivalent" in quality: PSNR of both against the ray-traced reference on the built-in
-   scenes (the harness, :func:`ssao_torch.evaluate.evaluate`), and of one against the other;
+   scenes (the harness, :func:`ssao_torch.evaluation.harness.evaluate`), and of one against the other;
 3. free of occlusion on surfaces seen at grazing angles: the mean occlusion ``1 - V`` and
    the share of pixels with ``1 - V > 0.05`` on a single plane seen at decreasing angles
    between the view axis and the surface (a plane's true visibility is 1 everywhere),
@@ -34,7 +34,7 @@ from torch.utils import benchmark
 from ssao_torch import ssao
 from ssao_torch.api import prepare
 from ssao_torch.camera import intrinsics_from_fov
-from ssao_torch.evaluate import evaluate, psnr
+from ssao_torch.evaluation.harness import evaluate, psnr
 
 RADIUS = 0.5  # scene units, the built-in scenes' radius
 PLANE_DISTANCE = 3.0  # scene units along the view axis to the plane's centre point

@@ -14,7 +14,7 @@ that one run), with ``torch.no_grad()`` except in the backward row. The rows:
 7. time and peak resident memory against pixels and taps, each point in a fresh process
    (:mod:`benchmarks.probe`).
 
-PSNR is against the harness's ray-traced reference (:mod:`ssao_torch.evaluate`, cached on
+PSNR is against the harness's ray-traced reference (:mod:`ssao_torch.evaluation.harness`, cached on
 disk), averaged over the scenes; times are on one scene view.
 """
 
@@ -88,8 +88,8 @@ class BenchConfig:
 
 def config(quick: bool) -> BenchConfig:
     """The full configuration (under 8 minutes on 2 cores) or the quick smoke test."""
-    from ssao_torch.evaluate import DEFAULT_CACHE
-    from ssao_torch.scenes import SCENES
+    from ssao_torch.evaluation.harness import DEFAULT_CACHE
+    from ssao_torch.truth.scenes import SCENES
 
     if quick:
         return BenchConfig(quick=True, repeats=1, shader_sizes=((40, 56),), eval_size=(24, 32), timing_size=(24, 32),
@@ -218,8 +218,8 @@ class Views:
 
 
 def load_views(cfg: BenchConfig, log: Callable[[str], None]) -> Views:
-    from ssao_torch.evaluate import ray_traced_reference
-    from ssao_torch.scenes import load_scene, scene_views
+    from ssao_torch.evaluation.harness import ray_traced_reference
+    from ssao_torch.truth.scenes import load_scene, scene_views
 
     h, w = cfg.eval_size
     views = Views(cfg.scenes, {}, {}, {}, {}, None)
@@ -246,7 +246,7 @@ class Score:
 
 def score_all(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> list[Score]:
     """Every method of ``ssao_torch.METHODS`` (and the tutorial) at each of its presets."""
-    from ssao_torch.evaluate import psnr
+    from ssao_torch.evaluation.harness import psnr
 
     first = views.names[0]
     scores = []
@@ -282,7 +282,7 @@ def _defaults(scores: list[Score]) -> list[Score]:
 
 def _auerbach_buffer(h: int, w: int) -> torch.Tensor:
     """``(1, 1, H, W)`` float32 depth of the timing scene, background filled (all valid)."""
-    from ssao_torch.scenes import load_scene, scene_views
+    from ssao_torch.truth.scenes import load_scene, scene_views
 
     depth, _, _ = scene_views(load_scene("stairs"), h, w)
     return fill_background(depth, valid_mask(depth))
@@ -357,7 +357,7 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
 def row_tutorial(cfg: BenchConfig, views: Views, scores: list[Score]) -> Table:
     table = Table("2. Against what a user would write",
                   ["method", f"ms at {cfg.timing_size[1]}x{cfg.timing_size[0]}", "PSNR dB", "taps / pixel"])
-    from ssao_torch.scenes import load_scene, scene_views
+    from ssao_torch.truth.scenes import load_scene, scene_views
 
     scene = load_scene(views.names[0])
     h, w = cfg.timing_size
@@ -410,9 +410,9 @@ def row_floor(cfg: BenchConfig, scores: list[Score]) -> Table:
 
 
 def row_ray_traced(cfg: BenchConfig, views: Views, scores: list[Score]) -> Table:
-    from ssao_torch.evaluate import psnr
-    from ssao_torch.reference import ray_traced_ao
-    from ssao_torch.scenes import load_scene
+    from ssao_torch.evaluation.harness import psnr
+    from ssao_torch.truth.reference import ray_traced_ao
+    from ssao_torch.truth.scenes import load_scene
 
     h, w = cfg.eval_size
     name = views.names[0]

@@ -16,7 +16,7 @@ from benchmarks.shader import ShaderKernel, shader_available  # noqa: E402
 from benchmarks.suite import config, machine, probe, run_suite  # noqa: E402
 from benchmarks.tutorial import tutorial_ssao  # noqa: E402
 from ssao_torch import auerbach_occlusion  # noqa: E402
-from ssao_torch.bench import write_report  # noqa: E402
+from benchmarks.__main__ import write_report  # noqa: E402
 from ssao_torch.camera import intrinsics_from_fov  # noqa: E402
 
 

@@ -9,11 +9,12 @@ import pytest
 import torch
 import trimesh
 
-from ssao_torch import cli, io
+from ssao_torch import cli
+from ssao_torch.batch import io
 from ssao_torch.camera import intrinsics_from_fov
-from ssao_torch.reference import ray_traced_ao
-from ssao_torch.render import orbit_poses, read_poses
-from ssao_torch.scenes import look_at, render_depth
+from ssao_torch.truth.reference import ray_traced_ao
+from ssao_torch.truth.render import orbit_poses, read_poses
+from ssao_torch.truth.scenes import look_at, render_depth
 
 H, W, FOV = 12, 16, 60.0
 

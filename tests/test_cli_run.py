@@ -15,7 +15,9 @@ import pytest
 import torch
 
 import ssao_torch
-from ssao_torch import batch, cli, io
+from ssao_torch import cli
+from ssao_torch.batch import io
+from ssao_torch.batch import run as batch
 from ssao_torch.camera import intrinsics_from_fov
 
 H, W, FOV = 12, 16, 60.0

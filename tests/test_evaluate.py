@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-import ssao_torch.reference as reference
+import ssao_torch.truth.reference as reference
 from ssao_torch.cli import main as cli_main
-from ssao_torch.evaluate import (
+from ssao_torch.evaluation.harness import (
     ALL_VISIBLE,
     HEIGHT_FIELD,
     RAY_TRACED,
@@ -206,7 +206,7 @@ class TestBars:
 
 
 def test_scene_sets_expand():
-    from ssao_torch.scenes import HELD_OUT, SCENES
+    from ssao_torch.truth.scenes import HELD_OUT, SCENES
 
     assert _scene_names(None) is None
     assert _scene_names(["held-out"]) == HELD_OUT
@@ -227,7 +227,7 @@ def test_cli_rejects_unknown_names_as_a_usage_error(flag, value, capsys):
 
 
 def test_set_parses_method_settings():
-    from ssao_torch.evaluate import _setting, _settings
+    from ssao_torch.evaluation.harness import _setting, _settings
 
     assert _setting("gtao.quality=accurate") == ("gtao", "quality", "accurate")
     assert _setting("gtao.nearest_texel=True") == ("gtao", "nearest_texel", True)

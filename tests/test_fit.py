@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from ssao_torch.fit import RADIUS_SCALE, _bounds, _Param, fit, tunable_settings
+from ssao_torch.evaluation.fit import RADIUS_SCALE, _bounds, _Param, fit, tunable_settings
 
 TINY = dict(height=24, width=32, rays=32)
 

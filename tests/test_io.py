@@ -1,4 +1,4 @@
-"""ssao_torch.io: depth-map files in (every format, every way a file can be bad), AO out."""
+"""ssao_torch.batch.io: depth-map files in (every format, every way a file can be bad), AO out."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import tifffile
 from PIL import Image
 
-from ssao_torch import io
+from ssao_torch.batch import io
 
 DEPTH = (1.0 + np.arange(12, dtype=np.float32).reshape(3, 4) / 8.0)  # (3, 4)
 

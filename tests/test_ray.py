@@ -1,4 +1,4 @@
-"""The run on a local Ray instance (ssao_torch.distributed): same outputs as the local loop."""
+"""The run on a local Ray instance (ssao_torch.batch.distributed): same outputs as the local loop."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 import ray
 
 from ssao_torch import cli
-from ssao_torch.batch import Job, collect_inputs, plan_tasks, run_tasks
-from ssao_torch.distributed import SSAOPredictor
+from ssao_torch.batch.run import Job, collect_inputs, plan_tasks, run_tasks
+from ssao_torch.batch.distributed import SSAOPredictor
 
 
 @pytest.fixture(scope="module")

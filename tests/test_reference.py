@@ -23,8 +23,8 @@ import trimesh
 
 from analytic import crease, fronto_plane, rays, tilted_plane
 from ssao_torch.camera import intrinsics_from_fov
-from ssao_torch.reference import cosine_directions, height_field_ao, ray_traced_ao
-from ssao_torch.scenes import render_depth, render_normals
+from ssao_torch.truth.reference import cosine_directions, height_field_ao, ray_traced_ao
+from ssao_torch.truth.scenes import render_depth, render_normals
 
 R = 0.5
 

@@ -11,8 +11,8 @@ import trimesh
 
 from analytic import planes_depth, rays
 from ssao_torch.camera import intrinsics_from_fov
-from ssao_torch.reference import ray_traced_ao
-from ssao_torch.scenes import (
+from ssao_torch.truth.reference import ray_traced_ao
+from ssao_torch.truth.scenes import (
     HELD_OUT,
     SCENES,
     RayCaster,

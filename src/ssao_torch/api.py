@@ -16,7 +16,7 @@ from torch import Tensor, nn
 from .camera import fill_background, valid_mask
 from .denoise import depth_aware_blur
 from .frame import Frame, build_frame
-from .methods import REGISTRY, Method
+from .methods import METHODS, REGISTRY, Method
 from .methods.auerbach import ANGLE_MODES, AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
 from .ops import Ops, make_ops
@@ -24,10 +24,6 @@ from .ops import Ops, make_ops
 __all__ = ["METHODS", "ssao", "SSAO", "auerbach_occlusion", "gtao_bent_normals", "make_settings", "prepare", "finish",
            "Call"]
 
-#: The method names accepted by ``method=``, in the order of CONVENTIONS.md.
-METHODS: tuple[str, ...] = tuple(
-    name for name in ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask") if name in REGISTRY
-)
 
 _LOW_PRECISION = (torch.float16, torch.bfloat16)
 

@@ -154,7 +154,7 @@ def test_slow_reference_agrees_across_a_depth_edge(nearest):
 
 def _frame_of(scene_name, h=48, w=64):
     from ssao_torch.frame import build_frame
-    from ssao_torch.scenes import load_scene, scene_views
+    from ssao_torch.truth.scenes import load_scene, scene_views
 
     scene = load_scene(scene_name)
     depth, K, _ = scene_views(scene, h, w)

@@ -197,7 +197,7 @@ def test_solid_behind_needs_no_compensation():
 
 
 def test_solid_behind_converges_to_the_infinite_thickness_height_field():
-    from ssao_torch.reference import height_field_ao
+    from ssao_torch.truth.reference import height_field_ao
 
     depth, K = analytic.block_before_wall()
     # pixel by pixel against the reference; real surfaces at the depth edge (no bilinear skirt)

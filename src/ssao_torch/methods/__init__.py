@@ -24,7 +24,7 @@ from .hemisphere import HemisphereSettings, hemisphere_visibility
 from .hbao import HBAOSettings, hbao_visibility
 from .sao import SAOSettings, sao_visibility
 
-__all__ = ["Method", "REGISTRY"]
+__all__ = ["METHODS", "Method", "REGISTRY"]
 
 
 @dataclass(frozen=True)
@@ -37,10 +37,13 @@ class Method:
 
 REGISTRY: dict[str, Method] = {
     "auerbach": Method(AuerbachSettings, auerbach_visibility, radius_optional=True, uses_normals=False),
-    "gtao": Method(GTAOSettings, gtao_visibility),
-    "bitmask": Method(BitmaskSettings, bitmask_visibility),
     "crytek": Method(CrytekSettings, crytek_visibility, uses_normals=False),
     "hemisphere": Method(HemisphereSettings, hemisphere_visibility),
     "hbao": Method(HBAOSettings, hbao_visibility),
     "sao": Method(SAOSettings, sao_visibility),
+    "gtao": Method(GTAOSettings, gtao_visibility),
+    "bitmask": Method(BitmaskSettings, bitmask_visibility),
 }
+
+#: The method names accepted by ``method=``: the registry's keys, oldest method first.
+METHODS: tuple[str, ...] = tuple(REGISTRY)

@@ -82,7 +82,7 @@ class GTAOSettings(HorizonSettings):
         solid_behind: False (default, the paper's and XeGTAO's rule): a tap is its surface
             point, ignored beyond ``radius``. True: a tap is everything behind its surface
             point along its eye ray, the solid of the infinite-thickness screen-space
-            reference (:func:`ssao_torch.reference.height_field_ao`); its horizon point is
+            reference (:func:`ssao_torch.truth.reference.height_field_ao`); its horizon point is
             where that ray enters the ball of ``radius``, and its falloff distance the ray's
             distance to the point, so ``"gtao"`` converges to that reference. Measured
             (``python benchmarks/gtao_solid_behind.py``): True is within 0.72 dB of that

@@ -31,13 +31,13 @@ from typing import Callable, Sequence
 import torch
 from torch import Tensor
 
-from .evaluate import DEFAULT_CACHE, psnr, ray_traced_reference
+from .harness import DEFAULT_CACHE, psnr, ray_traced_reference
 
 __all__ = ["RADIUS_SCALE", "TRAIN_SCENES", "HELD_OUT_SCENES", "FitResult", "tunable_settings", "fit"]
 
 #: the pseudo-setting scaling every scene's radius (1 = the scene's own radius)
 RADIUS_SCALE = "radius_scale"
-#: scenes the fit sees, and scenes it is scored on without seeing them (see ssao_torch.scenes)
+#: scenes the fit sees, and scenes it is scored on without seeing them (see ssao_torch.truth.scenes)
 TRAIN_SCENES: tuple[str, ...] = ("contact", "stairs", "thin", "grazing")
 HELD_OUT_SCENES: tuple[str, ...] = ("corner", "overhang", "depth_range")
 
@@ -54,8 +54,8 @@ def tunable_settings(method: str) -> dict[str, float]:
         >>> tunable_settings("auerbach")
         {'strength': 1.0}
     """
-    from .api import make_settings
-    from .methods.common import CommonSettings
+    from ..api import make_settings
+    from ..methods.common import CommonSettings
 
     cls = type(make_settings(method))
     common = {f.name for f in dataclasses.fields(CommonSettings)}
@@ -65,7 +65,7 @@ def tunable_settings(method: str) -> dict[str, float]:
 
 
 def _accepts(method: str, name: str, value: float) -> bool:
-    from .api import make_settings
+    from ..api import make_settings
 
     try:
         make_settings(method, **{name: value})
@@ -144,7 +144,7 @@ class FitResult:
 
 def _views(names: Sequence[str], height: int, width: int, rays: int, cache_dir) -> list[tuple]:
     """``(depth, K, reference, valid, radius)`` per scene; references from the harness cache."""
-    from .scenes import load_scene, scene_views
+    from ..truth.scenes import load_scene, scene_views
 
     views = []
     for name in names:
@@ -157,7 +157,7 @@ def _views(names: Sequence[str], height: int, width: int, rays: int, cache_dir) 
 
 def _run(method: str, view: tuple, values: dict, fixed: dict, soft: bool) -> Tensor:
     """``(1, 1, H, W)`` visibility of one view with ``values`` (floats or tensors)."""
-    from . import ssao
+    from .. import ssao
 
     depth, K, _, _, radius = view
     settings = {k: v for k, v in values.items() if k != RADIUS_SCALE}
@@ -188,7 +188,7 @@ def fit(method: str, scenes: Sequence[str] = TRAIN_SCENES, *, held_out: Sequence
         height, width: image size of the fit; rays: ray-traced rays per pixel.
         bounds: optional ``{name: (lo, hi)}`` ranges (``math.inf`` for open ends) instead
             of the probed ones.
-        cache_dir: the reference cache (shared with :func:`ssao_torch.evaluate.evaluate`).
+        cache_dir: the reference cache (shared with :func:`ssao_torch.evaluation.harness.evaluate`).
         log: called with the loss every 10 steps (None = silent).
         **fixed: other settings of the method, held fixed.
 

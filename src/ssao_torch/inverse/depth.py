@@ -24,8 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .api import ssao
-from .camera import valid_mask
+from ..api import ssao
+from ..camera import valid_mask
 
 __all__ = ["DepthRecovery", "recover_depth", "smoothness_energy", "visibility_loss", "DepthRefiner"]
 

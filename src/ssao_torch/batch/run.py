@@ -5,14 +5,14 @@ A run is a plan and a loop. The plan (:func:`collect_inputs`, :func:`plan_tasks`
 suffix) and refuses a plan that would write onto an input. The loop (:func:`run_tasks`)
 skips outputs that exist (so a rerun resumes), reads files in a thread pool, stacks maps of
 one size into batches for :class:`ssao_torch.SSAO`, and writes each output atomically
-(:func:`ssao_torch.io.write_visibility`). A bad file is reported by name with the reason and
+(:func:`ssao_torch.batch.run.io.write_visibility`). A bad file is reported by name with the reason and
 the loop goes on; Ctrl-C (or SIGTERM) stops it between two files' writes, so only complete
 outputs exist, and the exit status is 130 (143).
 
 Exit status: 0 = every input done or already there; 1 = some file failed; 2 = usage
 (bad option, no input, an output onto an input, an unwritable output folder);
 130 / 143 = interrupted by SIGINT / SIGTERM. The same plan runs on a Ray cluster with
-:mod:`ssao_torch.distributed`; docs/BATCH.md describes both routes.
+:mod:`ssao_torch.batch.distributed`; docs/BATCH.md describes both routes.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from glob import glob, has_magic
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+from .._extras import require
 from .io import INPUT_SUFFIXES, OUTPUT_FORMATS, DepthFileError, output_path, read_depth, read_sidecar, sidecar_path
 
 __all__ = [
@@ -65,8 +66,8 @@ class Job:
             radius is optional, e.g. ``"auerbach"``'s original pixel radii).
         settings: the method's settings as ``(name, value)`` pairs (validated by
             :func:`ssao_torch.api.make_settings`).
-        fmt: output format, one of :data:`ssao_torch.io.OUTPUT_FORMATS`.
-        npz_key, exr_channel, depth_scale: how to read a file (:func:`ssao_torch.io.read_depth`).
+        fmt: output format, one of :data:`ssao_torch.batch.run.io.OUTPUT_FORMATS`.
+        npz_key, exr_channel, depth_scale: how to read a file (:func:`ssao_torch.batch.run.io.read_depth`).
         depth_kind: ``"linear"`` (view-space z) or ``"buffer"`` (a hardware depth buffer in
             [0, 1], converted with near/far/reversed_z by
             :func:`ssao_torch.camera.linear_depth_from_buffer`).
@@ -94,8 +95,8 @@ class Job:
     cy: float | None = None
 
     def __post_init__(self) -> None:
-        from .api import METHODS, make_settings
-        from .methods import REGISTRY
+        from ..api import METHODS, make_settings
+        from ..methods import REGISTRY
 
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
@@ -126,7 +127,7 @@ class Job:
 
     def make_module(self) -> Any:
         """The :class:`ssao_torch.SSAO` module of this job (on the CPU)."""
-        from .api import SSAO
+        from ..api import SSAO
 
         return SSAO(self.method, radius=self.radius, **dict(self.settings))
 
@@ -164,7 +165,7 @@ class Summary:
 def collect_inputs(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     """The sorted, de-duplicated depth-map files named by files, folders or glob patterns.
 
-    A folder contributes its files with one of :data:`~ssao_torch.io.INPUT_SUFFIXES`
+    A folder contributes its files with one of :data:`~ssao_torch.batch.run.io.INPUT_SUFFIXES`
     (not recursively: use a ``**`` pattern for that); a pattern is expanded with ``**``
     recursion; a file is taken as named (a wrong suffix then fails as a bad file).
 
@@ -259,7 +260,7 @@ def load_task(path: Path, job: Job) -> Loaded:
     import numpy as np
     import torch
 
-    from .camera import intrinsics_from_fov, linear_depth_from_buffer
+    from ..camera import intrinsics_from_fov, linear_depth_from_buffer
 
     depth = read_depth(path, npz_key=job.npz_key, depth_scale=job.depth_scale, exr_channel=job.exr_channel)
     if not np.isfinite(depth).any():
@@ -416,7 +417,7 @@ def run_tasks(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, workers: 
         The :class:`Summary`; each failure is also written to stderr as ``"PATH: reason"``.
         KeyboardInterrupt propagates; every output on disk is complete.
     """
-    from tqdm import tqdm
+    tqdm = require("tqdm", "io").tqdm
 
     if batch_size < 1 or workers < 0:
         raise ValueError(f"need batch_size >= 1 and workers >= 0, got {batch_size} and {workers}")
@@ -606,7 +607,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _run_on_ray(tasks: Sequence[Task], job: Job, args: argparse.Namespace) -> Summary:
-    """The same tasks on Ray Data (:func:`ssao_torch.distributed.run_on_ray`)."""
+    """The same tasks on Ray Data (:func:`ssao_torch.batch.distributed.run_on_ray`)."""
     import ray
 
     from .distributed import run_on_ray

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import BinaryIO, Callable
 
 import numpy as np
+from .._extras import require
 
 __all__ = [
     "atomic_write",
@@ -149,7 +150,7 @@ def _read_npz(path: Path, *, npz_key: str | None, **_: str | None) -> np.ndarray
 
 
 def _read_png(path: Path, **_: str | None) -> np.ndarray:
-    from PIL import Image
+    Image = require("PIL.Image", "io")
 
     with Image.open(path) as image:
         if image.format != "PNG":
@@ -163,14 +164,14 @@ def _read_png(path: Path, **_: str | None) -> np.ndarray:
 
 
 def _read_tiff(path: Path, **_: str | None) -> np.ndarray:
-    import tifffile
+    tifffile = require("tifffile", "io")
 
     return tifffile.imread(path)
 
 
 def _read_exr(path: Path, *, exr_channel: str | None, **_: str | None) -> np.ndarray:
     try:
-        import OpenEXR
+        OpenEXR = require("OpenEXR", "io")
     except ImportError as err:
         raise DepthFileError(path, "reading EXR needs the Python package 'openexr' "
                                    "(pip install openexr), which is not installed") from err
@@ -307,13 +308,13 @@ def write_visibility(visibility: np.ndarray, path: str | os.PathLike, fmt: str) 
 
 
 def _encode_png(vis: np.ndarray, f: BinaryIO, peak: int, dtype: type) -> None:
-    from PIL import Image
+    Image = require("PIL.Image", "io")
 
     Image.fromarray(np.rint(np.clip(vis, 0.0, 1.0) * peak).astype(dtype)).save(f, format="PNG")
 
 
 def _encode_tiff(vis: np.ndarray, f: BinaryIO) -> None:
-    import tifffile
+    tifffile = require("tifffile", "io")
 
     tifffile.imwrite(f, vis)
 
@@ -373,7 +374,7 @@ def write_depth(depth: np.ndarray, path: str | os.PathLike, fmt: str = "npy") ->
 
 
 def _encode_exr(array: np.ndarray, f: BinaryIO) -> None:
-    import OpenEXR
+    OpenEXR = require("OpenEXR", "io")
 
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     with OpenEXR.File(header, {"Z": array}) as exr:
@@ -417,13 +418,13 @@ def read_visibility(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".png":
-        from PIL import Image
+        Image = require("PIL.Image", "io")
 
         with Image.open(path) as image:
             peak = 255.0 if image.mode == "L" else 65535.0
             return (np.asarray(image).astype(np.float32) / peak).astype(np.float32)
     if suffix in (".tif", ".tiff"):
-        import tifffile
+        tifffile = require("tifffile", "io")
 
         return tifffile.imread(path).astype(np.float32)
     if suffix == ".npy":

@@ -11,13 +11,14 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from .._extras import require
 
 __all__ = ["add_arguments", "main", "run_demo"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo.png", help="PNG figure to write (default: demo.png)")
-    parser.add_argument("--scene", default=None, help="built-in scene (default: the first of ssao_torch.scenes.SCENES)")
+    parser.add_argument("--scene", default=None, help="built-in scene (default: the first of ssao_torch.truth.scenes.SCENES)")
     parser.add_argument("--height", type=int, default=192, help="image height in pixels (default: 192)")
     parser.add_argument("--width", type=int, default=256, help="image width in pixels (default: 256)")
     parser.add_argument("--rays", type=int, default=64, help="rays per pixel of the reference (default: 64)")
@@ -31,17 +32,17 @@ def run_demo(out: str | Path = "demo.png", *, scene: str | None = None, height: 
     Returns:
         ``{method: {"ms": time in milliseconds, "psnr": dB against the reference}}``.
     """
-    import matplotlib
+    matplotlib = require("matplotlib", "viz")
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import torch
 
-    from . import METHODS, ssao
-    from .evaluate import psnr
-    from .io import atomic_write
-    from .reference import ray_traced_ao
-    from .scenes import SCENES, load_scene, scene_views
+    from .. import METHODS, ssao
+    from ..evaluation.harness import psnr
+    from ..batch.io import atomic_write
+    from ..truth.reference import ray_traced_ao
+    from ..truth.scenes import SCENES, load_scene, scene_views
 
     if height < 1 or width < 1:
         raise ValueError(f"height and width must be >= 1, got {height} x {width}")

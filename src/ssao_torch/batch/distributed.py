@@ -1,6 +1,6 @@
 """The ``ssao-torch run`` job on a Ray cluster with Ray Data (optional extra ``ray``).
 
-The plan is the local one (:func:`ssao_torch.batch.plan_tasks`: sorted inputs, one output
+The plan is the local one (:func:`ssao_torch.batch.run.plan_tasks`: sorted inputs, one output
 name each, planning failures, skips of outputs already there); the work becomes a Ray
 dataset of ``(input, output)`` rows, ``ray.data.from_items``, and
 ``Dataset.map_batches`` hands batches of rows to :class:`SSAOPredictor`, a callable class:
@@ -8,14 +8,14 @@ Ray builds one per actor, so each actor holds one :class:`ssao_torch.SSAO` modul
 GPU when ``num_gpus`` is set) for all the batches it gets. An actor reads its files, stacks
 the maps of one size, computes, and writes each output atomically, exactly as the local
 loop does, then returns one status row per file; the driver gathers them into the same
-:class:`~ssao_torch.batch.Summary`. Inputs and outputs are paths, so every node must see
+:class:`~ssao_torch.batch.run.Summary`. Inputs and outputs are paths, so every node must see
 the same file system (NFS, a mounted bucket).
 
 Example (a running cluster; ``address="auto"``)::
 
     import ray
-    from ssao_torch.batch import Job, collect_inputs, plan_tasks
-    from ssao_torch.distributed import run_on_ray
+    from ssao_torch.batch.run import Job, collect_inputs, plan_tasks
+    from ssao_torch.batch.distributed import run_on_ray
 
     ray.init(address="auto")
     job = Job(method="gtao", radius=0.5, fov=60.0, fmt="png16")
@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from .batch import Job, Loaded, Summary, Task, compute_and_write, select_todo, try_load
+from .run import Job, Loaded, Summary, Task, compute_and_write, select_todo, try_load
 
 __all__ = ["SSAOPredictor", "run_on_ray"]
 
@@ -38,7 +38,7 @@ class SSAOPredictor:
     """``map_batches`` callable: batches of ``input``/``output`` path rows -> status rows.
 
     Args:
-        job: the run's :class:`~ssao_torch.batch.Job` (method, radius, settings, reading).
+        job: the run's :class:`~ssao_torch.batch.run.Job` (method, radius, settings, reading).
         device: torch device of this actor (``"cuda"`` with ``num_gpus=1``).
 
     ``__call__`` takes ``{"input": (N,) str, "output": (N,) str}`` (numpy columns) and
@@ -74,14 +74,14 @@ def run_on_ray(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, concurre
     """The tasks' outputs computed by Ray Data actors (``ray.init`` first, or Ray starts a local one).
 
     Args:
-        tasks: from :func:`~ssao_torch.batch.plan_tasks` (or one shard of them).
+        tasks: from :func:`~ssao_torch.batch.run.plan_tasks` (or one shard of them).
         batch_size: rows per actor call (maps of one size are stacked into one forward pass).
         concurrency: number of actors (each holds one module).
         num_gpus: GPUs per actor (0 = CPU); with GPUs the module runs on ``"cuda"``.
         overwrite: recompute outputs that exist (else they are skipped).
 
     Returns:
-        The :class:`~ssao_torch.batch.Summary` (done, skipped, failed with reasons).
+        The :class:`~ssao_torch.batch.run.Summary` (done, skipped, failed with reasons).
     """
     import ray.data
 

@@ -32,10 +32,11 @@ import torch.nn.functional as F
 import trimesh
 from torch import Tensor
 
-from .api import _check_depth, _check_image, _check_K
-from .camera import orthonormal_basis
-from .frame import build_frame
-from .noise import pixel_noise
+from .._extras import require
+from ..api import _check_depth, _check_image, _check_K
+from ..camera import orthonormal_basis
+from ..frame import build_frame
+from ..noise import pixel_noise
 from .scenes import CHUNK_RAYS, RayCaster, _primary
 
 __all__ = ["ray_traced_ao", "height_field_ao", "cosine_directions", "REFERENCE_VERSION"]
@@ -149,7 +150,7 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     if progress is None:
         progress = count * rays > _PROGRESS_RAYS
     if progress:
-        from tqdm import tqdm
+        tqdm = require("tqdm", "truth").tqdm
 
         chunks = tqdm(chunks, desc="ray-traced AO", unit="chunk")
     unoccluded = np.zeros(count)

@@ -1,10 +1,10 @@
 """``ssao-torch render``: depth maps (and ray-traced reference AO) of a mesh from camera poses.
 
 For users who start from meshes: each view is rendered by ray casting
-(:func:`ssao_torch.scenes.render_depth`) and written as ``view_NNN.<depth format>`` with a
+(:func:`ssao_torch.truth.scenes.render_depth`) and written as ``view_NNN.<depth format>`` with a
 sidecar ``view_NNN.json`` (``fx``, ``fy``, ``cx``, ``cy`` and the ``pose``), which is exactly
 what ``ssao-torch run`` reads. With ``--reference`` the ray-traced ambient visibility of
-CONVENTIONS.md (:func:`ssao_torch.reference.ray_traced_ao`: cosine-weighted binary
+CONVENTIONS.md (:func:`ssao_torch.truth.reference.ray_traced_ao`: cosine-weighted binary
 visibility within ``--radius``) goes to ``reference/view_NNN.<format>``, the same name that
 ``ssao-torch run --out ao`` gives its output, so the two folders compare file by file.
 
@@ -23,6 +23,7 @@ import math
 import sys
 from pathlib import Path
 from typing import Any
+from .._extras import require
 
 __all__ = ["orbit_poses", "read_poses", "add_arguments", "main"]
 
@@ -35,7 +36,7 @@ def orbit_poses(centre: Any, radius: float, count: int, *, fov_degrees: float, e
     field of view ``fov_degrees``), at ``elevation_degrees`` above the plane normal to ``up``.
 
     Returns:
-        ``count`` arrays ``(4, 4)`` float64 (:func:`ssao_torch.scenes.look_at`).
+        ``count`` arrays ``(4, 4)`` float64 (:func:`ssao_torch.truth.scenes.look_at`).
 
     Example:
         >>> poses = orbit_poses((0, 0, 0), 1.0, 4, fov_degrees=60.0, elevation_degrees=0.0)
@@ -112,7 +113,7 @@ def _vector(text: str) -> tuple[float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from .io import DEPTH_FORMATS, OUTPUT_FORMATS
+    from ..batch.io import DEPTH_FORMATS, OUTPUT_FORMATS
 
     parser.add_argument("mesh", type=Path, help="mesh file (OBJ, PLY, STL, GLB, OFF, ...)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created if missing)")
@@ -139,9 +140,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
-    from tqdm import tqdm
+    tqdm = require("tqdm", "truth").tqdm
 
-    from .camera import intrinsics_from_fov
+    from ..camera import intrinsics_from_fov
     from .scenes import load_mesh
 
     def usage(message: str) -> int:
@@ -187,9 +188,9 @@ def main(args: argparse.Namespace) -> int:
 def _render_view(mesh: Any, K: Any, pose: Any, name: str, args: argparse.Namespace) -> bool:
     """Render and write one view's files; False = skipped (they all exist)."""
     import numpy as np
-    from tqdm import tqdm
+    tqdm = require("tqdm", "truth").tqdm
 
-    from .io import DEPTH_FORMATS, OUTPUT_FORMATS, write_depth, write_sidecar, write_visibility
+    from ..batch.io import DEPTH_FORMATS, OUTPUT_FORMATS, write_depth, write_sidecar, write_visibility
     from .reference import ray_traced_ao
     from .scenes import render_depth
 

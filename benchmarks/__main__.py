@@ -1,8 +1,7 @@
-"""``ssao-torch bench``: the benchmarks of issue 6, printed and written to docs/BENCHMARKS.md.
+"""``python -m benchmarks``: speed and memory beside their peers, written to docs/BENCHMARKS.md.
 
-The benchmarks live in the source checkout's ``benchmarks/`` folder (the GLSL shader, the
-tutorial baseline, the fresh-process probe); this command finds it next to ``src/`` and runs
-:func:`benchmarks.suite.run_suite`. ``--quick`` is the smoke test (tiny images, a few
+Run from the repository root (``make bench``); the peers (the GLSL shader, the tutorial
+baseline, the fresh-process probe) live in this folder, beside :func:`benchmarks.suite.run_suite`. ``--quick`` is the smoke test (tiny images, a few
 seconds; its times mean nothing). The full run takes a few minutes on 2 cores.
 """
 
@@ -16,7 +15,7 @@ from pathlib import Path
 
 __all__ = ["add_arguments", "main", "write_report"]
 
-_REPO = Path(__file__).resolve().parents[2]
+_REPO = Path(__file__).resolve().parents[1]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,7 +44,7 @@ def write_report(path: Path, tables, command: str, info: dict[str, str], seconds
     lines = [
         "# Benchmarks",
         "",
-        f"Written by `{command}` (issue 6). Rows are measured in one run with their peers; every time is "
+        f"Written by `{command}`. Rows are measured in one run with their peers; every time is "
         "the median of several runs after a warm-up (a call slower than 5 s is timed once).",
         "",
         f"- Machine: {info['cpu']}, {info['cores']} cores",
@@ -62,14 +61,10 @@ def write_report(path: Path, tables, command: str, info: dict[str, str], seconds
 
 
 def main(args: argparse.Namespace) -> int:
-    if not (_REPO / "benchmarks" / "suite.py").exists():
-        print(f"ssao-torch bench runs from a source checkout: {_REPO / 'benchmarks'} not found", file=sys.stderr)
-        return 2
     rows = _rows(args.rows)
-    sys.path.insert(0, str(_REPO))
     import torch
 
-    from benchmarks.suite import config, machine, run_suite
+    from .suite import config, machine, run_suite
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -81,10 +76,13 @@ def main(args: argparse.Namespace) -> int:
     for table in tables:
         print(table.markdown())
     if out is not None:
-        if sys.argv[1:2] == ["bench"]:
-            command = " ".join(["ssao-torch", *sys.argv[1:]])
-        else:
-            command = " ".join(["python", *sys.argv])  # benchmarks/run.py
+        command = " ".join(["python -m benchmarks", *sys.argv[1:]])
         write_report(out, tables, command, machine(), seconds)
         print(f"wrote {out}", file=sys.stderr)
     return 0
+
+
+if __name__ == "__main__":
+    _parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    add_arguments(_parser)
+    sys.exit(main(_parser.parse_args()))

@@ -1,10 +1,10 @@
 """The evaluation harness: every method on every built-in scene, against both references.
 
-For each scene (:mod:`ssao_torch.scenes`) at one resolution, the depth is rendered and the
+For each scene (:mod:`ssao_torch.truth.scenes`) at one resolution, the depth is rendered and the
 references are computed (or read from the on-disk cache):
 
-* ``ray-traced``: :func:`~ssao_torch.reference.ray_traced_ao`, the ground truth;
-* ``height field``: :func:`~ssao_torch.reference.height_field_ao` with infinite thickness
+* ``ray-traced``: :func:`~ssao_torch.truth.reference.ray_traced_ao`, the ground truth;
+* ``height field``: :func:`~ssao_torch.truth.reference.height_field_ao` with infinite thickness
   (the model of GTAO), normals reconstructed from depth;
 * ``height field t=T``: the same with a finite thickness ``T`` (the model of the visibility
   bitmask; its default ``thickness`` of 1 radius is 0.5 units at the scenes' radius 0.5).
@@ -18,8 +18,8 @@ floor any method should beat), the two height-field references scored against th
 ray-traced one (what no screen-space method can recover), and a second ray-traced
 reference with another seed (the reference's own Monte Carlo noise).
 
-The scenes are the built-in ones (:data:`~ssao_torch.scenes.SCENES`, where defaults were
-tuned), the held-out ones (:data:`~ssao_torch.scenes.HELD_OUT`, never used to choose a
+The scenes are the built-in ones (:data:`~ssao_torch.truth.scenes.SCENES`, where defaults were
+tuned), the held-out ones (:data:`~ssao_torch.truth.scenes.HELD_OUT`, never used to choose a
 default) or any list of names from both. :func:`bars` checks the accuracy bars of issue 4
 on the results (:data:`BEST_PSNR`, :data:`MAX_GAP`); the report prints each as met or not.
 
@@ -48,6 +48,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 from torch import Tensor
+from .._extras import require
 
 __all__ = [
     "psnr",
@@ -154,7 +155,7 @@ def _cached(cache_dir: Path | None, key: dict, compute: Callable[[], Tensor]) ->
 
 
 def _base_key(scene, height: int, width: int) -> dict:
-    from .reference import REFERENCE_VERSION
+    from ..truth.reference import REFERENCE_VERSION
 
     return {"scene": scene.name, "geometry": _fingerprint(scene), "height": height, "width": width,
             "radius": scene.radius, "version": REFERENCE_VERSION}
@@ -162,7 +163,7 @@ def _base_key(scene, height: int, width: int) -> dict:
 
 def _traced_job(scene, K: Tensor, height: int, width: int, rays: int, seed: int) -> tuple[dict, Callable]:
     """The cache key (less the base) and the computation of one ray-traced reference."""
-    from . import reference
+    from ..truth import reference
 
     def compute() -> Tensor:
         return reference.ray_traced_ao(scene.mesh, K, height, width, scene.radius, rays=rays, pose=scene.pose,
@@ -176,7 +177,7 @@ def ray_traced_reference(scene, K: Tensor, height: int, width: int, *, rays: int
     """The ray-traced reference of a scene view, from the harness's cache where possible.
 
     Returns:
-        ``(1, 1, H, W)`` float32 (:func:`~ssao_torch.reference.ray_traced_ao` at the scene's
+        ``(1, 1, H, W)`` float32 (:func:`~ssao_torch.truth.reference.ray_traced_ao` at the scene's
         radius and pose).
     """
     key, compute = _traced_job(scene, K, height, width, rays, seed)
@@ -190,7 +191,7 @@ def reference_images(scene, depth: Tensor, K: Tensor, *, rays: int, height_field
     """The references of one scene view, from the cache where possible.
 
     Args:
-        scene: a :class:`~ssao_torch.scenes.Scene`; depth ``(1, 1, H, W)``, K ``(3, 3)``: its view.
+        scene: a :class:`~ssao_torch.truth.scenes.Scene`; depth ``(1, 1, H, W)``, K ``(3, 3)``: its view.
         rays: ray-traced rays per pixel; height_field_rays, steps: of the height field.
         thickness: the finite thickness of the third reference, scene units.
         cache_dir: folder of ``.npz`` files, or None (no cache).
@@ -201,7 +202,7 @@ def reference_images(scene, depth: Tensor, K: Tensor, *, rays: int, height_field
         ``{name: (1, 1, H, W) float32}`` for the ray-traced, the re-seeded ray-traced and the
         two height-field references, and how many of them were computed (not cached).
     """
-    from . import reference
+    from ..truth import reference
 
     h, w = depth.shape[-2:]
     base = _base_key(scene, h, w)
@@ -296,8 +297,8 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
 
     Args:
         methods: names from :data:`ssao_torch.METHODS` (None = all of them).
-        scenes: names from :data:`ssao_torch.scenes.SCENES` or :data:`~ssao_torch.scenes.HELD_OUT`
-            (None = the built-in :data:`~ssao_torch.scenes.SCENES`).
+        scenes: names from :data:`ssao_torch.truth.scenes.SCENES` or :data:`~ssao_torch.truth.scenes.HELD_OUT`
+            (None = the built-in :data:`~ssao_torch.truth.scenes.SCENES`).
         height, width: image size in pixels.
         rays: ray-traced rays per pixel; height_field_rays, steps: of the height field.
         thickness: the finite height-field thickness in scene units (> 0).
@@ -317,8 +318,8 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
     Raises:
         ValueError: unknown method or scene, or a setting for a method not evaluated.
     """
-    from . import METHODS, ssao
-    from .scenes import HELD_OUT, SCENES, load_scene, scene_views
+    from .. import METHODS, ssao
+    from ..truth.scenes import HELD_OUT, SCENES, load_scene, scene_views
 
     methods = tuple(METHODS if methods is None else methods)
     scenes = tuple(SCENES if scenes is None else scenes)
@@ -424,7 +425,7 @@ def _within_bar(results: Results, method: str, reference: str, note: str) -> Bar
 
 def _bitmask_note(results: Results) -> str:
     """Whether bitmask's own thickness (in radii, default 1) equals the reference's, in scene units."""
-    from .methods import REGISTRY
+    from ..methods import REGISTRY
 
     default = REGISTRY["bitmask"].settings().thickness
     relative = results.config["settings"].get("bitmask", {}).get("thickness", default)
@@ -536,7 +537,7 @@ def write_report(results: Results, path: str | Path = "docs/ACCURACY.md", comman
     timing = _markdown(
         ["method", *names],
         [[m, *[f"{s.milliseconds[m]:.0f}" for s in results.scenes]] for m in results.methods])
-    from .scenes import HELD_OUT
+    from ..truth.scenes import HELD_OUT
 
     scene_lines = "\n".join(f"- `{s.name}`{' (held out)' if s.name in HELD_OUT else ''}: {s.description}"
                              for s in results.scenes)
@@ -549,7 +550,7 @@ def write_report(results: Results, path: str | Path = "docs/ACCURACY.md", comman
                      if results.config.get("true_normals") else "normals reconstructed from depth")
     text = f"""# Accuracy against ray-traced ambient occlusion
 
-Generated by `ssao_torch.evaluate` with:
+Generated by `ssao_torch.evaluation.harness` with:
 
 ```
 {command}
@@ -607,11 +608,11 @@ def write_figures(results: Results, folder: str | Path) -> dict[str, Path]:
     Returns:
         ``{scene: path}``.
     """
-    import matplotlib
+    matplotlib = require("matplotlib", "viz")
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from PIL import Image
+    Image = require("PIL.Image", "viz")
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -697,7 +698,7 @@ def _settings(pairs: list[tuple[str, str, object]] | None,
               methods: list[str] | None = None) -> dict[str, dict] | None:
     """``--set`` values as ``{method: {field: value}}``, each checked by the method's settings
     class; a method outside ``methods`` (the ``--methods`` given, None = all) is a ValueError."""
-    from .api import make_settings
+    from ..api import make_settings
 
     if not pairs:
         return None
@@ -713,8 +714,8 @@ def _settings(pairs: list[tuple[str, str, object]] | None,
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``ssao-torch eval``."""
-    from . import METHODS
-    from .scenes import HELD_OUT, SCENES
+    from .. import METHODS
+    from ..truth.scenes import HELD_OUT, SCENES
 
     parser.add_argument("--methods", type=_checked(METHODS, "methods"), default=None,
                         help="comma-separated methods (default: all)")
@@ -743,7 +744,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _scene_names(names: list[str] | None) -> tuple[str, ...] | None:
     """``--scenes`` with the set names built-in, held-out and all expanded (None stays None)."""
-    from .scenes import HELD_OUT, SCENES
+    from ..truth.scenes import HELD_OUT, SCENES
 
     sets = {"built-in": SCENES, "held-out": HELD_OUT, "all": SCENES + HELD_OUT}
     return None if names is None else tuple(n for name in names for n in sets.get(name, (name,)))

@@ -16,11 +16,10 @@ __all__ = ["COMMANDS", "main"]
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("ssao_torch.demo", "AO of every method on a built-in scene, written to a PNG figure"),
-    "run": ("ssao_torch.batch", "AO of depth-map files, folders or globs, one output file per input"),
-    "render": ("ssao_torch.render", "depth maps (and reference AO) of a mesh from camera poses or an orbit"),
-    "eval": ("ssao_torch.evaluate", "every method on the built-in (or held-out) scenes against the references: docs/ACCURACY.md"),
-    "bench": ("ssao_torch.bench", "speed and memory against a shader, a tutorial and ray tracing: docs/BENCHMARKS.md"),
+    "demo": ("ssao_torch.cli.demo", "AO of every method on a built-in scene, written to a PNG figure"),
+    "run": ("ssao_torch.batch.run", "AO of depth-map files, folders or globs, one output file per input"),
+    "render": ("ssao_torch.truth.render", "depth maps (and reference AO) of a mesh from camera poses or an orbit"),
+    "eval": ("ssao_torch.evaluation.harness", "every method on the built-in (or held-out) scenes against the references: docs/ACCURACY.md"),
 }
 
 

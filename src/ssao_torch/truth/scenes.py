@@ -10,7 +10,7 @@ Spaces (the camera ones are those of CONVENTIONS.md and :mod:`ssao_torch.camera`
 Two sets of procedural scenes, built alike (radius 0.5, z up, OpenCV cameras from :func:`look_at`):
 
 * :data:`SCENES`, the built-in scenes: the tuning set. Defaults of the methods were chosen,
-  and :mod:`ssao_torch.fit` fits, on these (``fit``'s own "held-out" scenes are a split of them).
+  and :mod:`ssao_torch.evaluation.fit` fits, on these (``fit``'s own "held-out" scenes are a split of them).
 * :data:`HELD_OUT`, the held-out scenes: other shapes of the same kinds (contacts, thin legs,
   overhangs, cavities, a height-field terrain, random clutter). They are for scoring only
   (``ssao-torch eval --scenes held-out``) and must never be used to choose or fit a default;
@@ -40,7 +40,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from .camera import intrinsics_from_fov
+from ..camera import intrinsics_from_fov
 
 __all__ = [
     "SCENES",
