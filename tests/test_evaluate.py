@@ -14,16 +14,11 @@ from ssao_torch.evaluation.harness import (
     HEIGHT_FIELD,
     RAY_TRACED,
     RESEEDED,
-    Results,
-    SceneResult,
-    Score,
     _scene_names,
-    bars,
     evaluate,
     format_table,
     mae,
     psnr,
-    format_bars,
     write_figures,
     write_report,
 )
@@ -122,6 +117,8 @@ class TestEvaluate:
         text = path.read_text()
         assert "ssao-torch eval --exact" in text and "auerbach" in text and "corner.png" in text
         assert format_table(results) in text
+        # scores only: the project's targets live in tests/test_reports.py, not in the library
+        assert "met" not in text.lower().split() and "Bars" not in text and "issue" not in text
 
 
 def test_command_line_writes_report_and_figures(tmp_path, capsys):
@@ -138,71 +135,6 @@ def test_command_line_writes_report_and_figures(tmp_path, capsys):
                        "--figures", str(figures), "--cache", str(tmp_path / "cache")])
     assert status == 0 and "--seed 0 --true-normals --out" in out.read_text()
     assert "auerbach" in capsys.readouterr().out
-
-
-def _results(psnrs: dict[str, tuple[float, ...]], thickness: float = 0.5) -> Results:
-    """Results with the given PSNRs (dB) against the ray-traced reference, one per scene
-    ``s0, s1, ...``, for methods, the all-visible guess and the two height fields (keys
-    ``"inf"`` and ``"finite"``); nothing else is filled in."""
-    finite = f"{HEIGHT_FIELD} t={thickness:g}"
-    rows = {"inf": HEIGHT_FIELD, "finite": finite}
-    methods = tuple(k for k in psnrs if k not in (*rows, ALL_VISIBLE))
-    scenes = []
-    for i in range(len(psnrs[ALL_VISIBLE])):
-        scores = {(rows.get(k, k), RAY_TRACED): Score(v[i], 0.0) for k, v in psnrs.items()}
-        scenes.append(SceneResult(name=f"s{i}", description="", radius=0.5, valid=np.ones((1, 1), bool),
-                                  depth=np.ones((1, 1)), references={}, predictions={}, scores=scores,
-                                  milliseconds={}))
-    return Results(methods=methods, references=(RAY_TRACED, HEIGHT_FIELD, finite), scenes=tuple(scenes),
-                   config={"thickness": thickness, "settings": {}}, computed=0)
-
-
-#: every bar met: gtao far above the infinite height field on s0 (one-sided), 1.4 dB below on s1;
-#: bitmask 1.4 dB below its finite reference on s0 although 20 dB below the infinite one
-GOOD = {"gtao": (30.0, 28.6), "bitmask": (28.6, 30.0), ALL_VISIBLE: (15.0, 15.0),
-        "inf": (20.0, 30.0), "finite": (30.0, 29.0)}
-
-
-class TestBars:
-    def test_all_met(self):
-        found = bars(_results(GOOD))
-        assert [b.met for b in found] == [True, True, True, True]
-        assert "29.3 dB" in found[0].detail  # the best mean, (30 + 28.6) / 2
-        assert "equal to --thickness 0.5" in found[2].name
-
-    def test_best_mean_threshold(self):
-        assert bars(_results({**GOOD, "gtao": (28.0, 28.0), "bitmask": (28.0, 27.8)}))[0].met
-        low = bars(_results({**GOOD, "gtao": (28.0, 27.8), "bitmask": (27.0, 27.0)}))[0]
-        assert not low.met and low.detail.startswith("best: gtao, 27.9 dB (")
-
-    def test_best_bar_says_what_picking_per_scene_gives(self):
-        best = bars(_results({"gtao": (30.0, 20.0), "bitmask": (20.0, 28.0), ALL_VISIBLE: (15.0, 15.0),
-                              "inf": (22.0, 25.0), "finite": (24.0, 21.0)}))[0]
-        assert not best.met  # 25 and 24 dB means
-        assert best.detail == ("best: gtao, 25.0 dB (picked per scene, the best method averages 29.0 dB "
-                               "and the better height field 24.5)")
-
-    def test_gap_names_the_failing_scene(self):
-        gtao, bitmask = bars(_results({**GOOD, "gtao": (30.0, 28.0), "bitmask": (27.0, 30.0)}))[1:3]
-        assert not gtao.met and gtao.detail == "failing: s1 (2.0 dB below)"
-        assert not bitmask.met and bitmask.detail == "failing: s0 (3.0 dB below)"
-
-    def test_floor_is_strict(self):
-        floor = bars(_results({**GOOD, "bitmask": (15.0, 30.0)}))[-1]
-        assert not floor.met and floor.detail == "failing: bitmask on s0 (+0.0 dB)"
-
-    def test_without_gtao_and_bitmask_only_two_bars(self):
-        found = bars(_results({"hbao": (29.0,), ALL_VISIBLE: (15.0,), "inf": (20.0,), "finite": (25.0,)}))
-        assert [b.met for b in found] == [True, True]
-
-    def test_thickness_mismatch_is_said(self):
-        found = bars(_results(GOOD, thickness=0.25))
-        assert "1 x radius = 0.5 units, NOT equal to --thickness 0.25" in found[2].name
-
-    def test_markdown(self):
-        text = format_bars(_results({**GOOD, "gtao": (30.0, 28.0)}))
-        assert text.count("\n- ") == 3 and "- **NOT met**: gtao within 1.5 dB" in text
-        assert text.startswith("- **met**: best method >= 28 dB")
 
 
 def test_scene_sets_expand():

@@ -20,8 +20,8 @@ reference with another seed (the reference's own Monte Carlo noise).
 
 The scenes are the built-in ones (:data:`~ssao_torch.truth.scenes.SCENES`, where defaults were
 tuned), the held-out ones (:data:`~ssao_torch.truth.scenes.HELD_OUT`, never used to choose a
-default) or any list of names from both. :func:`bars` checks the accuracy bars of issue 4
-on the results (:data:`BEST_PSNR`, :data:`MAX_GAP`); the report prints each as met or not.
+default) or any list of names from both. The harness reports scores only; the project's
+accuracy targets are assertions over the written reports (``tests/test_reports.py``).
 
 Example:
     >>> results = evaluate(methods=("auerbach",), scenes=("corner",), height=12, width=16, rays=8,
@@ -56,9 +56,6 @@ __all__ = [
     "Score",
     "SceneResult",
     "Results",
-    "Bar",
-    "bars",
-    "format_bars",
     "evaluate",
     "reference_images",
     "ray_traced_reference",
@@ -74,10 +71,6 @@ HEIGHT_FIELD = "height field"
 ALL_VISIBLE = "all-visible"
 RESEEDED = "ray-traced, seed + 1"
 DEFAULT_CACHE = ".cache/ssao_torch"
-#: issue 4: the best method's mean PSNR against the ray-traced reference must reach this, dB
-BEST_PSNR = 28.0
-#: issue 4: gtao and bitmask may fall at most this far below their height-field reference, dB
-MAX_GAP = 1.5
 
 
 # --------------------------------------------------------------------------- scores
@@ -372,107 +365,6 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
     return Results(methods=methods, references=names, scenes=tuple(results), config=config, computed=computed)
 
 
-# --------------------------------------------------------------------------- bars
-
-
-@dataclasses.dataclass(frozen=True)
-class Bar:
-    """One accuracy bar of issue 4 and whether some results meet it.
-
-    Attributes:
-        name: the bar in words; met: whether the results meet it;
-        detail: the numbers behind the verdict (the failing scenes with their gaps).
-    """
-
-    name: str
-    met: bool
-    detail: str
-
-
-def _psnr(results: Results, row: str, scene: str) -> float:
-    """PSNR (dB) of ``row`` against the ray-traced reference on one scene."""
-    return results.score(row, RAY_TRACED, scene).psnr
-
-
-def _per_scene_best(results: Results, rows: Sequence[str]) -> float:
-    """Mean over scenes of the best of ``rows`` on each scene (dB against the ray tracer)."""
-    names = [s.name for s in results.scenes]
-    return sum(max(_psnr(results, r, n) for r in rows) for n in names) / len(names)
-
-
-def _best_bar(results: Results) -> Bar:
-    """The best method's mean; beside it what no single method reaches: the best method picked
-    per scene, and the better of the two height fields (what the depth buffer shows) per scene."""
-    best = max(results.methods, key=lambda m: results.score(m, RAY_TRACED).psnr)
-    value = results.score(best, RAY_TRACED).psnr
-    oracle = _per_scene_best(results, results.methods)
-    limit = _per_scene_best(results, results.references[1:3])
-    return Bar(f"best method >= {BEST_PSNR:g} dB mean PSNR", value >= BEST_PSNR,
-               f"best: {best}, {value:.1f} dB (picked per scene, the best method averages {oracle:.1f} dB "
-               f"and the better height field {limit:.1f})")
-
-
-def _within_bar(results: Results, method: str, reference: str, note: str) -> Bar:
-    """``method`` at most :data:`MAX_GAP` dB below ``reference`` (PSNR vs ray-traced) on every scene."""
-    gaps = {s.name: _psnr(results, reference, s.name) - _psnr(results, method, s.name) for s in results.scenes}
-    failing = [f"{n} ({g:.1f} dB below)" for n, g in gaps.items() if g > MAX_GAP]
-    worst = max(gaps, key=gaps.get)
-    side = "below" if gaps[worst] > 0 else "above"
-    detail = "failing: " + ", ".join(failing) if failing else f"worst: {worst}, {abs(gaps[worst]):.1f} dB {side}"
-    return Bar(f"{method} within {MAX_GAP:g} dB of the {reference} reference on every scene{note}", not failing,
-               detail)
-
-
-def _bitmask_note(results: Results) -> str:
-    """Whether bitmask's own thickness (in radii, default 1) equals the reference's, in scene units."""
-    from ..methods import REGISTRY
-
-    default = REGISTRY["bitmask"].settings().thickness
-    relative = results.config["settings"].get("bitmask", {}).get("thickness", default)
-    own = sorted({float(relative) * s.radius for s in results.scenes})
-    target = results.config["thickness"]
-    same = all(math.isclose(t, target) for t in own)
-    units = ", ".join(f"{t:g}" for t in own)
-    return (f" (bitmask's thickness {float(relative):g} x radius = {units} units, "
-            f"{'equal to' if same else 'NOT equal to'} --thickness {target:g})")
-
-
-def _floor_bar(results: Results) -> Bar:
-    margins = {(m, s.name): _psnr(results, m, s.name) - _psnr(results, ALL_VISIBLE, s.name)
-               for m in results.methods for s in results.scenes}
-    failing = [f"{m} on {n} ({d:+.1f} dB)" for (m, n), d in margins.items() if not d > 0]
-    worst = min(margins, key=margins.get)
-    detail = ("failing: " + ", ".join(failing) if failing
-              else f"smallest margin: {worst[0]} on {worst[1]}, {margins[worst]:+.1f} dB")
-    return Bar(f"every method above {ALL_VISIBLE} on every scene", not failing, detail)
-
-
-def bars(results: Results) -> tuple[Bar, ...]:
-    """The accuracy bars of issue 4, checked on ``results`` (PSNR against the ray-traced reference).
-
-    * the best method's mean PSNR over the scenes is at least :data:`BEST_PSNR` dB;
-    * ``gtao`` is at most :data:`MAX_GAP` dB below the infinite-thickness height field on
-      every scene (above it counts as within), and ``bitmask`` at most that far below the
-      height field of the finite thickness (``results.config["thickness"]``; the bar says
-      whether it equals bitmask's own thickness); each only when the method was scored;
-    * every method scores a higher PSNR than the all-visible guess on every scene.
-
-    Returns:
-        One :class:`Bar` per bar, in that order.
-    """
-    out = [_best_bar(results)]
-    if "gtao" in results.methods:
-        out.append(_within_bar(results, "gtao", results.references[1], ""))
-    if "bitmask" in results.methods:
-        out.append(_within_bar(results, "bitmask", results.references[2], _bitmask_note(results)))
-    return (*out, _floor_bar(results))
-
-
-def format_bars(results: Results) -> str:
-    """:func:`bars` as a Markdown list: ``- **met**: bar: detail`` or ``- **NOT met**: ...``."""
-    return "\n".join(f"- **{'met' if b.met else 'NOT met'}**: {b.name}: {b.detail}" for b in bars(results))
-
-
 # --------------------------------------------------------------------------- output
 
 
@@ -558,7 +450,7 @@ Generated by `ssao_torch.evaluation.harness` with:
 
 {_config_line(results)}.
 
-Ground truth (CONVENTIONS.md): cosine-weighted ambient visibility with binary visibility
+Ground truth (`docs/CONVENTIONS.md`): cosine-weighted ambient visibility with binary visibility
 and rays of length `radius` (0.5 scene units in every scene), ray traced against
 the full mesh about each pixel's geometric normal. The *height field* references trace the
 same rays against the depth buffer instead (with the same normals as the methods), with
@@ -569,7 +461,7 @@ Scores: PSNR in dB (peak 1) / mean absolute error, over the valid (non-backgroun
 means are over scenes (of the dB values). `all-visible` is visibility 1 everywhere, the
 floor; `ray-traced, seed + 1` is a second ray-traced reference, i.e. its own noise.
 
-Scenes:
+Scenes (those marked "held out" were never used to choose a default):
 
 {scene_lines}
 
@@ -578,13 +470,6 @@ Scenes:
 {format_table(results)}
 
 {mae_table}
-
-## Bars (issue 4)
-
-PSNR against the ray-traced reference; a method above its height-field reference counts as
-within {MAX_GAP:g} dB. Scenes marked "held out" were never used to choose a default.
-
-{format_bars(results)}
 
 ## Time per ssao() call (ms, this machine, CPU)
 
@@ -783,6 +668,5 @@ def main(args: argparse.Namespace) -> int:
     figures = write_figures(results, args.figures)
     path = write_report(results, args.out, command=_command(args), figures=figures)
     print(format_table(results))
-    print(format_bars(results))
     print(f"wrote {path} and {len(figures)} figures to {args.figures} in {time.perf_counter() - start:.1f} s")
     return 0
