@@ -83,3 +83,31 @@ def test_bitmask_within_gap_of_its_height_field(report):
     gaps = {s: table[name][s] - v for s, v in table["bitmask"].items()}
     failing = {s: g for s, g in gaps.items() if g > MAX_GAP}
     assert not failing, f"bitmask more than {MAX_GAP} dB below {name}: {failing}"
+
+
+def _table(text: str, first_header: str) -> dict[str, list[str]]:
+    """``{first cell: other cells}`` of the Markdown table whose header starts with ``first_header``."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
+    rows = {}
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[cells[0].strip("`")] = cells[1:]
+    return rows
+
+
+def test_readme_method_table_quotes_the_reports():
+    """The README's "which method" numbers are the generated reports' numbers, as printed."""
+    readme = _table((DOCS.parent / "README.md").read_text(), "method")
+    built_in = _table((DOCS / "ACCURACY.md").read_text(), "PSNR vs ray-traced")
+    held_out = _table((DOCS / "ACCURACY_HELD_OUT.md").read_text(), "PSNR vs ray-traced")
+    text = (DOCS / "BENCHMARKS.md").read_text()
+    bench = _table(text[text.index("## 4. Against ray tracing"):], "method")
+    for method in METHODS:
+        psnr_built_in, psnr_held_out, ms = readme[method]
+        assert psnr_built_in == built_in[method][-1], method
+        assert psnr_held_out == held_out[method][-1], method
+        assert ms == bench[method][0], method
+    assert readme["all-visible (the floor)"][:2] == [built_in["all-visible"][-1], held_out["all-visible"][-1]]
