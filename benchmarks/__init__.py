@@ -1,4 +1,4 @@
-"""ssao_torch's benchmarks (issue 6): run them with ``ssao-torch bench`` or ``python benchmarks/run.py``.
+"""ssao_torch's benchmarks: ``python -m benchmarks`` (``make bench``) writes docs/BENCHMARKS.md.
 
 * :mod:`benchmarks.shader`: the seed kernel as a GLSL fragment shader on Mesa's llvmpipe;
 * :mod:`benchmarks.tutorial`: the hemisphere SSAO a user would write (one ``grid_sample``

@@ -2,7 +2,7 @@
 
 Run from the repository root (``make bench``); the peers (the GLSL shader, the tutorial
 baseline, the fresh-process probe) live in this folder, beside :func:`benchmarks.suite.run_suite`. ``--quick`` is the smoke test (tiny images, a few
-seconds; its times mean nothing). The full run takes a few minutes on 2 cores.
+seconds; its times mean nothing); the full run writes its own duration into the report.
 """
 
 from __future__ import annotations

@@ -1,19 +1,19 @@
-"""The figures behind the chunk sizes, the component products and the grid layout, on this machine.
+"""Timings behind the chunk cap, the component products and the grid layout, on this machine.
 
-1. ``"gtao"`` at its defaults at 512 x 512 with forward chunks capped at 8 to 256 MiB
+1. ``"gtao"`` at its defaults at 512 x 512 with forward chunks capped at several sizes
    (:data:`ssao_torch.sampling.FAST_CHUNK_BYTES`): best and median of 9 calls after a
    warm-up, and the minor page faults per call (``getrusage``).
 2. Products of ``(1, 3, 512, 512)`` vectors along the channel dimension: ``vec3.dot3`` and
    ``vec3.cross3`` against ``(a * b).sum(1)``, ``linalg.vector_norm(dim=1)`` and
    ``linalg.cross(dim=1)``.
 3. The ``grid_sample`` grid of one band of slice taps, ``(1, 8, 40, 512)`` taps along each
-   pixel's screen line, with the band of input rows it reads: built as before this
-   session's change, by arithmetic on an interleaved last dimension of size 2 (the offsets
+   pixel's screen line, with the band of input rows it reads: built by arithmetic on an
+   interleaved last dimension of size 2 (the offsets
    ``dist * screen``, their rows' range, then ``base + offsets * 2 / size``), against two
    coordinate planes stacked as :func:`ssao_torch.sampling.sample_lines` builds them (the
    range from the search radius per pixel); and ``grid_sample`` reading either grid.
 
-Run: ``python benchmarks/chunks.py`` (about a minute).
+Run: ``python benchmarks/chunks.py``; it prints its tables.
 """
 
 from __future__ import annotations

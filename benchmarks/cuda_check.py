@@ -5,8 +5,8 @@ For every method of :data:`ssao_torch.METHODS`, hard and soft, it runs the same 
 scene view on the CPU and on CUDA and reports the largest difference and the share of
 pixels differing by more than 1e-3 (a comparison near a threshold may flip between
 devices), then the soft gradients' agreement, then the median of 20 ``gtao`` runs at
-1920x1080 after warm-up, at its defaults and at XeGTAO's High preset (``torch.cuda.synchronize`` around each; XeGTAO's published High
-preset takes 0.56 ms there on an RTX 2060). Exits with status 1 where a method disagrees.
+1920x1080 after warm-up, at its defaults and at XeGTAO's High preset (``torch.cuda.synchronize`` around each; the report
+sets XeGTAO's own published timing beside it, on another GPU). Exits with status 1 where a method disagrees.
 """
 
 from __future__ import annotations

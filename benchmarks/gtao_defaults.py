@@ -5,7 +5,7 @@ all with ``gtao``'s default ``denoise``) it prints the harness's mean PSNR again
 ray-traced reference (:func:`ssao_torch.evaluation.harness.evaluate`, 192 x 256, 256 rays, the
 harness's cache) over the built-in scenes and over the held-out ones, and the time at
 512 x 512 on the first built-in scene beside the 16-tap tutorial SSAO of
-:mod:`benchmarks.tutorial` (row 2 of ``ssao-torch bench``): each candidate and the tutorial
+:mod:`benchmarks.tutorial` (row 2 of ``python -m benchmarks``): each candidate and the tutorial
 run in turn ``--repeats`` times after a warm-up each (so that a change of load hits both
 alike), and the table gives the candidate's median and its ratio to the tutorial's median
 of the same runs. The default is the most accurate candidate under the tutorial's time.

@@ -1,4 +1,4 @@
-"""The rows of the benchmark report (issue 6), each measured in one run with its peers.
+"""The rows of the benchmark report (docs/BENCHMARKS.md), each measured in one run with its peers.
 
 Every time is the median of ``repeats`` runs after one warm-up run (a call slower than 5 s:
 that one run), with ``torch.no_grad()`` except in the backward row. The rows:

@@ -9,8 +9,7 @@ Background pixels get no weight. Two 1-D passes cost ``2 (2 r + 1)`` taps instea
 Chosen over kornia's full-window joint bilateral filter (``kornia.filters.joint_bilateral_blur``
 guided by log depth, the same edge scale) by measurement (``benchmarks/denoise_compare.py``,
 the noisy 8-sample output of ``crytek`` and ``hemisphere`` on the built-in scenes): the same
-PSNR against the ray-traced reference within 0.02 dB at radii 2 and 4, in a half to a sixth
-of the time on a CPU.
+PSNR against the ray-traced reference in less time on a CPU; that script prints both.
 """
 
 from __future__ import annotations

@@ -123,8 +123,8 @@ class Ops:
         Element ``i`` equals :meth:`minimum` over elements ``0..i``, also in soft mode
         (log-sum-exp is associative), so a method's loop of pairwise minima is one call. It
         runs as that loop of elementwise minima (``logaddexp`` in soft mode): on the CPU
-        ``torch.cummin`` and ``torch.logcumsumexp`` along a middle dimension were slower
-        (0.2 against 4.5 ms hard, 4.5 against 9.3 ms soft, for ``(1, 7, 192, 256)`` along 1).
+        ``torch.cummin`` and ``torch.logcumsumexp`` along a middle dimension are slower in
+        both modes.
         """
         tau = self._tau(scale)
 

@@ -60,20 +60,17 @@ __all__ = [
     "compiled",
 ]
 
-#: Default budget, in bytes, for the intermediates of one chunk of taps: 256 MiB keeps a
-#: 3840 x 2160 frame's forward pass well under 1.5 GiB resident (benchmarks/, row 7) while
-#: chunks stay large enough that per-chunk overhead is negligible (>= 1 MiB per chunk).
+#: Default budget, in bytes, for the intermediates of one chunk of taps (256 * 2**20): it
+#: bounds the resident memory of a 4K frame's forward pass while keeping chunks large enough
+#: that the per-chunk overhead is negligible; the peak memory it gives is row 7 of
+#: docs/BENCHMARKS.md.
 DEFAULT_MAX_BYTES: int = 256 * 2**20
 
-#: Chunks of a forward pass hold at most this many bytes even under a larger budget: their
-#: tensors then stay in cache and the allocator serves them without page faults (a fresh
-#: tensor of a few MiB is mapped from the system and faulted in page by page). Measured by
-#: ``python benchmarks/chunks.py`` (``"gtao"`` defaults at 512 x 512, best / median ms and
-#: minor faults per call): 8 MiB 116 / 123 and 3.2 k; 16 MiB 151 / 170 and 2.4 k; 32 MiB
-#: 155 / 204 and 17 k; 64 MiB 98 / 121 and 30 k; 256 MiB 95 / 169 and 49 k. The faults
-#: fall with the cap in every run; the times favour no cap consistently across runs (this
-#: one: 64 and 256 MiB; a run of an earlier version: 120 ms at 16 MiB against 180 at 256),
-#: so the cap is kept for the faults.
+#: Chunks of a forward pass hold at most this many bytes (16 * 2**20) even under a larger
+#: budget: the allocator then reuses their tensors instead of mapping each from the system
+#: and faulting it in page by page. ``python benchmarks/chunks.py`` prints the time and the
+#: minor page faults per call for a range of caps; the cap is kept because the faults fall
+#: with it in every run, while the times vary between runs more than between caps.
 FAST_CHUNK_BYTES: int = 16 * 2**20
 
 _budget: list[int] = [DEFAULT_MAX_BYTES]
@@ -233,8 +230,7 @@ def _planar_grid(gu: Tensor, gv: Tensor) -> Tensor:
     """Coordinate planes ``(..., h, W)`` -> the ``(..., h, W, 2)`` grid, a view of the two
     stacked planes: ``grid_sample`` reads it as fast as an interleaved grid, while building
     one band of slice taps' grid by arithmetic on an interleaved last dimension of size 2
-    took about twice as long on the CPU (0.84 against 0.38 ms best, ``python
-    benchmarks/chunks.py``)."""
+    is slower on the CPU (``python benchmarks/chunks.py`` times both)."""
     return torch.stack((gu, gv)).movedim(0, -1)
 
 
@@ -390,9 +386,9 @@ def get_compile() -> bool:
 def compiled(fn):
     """``torch.compile(fn)``, made once per function and kept.
 
-    Static shapes (a new image size compiles again; the specialised kernel ran about 2.5x
-    faster than a dynamic-shape one) and no bounds checks on indexed reads (they cost about
-    2x): ``fn`` must keep its indices in range, as :mod:`ssao_torch.phases` does with
+    Static shapes (a new image size compiles again, because the specialised kernel is faster
+    than a dynamic-shape one) and no bounds checks on indexed reads (they slow the loop
+    down): ``fn`` must keep its indices in range, as :mod:`ssao_torch.phases` does with
     offsets within the layout's reach.
     """
     if fn not in _compiled:

@@ -2,11 +2,9 @@
 
 Positions, normals and offsets are ``(..., 3, H, W)`` tensors. Reductions and products
 along that dimension (``(a * b).sum(-3)``, ``torch.linalg.cross``, ``norm(dim=-3)``) are
-strided over ``H * W`` and ran as fast to 55x slower on the CPU than the same arithmetic
-written by components, which also makes no 3-vector temporary (``python
-benchmarks/chunks.py``, on ``(1, 3, 512, 512)``, best of 9: 0.62 against 0.62 ms for the
-dot product, 0.40 against 21.8 ms for the norm, 1.32 against 9.04 ms for the cross
-product; an earlier run: 0.24 against 0.34, 0.21 against 50, 0.77 against 8.4).
+strided over ``H * W``: on the CPU they are never faster, and for the norm and the cross
+product much slower, than the same arithmetic written by components, which also makes no
+3-vector temporary (``python benchmarks/chunks.py`` times both forms).
 """
 
 from __future__ import annotations
