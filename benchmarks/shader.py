@@ -1,6 +1,6 @@
 """The seed kernel (Auerbach 2008) as the fragment shader it was, run on the CPU by Mesa.
 
-``auerbach.frag`` (next to this file) is the kernel of CONVENTIONS.md in GLSL 3.30. It runs
+``auerbach.frag`` (next to this file) is the kernel of docs/CONVENTIONS.md in GLSL 3.30. It runs
 through an EGL context without a display (``moderngl.create_context(standalone=True,
 backend="egl")``), which on a machine without a GPU is Mesa's llvmpipe: the shader compiled
 by LLVM to SIMD code and run on all cores (``LP_NUM_THREADS``, default: the core count).

@@ -1,6 +1,6 @@
 """Camera geometry: intrinsics, unprojection, normals from depth, masks, depth buffers.
 
-Spaces (CONVENTIONS.md, stated once here):
+Spaces (docs/CONVENTIONS.md, stated once here):
 
 * view space: OpenCV camera at the origin, x right, y down, z forward, scene units;
 * pixel ``(u, v)``: u = column, v = row from the top, centre at integer coordinates;

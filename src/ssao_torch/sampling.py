@@ -1,6 +1,6 @@
 """Offset lookups: every method reads its taps through this module.
 
-The texture convention is the shader one (CONVENTIONS.md): texel centres at
+The texture convention is the shader one (docs/CONVENTIONS.md): texel centres at
 ``((i + 1/2) / W, (j + 1/2) / H)``, bilinear filtering, clamp-to-edge addressing, which is
 exactly ``grid_sample(mode="bilinear", padding_mode="border", align_corners=False)``.
 Offsets are given in pixels relative to each pixel's own centre, so a tap at offset

@@ -1,6 +1,6 @@
 """Reference ambient visibility: ray traced against the mesh, and against the depth buffer.
 
-Both estimate the ground truth of CONVENTIONS.md,
+Both estimate the ground truth of docs/CONVENTIONS.md,
 
 ``V(p) = 1/pi * integral over the hemisphere around n of [nothing within R along w] (n . w) dw``,
 

@@ -1,6 +1,6 @@
 """Procedural scenes (built-in and held-out), mesh loading, camera placement and depth rendering.
 
-Spaces (the camera ones are those of CONVENTIONS.md and :mod:`ssao_torch.camera`):
+Spaces (the camera ones are those of docs/CONVENTIONS.md and :mod:`ssao_torch.camera`):
 
 * world space of the built-in scenes: z up, floors at ``z = 0``, units of about a metre;
 * view space: OpenCV camera, x right, y down, z forward;
