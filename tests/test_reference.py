@@ -125,8 +125,42 @@ class TestRayTraced:
         background = render_depth(ball, K, 12, 16) == 0
         assert background.any() and bool((a[background] == 1).all())
 
+    def test_smooth_normals_tilted_off_a_plane_see_the_sky_view_factor(self):
+        """A plane whose vertex normals are tilted by theta: the rays about the shading normal
+        that point below the plane meet it, so V = (1 + cos theta) / 2 (the view factor of the
+        sky from a surface tilted by theta); the face normals see the open plane, V = 1."""
+        h, w, theta = 12, 16, math.radians(60.0)
+        K = intrinsics_from_fov(50.0, h, w)
+        tilted = np.array([math.sin(theta), 0.0, -math.cos(theta)])  # about the plane's -z normal
+        quad = trimesh.Trimesh([[-40, -40, 3.0], [40, -40, 3.0], [40, 40, 3.0], [-40, 40, 3.0]],
+                               [[0, 2, 1], [0, 3, 2]], vertex_normals=np.tile(tilted, (4, 1)), process=False)
+        assert quad.face_normals[0] @ [0, 0, -1] > 0.999 and np.allclose(quad.vertex_normals, tilted)
+        face = ray_traced_ao(quad, K, h, w, R, rays=128)
+        smooth = ray_traced_ao(quad, K, h, w, R, rays=128, normals="smooth")
+        assert bool((face == 1).all())
+        expected = (1 + math.cos(theta)) / 2
+        assert abs(smooth.mean().item() - expected) < 0.01
+        assert (smooth - expected).abs().max().item() < 0.06  # 128 stratified rays per pixel
+
+    def test_smooth_default_face_and_sphere(self):
+        K = intrinsics_from_fov(60.0, 12, 16)
+        ball = trimesh.creation.icosphere(subdivisions=2, radius=0.6)
+        ball.apply_translation((0.0, 0.0, 3.0))
+        face = ray_traced_ao(ball, K, 12, 16, 2.0, rays=16)
+        assert torch.equal(face, ray_traced_ao(ball, K, 12, 16, 2.0, rays=16, normals="face"))
+        assert bool((face == 1).all())  # convex: nothing above a facet's plane
+        coarse = trimesh.creation.icosphere(subdivisions=0, radius=0.6)  # vertex normals ~37 deg off the faces
+        coarse.apply_translation((0.0, 0.0, 3.0))
+        smooth = ray_traced_ao(coarse, K, 12, 16, 2.0, rays=64, normals="smooth")
+        seen = render_depth(coarse, K, 12, 16) > 0
+        # about the smooth normal some rays dip under the facet's plane and meet the sphere;
+        # at most (1 - cos 37 deg) / 2 = 0.1 of them, at a vertex
+        assert 0.9 < smooth[seen].mean() < 0.995 and bool((smooth[~seen] == 1).all())
+
     def test_rejects_bad_arguments(self):
         K = intrinsics_from_fov(60.0, 4, 4)
+        with pytest.raises(ValueError, match="normals must be one of"):
+            ray_traced_ao(trimesh.creation.box(), K, 4, 4, 1.0, normals="phong")
         with pytest.raises(ValueError, match="radius"):
             ray_traced_ao(trimesh.creation.box(), K, 4, 4, 0.0)
         with pytest.raises(ValueError, match="rays"):

@@ -24,6 +24,7 @@ from ssao_torch.truth.scenes import (
     render_depth,
     render_normals,
     scene_views,
+    vertex_normals,
 )
 
 H, W = 24, 32
@@ -108,6 +109,89 @@ class TestRenderNormals:
         assert cos.min() > 0.995  # facets of a 5120-triangle sphere
         assert bool(((n * points).sum(1)[seen[:, 0]] < 0).all())
         assert bool((n[~seen] == 0).all())
+
+
+class TestSmoothNormals:
+    """normals="smooth": the vertex normals interpolated at the hit point (Phong 1975)."""
+
+    def _sphere(self, subdivisions: int = 1):
+        sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+        sphere.apply_translation((0.0, 0.0, 4.0))
+        return sphere
+
+    def _radial(self, depth, K):
+        points = rays(K.double(), H, W).unsqueeze(0) * depth.double()
+        radial = points - torch.tensor([0.0, 0.0, 4.0], dtype=torch.float64).view(1, 3, 1, 1)
+        return radial / radial.norm(dim=1, keepdim=True), (depth > 0)[:, 0]
+
+    def test_sphere_smooth_normals_are_far_closer_to_the_analytic_normal(self):
+        K = intrinsics_from_fov(60.0, H, W)
+        sphere = self._sphere()  # 80 facets: face normals off by several degrees
+        depth = render_depth(sphere, K, H, W)
+        radial, seen = self._radial(depth, K)
+        face = render_normals(sphere, K, H, W).double()
+        smooth = render_normals(sphere, K, H, W, normals="smooth").double()
+        assert seen.sum() > 100
+        err_face = torch.acos((face * radial).sum(1)[seen].clamp(max=1.0))
+        err_smooth = torch.acos((smooth * radial).sum(1)[seen].clamp(max=1.0))
+        assert torch.allclose(smooth.norm(dim=1)[seen], torch.ones(()).double(), atol=1e-6)
+        assert err_smooth.mean() < 0.25 * err_face.mean()
+        assert err_smooth.max() < 0.5 * err_face.max()
+        assert bool((smooth[(~seen).unsqueeze(1).expand_as(smooth)] == 0).all())
+
+    def test_matches_a_per_pixel_loop(self):
+        h, w = 12, 16
+        K = intrinsics_from_fov(40.0, h, w)
+        sphere = self._sphere(0)
+        smooth = render_normals(sphere, K, h, w, normals="smooth").double()[0]
+        origins, directions, _ = camera_rays(K, h, w)
+        t, face = RayCaster(sphere, "triangle").first_hit(origins, directions)
+
+        def area(x, y, z):
+            return np.linalg.norm(np.cross(y - x, z - x))
+
+        for i in np.flatnonzero(face >= 0):
+            p = origins[i] + t[i] * directions[i]
+            a, b, c = sphere.triangles[face[i]]
+            weights = np.array([area(p, b, c), area(a, p, c), area(a, b, p)]) / area(a, b, c)  # barycentric
+            n = weights @ vertex_normals(sphere)[sphere.faces[face[i]]]
+            n = n / np.linalg.norm(n)
+            n = -n if sphere.face_normals[face[i]] @ directions[i] > 0 else n  # flipped with its face
+            np.testing.assert_allclose(smooth[:, i // w, i % w].numpy(), n, atol=1e-5)
+        assert (face >= 0).sum() > 40
+
+    def test_vertex_normals_by_angle_and_supplied(self):
+        # a unit cube's corner: three faces meet at right angles, so the normal is the diagonal
+        cube = trimesh.creation.box((1.0, 1.0, 1.0))
+        n = vertex_normals(cube)
+        np.testing.assert_allclose(np.abs(n), np.full((8, 3), 1 / math.sqrt(3)), atol=1e-12)
+        np.testing.assert_allclose(np.sign(n), np.sign(cube.vertices))  # outwards
+        # an icosphere's vertex normals are radial (symmetric fan of faces)
+        sphere = trimesh.creation.icosphere(subdivisions=1)
+        radial = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+        assert (vertex_normals(sphere) * radial).sum(1).min() > 0.9999
+        given = np.tile([0.0, 0.6, 0.8], (3, 1))
+        tri = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], vertex_normals=given, process=False)
+        np.testing.assert_allclose(vertex_normals(tri), given)
+
+    def test_flat_mesh_smooth_equals_face_and_default_is_face(self):
+        K = intrinsics_from_fov(90.0, H, W)
+        quad = _quad(3.0)
+        face = render_normals(quad, K, H, W)
+        assert torch.equal(face, render_normals(quad, K, H, W, normals="face"))
+        assert torch.allclose(render_normals(quad, K, H, W, normals="smooth"), face, atol=1e-7)
+        scene = load_scene("corner")
+        depth, K, n = scene_views(scene, 12, 16)
+        assert torch.equal(n, render_normals(scene.mesh, K, 12, 16, scene.pose))
+        d2, _, smooth = scene_views(scene, 12, 16, normals="smooth")
+        assert torch.equal(d2, depth) and not torch.equal(smooth, n)  # the boxes' shared corners bend them
+
+    def test_bad_mode(self):
+        K = intrinsics_from_fov(90.0, 4, 4)
+        with pytest.raises(ValueError, match=r"normals must be one of \('face', 'smooth'\), got 'vertex'"):
+            render_normals(_quad(3.0), K, 4, 4, normals="vertex")
+        with pytest.raises(ValueError, match="normals must be one of"):
+            scene_views(load_scene("corner"), 4, 4, normals=None)
 
 
 class TestIndependentIntersector:

@@ -8,7 +8,8 @@ by Monte Carlo with the *same* cosine-weighted rays (so that ``pdf = (n . w) / p
 and ``V`` is the fraction of unoccluded rays):
 
 * :func:`ray_traced_ao` casts them against the full mesh with Embree shadow-ray queries
-  (``tfar = R``), from each pixel's first hit, about the hit triangle's geometric normal;
+  (``tfar = R``), from each pixel's first hit, about the hit triangle's geometric normal
+  (or, with ``normals="smooth"``, about the mesh's interpolated vertex normal);
 * :func:`height_field_ao` marches them through the depth buffer seen as a height field of
   a given thickness: what a screen-space method could know at best. The gap between the
   two is what no screen-space method can recover.
@@ -37,7 +38,7 @@ from ..api import _check_depth, _check_image, _check_K
 from ..camera import orthonormal_basis
 from ..frame import build_frame
 from ..noise import pixel_noise
-from .scenes import CHUNK_RAYS, RayCaster, _primary
+from .scenes import CHUNK_RAYS, RayCaster, _primary, check_normal_mode, smooth_normals
 
 __all__ = ["ray_traced_ao", "height_field_ao", "cosine_directions", "REFERENCE_VERSION"]
 
@@ -102,13 +103,23 @@ def _check_positive(name: str, value, allow_inf: bool = False) -> float:
 
 
 def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: float, rays: int = 256,
-                  pose=None, seed: int = 0, progress: bool | None = None) -> Tensor:
+                  pose=None, seed: int = 0, progress: bool | None = None, normals: str = "face") -> Tensor:
     """Ambient visibility of each pixel's first hit, ray traced against the full mesh.
 
     Every valid pixel casts ``rays`` cosine-weighted rays (see the module docstring) about
-    the geometric normal of the triangle it sees (flipped to face the camera), from the hit
-    point offset along that normal by ``2e-5`` times the mesh's bounding-box diagonal (no
+    its normal, from the hit point offset along the geometric normal of the triangle it sees
+    (flipped to face the camera) by ``2e-5`` times the mesh's bounding-box diagonal (no
     self-hits in float32), and counts those that hit nothing within ``radius``.
+
+    ``normals`` picks the normal the hemisphere is drawn about:
+
+    * ``"face"`` (default): the geometric normal, the ground truth of CONVENTIONS.md;
+    * ``"smooth"``: the mesh's vertex normals interpolated at the hit
+      (:func:`~ssao_torch.truth.scenes.smooth_normals`), what a renderer's AO pass of a
+      smooth-shaded mesh traces about, so that such a render is matched. The origin is still
+      offset along the geometric normal; a ray of the shading hemisphere that points below
+      the hit triangle's plane meets that triangle (or its neighbours) and counts as
+      occluded, as it does in a renderer tracing the same faceted mesh.
 
     Args:
         mesh: the scene (world space; view space when ``pose`` is None).
@@ -118,6 +129,7 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
         pose: ``(4, 4)`` camera-to-world (OpenCV camera axes), or None.
         seed: the rays' seed; the result is deterministic for a seed.
         progress: a tqdm bar over ray chunks; None = on when more than 8M rays are cast.
+        normals: ``"face"`` or ``"smooth"`` (above).
 
     Returns:
         ``(1, 1, H, W)`` float32 visibility in [0, 1]; 1 on background.
@@ -132,6 +144,7 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     """
     radius = _check_positive("radius", radius)
     rays = _check_count("rays", rays)
+    normals = check_normal_mode(normals)
     caster = RayCaster(mesh)
     depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, caster)
     hit = face >= 0  # (H*W,)
@@ -142,7 +155,10 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     points = origins[hit] + depth[hit, None] * directions[hit]  # (N, 3) world
     normals_world = n_view[hit] @ R.T  # (N, 3)
     start = points + (_OFFSET * float(mesh.scale)) * normals_world
-    normals_image = torch.from_numpy(n_view.T.reshape(1, 3, height, width).copy())  # float64
+    n_rays = n_view
+    if normals == "smooth":
+        n_rays = smooth_normals(mesh, face, origins + depth[:, None] * directions, n_view, R)  # (H*W, 3)
+    normals_image = torch.from_numpy(n_rays.T.reshape(1, 3, height, width).copy())  # float64
     hit_index = torch.from_numpy(np.flatnonzero(hit))
 
     per_chunk = max(1, CHUNK_RAYS // count)

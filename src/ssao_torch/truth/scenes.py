@@ -54,6 +54,9 @@ __all__ = [
     "render_depth",
     "render_normals",
     "scene_views",
+    "smooth_normals",
+    "vertex_normals",
+    "NORMAL_MODES",
 ]
 
 #: rays per call of the ray engine (bounds the memory of one query to some 100 MB)
@@ -211,6 +214,88 @@ def _primary(mesh: trimesh.Trimesh, K, height: int, width: int, pose, caster: Ra
     return depth, face, n_view, origins, directions, R
 
 
+#: the kinds of surface normal a render or a reference can use (``normals=``)
+NORMAL_MODES = ("face", "smooth")
+
+
+def check_normal_mode(normals) -> str:
+    """``normals`` if it is one of :data:`NORMAL_MODES`, else a ValueError naming it."""
+    if not isinstance(normals, str) or normals not in NORMAL_MODES:
+        raise ValueError(f"normals must be one of {NORMAL_MODES}, got {normals!r}")
+    return normals
+
+
+def vertex_normals(mesh: trimesh.Trimesh) -> np.ndarray:
+    """The mesh's own vertex normals, or its face normals averaged at each vertex by angle.
+
+    A mesh loaded with normals (an OBJ's ``vn``, a PLY's ``nx ny nz``) or built with
+    ``vertex_normals=`` keeps them. Otherwise each vertex gets the sum of the normals of the
+    faces around it, each weighted by the face's angle at that vertex (G. Thuermer, C. A.
+    Wuethrich, "Computing vertex normals from polygonal facets", 1998; trimesh's own rule,
+    computed here without its scipy dependency).
+
+    Returns:
+        ``(V, 3)`` float64 unit normals (0 for a vertex of no face or of cancelling faces).
+    """
+    if "vertex_normals" in mesh._cache:  # supplied with the mesh; trimesh keeps them only there
+        return np.asarray(mesh.vertex_normals, dtype=np.float64)
+    tri = mesh.triangles  # (F, 3, 3)
+    summed = np.zeros((len(mesh.vertices), 3))
+    for k in range(3):
+        e1, e2 = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]  # (F, 3) edges from corner k
+        cos = (e1 * e2).sum(axis=1) / np.maximum(np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))  # (F,) the corner's angle in radians
+        np.add.at(summed, mesh.faces[:, k], mesh.face_normals * angle[:, None])
+    length = np.linalg.norm(summed, axis=1, keepdims=True)
+    return np.divide(summed, length, out=np.zeros_like(summed), where=length > 1e-12)
+
+
+def smooth_normals(mesh: trimesh.Trimesh, face: np.ndarray, points: np.ndarray, n_face: np.ndarray,
+                   R: np.ndarray) -> np.ndarray:
+    """Shading normals: the mesh's vertex normals interpolated barycentrically at each hit.
+
+    This is what a renderer's smooth shading traces about (Phong, "Illumination for computer
+    generated pictures", 1975, interpolates normals the same way). The vertex normals are
+    :func:`vertex_normals` (a file's own normals when it has them, else the face normals
+    averaged at each vertex); a vertex shared by the faces of a sharp edge (trimesh's
+    8-vertex boxes) gets a normal bent between them, as a smooth-shaded renderer draws it.
+
+    Args:
+        mesh: the scene; face: ``(N,)`` hit faces (``-1`` = no hit); points: ``(N, 3)`` hit
+            points in the mesh's space; n_face: ``(N, 3)`` view-space face normals facing the
+            camera (from :func:`_primary`); R: ``(3, 3)`` camera-to-world rotation.
+
+    Returns:
+        ``(N, 3)`` float64 unit view-space normals on the camera's side of the hit face
+        (flipped with it), 0 where there is no hit; the face normal where the interpolated
+        one vanishes (opposite vertex normals).
+    """
+    out = np.zeros_like(n_face)
+    hit = face >= 0
+    f = face[hit]
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[f], points[hit])  # (M, 3)
+    bary = np.clip(bary, 0.0, None)  # float rounding just outside the triangle
+    bary /= bary.sum(axis=1, keepdims=True)
+    shading = np.einsum("mk,mkj->mj", bary, vertex_normals(mesh)[mesh.faces[f]]) @ R  # (M, 3) view
+    facing = np.sign((n_face[hit] * (mesh.face_normals[f] @ R)).sum(axis=1))  # -1 where the face was flipped
+    shading *= facing[:, None]
+    length = np.linalg.norm(shading, axis=1)
+    ok = length > 1e-9
+    shading[ok] /= length[ok, None]
+    shading[~ok] = n_face[hit][~ok]
+    out[hit] = shading
+    return out
+
+
+def _view_normals(mesh: trimesh.Trimesh, K, height: int, width: int, pose, normals: str):
+    """Depth ``(N,)`` and view-space normals ``(N, 3)`` of the kind ``normals`` (numpy)."""
+    normals = check_normal_mode(normals)
+    depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, None)
+    if normals == "smooth":
+        n_view = smooth_normals(mesh, face, origins + depth[:, None] * directions, n_view, R)
+    return depth, n_view
+
+
 def render_depth(mesh: trimesh.Trimesh, K, height: int, width: int, pose=None) -> Tensor:
     """Linear view-space depth of a mesh, one ray per pixel centre.
 
@@ -231,16 +316,20 @@ def render_depth(mesh: trimesh.Trimesh, K, height: int, width: int, pose=None) -
     return torch.from_numpy(depth.reshape(1, 1, height, width).astype(np.float32))
 
 
-def render_normals(mesh: trimesh.Trimesh, K, height: int, width: int, pose=None) -> Tensor:
-    """Unit view-space geometric normals (face normals of the hit triangles) facing the camera.
+def render_normals(mesh: trimesh.Trimesh, K, height: int, width: int, pose=None, normals: str = "face") -> Tensor:
+    """Unit view-space normals of each pixel's first hit, on the camera's side of the surface.
 
     Args:
-        as :func:`render_depth`.
+        mesh, K, height, width, pose: as :func:`render_depth`.
+        normals: ``"face"`` (the hit triangle's geometric normal) or ``"smooth"`` (the mesh's
+            vertex normals interpolated at the hit point, :func:`smooth_normals`).
 
     Returns:
-        ``(1, 3, H, W)`` float32, ``n . d < 0`` for the pixel's ray ``d``; 0 on background.
+        ``(1, 3, H, W)`` float32; 0 on background. Face normals satisfy ``n . d < 0`` for the
+        pixel's ray ``d``; a smooth normal lies on the same side of its face as the face
+        normal, and near a silhouette it may still turn slightly away from the camera.
     """
-    n_view = _primary(mesh, K, height, width, pose, None)[2]
+    n_view = _view_normals(mesh, K, height, width, pose, normals)[1]
     return torch.from_numpy(n_view.T.reshape(1, 3, height, width).astype(np.float32))
 
 
@@ -635,15 +724,19 @@ def load_scene(name: str) -> Scene:
                  description=description)
 
 
-def scene_views(scene: Scene, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+def scene_views(scene: Scene, height: int, width: int, normals: str = "face") -> tuple[Tensor, Tensor, Tensor]:
     """Depth, intrinsics and true normals of a scene's camera.
+
+    Args:
+        scene: a :class:`Scene`; height, width: image size in pixels.
+        normals: ``"face"`` or ``"smooth"``, as in :func:`render_normals`.
 
     Returns:
         depth ``(1, 1, H, W)`` float32 (0 = background), K ``(3, 3)`` float32 and normals
         ``(1, 3, H, W)`` float32 (unit, view space, facing the camera; 0 on background).
     """
     K = scene.intrinsics(height, width)
-    depth, _, n_view, *_ = _primary(scene.mesh, K, height, width, scene.pose, None)
+    depth, n_view = _view_normals(scene.mesh, K, height, width, scene.pose, normals)
     depth_t = torch.from_numpy(depth.reshape(1, 1, height, width).astype(np.float32))
     normals_t = torch.from_numpy(n_view.T.reshape(1, 3, height, width).astype(np.float32))
     return depth_t, K, normals_t
