@@ -174,6 +174,12 @@ class TestSmoothNormals:
         tri = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], vertex_normals=given, process=False)
         np.testing.assert_allclose(vertex_normals(tri), given)
 
+    def test_vertex_normals_follow_trimesh_rule(self):
+        pytest.importorskip("scipy", reason="trimesh computes its own vertex normals with scipy.sparse")
+        mesh = load_scene("terrain").mesh
+        bare = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)  # no cached normals
+        np.testing.assert_allclose(vertex_normals(bare), bare.vertex_normals, atol=1e-12)
+
     def test_flat_mesh_smooth_equals_face_and_default_is_face(self):
         K = intrinsics_from_fov(90.0, H, W)
         quad = _quad(3.0)
