@@ -37,7 +37,7 @@ class LibiglPeer:
     """First hits and occlusion through libigl's Embree, one ray per call (float32)."""
 
     def __init__(self, mesh: trimesh.Trimesh) -> None:
-        embree = pytest.importorskip("igl.embree", reason="libigl (pip install libigl scipy) is not installed")
+        embree = pytest.importorskip("igl.embree", reason="libigl is not installed (pip install libigl, part of the dev extra)")
         self._ei = embree.EmbreeIntersector()
         self._ei.init(np.asfortranarray(mesh.vertices, dtype=np.float32), np.asfortranarray(mesh.faces, dtype=np.int32))
 
