@@ -16,7 +16,7 @@ import torch
 
 import ssao_torch
 from ssao_torch import cli
-from ssao_torch.batch import io
+from ssao_torch.batch import io, manifest
 from ssao_torch.batch import run as batch
 from ssao_torch.camera import intrinsics_from_fov
 
@@ -79,7 +79,14 @@ def _expected(path: Path, K=None, method="auerbach", radius=None) -> np.ndarray:
 
 
 def _leftovers(folder: Path) -> list[str]:
-    return [p.name for p in folder.rglob("*") if p.name.startswith(".") or p.name.endswith(io.TEMP_SUFFIX)]
+    """Hidden files other than the manifest's, and temporaries."""
+    return [p.name for p in folder.rglob("*") if p.name.endswith(io.TEMP_SUFFIX) or
+            (p.name.startswith(".") and p.name != manifest.MANIFEST_DIR)]
+
+
+def _names(folder: Path) -> list[str]:
+    """The visible files of a folder (the manifest folder is hidden)."""
+    return sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
 
 
 def test_good_and_bad_files(tmp_path, capsys):
@@ -90,14 +97,14 @@ def test_good_and_bad_files(tmp_path, capsys):
     status, out = _run(tmp_path / "in", "--out", tmp_path / "out", "--fov", FOV, "--format", "npy",
                        capsys=capsys)
     assert status == 1
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [f"good{i}.npy" for i in range(4)]
+    assert _names(tmp_path / "out") == [f"good{i}.npy" for i in range(4)]
     for i, p in enumerate(good):
         K = None if i == 0 else [[20, 0, 7.5], [0, 20, 5.5], [0, 0, 1]]  # fov, then sidecars
         np.testing.assert_allclose(np.load(tmp_path / "out" / p.name), _expected(p, K), atol=1e-6)
     for name, words in BAD.items():
         line = next((x for x in out.err.splitlines() if x.startswith(str(tmp_path / "in" / name))), "")
         assert words in line, (name, out.err)
-    assert "4 done, 0 skipped (already there), 8 failed, of 12 inputs" in out.out
+    assert "4 done, 0 skipped (up to date), 0 refused, 8 failed, of 12 inputs" in out.out
     assert _leftovers(tmp_path) == []
 
 
@@ -105,7 +112,7 @@ def test_no_intrinsics_fails_the_file(tmp_path, capsys):
     (path,) = _good_folder(tmp_path / "in", 1)
     status, out = _run(path, "--out", tmp_path / "out", capsys=capsys)
     assert status == 1 and f"{path}: has no intrinsics: no sidecar good0.json and none of --fov, --fx" in out.err
-    assert list((tmp_path / "out").iterdir()) == []
+    assert _names(tmp_path / "out") == []
 
 
 def test_rerun_skips_done_work_and_overwrite_recomputes(tmp_path, capsys):
@@ -113,7 +120,7 @@ def test_rerun_skips_done_work_and_overwrite_recomputes(tmp_path, capsys):
     args = (tmp_path / "in", "--out", tmp_path / "out", "--fov", FOV)
     assert _run(*args, capsys=capsys)[0] == 0
     def stamps():  # a rename into place makes a new inode
-        return {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (tmp_path / "out").iterdir()}
+        return {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (tmp_path / "out").glob("*.png")}
 
     first = stamps()
     status, out = _run(*args, capsys=capsys)
@@ -130,7 +137,7 @@ def test_shards_are_disjoint_and_cover_everything(tmp_path, capsys):
     for i in range(3):
         out = tmp_path / f"out{i}"
         assert _run(tmp_path / "in", "--out", out, "--fov", FOV, "--shard", f"{i}/3", capsys=capsys)[0] == 0
-        done.append({p.name for p in out.iterdir()})
+        done.append(set(_names(out)))
     assert sum(len(d) for d in done) == 7 and set().union(*done) == {f"good{i}.png" for i in range(7)}
     assert batch.shard(list(range(10)), 2, 4) == [2, 6]
     with pytest.raises(ValueError, match="0 <= I < N, got '3/3'"):
@@ -142,7 +149,7 @@ def test_shards_are_disjoint_and_cover_everything(tmp_path, capsys):
 def test_each_output_format(tmp_path, capsys, fmt, tolerance):
     (path,) = _good_folder(tmp_path / "in", 1)
     assert _run(path, "--out", tmp_path / "out", "--fov", FOV, "--format", fmt, capsys=capsys)[0] == 0
-    (out,) = (tmp_path / "out").iterdir()
+    (out,) = (tmp_path / "out").glob("good0*")
     assert out.name == "good0" + io.OUTPUT_FORMATS[fmt]
     np.testing.assert_allclose(io.read_visibility(out), _expected(path), atol=tolerance + 1e-6, rtol=0)
 
@@ -164,7 +171,7 @@ def test_each_input_format_gives_the_same_visibility(tmp_path, capsys):
         f.write(str(folder / "e.exr"))
     status, _ = _run(folder, "--out", tmp_path / "out", "--fov", FOV, "--format", "npy", capsys=capsys)
     assert status == 1  # the PNG needs --depth-scale, which would scale the others too
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.npy", "b.npy", "d.npy", "e.npy"]
+    assert _names(tmp_path / "out") == ["a.npy", "b.npy", "d.npy", "e.npy"]
     assert _run(folder / "c.png", "--out", tmp_path / "out", "--fov", FOV, "--format", "npy",
                 "--depth-scale", 0.001, capsys=capsys)[0] == 0
     reference = np.load(tmp_path / "out" / "a.npy")
@@ -179,7 +186,7 @@ def test_batches_match_single_maps_and_mixed_sizes(tmp_path, capsys):
     common = ("--fov", FOV, "--format", "npy", "--method", "hemisphere", "--radius", 0.5)
     assert _run(folder, "--out", tmp_path / "one", "--batch-size", 1, "--workers", 0, *common, capsys=capsys)[0] == 0
     assert _run(folder, "--out", tmp_path / "many", "--batch-size", 3, "--workers", 2, *common, capsys=capsys)[0] == 0
-    for p in (tmp_path / "one").iterdir():
+    for p in (tmp_path / "one").glob("*.npy"):
         np.testing.assert_allclose(np.load(tmp_path / "many" / p.name), np.load(p), atol=1e-6)
 
 
@@ -234,7 +241,7 @@ def test_same_stem_inputs_fail_the_later_one(tmp_path, capsys):
     _good_folder(tmp_path / "b", 1)
     status, out = _run(tmp_path / "a", tmp_path / "b", "--out", tmp_path / "out", "--fov", FOV, capsys=capsys)
     assert status == 1 and f"{tmp_path / 'b' / 'good0.npy'}: its output" in out.err
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["good0.png"]
+    assert _names(tmp_path / "out") == ["good0.png"]
 
 
 def test_read_only_output_folder(tmp_path, capsys, monkeypatch):
@@ -254,7 +261,7 @@ def test_read_only_output_folder(tmp_path, capsys, monkeypatch):
     finally:
         out.chmod(0o755)
     assert status == 2
-    assert f"cannot write to output folder {out} (PermissionError: Permission denied)" in captured.err
+    assert f"--out: cannot write to folder {out} (PermissionError: Permission denied)" in captured.err
     assert list(out.iterdir()) == []
 
 
@@ -274,7 +281,7 @@ def test_simulated_ctrl_c_leaves_complete_outputs_and_resumes(tmp_path, capsys, 
     monkeypatch.setitem(io._ENCODERS, "tiff", interrupted_on_the_third)
     status, out = _run(*args, capsys=capsys)
     assert status == 130 and "interrupted" in out.out
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good0.tiff", "good1.tiff"]
+    assert _names(tmp_path / "out") == ["good0.tiff", "good1.tiff"]
     assert _leftovers(tmp_path) == []
     monkeypatch.setitem(io._ENCODERS, "tiff", real)
     status, out = _run(*args, capsys=capsys)
@@ -300,35 +307,55 @@ def test_sigterm_stops_like_ctrl_c_with_status_143(tmp_path, capsys, monkeypatch
     status, out = _run(tmp_path / "in", "--out", tmp_path / "out", "--fov", FOV, "--format", "npy",
                        "--batch-size", 1, capsys=capsys)
     assert status == 143 and "interrupted: 1 done" in out.out
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["good0.npy"] and _leftovers(tmp_path) == []
+    assert _names(tmp_path / "out") == ["good0.npy"] and _leftovers(tmp_path) == []
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is put back
 
 
 def test_stale_temp_files_of_a_killed_run_are_removed(tmp_path, capsys):
     _good_folder(tmp_path / "in", 1)
     (tmp_path / "out").mkdir()
-    stale = tmp_path / "out" / f".good0.png.abc{io.TEMP_SUFFIX}"
-    stale.write_bytes(b"half")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a pid that no longer runs
+    stale = tmp_path / "out" / f"{io.TEMP_PREFIX}{io._host()}.{dead.pid}.abc{io.TEMP_SUFFIX}"
+    live = tmp_path / "out" / f"{io.TEMP_PREFIX}{io._host()}.{os.getppid()}.abc{io.TEMP_SUFFIX}"
+    other_host = tmp_path / "out" / f"{io.TEMP_PREFIX}elsewhere.{dead.pid}.abc{io.TEMP_SUFFIX}"
+    for p in (stale, live, other_host):
+        p.write_bytes(b"half")
     assert _run(tmp_path / "in", "--out", tmp_path / "out", "--fov", FOV, capsys=capsys)[0] == 0
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["good0.png"]
+    assert _names(tmp_path / "out") == ["good0.png"]
+    assert not stale.exists() and live.exists() and other_host.exists()
 
 
 def test_real_sigint_then_resume(tmp_path):
-    """A real ssao-torch process, stopped by SIGINT while blocked reading a pipe, resumed.
+    """A real ssao-torch process, stopped by SIGINT while blocked reading one file, resumed.
+
+    The child's reader of ``.npy`` files sleeps on the file ``block.npy``, so the stop comes
+    at a known point (a FIFO, which would block an open, is refused as a non-regular file).
 
     The child gets SIGINT's default action back before it starts: a shell starts a
     background job (``make test &``) with SIGINT ignored, children inherit that, and Python
     then installs no KeyboardInterrupt handler, so the run would never see the signal.
     """
     _good_folder(tmp_path / "a", 3)  # sorted before the pipe: done before the stop
-    pipe = tmp_path / "m" / "pipe.npy"
+    pipe = tmp_path / "m" / "block.npy"
     pipe.parent.mkdir()
-    os.mkfifo(pipe)  # opening it blocks until a writer comes: the run is stopped there
+    np.save(pipe, _depth(9))
     _good_folder(tmp_path / "z", 2, "late")  # sorted after the pipe: not started
+    child = ("import sys, time\n"
+             "from ssao_torch.batch import io\n"
+             "real = io._READERS['.npy']\n"
+             "def blocking(path, **kw):\n"
+             "    if path.name == 'block.npy':\n"
+             "        time.sleep(600)\n"
+             "    return real(path, **kw)\n"
+             "io._READERS['.npy'] = blocking\n"
+             "from ssao_torch.cli import main\n"
+             "sys.exit(main())\n")
     exe = Path(sys.executable).with_name("ssao-torch")
     common = ["--out", str(tmp_path / "out"), "--fov", str(FOV), "--workers", "0", "--batch-size", "1",
               "--no-progress"]
-    proc = subprocess.Popen([str(exe), "run", str(tmp_path / "a"), str(pipe), str(tmp_path / "z"), *common],
+    proc = subprocess.Popen([sys.executable, "-c", child, "run", str(tmp_path / "a"), str(pipe), str(tmp_path / "z"),
+                             *common],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
@@ -343,9 +370,9 @@ def test_real_sigint_then_resume(tmp_path):
         proc.kill()
     assert proc.returncode == 130, (stdout, stderr)
     assert "interrupted: 3 done" in stdout and "3 not done" in stdout
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [f"good{i}.png" for i in range(3)]
+    assert _names(tmp_path / "out") == [f"good{i}.png" for i in range(3)]
     resumed = subprocess.run([str(exe), "run", str(tmp_path / "a"), str(tmp_path / "z"), *common],
                              capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
     assert "2 done, 3 skipped" in resumed.stdout
-    assert len(list((tmp_path / "out").iterdir())) == 5 and _leftovers(tmp_path) == []
+    assert len(_names(tmp_path / "out")) == 5 and _leftovers(tmp_path) == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -195,11 +196,21 @@ class TestWrite:
         assert (tmp_path / "v.npy").stat().st_mode & 0o777 == 0o666 & ~io._umask()
 
     def test_stale_temp_files(self, tmp_path):
-        out = tmp_path / "a[1].png"
-        stale = tmp_path / ".a[1].png.x1y2.partial"
-        stale.write_bytes(b"")
-        (tmp_path / ".b.png.x.partial").write_bytes(b"")
-        assert io.stale_temp_files(out) == [stale]
+        import subprocess
+        import sys
+
+        dead = subprocess.Popen([sys.executable, "-c", "pass"])
+        dead.wait()
+        host = io._host()
+        stale = tmp_path / f"{io.TEMP_PREFIX}{host}.{dead.pid}.x1y2{io.TEMP_SUFFIX}"
+        kept = [tmp_path / f"{io.TEMP_PREFIX}{host}.{os.getpid()}.ab{io.TEMP_SUFFIX}",  # this (live) process
+                tmp_path / f"{io.TEMP_PREFIX}{host}.{os.getppid()}.ab{io.TEMP_SUFFIX}",  # another live one
+                tmp_path / f"{io.TEMP_PREFIX}otherhost.{dead.pid}.ab{io.TEMP_SUFFIX}",  # another host's
+                tmp_path / f".a.png.{dead.pid}{io.TEMP_SUFFIX}",  # not this tool's pattern
+                tmp_path / f"{io.TEMP_PREFIX}{host}.{dead.pid}.x1y2{io.TEMP_SUFFIX}.png"]  # an output's name
+        for p in [stale, *kept]:
+            p.write_bytes(b"")
+        assert io.stale_temp_files(tmp_path) == [stale]
 
     def test_bad_arguments(self, tmp_path):
         with pytest.raises(ValueError, match=r"fmt must be one of .*got 'jpg'"):

@@ -1,7 +1,8 @@
 """The ``ssao-torch run`` job on a Ray cluster with Ray Data (optional extra ``ray``).
 
-The plan is the local one (:func:`ssao_torch.batch.run.plan_tasks`: sorted inputs, one output
-name each, planning failures, skips of outputs already there); the work becomes a Ray
+The plan is the local one (:func:`ssao_torch.batch.plan.plan_tasks`: sorted inputs, one output
+name each, planning failures; :func:`ssao_torch.batch.manifest.select_todo`: skips of
+up-to-date outputs, refusals of files this tool did not write); the work becomes a Ray
 dataset of ``(input, output)`` rows, ``ray.data.from_items``, and
 ``Dataset.map_batches`` hands batches of rows to :class:`SSAOPredictor`, a callable class:
 Ray builds one per actor, so each actor holds one :class:`ssao_torch.SSAO` module (on its
@@ -14,7 +15,7 @@ the same file system (NFS, a mounted bucket).
 Example (a running cluster; ``address="auto"``)::
 
     import ray
-    from ssao_torch.batch.run import Job, collect_inputs, plan_tasks
+    from ssao_torch.batch.plan import Job, collect_inputs, plan_tasks
     from ssao_torch.batch.distributed import run_on_ray
 
     ray.init(address="auto")
@@ -29,9 +30,13 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from .run import Job, Loaded, Summary, Task, compute_and_write, select_todo, try_load
+from .manifest import select_todo
+from .plan import Job, Summary, Task
+from .work import Loaded, compute_and_write, try_load
 
 __all__ = ["SSAOPredictor", "run_on_ray"]
+
+_REFUSED = "refused: "  # prefix of a status row's reason for an output refused (not a failure)
 
 
 class SSAOPredictor:
@@ -45,9 +50,10 @@ class SSAOPredictor:
     returns ``{"input": (N,) str, "reason": (N,) str}``, the reason empty for a written output.
     """
 
-    def __init__(self, job: Job, device: str = "cpu") -> None:
+    def __init__(self, job: Job, device: str = "cpu", overwrite: bool = False) -> None:
         self.job = job
         self.device = device
+        self.overwrite = overwrite
         self.module = job.make_module().to(device)
 
     def __call__(self, batch: dict[str, Any]) -> dict[str, Any]:
@@ -63,8 +69,9 @@ class SSAOPredictor:
             else:
                 groups.setdefault((loaded.depth.shape, loaded.depth.dtype), []).append((task, loaded))
         for items in groups.values():
-            for task, reason in compute_and_write(items, self.module, self.job, self.device):
-                reasons[str(task.input)] = reason or ""
+            for task, reason, refusal in compute_and_write(items, self.module, self.job, self.device,
+                                                           overwrite=self.overwrite):
+                reasons[str(task.input)] = f"{_REFUSED}{refusal}" if refusal else reason or ""
         names = [str(s) for s in batch["input"]]
         return {"input": np.array(names), "reason": np.array([reasons[n] for n in names])}
 
@@ -78,7 +85,7 @@ def run_on_ray(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, concurre
         batch_size: rows per actor call (maps of one size are stacked into one forward pass).
         concurrency: number of actors (each holds one module).
         num_gpus: GPUs per actor (0 = CPU); with GPUs the module runs on ``"cuda"``.
-        overwrite: recompute outputs that exist (else they are skipped).
+        overwrite: recompute up-to-date outputs too (refused ones are never touched).
 
     Returns:
         The :class:`~ssao_torch.batch.run.Summary` (done, skipped, failed with reasons).
@@ -86,19 +93,22 @@ def run_on_ray(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, concurre
     import ray.data
 
     summary = Summary()
-    todo = select_todo(tasks, overwrite, summary)
+    todo = select_todo(tasks, job, overwrite, summary)
     if not todo:
         return summary
     rows = [{"input": str(t.input), "output": str(t.output)} for t in todo]
     device = "cuda" if num_gpus > 0 else "cpu"
     statuses = ray.data.from_items(rows).map_batches(
-        SSAOPredictor, fn_constructor_kwargs={"job": job, "device": device}, batch_size=batch_size,
+        SSAOPredictor, fn_constructor_kwargs={"job": job, "device": device, "overwrite": overwrite}, batch_size=batch_size,
         batch_format="numpy", concurrency=concurrency, num_gpus=num_gpus,
     ).take_all()
     by_name = {str(task.input): task for task in todo}
     for row in sorted(statuses, key=lambda r: str(r["input"])):
         task = by_name[str(row["input"])]
-        if row["reason"]:
+        if str(row["reason"]).startswith(_REFUSED):
+            summary.refused.append((task.output, str(row["reason"])[len(_REFUSED):]))
+            print(f"{task.output}: {str(row['reason'])[len(_REFUSED):]}", file=sys.stderr)
+        elif row["reason"]:
             summary.failed.append((task.input, str(row["reason"])))
             print(f"{task.input}: {row['reason']}", file=sys.stderr)
         else:

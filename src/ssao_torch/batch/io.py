@@ -4,7 +4,13 @@ Reading (:func:`read_depth`) turns one file into a 2-D ``(H, W)`` numpy depth ma
 :class:`DepthFileError` with the file's name and the reason; writing
 (:func:`write_visibility`) is atomic: the image goes to a hidden temporary file in the
 output's own folder, is flushed to disk, and is renamed over the final name with
-``os.replace``, so a reader (or a resumed run) only ever sees complete outputs.
+``os.replace``, so a reader (or a resumed run) only ever sees complete outputs. A
+temporary file is named ``.ssao-tmp.<host>.<pid>.<random>.partial``: no output (whose
+name ends in its format's suffix) can match it, and :func:`stale_temp_files` finds only
+those whose writer, a process of this host, is no longer alive.
+
+Only regular files are read (a FIFO or a device is refused by name before it is opened,
+so it cannot block a run).
 
 Input formats, chosen by suffix:
 
@@ -31,6 +37,9 @@ import contextlib
 import functools
 import json
 import os
+import re
+import socket
+import stat
 import tempfile
 import zipfile
 from pathlib import Path
@@ -45,6 +54,9 @@ __all__ = [
     "OUTPUT_FORMATS",
     "DEPTH_FORMATS",
     "TEMP_SUFFIX",
+    "TEMP_PREFIX",
+    "temp_prefix",
+    "check_regular_file",
     "DepthFileError",
     "read_depth",
     "sidecar_path",
@@ -68,6 +80,11 @@ DEPTH_FORMATS: dict[str, str] = {"npy": ".npy", "tiff": ".tiff", "exr": ".exr"}
 
 #: suffix of the hidden temporary file an output is written to before its rename
 TEMP_SUFFIX = ".partial"
+
+#: prefix of those temporary files, followed by ``<host>.<pid>.``
+TEMP_PREFIX = ".ssao-tmp."
+
+_TEMP_NAME = re.compile(r"^\.ssao-tmp\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>[0-9]+)\.[A-Za-z0-9_]+\.partial$")
 
 _EXR_CHANNELS = ("Z", "depth", "Y")  # tried in this order when no channel is named
 _PNG16_MODES = ("I;16", "I;16B", "I;16L", "I")
@@ -115,6 +132,7 @@ def read_depth(path: str | os.PathLike, *, npz_key: str | None = None, depth_sca
     suffix = path.suffix.lower()
     if suffix not in _READERS:
         raise DepthFileError(path, f"unsupported suffix {path.suffix!r}; expected one of {INPUT_SUFFIXES}")
+    check_regular_file(path)
     if depth_scale is not None and not (np.isfinite(depth_scale) and depth_scale > 0):
         raise ValueError(f"depth_scale must be finite and > 0, got {depth_scale}")
     try:
@@ -125,6 +143,23 @@ def read_depth(path: str | os.PathLike, *, npz_key: str | None = None, depth_sca
         # the readers' own words: "image file is truncated", "cannot reshape array", ...
         raise DepthFileError(path, f"cannot read {suffix} file ({type(err).__name__}: {err})") from err
     return _as_depth(array, path, depth_scale)
+
+
+def check_regular_file(path: str | os.PathLike) -> None:
+    """Raise :class:`DepthFileError` unless ``path`` is a regular file (links followed).
+
+    Checked with ``stat`` before any ``open``: opening a FIFO for reading blocks until a
+    writer comes, so a FIFO among the inputs would hang a run.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as err:
+        raise DepthFileError(path, f"cannot read ({type(err).__name__}: {err.strerror or err})") from err
+    if not stat.S_ISREG(mode):
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else
+                "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else
+                "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        raise DepthFileError(path, f"is {kind}, not a regular file; refused")
 
 
 def _read_npy(path: Path, **_: str | None) -> np.ndarray:
@@ -166,7 +201,11 @@ def _read_png(path: Path, **_: str | None) -> np.ndarray:
 def _read_tiff(path: Path, **_: str | None) -> np.ndarray:
     tifffile = require("tifffile", "io")
 
-    return tifffile.imread(path)
+    with tifffile.TiffFile(path) as tif:
+        if len(tif.pages) != 1:
+            raise DepthFileError(path, f"holds {len(tif.pages)} TIFF pages (images); expected exactly one "
+                                       "depth map: write one page per file")
+        return tif.pages[0].asarray()
 
 
 def _read_exr(path: Path, *, exr_channel: str | None, **_: str | None) -> np.ndarray:
@@ -252,6 +291,7 @@ def read_sidecar(path: str | os.PathLike) -> np.ndarray:
         [50.0, 0.0, 15.5]
     """
     path = Path(path)
+    check_regular_file(path)
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as err:
@@ -266,6 +306,10 @@ def read_sidecar(path: str | os.PathLike) -> np.ndarray:
         if missing:
             raise DepthFileError(path, f"needs 'K' or all of 'fx', 'fy', 'cx', 'cy'; missing {missing}")
         entries = [[data["fx"], 0.0, data["cx"]], [0.0, data["fy"], data["cy"]], [0.0, 0.0, 1.0]]
+    bad = [v for v in _leaves(entries) if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if bad:
+        raise DepthFileError(path, f"intrinsics must be numbers (true/false are not), got {bad[0]!r} in "
+                                   f"{entries!r}")
     try:
         K = np.array(entries, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -276,6 +320,13 @@ def read_sidecar(path: str | os.PathLike) -> np.ndarray:
         raise DepthFileError(path, f"K must be finite with fx > 0, fy > 0 and last row [0, 0, 1], got "
                                    f"{K.tolist()}")
     return K
+
+
+def _leaves(value: object) -> list[object]:
+    """The non-list entries of nested lists (JSON arrays), depth first."""
+    if isinstance(value, list):
+        return [leaf for item in value for leaf in _leaves(item)]
+    return [value]
 
 
 # --------------------------------------------------------------------------- writing
@@ -333,7 +384,7 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
     A reader sees the old file or the complete new one, never a partial one; on any
     error (Ctrl-C included) the temporary file is removed and the error re-raised.
     """
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temp_prefix(), suffix=TEMP_SUFFIX)
     try:
         os.close(fd)  # reopened by name: some encoders (tifffile) want a named file object
         with open(tmp, "wb") as f:
@@ -393,14 +444,46 @@ def write_sidecar(K: np.ndarray, path: str | os.PathLike, **extra: object) -> No
     atomic_write(Path(path), lambda f: f.write(text.encode() + b"\n"))
 
 
-def stale_temp_files(path: str | os.PathLike) -> list[Path]:
-    """Temporary files a killed writer of output ``path`` left behind (safe to delete)."""
-    path = Path(path)
-    return sorted(path.parent.glob(f".{_glob_escape(path.name)}.*{TEMP_SUFFIX}"))
+def temp_prefix() -> str:
+    """``.ssao-tmp.<host>.<pid>.``: how this process's temporary files start."""
+    return f"{TEMP_PREFIX}{_host()}.{os.getpid()}."
 
 
-def _glob_escape(name: str) -> str:
-    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+@functools.lru_cache(maxsize=1)
+def _host() -> str:
+    """This host's name, reduced to letters, digits and '-' (it is part of a file name)."""
+    return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host exists (signal 0 probes without sending)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # exists (another user's) or cannot be asked: keep its files
+    return True
+
+
+def stale_temp_files(folder: str | os.PathLike) -> list[Path]:
+    """Temporary files in ``folder`` left by a dead writer of this host (safe to delete).
+
+    Only names of :func:`atomic_write`'s pattern count, and only those whose writer pid,
+    on this host, is not running: a live writer's file (another run, a shard) and another
+    host's (a shared file system) are never listed.
+    """
+    folder = Path(folder)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    stale = []
+    for name in names:
+        match = _TEMP_NAME.match(name)
+        if match and match["host"] == _host() and int(match["pid"]) != os.getpid() and not _alive(int(match["pid"])):
+            stale.append(folder / name)
+    return sorted(stale)
 
 
 def read_visibility(path: str | os.PathLike) -> np.ndarray:
