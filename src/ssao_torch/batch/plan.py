@@ -111,7 +111,7 @@ class Job:
             import numpy as np
 
             fx = self.intrinsics(1, _PROBE_WIDTH)[0, 0]
-            if not (np.isfinite(np.float32(fx)) and fx > 0):
+            if not (0 < fx < np.finfo(np.float32).max):
                 raise ValueError(f"fov must give a finite focal length in float32; fov = {self.fov} degrees "
                                  f"gives fx = {fx:g} pixels at width {_PROBE_WIDTH}")
 

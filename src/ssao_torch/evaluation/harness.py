@@ -715,6 +715,7 @@ def _settings(pairs: list[tuple[str, str, object]] | None,
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``ssao-torch eval``."""
     from .. import METHODS
+    from ..cli.checks import folder_name, positive_float, positive_int
     from ..truth.scenes import HELD_OUT, SCENES
 
     parser.add_argument("--methods", type=_checked(METHODS, "methods"), default=None,
@@ -723,19 +724,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=None,
                         help="comma-separated scene names or sets: built-in (the tuning scenes, default), held-out "
                              "(scenes no default was tuned on) or all")
-    parser.add_argument("--height", type=int, default=192, help="image height in pixels (default 192)")
-    parser.add_argument("--width", type=int, default=256, help="image width in pixels (default 256)")
-    parser.add_argument("--rays", type=int, default=256, help="ray-traced rays per pixel (default 256)")
-    parser.add_argument("--height-field-rays", type=int, default=64, help="height-field rays per pixel (default 64)")
-    parser.add_argument("--steps", type=int, default=16, help="height-field steps per ray (default 16)")
-    parser.add_argument("--thickness", type=float, default=0.5,
+    parser.add_argument("--height", type=positive_int, default=192, help="image height in pixels (default 192)")
+    parser.add_argument("--width", type=positive_int, default=256, help="image width in pixels (default 256)")
+    parser.add_argument("--rays", type=positive_int, default=256, help="ray-traced rays per pixel (default 256)")
+    parser.add_argument("--height-field-rays", type=positive_int, default=64, help="height-field rays per pixel (default 64)")
+    parser.add_argument("--steps", type=positive_int, default=16, help="height-field steps per ray (default 16)")
+    parser.add_argument("--thickness", type=positive_float, default=0.5,
                         help="finite height-field thickness, scene units (default 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the references (default 0)")
     parser.add_argument("--set", dest="settings", type=_setting, action="append", metavar="METHOD.FIELD=VALUE",
                         help="a method's setting instead of its default, e.g. gtao.quality=accurate (repeatable)")
-    parser.add_argument("--out", default="docs/ACCURACY.md", help="report to write (default docs/ACCURACY.md)")
-    parser.add_argument("--figures", default="docs/figures", help="folder of per-scene PNGs (default docs/figures)")
-    parser.add_argument("--cache", default=DEFAULT_CACHE, help=f"reference cache folder (default {DEFAULT_CACHE})")
+    parser.add_argument("--out", type=folder_name, default="docs/ACCURACY.md", help="report to write (default docs/ACCURACY.md)")
+    parser.add_argument("--figures", type=folder_name, default="docs/figures", help="folder of per-scene PNGs (default docs/figures)")
+    parser.add_argument("--cache", type=folder_name, default=DEFAULT_CACHE, help=f"reference cache folder (default {DEFAULT_CACHE})")
     parser.add_argument("--no-cache", action="store_true", help="recompute the references, write no cache")
     parser.add_argument("--true-normals", action="store_true",
                         help="give the methods and height fields the true normals (a G-buffer's) instead of "
@@ -768,6 +769,15 @@ def _command(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
+def _output_problem(args: argparse.Namespace) -> str | None:
+    """None, or why the report, the figures' folder or the cache cannot be written: checked
+    before the computation, whose results would otherwise be lost at the end."""
+    from ..cli.checks import file_problem, folder_problem
+
+    return (file_problem(args.out, "--out") or folder_problem(args.figures, "--figures")
+            or (None if args.no_cache else folder_problem(args.cache, "--cache")))
+
+
 def main(args: argparse.Namespace) -> int:
     """Run the harness, print the tables, write the report and the figures."""
     start = time.perf_counter()
@@ -775,6 +785,10 @@ def main(args: argparse.Namespace) -> int:
         settings = _settings(args.settings, args.methods)
     except (TypeError, ValueError) as err:
         print(f"ssao-torch eval: error: --set: {err}", file=sys.stderr)
+        return 2
+    problem = _output_problem(args)
+    if problem:
+        print(f"ssao-torch eval: error: {problem}", file=sys.stderr)
         return 2
     results = evaluate(args.methods, _scene_names(args.scenes), height=args.height, width=args.width, rays=args.rays,
                        height_field_rays=args.height_field_rays, steps=args.steps, thickness=args.thickness,

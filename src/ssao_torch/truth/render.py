@@ -13,6 +13,9 @@ axes: x right, y down, z forward), or ``{"poses": [...]}``; ``--orbit N`` places
 evenly around the mesh's bounding-box centre at ``--elevation`` degrees, far enough to see
 its bounding sphere (:func:`orbit_poses`). Views whose files all exist are skipped unless
 ``--overwrite``; every file is written atomically.
+
+Every option, the mesh file, the poses and the writability of the output folders are
+checked before the first view is rendered: a bad one is a usage error (exit status 2).
 """
 
 from __future__ import annotations
@@ -25,7 +28,10 @@ from pathlib import Path
 from typing import Any
 from .._extras import require
 
-__all__ = ["orbit_poses", "read_poses", "add_arguments", "main"]
+__all__ = ["orbit_poses", "read_poses", "check_mesh_file", "add_arguments", "main"]
+
+#: how far a pose's rotation may be from orthonormal (max abs entry of R^T R - I)
+_ROTATION_TOLERANCE = 1e-6
 
 
 def orbit_poses(centre: Any, radius: float, count: int, *, fov_degrees: float, elevation_degrees: float = 30.0,
@@ -78,11 +84,19 @@ def read_poses(path: str | Path) -> list[Any]:
     """Camera-to-world poses from JSON: a list of 4 x 4 matrices, or ``{"poses": [...]}``.
 
     Raises:
-        ValueError: unreadable JSON, no poses, a pose not 4 x 4 and finite with last row
-            ``[0, 0, 0, 1]``.
+        ValueError: not a regular file, unreadable JSON, no poses, a pose not 4 x 4 and
+            finite with last row ``[0, 0, 0, 1]``, a rotation block that is not a rotation
+            (orthonormal with determinant +1, within round-off: an all-zero or scaled
+            block would render an empty or distorted view).
     """
     import numpy as np
 
+    from ..batch.io import DepthFileError, check_regular_file
+
+    try:
+        check_regular_file(path)
+    except DepthFileError as err:
+        raise ValueError(f"--poses {err}") from err
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as err:
@@ -100,8 +114,59 @@ def read_poses(path: str | Path) -> list[Any]:
         if pose.shape != (4, 4) or not np.isfinite(pose).all() or not np.allclose(pose[3], (0, 0, 0, 1)):
             raise ValueError(f"{path}: pose {i} must be a finite 4 x 4 matrix with last row [0, 0, 0, 1], "
                              f"got {pose.tolist()}")
+        R = pose[:3, :3]
+        error = float(np.abs(R.T @ R - np.eye(3)).max())
+        if error > _ROTATION_TOLERANCE or np.linalg.det(R) < 0:
+            raise ValueError(f"{path}: pose {i}'s 3 x 3 rotation must be orthonormal with determinant +1 "
+                             f"(max |R^T R - I| = {error:.3g}, det = {np.linalg.det(R):.3g}), got {R.tolist()}")
         poses.append(pose)
     return poses
+
+
+def check_mesh_file(path: str | Path) -> None:
+    """Raise ValueError naming ``path`` unless it is a regular file that looks complete.
+
+    A binary STL must be exactly ``84 + 50 N`` bytes for the ``N`` triangles its header
+    gives (the STL format, 3D Systems 1989), so a truncated one is named as such rather
+    than reported through a reader's fallback (trimesh then tries to read it as text).
+    """
+    import stat
+
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode
+    except OSError as err:
+        raise ValueError(f"mesh file {path}: cannot read ({type(err).__name__}: {err.strerror or err})") from err
+    if not stat.S_ISREG(mode):
+        raise ValueError(f"mesh file {path} is not a regular file")
+    if path.suffix.lower() != ".stl":
+        return
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(84)
+    if head[:5].lower() == b"solid" and b"\0" not in head[:80]:
+        return  # ASCII STL: the reader checks its syntax
+    if len(head) < 84:
+        raise ValueError(f"mesh file {path} is a truncated binary STL: {size} bytes, shorter than the 84-byte header")
+    count = int.from_bytes(head[80:84], "little")
+    if size != 84 + 50 * count:
+        raise ValueError(f"mesh file {path} is a truncated or damaged binary STL: its header gives {count} "
+                         f"triangles ({84 + 50 * count} bytes), the file has {size} bytes")
+
+
+def _read_mesh(path: Path) -> Any:
+    """:func:`ssao_torch.truth.scenes.load_mesh` after :func:`check_mesh_file`, every failure a
+    ValueError naming the file."""
+    from .scenes import load_mesh
+
+    check_mesh_file(path)
+    try:
+        return load_mesh(path)
+    except ValueError as err:
+        if isinstance(err.__cause__, ImportError):  # a reader's optional fallback, not the real problem
+            raise ValueError(f"mesh file {path} cannot be read: truncated or not a mesh trimesh reads "
+                             f"(its fallback reader failed: {err.__cause__})") from err
+        raise
 
 
 def _vector(text: str) -> tuple[float, float, float]:
@@ -114,23 +179,24 @@ def _vector(text: str) -> tuple[float, float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ..batch.io import DEPTH_FORMATS, OUTPUT_FORMATS
+    from ..cli.checks import folder_name, positive_float, positive_int
 
     parser.add_argument("mesh", type=Path, help="mesh file (OBJ, PLY, STL, GLB, OFF, ...)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder (created if missing)")
+    parser.add_argument("--out", required=True, type=folder_name, help="output folder (created if missing)")
     views = parser.add_mutually_exclusive_group(required=True)
     views.add_argument("--poses", type=Path, help="JSON list of 4x4 camera-to-world matrices (OpenCV axes)")
-    views.add_argument("--orbit", type=int, metavar="N", help="N views evenly around the mesh")
+    views.add_argument("--orbit", type=positive_int, metavar="N", help="N views evenly around the mesh")
     parser.add_argument("--elevation", type=float, default=30.0, help="orbit elevation in degrees (default 30)")
     parser.add_argument("--up", type=_vector, default=(0.0, 0.0, 1.0), metavar="X,Y,Z",
                         help="world up axis of the orbit (default 0,0,1)")
-    parser.add_argument("--width", type=int, default=320, help="image width in pixels (default 320)")
-    parser.add_argument("--height", type=int, default=240, help="image height in pixels (default 240)")
+    parser.add_argument("--width", type=positive_int, default=320, help="image width in pixels (default 320)")
+    parser.add_argument("--height", type=positive_int, default=240, help="image height in pixels (default 240)")
     parser.add_argument("--fov", type=float, default=60.0, help="horizontal field of view, degrees (default 60)")
     parser.add_argument("--depth-format", choices=tuple(DEPTH_FORMATS), default="npy",
                         help="depth map files: npy, tiff or exr (float32, 0 = background)")
     parser.add_argument("--reference", action="store_true", help="also ray-traced reference AO in OUT/reference")
-    parser.add_argument("--radius", type=float, help="AO radius in scene units (needed with --reference)")
-    parser.add_argument("--rays", type=int, default=256, help="reference rays per pixel (default 256)")
+    parser.add_argument("--radius", type=positive_float, help="AO radius in scene units (needed with --reference)")
+    parser.add_argument("--rays", type=positive_int, default=256, help="reference rays per pixel (default 256)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the reference rays")
     parser.add_argument("--format", dest="fmt", choices=tuple(OUTPUT_FORMATS), default="png16",
                         help="reference AO files (default png16)")
@@ -143,7 +209,7 @@ def main(args: argparse.Namespace) -> int:
     tqdm = require("tqdm", "truth").tqdm
 
     from ..camera import intrinsics_from_fov
-    from .scenes import load_mesh
+    from ..cli.checks import folder_problem
 
     def usage(message: str) -> int:
         print(f"ssao-torch render: error: {message}", file=sys.stderr)
@@ -155,9 +221,13 @@ def main(args: argparse.Namespace) -> int:
         return usage(f"--fov must be in (0, 180) degrees, got {args.fov}")
     if args.reference and (args.radius is None or not args.radius > 0):
         return usage(f"--reference needs --radius > 0 (scene units), got {args.radius}")
+    if not (math.isfinite(args.elevation) and -90 < args.elevation < 90):
+        return usage(f"--elevation must be in (-90, 90) degrees, got {args.elevation}")
     try:
-        mesh = load_mesh(args.mesh)
+        mesh = _read_mesh(args.mesh)
         K = intrinsics_from_fov(args.fov, args.height, args.width, dtype=torch.float64).numpy()  # (3, 3)
+        if not (np.isfinite(K.astype(np.float32)).all() and K[0, 0] > 0):
+            raise ValueError(f"--fov {args.fov} gives a focal length of {K[0, 0]:g} pixels, not finite in float32")
         if args.poses is not None:
             poses = read_poses(args.poses)
         else:
@@ -165,11 +235,13 @@ def main(args: argparse.Namespace) -> int:
             lo, hi = mesh.bounds
             poses = orbit_poses((lo + hi) / 2.0, float(np.linalg.norm(hi - lo)) / 2.0, args.orbit,
                                 fov_degrees=min(args.fov, vertical), elevation_degrees=args.elevation, up=args.up)
-        args.out.mkdir(parents=True, exist_ok=True)
-        if args.reference:
-            (args.out / "reference").mkdir(exist_ok=True)
     except (ValueError, OSError) as err:
         return usage(str(err))
+    for folder, option in ((args.out, "--out"), (args.out / "reference", "--out/reference")):
+        if option == "--out" or args.reference:
+            problem = folder_problem(folder, option)
+            if problem:
+                return usage(problem)
 
     done = skipped = 0
     try:
