@@ -226,7 +226,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         mesh = _read_mesh(args.mesh)
         K = intrinsics_from_fov(args.fov, args.height, args.width, dtype=torch.float64).numpy()  # (3, 3)
-        if not (np.isfinite(K.astype(np.float32)).all() and K[0, 0] > 0):
+        if not (np.abs(K).max() < np.finfo(np.float32).max and K[0, 0] > 0):
             raise ValueError(f"--fov {args.fov} gives a focal length of {K[0, 0]:g} pixels, not finite in float32")
         if args.poses is not None:
             poses = read_poses(args.poses)
