@@ -90,3 +90,24 @@ def test_eval_bad_options_before_any_work(tmp_path, capsys, monkeypatch, argv, w
     err = capsys.readouterr().err
     assert status == 2 and words in err and "Traceback" not in err, err
     assert (tmp_path / "FILE").read_text() == "a file"
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated", "folder"])
+def test_render_redoes_a_view_whose_files_are_damaged(tmp_path, mesh_file, capsys, damage):
+    argv = ["render", mesh_file, "--out", tmp_path / "v", "--orbit", 1, "--width", 16, "--height", 12]
+    assert _status(argv) == 0
+    depth = tmp_path / "v" / "view_000.npy"
+    good = depth.read_bytes()
+    if damage == "folder":
+        depth.unlink()
+        depth.mkdir()
+    else:
+        depth.write_bytes(b"" if damage == "empty" else good[:100])
+    capsys.readouterr()
+    status = _status(argv)
+    out, err = capsys.readouterr()
+    if damage == "folder":  # never replaced: refused before any view is rendered
+        assert status == 2 and "not a regular file at an output name" in err and depth.is_dir()
+    else:
+        assert status == 0 and "1 views rendered, 0 skipped" in out
+        assert depth.read_bytes() == good

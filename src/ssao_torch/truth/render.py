@@ -242,6 +242,9 @@ def main(args: argparse.Namespace) -> int:
             problem = folder_problem(folder, option)
             if problem:
                 return usage(problem)
+    blocked = _not_regular([p for i in range(len(poses)) for p in _view_paths(f"view_{i:03d}", args)])
+    if blocked:
+        return usage(f"not a regular file at an output name, not touched: {', '.join(map(str, blocked))}")
 
     done = skipped = 0
     try:
@@ -257,20 +260,65 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view_paths(name: str, args: argparse.Namespace) -> list[Path]:
+    """A view's files: depth map, sidecar, and (with --reference) the reference AO."""
+    from ..batch.io import DEPTH_FORMATS, OUTPUT_FORMATS
+
+    paths = [args.out / (name + DEPTH_FORMATS[args.depth_format]), args.out / f"{name}.json"]
+    if args.reference:
+        paths.append(args.out / "reference" / (name + OUTPUT_FORMATS[args.fmt]))
+    return paths
+
+
+def _not_regular(paths: list[Path]) -> list[Path]:
+    """The paths that exist as something other than a regular file (a folder, a FIFO, a link)."""
+    import stat
+
+    found = []
+    for path in paths:
+        try:
+            if not stat.S_ISREG(path.lstat().st_mode):
+                found.append(path)
+        except FileNotFoundError:
+            pass
+    return found
+
+
+def _complete(paths: list[Path], args: argparse.Namespace) -> bool:
+    """Whether a view's files are all there and complete: regular files, the depth map and the
+    reference decoding to ``height x width``, the sidecar readable. A 0-byte, truncated or
+    missing file, or a folder at one of the names, means the view is rendered again."""
+    from ..batch.io import DepthFileError, read_depth, read_sidecar, read_visibility
+
+    try:
+        if read_depth(paths[0]).shape != (args.height, args.width):
+            return False
+        read_sidecar(paths[1])
+        if len(paths) > 2:
+            from ..batch.io import check_regular_file
+
+            check_regular_file(paths[2])
+            if read_visibility(paths[2]).shape != (args.height, args.width):
+                return False
+    except (DepthFileError, OSError, ValueError):
+        return False
+    except Exception:  # a decoder's own error on a damaged file
+        return False
+    return True
+
+
 def _render_view(mesh: Any, K: Any, pose: Any, name: str, args: argparse.Namespace) -> bool:
-    """Render and write one view's files; False = skipped (they all exist)."""
+    """Render and write one view's files; False = skipped (they are all complete, :func:`_complete`)."""
     import numpy as np
     tqdm = require("tqdm", "truth").tqdm
 
-    from ..batch.io import DEPTH_FORMATS, OUTPUT_FORMATS, write_depth, write_sidecar, write_visibility
+    from ..batch.io import write_depth, write_sidecar, write_visibility
     from .reference import ray_traced_ao
     from .scenes import render_depth
 
-    depth_path = args.out / (name + DEPTH_FORMATS[args.depth_format])
-    paths = [depth_path, args.out / f"{name}.json"]
-    if args.reference:
-        paths.append(args.out / "reference" / (name + OUTPUT_FORMATS[args.fmt]))
-    if not args.overwrite and all(p.exists() for p in paths):
+    paths = _view_paths(name, args)
+    depth_path = paths[0]
+    if not args.overwrite and _complete(paths, args):
         return False
     depth = render_depth(mesh, K, args.height, args.width, pose=pose)[0, 0].numpy()  # (H, W)
     if not (depth > 0).any():
