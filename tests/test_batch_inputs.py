@@ -88,6 +88,12 @@ def test_a_sidecar_entry_that_is_no_number_is_refused(tmp_path, text):
         io.read_sidecar(tmp_path / "s.json")
 
 
+def test_a_sidecar_k_off_the_intrinsics_pattern_is_refused(tmp_path):
+    (tmp_path / "s.json").write_text('{"K": [[20, 0, 7.5], [3, 20, 5.5], [0, 0, 1]]}')
+    with pytest.raises(io.DepthFileError, match=r"K must be finite, \[\[fx, s, cx\], \[0, fy, cy\]"):
+        io.read_sidecar(tmp_path / "s.json")
+
+
 def test_max_depth_makes_a_stored_sky_background(tmp_path, capsys):
     depth = _depth()
     depth[:4] = np.finfo(np.float32).max  # a sky stored as a huge constant

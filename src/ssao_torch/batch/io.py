@@ -316,9 +316,10 @@ def read_sidecar(path: str | os.PathLike) -> np.ndarray:
         raise DepthFileError(path, f"intrinsics must be numbers, got {entries!r}") from err
     if K.shape != (3, 3):
         raise DepthFileError(path, f"'K' must be 3 x 3, got shape {K.shape}")
-    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and (K[2] == (0.0, 0.0, 1.0)).all()):
-        raise DepthFileError(path, f"K must be finite with fx > 0, fy > 0 and last row [0, 0, 1], got "
-                                   f"{K.tolist()}")
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and (K[2] == (0.0, 0.0, 1.0)).all()
+            and K[1, 0] == 0.0):
+        raise DepthFileError(path, f"K must be finite, [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx > 0 and "
+                                   f"fy > 0, got {K.tolist()}")
     return K
 
 
