@@ -149,7 +149,7 @@ class TestSidecar:
         ('{"fx": "a", "fy": 1, "cx": 0, "cy": 0}', "intrinsics must be numbers"),
         ('{"K": [[1, 0], [0, 1]]}', r"'K' must be 3 x 3, got shape \(2, 2\)"),
         ('{"fx": -1, "fy": 1, "cx": 0, "cy": 0}', "fx > 0"),
-        ('{"K": [[1, 0, 0], [0, 1, 0], [0, 1, 1]]}', r"last row \[0, 0, 1\]"),
+        ('{"K": [[1, 0, 0], [0, 1, 0], [0, 1, 1]]}', r"\[0, 0, 1\]\] with fx > 0"),
     ])
     def test_bad_sidecar_named(self, tmp_path, text, match):
         path = tmp_path / "s.json"
