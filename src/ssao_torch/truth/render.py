@@ -256,7 +256,7 @@ def main(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"interrupted: {done} views rendered, {skipped} skipped; run the same command again to resume")
         return 130
-    print(f"{done} views rendered, {skipped} skipped (already there), in {args.out}")
+    print(f"{done} views rendered, {skipped} skipped (complete), in {args.out}")
     return 0
 
 
