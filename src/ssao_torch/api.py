@@ -20,12 +20,22 @@ from .methods import METHODS, REGISTRY, Method
 from .methods.auerbach import ANGLE_MODES, AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
 from .ops import Ops, make_ops
+from .units import to_units
 
 __all__ = ["METHODS", "ssao", "SSAO", "auerbach_occlusion", "gtao_bent_normals", "make_settings", "prepare", "finish",
            "Call"]
 
 
 _LOW_PRECISION = (torch.float16, torch.bfloat16)
+
+#: K's off-pattern entries within this (times max(fx, fy) for K[0, 1] and K[1, 0]) are
+#: round-off (an optimiser step, a finite difference) and read as the pattern's 0 and 1.
+K_TOLERANCE = 1e-5
+
+#: fx, fy accepted, in pixels (perspective) or pixels per radius (orthographic, in the
+#: methods' unit of :mod:`ssao_torch.units`): a field of view from a fraction of a degree
+#: up to nearly 180 degrees over thousands of pixels; beyond it the pixel rays overflow.
+FOCAL_RANGE = (1e-3, 1e7)
 
 
 # --------------------------------------------------------------------------- checks
@@ -76,9 +86,30 @@ def _check_K(K: Any, batch: int, dtype: torch.dtype, device: torch.device) -> Te
         raise ValueError("K must be finite, got NaN or inf entries")
     if not bool(((kd[:, 0, 0] > 0) & (kd[:, 1, 1] > 0)).all()):
         raise ValueError(f"K must have fx > 0 and fy > 0, got fx = {kd[:, 0, 0].tolist()}, fy = {kd[:, 1, 1].tolist()}")
-    if not bool((kd[:, 2] == torch.tensor([0.0, 0.0, 1.0], dtype=dtype, device=device)).all()):
-        raise ValueError(f"K's last row must be [0, 0, 1], got {kd[:, 2].tolist()}")
-    return K
+    f = torch.maximum(kd[:, 0, 0], kd[:, 1, 1])
+    pattern = [((0, 1), 0.0, f), ((1, 0), 0.0, f), ((2, 0), 0.0, None), ((2, 1), 0.0, None), ((2, 2), 1.0, None)]
+    for (i, j), want, relative in pattern:
+        tol = K_TOLERANCE * (relative if relative is not None else 1.0)
+        off = (kd[:, i, j] - want).abs()
+        if not bool((off <= tol).all()):
+            raise ValueError(f"K[{i}, {j}] must be {want} (an intrinsics matrix [[fx, 0, cx], [0, fy, cy], "
+                             f"[0, 0, 1]], skew unsupported; round-off up to {K_TOLERANCE:g} relative allowed), "
+                             f"got {kd[:, i, j].tolist()}")
+    # The pattern's entries are set exactly: within round-off the output does not depend on
+    # them at all (their gradient is 0, and a finite difference sees no change either).
+    zero, one = torch.zeros_like(K[:, 0, 0]), torch.ones_like(K[:, 0, 0])
+    rows = (K[:, 0, 0], zero, K[:, 0, 2], zero, K[:, 1, 1], K[:, 1, 2], zero, zero, one)
+    return torch.stack(rows, dim=1).view(batch, 3, 3)
+
+
+def _check_focal(K: Tensor, orthographic: bool) -> None:
+    """fx, fy of K in the methods' unit (:mod:`ssao_torch.units`) within :data:`FOCAL_RANGE`."""
+    lo, hi = FOCAL_RANGE
+    kd = K.detach()
+    for name, x in (("fx", kd[:, 0, 0]), ("fy", kd[:, 1, 1])):
+        if not bool(((x >= lo) & (x <= hi)).all()):
+            unit = "pixels per radius (orthographic: fx, fy times the radius)" if orthographic else "pixels"
+            raise ValueError(f"K's {name} must be in [{lo:g}, {hi:g}] {unit}, got {x.tolist()}")
 
 
 def _check_radius(radius: Any, batch: int, dtype: torch.dtype, device: torch.device, optional: bool,
@@ -99,6 +130,18 @@ def _check_radius(radius: Any, batch: int, dtype: torch.dtype, device: torch.dev
     if not bool((torch.isfinite(r.detach()) & (r.detach() > 0)).all()):
         raise ValueError(f"radius must be finite and > 0, got {r.detach().tolist()}")
     return r.reshape(-1).expand(batch)
+
+
+def _check_max_depth(max_depth: Any) -> float | None:
+    """None, or a positive number (inf = no limit): depths above it are background."""
+    if max_depth is None:
+        return None
+    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, float)):
+        raise TypeError(f"max_depth must be a positive float or None, got {type(max_depth).__name__}")
+    value = float(max_depth)
+    if not value > 0:  # NaN fails too
+        raise ValueError(f"max_depth must be > 0 (or None), got {value}")
+    return None if math.isinf(value) else value
 
 
 def make_settings(method: str, **settings: Any):
@@ -125,13 +168,18 @@ def make_settings(method: str, **settings: Any):
 
 
 def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool = False,
-         normals: Tensor | None = None, orthographic: bool = False, **settings: Any) -> Tensor:
+         normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
+         **settings: Any) -> Tensor:
     """Ambient visibility from a batch of depth maps.
 
     Args:
         depth: ``(B, 1, H, W)`` linear view-space z in scene units; float32/float64
-            (float16/bfloat16 computed in float32). Background: ``<= 0``, NaN or inf.
-        K: ``(B, 3, 3)`` or ``(3, 3)`` intrinsics in pixels (OpenCV camera).
+            (float16/bfloat16 computed in float32). Background: ``<= 0``, NaN, inf, above
+            ``max_depth``, or outside ``2**-32 .. 2**32`` times the radius (a huge finite
+            sky constant, a subnormal depth; see :mod:`ssao_torch.units`).
+        K: ``(B, 3, 3)`` or ``(3, 3)`` intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in
+            pixels (OpenCV camera); no skew. Off-pattern entries within round-off
+            (:data:`K_TOLERANCE`) read as the pattern; ``fx, fy`` in :data:`FOCAL_RANGE`.
         method: one of :data:`METHODS`.
         radius: world-space radius of the occlusion neighbourhood in scene units, a float or
             a ``()``/``(B,)`` tensor (learnable). ``None`` only for ``"auerbach"`` (its
@@ -142,6 +190,8 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         normals: optional ``(B, 3, H, W)`` unit view-space normals; reconstructed from depth
             when absent. Methods without normals ignore them.
         orthographic: treat K as an orthographic camera (fx, fy in pixels per scene unit).
+        max_depth: depths above it (scene units) are background, e.g. a sky stored as a
+            large constant; a positive number or None (no limit).
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:
@@ -156,7 +206,7 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         ((2, 1, 24, 32), True)
     """
     call = prepare(depth, K, method=method, radius=radius, soft=soft, normals=normals,
-                   orthographic=orthographic, **settings)
+                   orthographic=orthographic, max_depth=max_depth, **settings)
     vis = call.method.visibility(call.frame, call.radius, call.settings, call.ops)  # (B, 1, H, W)
     return finish(vis, call, depth.dtype)
 
@@ -173,8 +223,13 @@ class Call:
 
 
 def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool = False,
-            normals: Tensor | None = None, orthographic: bool = False, **settings: Any) -> Call:
+            normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
+            **settings: Any) -> Call:
     """Validate every argument of :func:`ssao` and build the method's inputs.
+
+    The frame, K and radius of the returned call are in the methods' unit
+    (:func:`ssao_torch.units.to_units`: depth and radius divided by a power of two near the
+    radius), which the visibility does not depend on.
 
     Raises:
         TypeError, ValueError: as :func:`ssao` documents.
@@ -200,7 +255,10 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     tau = _check_temperature(config.temperature, type(config).DEFAULT_TEMPERATURE)
     # straight_through means hard forward, soft backward, whatever ``soft`` says.
     ops = make_ops(soft or config.straight_through, tau, tau, straight_through=config.straight_through)
-    frame = build_frame(depth.to(dtype), K3, normals, orthographic=orthographic, with_normals=entry.uses_normals)
+    limit = _check_max_depth(max_depth)
+    d, K3, r, _ = to_units(depth.to(dtype), K3, r, max_depth=limit, orthographic=orthographic)
+    _check_focal(K3, orthographic)
+    frame = build_frame(d, K3, normals, orthographic=orthographic, with_normals=entry.uses_normals)
     return Call(frame=frame, radius=r, settings=config, ops=ops, method=entry)
 
 
@@ -225,7 +283,7 @@ def finish(vis: Tensor, call: Call, dtype: torch.dtype) -> Tensor:
 
 
 def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft: bool = False,
-                      normals: Tensor | None = None, orthographic: bool = False,
+                      normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
                       **settings: Any) -> tuple[Tensor, Tensor]:
     """GTAO visibility and bent normals (Jimenez et al. 2016) from a batch of depth maps.
 
@@ -244,7 +302,7 @@ def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft:
         ((1, 3, 8, 8), True)
     """
     call = prepare(depth, K, method="gtao", radius=radius, soft=soft, normals=normals,
-                   orthographic=orthographic, **settings)
+                   orthographic=orthographic, max_depth=max_depth, **settings)
     vis, bent = gtao_visibility_and_bent_normals(call.frame, call.radius, call.settings, call.ops)
     if call.settings.denoise > 0:
         bent = depth_aware_blur(bent, call.frame.depth, call.frame.valid, call.settings.denoise)
@@ -260,6 +318,9 @@ def _check_temperature(temperature: Any, default: float) -> float | Tensor:
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"temperature must be finite and > 0, got {value}")
     return temperature
+
+
+_AUERBACH_TAPS = 24  # the seed kernel's taps: occlusion counts at most one per tap
 
 
 def auerbach_occlusion(buffer: Tensor, *, soft: bool = False, temperature: float | None = None,
@@ -289,10 +350,11 @@ def auerbach_occlusion(buffer: Tensor, *, soft: bool = False, temperature: float
         raise ValueError(f"angles must be one of {ANGLE_MODES}, got {angles!r}")
     tau = _check_temperature(temperature, AuerbachSettings.DEFAULT_TEMPERATURE)
     ops = make_ops(soft, tau, tau)
-    x = buffer.to(dtype)
+    x, _, _, _ = to_units(buffer.to(dtype), None, None)  # the ratio kernel is scale-free
     valid = valid_mask(x)
     occ = depth_ratio_occlusion(fill_background(x, valid), ops, angles=angles)
-    occ = torch.where(valid, occ, torch.zeros_like(occ))
+    # The soft window is a difference of sigmoids, which round-off can take below 0.
+    occ = torch.where(valid, occ.clamp(0.0, float(_AUERBACH_TAPS)), torch.zeros_like(occ))
     return occ.to(buffer.dtype).contiguous()
 
 
@@ -315,9 +377,11 @@ class SSAO(nn.Module):
     """
 
     def __init__(self, method: str, radius: float | Tensor | None, soft: bool = False,
-                 orthographic: bool = False, **settings: Any) -> None:
+                 orthographic: bool = False, max_depth: float | None = None, **settings: Any) -> None:
         super().__init__()
         make_settings(method, **settings)  # fail at construction, not at the first call
+        _check_max_depth(max_depth)
+        self.max_depth = max_depth
         self.method = method
         self.soft = soft
         self.orthographic = orthographic
@@ -343,7 +407,7 @@ class SSAO(nn.Module):
         args = self._arguments()
         radius = args.pop("radius")
         return ssao(depth, K, method=self.method, radius=radius, soft=self.soft, normals=normals,
-                    orthographic=self.orthographic, **args)
+                    orthographic=self.orthographic, max_depth=self.max_depth, **args)
 
     def extra_repr(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self._plain.items())

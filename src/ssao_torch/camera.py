@@ -95,18 +95,20 @@ def fill_background(depth: Tensor, valid: Tensor) -> Tensor:
 
     A far fill means that a tap landing on background sees a surface far behind the
     receiver: it never occludes (a horizon far below, a depth ratio far from the window).
-    ``torch.where`` routes no gradient into the filled pixels, and NaN/inf never reach the
-    arithmetic.
+    ``torch.where`` routes no gradient into the background pixels' own values, and NaN/inf
+    never reach the arithmetic. The fill is a function of the largest valid depth and keeps
+    its gradient: a tap that blends a silhouette with the background depends on that pixel,
+    and autograd sees it (no output depends on an input through a path without gradient).
 
     Args:
         depth: ``(B, 1, H, W)`` linear depth; valid: ``(B, 1, H, W)`` bool.
 
     Returns:
         ``(B, 1, H, W)`` depth, finite everywhere; background = 4 * (largest valid depth) + 1
-        of its batch item (a constant, no gradient).
+        of its batch item.
     """
     safe = torch.where(valid, depth, torch.zeros((), dtype=depth.dtype, device=depth.device))
-    far = safe.detach().flatten(1).amax(dim=1).view(-1, 1, 1, 1) * 4.0 + 1.0
+    far = safe.flatten(1).amax(dim=1).view(-1, 1, 1, 1) * 4.0 + 1.0
     return torch.where(valid, safe, far)
 
 

@@ -203,6 +203,24 @@ def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int
     return lo, max(hi, lo + 1)
 
 
+#: normalised coordinates beyond this read the clamped edge texel, like any off-image tap.
+_OFF_IMAGE = 2.0
+
+
+def _safe_grid(grid: Tensor) -> Tensor:
+    """A grid ``grid_sample`` can always take: NaN becomes an off-image tap, and every
+    coordinate is clamped to ``[-2, 2]``.
+
+    With ``padding_mode="border"`` a coordinate beyond ``[-1, 1]`` reads the edge texel and
+    has no gradient in the coordinate, so the clamp changes neither values nor gradients of
+    any finite grid; it keeps NaN and huge coordinates (an extreme soft temperature, a tap
+    taken at an enormous pixel footprint) out of ``grid_sample``, whose backward is not safe
+    on them.
+    """
+    safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
+    return safe.clamp_(-_OFF_IMAGE, _OFF_IMAGE)  # in place on the fresh copy only
+
+
 def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
     """``(B, C, H, W)`` image rows ``[lo, hi)`` and ``(B or 1, S, h, W, 2)`` normalised
     coordinates of that band -> ``(B, S, C, h, W)``; one ``grid_sample`` per batch item with
@@ -210,7 +228,7 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
     b, c, _, w = image.shape
     s = grid.shape[1]
     band = image[:, :, lo:hi]  # (B, C, hb, W), a view
-    grid = grid.to(image.dtype)
+    grid = _safe_grid(grid.to(image.dtype))
     outs = []
     for i in range(b):
         src = band[i : i + 1].expand(s, c, hi - lo, w)  # (S, C, hb, W)
