@@ -181,7 +181,8 @@ class TestValidation:
         (torch.eye(3).expand(1, 1, 3, 3), ValueError, r"got \(1, 1, 3, 3\)"),
         (torch.full((3, 3), float("nan")), ValueError, "finite"),
         (torch.diag(torch.tensor([-1.0, 1.0, 1.0])), ValueError, "fx > 0"),
-        (torch.ones(3, 3), ValueError, "last row"),
+        (torch.ones(3, 3), ValueError, r"K\[0, 1\] must be 0"),
+        (torch.eye(3) + torch.tensor([[0.0, 0, 0], [0, 0, 0], [0, 0.5, 0]]), ValueError, r"K\[2, 1\] must be 0"),
     ])
     def test_bad_K(self, K, exc, match):
         with pytest.raises(exc, match=match):

@@ -1,0 +1,40 @@
+"""Gradients see every dependency: float64 gradcheck of every method next to background.
+
+The background is filled at a depth derived from the largest valid depth; a tap blending a
+silhouette with the background depends on that pixel, so the fill keeps its gradient. The
+check covers depth, the intrinsics (fx, fy, cx, cy) and the radius, in soft mode.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ssao_torch.api import ssao
+from ssao_torch.camera import intrinsics_from_fov
+from ssao_torch.methods import REGISTRY
+
+H, W = 8, 10
+
+
+def _depth() -> torch.Tensor:
+    g = torch.Generator().manual_seed(3)
+    d = 2.0 + 0.3 * torch.rand(1, 1, H, W, generator=g, dtype=torch.float64)
+    d[..., :3, :4] = 0.0  # background next to a silhouette
+    d[..., 5:, 7:] = float("nan")
+    return d
+
+
+@pytest.mark.parametrize("method", sorted(REGISTRY))
+def test_gradcheck_depth_intrinsics_radius_with_background(method):
+    depth = _depth().requires_grad_(True)
+    k0 = intrinsics_from_fov(60.0, H, W, dtype=torch.float64)
+    fxfycxcy = torch.stack((k0[0, 0], k0[1, 1], k0[0, 2], k0[1, 2])).clone().requires_grad_(True)
+    radius = torch.tensor(0.5, dtype=torch.float64, requires_grad=True)
+
+    def fn(d, p, r):
+        zero, one = torch.zeros_like(p[0]), torch.ones_like(p[0])
+        K = torch.stack((p[0], zero, p[2], zero, p[1], p[3], zero, zero, one)).view(3, 3)
+        return ssao(d, K, method=method, radius=r, soft=True)
+
+    assert torch.autograd.gradcheck(fn, (depth, fxfycxcy, radius), eps=1e-6, atol=1e-5, rtol=1e-3)
