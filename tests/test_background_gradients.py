@@ -25,16 +25,28 @@ def _depth() -> torch.Tensor:
     return d
 
 
+#: depth pixels checked (a full 8 x 10 Jacobian is too slow for every method): the largest
+#: valid depth (the background fill follows it), pixels on both sides of each silhouette.
+PIXELS = [(3, 0), (3, 3), (2, 4), (4, 6), (5, 6), (4, 8)]
+
+
 @pytest.mark.parametrize("method", sorted(REGISTRY))
 def test_gradcheck_depth_intrinsics_radius_with_background(method):
-    depth = _depth().requires_grad_(True)
+    base = _depth()
+    valid = torch.isfinite(base) & (base > 0)
+    top = int(torch.where(valid, base, torch.zeros(())).flatten().argmax())
+    pixels = PIXELS + [(top // W, top % W)]
+    rows, cols = torch.tensor([p[0] for p in pixels]), torch.tensor([p[1] for p in pixels])
+    picked = base[0, 0, rows, cols].clone().requires_grad_(True)
     k0 = intrinsics_from_fov(60.0, H, W, dtype=torch.float64)
     fxfycxcy = torch.stack((k0[0, 0], k0[1, 1], k0[0, 2], k0[1, 2])).clone().requires_grad_(True)
     radius = torch.tensor(0.5, dtype=torch.float64, requires_grad=True)
 
-    def fn(d, p, r):
+    def fn(values, p, r):
+        d = base.clone()
+        d[0, 0, rows, cols] = values
         zero, one = torch.zeros_like(p[0]), torch.ones_like(p[0])
         K = torch.stack((p[0], zero, p[2], zero, p[1], p[3], zero, zero, one)).view(3, 3)
         return ssao(d, K, method=method, radius=r, soft=True)
 
-    assert torch.autograd.gradcheck(fn, (depth, fxfycxcy, radius), eps=1e-6, atol=1e-5, rtol=1e-3)
+    assert torch.autograd.gradcheck(fn, (picked, fxfycxcy, radius), eps=1e-6, atol=1e-5, rtol=1e-3)

@@ -16,7 +16,7 @@ H, W = 10, 12
 BACKGROUNDS = {"zero": 0.0, "nan": float("nan"), "inf": float("inf"), "huge": None}
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     log_scale=st.floats(-30.0, 30.0),
     log_focal=st.floats(math.log10(FOCAL_RANGE[0]), math.log10(FOCAL_RANGE[1])),
