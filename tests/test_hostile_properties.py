@@ -39,7 +39,7 @@ def test_hostile_inputs_give_finite_visibility(log_scale, log_focal, background,
     for soft in (False, True):
         vis = ssao(d, K, method=method, radius=0.5 * scale, soft=soft)
         assert torch.isfinite(vis).all()
-        assert float(vis.min()) >= 0.0 and float(vis.max()) <= 1.0
+        assert float(vis.detach().min()) >= 0.0 and float(vis.detach().max()) <= 1.0
         assert (vis[mask] == 1).all()
     (grad,) = torch.autograd.grad(vis.sum(), d)
     assert torch.isfinite(grad).all()
