@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+import ssao_torch
 from ssao_torch.multibounce import multi_bounce
 
 
@@ -100,3 +101,42 @@ class TestMultiBounce:
             multi_bounce(v, torch.full((1, 3, 4, 4), -0.1))
         with pytest.raises(TypeError, match="albedo"):
             multi_bounce(v, torch.ones(1, 1, 4, 4, dtype=torch.int32))
+
+
+# --------------------------------------------------------------------------- through ssao()
+
+
+@pytest.mark.parametrize("method", ssao_torch.METHODS)
+def test_albedo_option_of_every_method(method):
+    from ssao_torch.camera import intrinsics_from_fov
+
+    depth = torch.full((2, 1, 12, 16), 2.0, dtype=torch.float64)
+    depth[..., 6:, :] = 1.6  # a step: some occlusion
+    depth[0, 0, 0, 0] = 0.0  # background
+    K = intrinsics_from_fov(60.0, 12, 16, dtype=torch.float64)
+    single = ssao_torch.ssao(depth, K, method=method, radius=0.5)
+    rgb = torch.tensor([0.9, 0.5, 0.1], dtype=torch.float64).view(1, 3, 1, 1)
+    multi = ssao_torch.ssao(depth, K, method=method, radius=0.5, albedo=rgb)
+    assert multi.shape == (2, 3, 12, 16) and multi.dtype == depth.dtype
+    assert torch.equal(multi, multi_bounce(single, rgb))
+    assert bool((multi >= single - 1e-12).all()) and float(multi[0, :, 0, 0].min()) == 1.0
+
+
+def test_albedo_is_learned_through_the_module():
+    from ssao_torch.camera import intrinsics_from_fov
+
+    depth = torch.full((1, 1, 12, 16), 2.0)
+    depth[..., 6:, :] = 1.6
+    albedo = torch.nn.Parameter(torch.tensor(0.6))
+    ao = ssao_torch.SSAO(method="gtao", radius=0.5, soft=True, albedo=albedo)
+    assert [name for name, _ in ao.named_parameters()] == ["albedo"]
+    ao(depth, intrinsics_from_fov(60.0, 12, 16)).sum().backward()
+    assert albedo.grad is not None and float(albedo.grad) > 0  # brighter albedo, more light
+
+
+def test_albedo_is_checked_by_name():
+    from ssao_torch.camera import intrinsics_from_fov
+
+    with pytest.raises(ValueError, match="albedo"):
+        ssao_torch.ssao(torch.full((1, 1, 8, 8), 2.0), intrinsics_from_fov(60.0, 8, 8), method="crytek",
+                        radius=0.5, albedo=1.5)

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 from .camera import fill_background, valid_mask
 from .denoise import depth_aware_blur
 from .frame import Frame, build_frame
+from .multibounce import multi_bounce
 from .methods import METHODS, REGISTRY, Method
 from .methods.auerbach import ANGLE_MODES, AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
@@ -169,7 +170,7 @@ def make_settings(method: str, **settings: Any):
 
 def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool = False,
          normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
-         **settings: Any) -> Tensor:
+         albedo: float | Tensor | None = None, **settings: Any) -> Tensor:
     """Ambient visibility from a batch of depth maps.
 
     Args:
@@ -192,11 +193,15 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         orthographic: treat K as an orthographic camera (fx, fy in pixels per scene unit).
         max_depth: depths above it (scene units) are background, e.g. a sky stored as a
             large constant; a positive number or None (no limit).
+        albedo: None (single-bounce visibility, the default) or the surface's diffuse albedo
+            in [0, 1] for multi-bounce visibility (:func:`ssao_torch.multibounce.multi_bounce`,
+            Jimenez et al. 2016, sec. 5): a float, or a ``(B, 1, H, W)`` / ``(B, 3, H, W)``
+            tensor (learnable; size-1 dimensions broadcast).
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:
-        ``(B, 1, H, W)`` visibility in [0, 1] (1 = unoccluded), depth's dtype and device;
-        exactly 1 on background pixels, never NaN.
+        ``(B, C, H, W)`` visibility in [0, 1] (1 = unoccluded), depth's dtype and device;
+        exactly 1 on background pixels, never NaN. ``C`` is 1, or albedo's channels.
 
     Example:
         >>> from ssao_torch.camera import intrinsics_from_fov
@@ -208,7 +213,10 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
     call = prepare(depth, K, method=method, radius=radius, soft=soft, normals=normals,
                    orthographic=orthographic, max_depth=max_depth, **settings)
     vis = call.method.visibility(call.frame, call.radius, call.settings, call.ops)  # (B, 1, H, W)
-    return finish(vis, call, depth.dtype)
+    vis = finish(vis, call, depth.dtype)
+    if albedo is None:
+        return vis
+    return multi_bounce(vis, albedo).to(depth.dtype).contiguous()  # (B, C, H, W); 1 stays 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -377,7 +385,8 @@ class SSAO(nn.Module):
     """
 
     def __init__(self, method: str, radius: float | Tensor | None, soft: bool = False,
-                 orthographic: bool = False, max_depth: float | None = None, **settings: Any) -> None:
+                 orthographic: bool = False, max_depth: float | None = None,
+                 albedo: float | Tensor | None = None, **settings: Any) -> None:
         super().__init__()
         make_settings(method, **settings)  # fail at construction, not at the first call
         _check_max_depth(max_depth)
@@ -387,7 +396,7 @@ class SSAO(nn.Module):
         self.orthographic = orthographic
         self._tensor_names: list[str] = []
         self._plain: dict[str, Any] = {}
-        for name, value in [("radius", radius), *settings.items()]:
+        for name, value in [("radius", radius), ("albedo", albedo), *settings.items()]:
             if isinstance(value, nn.Parameter):
                 self.register_parameter(name, value)
                 self._tensor_names.append(name)
@@ -405,10 +414,10 @@ class SSAO(nn.Module):
     def forward(self, depth: Tensor, K: Tensor, normals: Tensor | None = None) -> Tensor:
         """``(B, 1, H, W)`` depth, ``(B, 3, 3)``/``(3, 3)`` K -> ``(B, 1, H, W)`` visibility."""
         args = self._arguments()
-        radius = args.pop("radius")
+        radius, albedo = args.pop("radius"), args.pop("albedo")
         return ssao(depth, K, method=self.method, radius=radius, soft=self.soft, normals=normals,
-                    orthographic=self.orthographic, max_depth=self.max_depth, **args)
+                    orthographic=self.orthographic, max_depth=self.max_depth, albedo=albedo, **args)
 
     def extra_repr(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self._plain.items())
+        args = ", ".join(f"{k}={v!r}" for k, v in self._plain.items() if v is not None)
         return f"method={self.method!r}, soft={self.soft}" + (", " + args if args else "")

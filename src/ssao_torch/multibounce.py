@@ -71,11 +71,13 @@ def _check_visibility(visibility) -> None:
 
 
 def _check_albedo(albedo, visibility: Tensor) -> Tensor | float:
-    """A float in [0, 1], or a ``(B | 1, 1 | 3, H | 1, W | 1)`` floating tensor in [0, 1]."""
+    """A float in [0, 1], or a ``()`` or ``(B | 1, 1 | 3, H | 1, W | 1)`` floating tensor in [0, 1]."""
     if isinstance(albedo, Tensor):
         if not albedo.is_floating_point():
             raise TypeError(f"albedo must be a floating-point tensor, got {albedo.dtype}")
         b, _, h, w = visibility.shape
+        if albedo.dim() == 0:  # one learnable grey albedo for every pixel
+            albedo = albedo.view(1, 1, 1, 1)
         ok = (albedo.dim() == 4 and albedo.shape[1] in (1, 3) and albedo.shape[0] in (1, b)
               and albedo.shape[2] in (1, h) and albedo.shape[3] in (1, w))
         if not ok:
@@ -102,8 +104,8 @@ def multi_bounce(visibility: Tensor, albedo: Tensor | float) -> Tensor:
 
     Args:
         visibility: ``(B, 1, H, W)`` single-bounce ambient visibility in [0, 1] (1 = open).
-        albedo: diffuse albedo in [0, 1] (unitless reflectance): a float, or a tensor of shape
-            ``(B, 1, H, W)`` (grey) or ``(B, 3, H, W)`` (per colour channel); a dimension of
+        albedo: diffuse albedo in [0, 1] (unitless reflectance): a float, a ``()`` tensor, or a
+            tensor of shape ``(B, 1, H, W)`` (grey) or ``(B, 3, H, W)`` (per colour channel); a dimension of
             size 1 broadcasts (``(1, 3, 1, 1)``: one colour for all pixels).
 
     Returns:
