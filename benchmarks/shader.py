@@ -8,7 +8,7 @@ by LLVM to SIMD code and run on all cores (``LP_NUM_THREADS``, default: the core
 The texture is R32F with ``GL_LINEAR`` filtering and ``GL_CLAMP_TO_EDGE``: the same texel
 centres and clamp as ``grid_sample(align_corners=False, padding_mode="border")``. Texture
 row 0 is image row 0 and ``gl_FragCoord.y = v + 1/2``, so no flip is needed either way.
-The angles are passed as ``(cos a, sin a)`` of the torch code's angles, so the "seed"
+The angles are passed as ``(cos a, sin a)`` of the torch code's angles, so the "original"
 quirk (degrees used as radians) is the same number on both sides.
 """
 
@@ -50,7 +50,7 @@ class ShaderKernel:
 
     Args:
         height, width: buffer size in pixels.
-        angles: the four angles as the torch code uses them (radians), e.g. the "seed"
+        angles: the four angles as the torch code uses them (radians), e.g. the "original"
             quirk ``(0, 45, 90, 135)``.
 
     Example (needs EGL)::

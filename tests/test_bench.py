@@ -32,7 +32,7 @@ def test_shader_agrees_with_torch():
     ok, why = shader_available()
     assert ok, f"Mesa EGL is required by the benchmark (see docs/BENCHMARKS.md): {why}"
     buf = _buffer(37, 45)
-    for angles, mode in (((0.0, 45.0, 90.0, 135.0), "seed"), ((0.0, 0.7853981633974483, 1.5707963267948966,
+    for angles, mode in (((0.0, 45.0, 90.0, 135.0), "original"), ((0.0, 0.7853981633974483, 1.5707963267948966,
                                                                 2.356194490192345), "even")):
         kernel = ShaderKernel(37, 45, angles)
         shader = torch.from_numpy(kernel.run(buf[0, 0].numpy()))

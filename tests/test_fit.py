@@ -6,6 +6,8 @@ import pytest
 import torch
 
 from ssao_torch.evaluation.fit import RADIUS_SCALE, _bounds, _Param, fit, tunable_settings
+from ssao_torch.methods import REGISTRY
+from ssao_torch.settings import learnable_fields
 
 TINY = dict(height=24, width=32, rays=32)
 
@@ -28,7 +30,24 @@ def test_loss_falls_and_held_out_does_not_get_worse(result):
 
 def test_tunable_settings_are_read_from_the_dataclass():
     assert tunable_settings("auerbach") == {"strength": 1.0}  # not 'angles' (a string) nor 'temperature'
-    assert _bounds("auerbach", "strength") == (0.0, math.inf)
+    assert _bounds("auerbach", "strength") == (0.0, 100.0)  # the declared range
+
+
+@pytest.mark.parametrize("method", sorted(REGISTRY))
+def test_tunable_settings_are_the_declared_learnable_fields(method):
+    cls = REGISTRY[method].settings
+    declared = {n for n in learnable_fields(cls)} - {"temperature"}
+    assert set(tunable_settings(method)) == declared
+    for name in declared:
+        lo, hi = _bounds(method, name)
+        assert math.isfinite(lo) and math.isfinite(hi) and lo < hi
+        assert lo <= tunable_settings(method)[name] <= hi
+
+
+def test_a_learnable_field_not_matching_strings_is_tunable():
+    """Tunability comes from the declaration, not from the annotation's text."""
+    assert "falloff" in tunable_settings("hbao") and "thickness" in tunable_settings("bitmask")
+    assert "search" not in tunable_settings("hbao")  # a float, but not declared learnable
 
 
 @pytest.mark.parametrize("lo, hi, default", [(0.0, math.inf, 0.0), (0.0, 1.0, 0.3), (-math.inf, math.inf, -2.0),

@@ -112,7 +112,7 @@ def _simple_occlusion(buffer: torch.Tensor, angles: str, scale: torch.Tensor | N
     u = torch.arange(w, dtype=buffer.dtype).view(1, w)
     jitter = torch.remainder(u + 0.5, 8.0) + torch.remainder(v + 0.5, 8.0) + 1.0  # (H, W)
     degrees = (0.0, 45.0, 90.0, 135.0)
-    angle_values = degrees if angles == "seed" else [math.radians(a) for a in degrees]
+    angle_values = degrees if angles == "original" else [math.radians(a) for a in degrees]
     unit = torch.tensor([[j * math.cos(a), j * math.sin(a)] for j in (1, 2) for a in angle_values],
                         dtype=buffer.dtype)  # (8, 2)
     offsets = unit.view(1, 8, 1, 1, 2) * jitter.view(1, 1, h, w, 1)
@@ -125,7 +125,7 @@ def _simple_occlusion(buffer: torch.Tensor, angles: str, scale: torch.Tensor | N
 
 
 class TestAuerbachFastPath:
-    @pytest.mark.parametrize("angles", ["seed", "even"])
+    @pytest.mark.parametrize("angles", ["original", "even"])
     @pytest.mark.parametrize("with_scale", [False, True])
     def test_chunked_matches_simple(self, angles, with_scale):
         g = torch.Generator().manual_seed(3)
@@ -148,9 +148,9 @@ class TestAuerbachFastPath:
             assert torch.autograd.gradcheck(lambda x: depth_ratio_occlusion(x, soft), (buf,))
 
 
-@pytest.mark.parametrize("angles,soft,dtype,size", [("seed", False, torch.float64, (21, 26)),
+@pytest.mark.parametrize("angles,soft,dtype,size", [("original", False, torch.float64, (21, 26)),
                                                      ("even", True, torch.float64, (3, 5)),
-                                                     ("seed", True, torch.float32, (8, 8)),
+                                                     ("original", True, torch.float32, (8, 8)),
                                                      ("even", False, torch.float32, (9, 17))])
 @pytest.mark.parametrize("fused", [False, True], ids=["bands", "one-kernel"])
 def test_phase_kernel_matches_simple(monkeypatch, angles, soft, dtype, size, fused):
@@ -184,7 +184,7 @@ def test_compiled_kernel_matches_simple():
     """The fused torch.compile kernel (opt-in) against the simple path, batch of 2, float64."""
     g = torch.Generator().manual_seed(5)
     buf = 1.0 + torch.rand(2, 1, 21, 26, generator=g, dtype=torch.float64)
-    expected = _simple_occlusion(buf, "seed", None)
+    expected = _simple_occlusion(buf, "original", None)
     set_compile(True)
     try:
         with torch.no_grad():

@@ -20,6 +20,7 @@ from .methods import METHODS, REGISTRY, Method
 from .methods.auerbach import ANGLE_MODES, AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
 from .ops import Ops, make_ops
+from .settings import check_batch
 
 __all__ = ["METHODS", "ssao", "SSAO", "auerbach_occlusion", "gtao_bent_normals", "make_settings", "prepare", "finish",
            "Call"]
@@ -188,6 +189,7 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     entry = REGISTRY[method]
     config = make_settings(method, **settings)
     b, _, h, w = depth.shape
+    check_batch(config, b)
     K3 = _check_K(K, b, dtype, depth.device)
     r = _check_radius(radius, b, dtype, depth.device, entry.radius_optional, method)
     if normals is not None:
@@ -256,14 +258,14 @@ def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft:
 def _check_temperature(temperature: Any, default: float) -> float | Tensor:
     if temperature is None:
         return default
-    value = float(temperature.detach()) if isinstance(temperature, Tensor) else float(temperature)
+    value = float(temperature.detach().min()) if isinstance(temperature, Tensor) else float(temperature)
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"temperature must be finite and > 0, got {value}")
     return temperature
 
 
 def auerbach_occlusion(buffer: Tensor, *, soft: bool = False, temperature: float | None = None,
-                       angles: str = "seed") -> Tensor:
+                       angles: str = "original") -> Tensor:
     """The raw seed kernel (M. Auerbach, 2008): accumulated occlusion, not normalised.
 
     See :mod:`ssao_torch.methods.auerbach` for the kernel in words. Background pixels of the
@@ -273,7 +275,7 @@ def auerbach_occlusion(buffer: Tensor, *, soft: bool = False, temperature: float
         buffer: ``(B, 1, H, W)`` the stored depth buffer ``D``, whatever the texture holds.
         soft: the sigmoid window with temperature ``temperature`` (units of the ratio ``r``;
             None = 0.0025).
-        angles: ``"seed"`` (0, 45, 90, 135 used as radians, as in the original) or
+        angles: ``"original"`` (0, 45, 90, 135 used as radians, as in the 2008 shader) or
             ``"even"`` (evenly spaced directions).
 
     Returns:

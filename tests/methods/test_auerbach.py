@@ -26,12 +26,12 @@ def _bilinear_clamped(img: list[list[float]], tx: float, ty: float) -> float:
     return top * (1 - fy) + bottom * fy
 
 
-def reference_occlusion(buffer: torch.Tensor, angles: str = "seed", tau: float | None = None):
+def reference_occlusion(buffer: torch.Tensor, angles: str = "original", tau: float | None = None):
     """Per-pixel loop of the kernel in words. Returns (occ, r-values) as float64 lists."""
     out = torch.zeros(buffer.shape, dtype=torch.float64)
     rs = []
     degrees = [0.0, 45.0, 90.0, 135.0]
-    angle_values = degrees if angles == "seed" else [math.radians(a) for a in degrees]
+    angle_values = degrees if angles == "original" else [math.radians(a) for a in degrees]
     for b in range(buffer.shape[0]):
         img = buffer[b, 0].double().tolist()
         h, w = len(img), len(img[0])
@@ -74,7 +74,7 @@ def _near_threshold(rs: torch.Tensor, margin: float) -> bool:
 
 class TestAuerbachOcclusion:
     @pytest.mark.parametrize("b,h,w", [(1, 9, 13), (2, 12, 7), (1, 17, 17), (3, 5, 21)])
-    @pytest.mark.parametrize("angles", ["seed", "even"])
+    @pytest.mark.parametrize("angles", ["original", "even"])
     def test_golden_float64(self, b, h, w, angles):
         buf = _buffer(b, h, w, seed=h * w)
         ref, _ = reference_occlusion(buf, angles)

@@ -7,13 +7,12 @@ ray-traced reference over valid pixels; the fitted settings are then scored in h
 (what a shader would compute) on the training scenes and on scenes left out of the fit,
 beside the defaults.
 
-Which settings can be fitted is read from the method's settings dataclass at run time: the
-fields annotated to accept a ``Tensor`` with a numeric default (not the soft mode's own
-``temperature``), plus ``"radius_scale"``, a factor on the scene's radius. Each parameter
-is kept in its valid range by a reparametrisation: ``lo + exp(theta)`` for a range
-``(lo, inf)``, ``lo + (hi - lo) sigmoid(theta)`` for a bounded one, ``theta`` itself for an
-unbounded one. Ranges are given by ``bounds`` or probed from the dataclass's own
-validation (a negative value rejected: ``lo = 0``; 1000 rejected: ``hi = 1``).
+Which settings can be fitted is read from the declarations of the method's settings
+dataclass (:func:`ssao_torch.settings.setting`): the fields declared ``learnable`` (not the
+soft mode's own ``temperature``), plus ``"radius_scale"``, a factor on the scene's radius.
+Each parameter is kept in its range by a reparametrisation: ``lo + (hi - lo)
+sigmoid(theta)`` for the declared (finite) range of a setting, ``lo + exp(theta)`` for
+``radius_scale``'s ``(0, inf)``. Ranges are the declared ones unless ``bounds`` gives others.
 
 Example:
     >>> result = fit("auerbach", scenes=("stairs",), held_out=("corner",), params=("strength",),
@@ -31,6 +30,7 @@ from typing import Callable, Sequence
 import torch
 from torch import Tensor
 
+from ..settings import learnable_fields
 from .harness import DEFAULT_CACHE, psnr, ray_traced_reference
 
 __all__ = ["RADIUS_SCALE", "TRAIN_SCENES", "HELD_OUT_SCENES", "FitResult", "tunable_settings", "fit"]
@@ -45,42 +45,37 @@ _EPS = 1e-3  # how far inside a range a parameter starts when its default sits o
 
 
 def tunable_settings(method: str) -> dict[str, float]:
-    """The settings of ``method`` that accept tensors and have a numeric default.
+    """The learnable settings of ``method`` (declared ``learnable=True``), with their defaults.
 
     Returns:
-        ``{name: default}``, without the shared ``temperature``.
+        ``{name: default}``, without the shared soft-mode fields of ``CommonSettings``
+        (the temperature shapes the fit's own loss, it is not a setting of the estimate).
 
     Example:
         >>> tunable_settings("auerbach")
         {'strength': 1.0}
     """
-    from ..api import make_settings
     from ..methods.common import CommonSettings
 
-    cls = type(make_settings(method))
+    cls = _settings_class(method)
     common = {f.name for f in dataclasses.fields(CommonSettings)}
-    return {f.name: float(f.default) for f in dataclasses.fields(cls)
-            if f.name not in common and "Tensor" in str(f.type)
-            and isinstance(f.default, (int, float)) and not isinstance(f.default, bool)}
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    return {name: float(defaults[name]) for name in learnable_fields(cls) if name not in common}
 
 
-def _accepts(method: str, name: str, value: float) -> bool:
-    from ..api import make_settings
+def _settings_class(method: str) -> type:
+    from ..methods import REGISTRY
 
-    try:
-        make_settings(method, **{name: value})
-    except ValueError:
-        return False
-    return True
+    if method not in REGISTRY:
+        raise ValueError(f"method must be one of {tuple(REGISTRY)}, got {method!r}")
+    return REGISTRY[method].settings
 
 
 def _bounds(method: str, name: str) -> tuple[float, float]:
-    """The range of a setting, probed from its dataclass's validation (see the module)."""
+    """The declared range of a setting (``"radius_scale"``: ``(0, inf)``)."""
     if name == RADIUS_SCALE:
         return 0.0, math.inf
-    lo = -math.inf if _accepts(method, name, -1.0) else 0.0
-    hi = math.inf if _accepts(method, name, 1e3) else 1.0
-    return lo, hi
+    return learnable_fields(_settings_class(method))[name].range
 
 
 @dataclasses.dataclass(frozen=True)

@@ -52,13 +52,14 @@ from ..frame import Frame
 from ..ops import Ops
 from ..phases import PhaseLayout, bilinear, windows
 from ..sampling import compiled, fast_row_chunks, get_compile, row_chunks, sample_offsets, sample_periodic
+from ..settings import setting
 from .common import CommonSettings
 
 __all__ = ["AuerbachSettings", "depth_ratio_occlusion", "auerbach_visibility", "ANGLE_MODES"]
 
-#: the four directions: ``"seed"`` = 0, 45, 90, 135 used as radians (the original's quirk),
+#: the four directions: ``"original"`` = 0, 45, 90, 135 used as radians (the original's quirk),
 #: ``"even"`` = the same numbers used as degrees.
-ANGLE_MODES = ("seed", "even")
+ANGLE_MODES = ("original", "even")
 
 _WINDOW = (0.001, 0.05)  # the original's ratio window
 _GAIN = 30.0  # the original's weight of an occluding tap
@@ -71,30 +72,24 @@ class AuerbachSettings(CommonSettings):
     """Settings of method ``"auerbach"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        angles: ``"seed"`` (faithful: the angles as radians) or ``"even"`` (evenly spaced).
-        strength: visibility = 1 - strength * occ / 16; unit-less, >= 0; default 1.0
+        angles: ``"original"`` (faithful to the 2008 shader: the angles used as radians) or
+            ``"even"`` (evenly spaced).
+        strength: visibility = 1 - strength * occ / 16; unit-less, in [0, 100]; default 1.0
             (one mean tap contribution darkens by itself).
 
     The soft window's temperature is in units of the ratio ``r``; the default 0.0025 is a
     twentieth of the window's width (0.049).
     """
 
-    angles: str = "seed"
-    strength: float | Tensor = 1.0
+    angles: str = setting("original", kind=str, choices=ANGLE_MODES, doc="the four tap directions")
+    strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                       doc="occlusion multiplier")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.0025
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.angles not in ANGLE_MODES:
-            raise ValueError(f"angles must be one of {ANGLE_MODES}, got {self.angles!r}")
-        if not isinstance(self.strength, Tensor) and not float(self.strength) >= 0:
-            raise ValueError(f"strength must be >= 0, got {self.strength!r}")
-
-
 def _angles(mode: str) -> list[float]:
     degrees = (0.0, 45.0, 90.0, 135.0)
-    return list(degrees) if mode == "seed" else [math.radians(a) for a in degrees]
+    return list(degrees) if mode == "original" else [math.radians(a) for a in degrees]
 
 
 def _unit_pairs(angles: str) -> tuple[tuple[float, float], ...]:
@@ -178,7 +173,7 @@ def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
     return layout.merge(parts[0] if len(parts) == 1 else torch.cat(parts, dim=2))
 
 
-def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "seed",
+def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
                           scale: Tensor | None = None) -> Tensor:
     """The raw accumulated occlusion of the seed kernel.
 

@@ -58,10 +58,10 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
+from ..settings import setting
 from .horizon import (
     HorizonSettings,
     arc_integral,
-    check_range,
     _is_plain,
     horizon_angle,
     occluder_in_ball,
@@ -82,25 +82,18 @@ class BitmaskSettings(HorizonSettings):
 
     Attributes:
         thickness: view-space z depth of every occluder behind its surface, in units of
-            ``radius``; > 0. Learnable.
-        sectors: angular sectors per slice (the bits of the mask); int >= 2; 32 as in the
-            paper (one 32-bit word).
+            ``radius``; in (0, 100]. Learnable.
+        sectors: angular sectors per slice (the bits of the mask); an int in [2, 1024]; 32
+            as in the paper (one 32-bit word).
 
     Defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
     ``sample_power`` 1, ``search_scale`` 1, ``thickness`` 1) were chosen on the built-in
     scenes against the ray-traced reference; see docs/ACCURACY.md for the measurement.
     """
 
-    thickness: float | Tensor = 1.0
-    sectors: int = 32
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_range("thickness", self.thickness, 0.0, math.inf, lo_open=True)
-        if isinstance(self.sectors, bool) or not isinstance(self.sectors, int):
-            raise TypeError(f"sectors must be an int, got {type(self.sectors).__name__}")
-        if self.sectors < 2:
-            raise ValueError(f"sectors must be >= 2, got {self.sectors}")
+    thickness: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                        doc="occluder depth, radii")
+    sectors: int = setting(32, kind=int, range=(2, 1024), doc="angular sectors per slice")
 
 
 def _signed_arc(h: Tensor, n: Tensor) -> Tensor:

@@ -67,22 +67,11 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from ..sampling import row_chunks, sample_offsets
-from .common import CommonSettings
+from ..settings import setting
+from .common import SEED_RANGE, CommonSettings
+from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
 
-__all__ = ["CrytekSettings", "crytek_visibility", "sphere_kernel", "buffer_depth_at", "sample_chunks", "pixel_rows"]
-
-#: samples per chunk: the taps of one chunk are read in one grid_sample call per chunk of
-#: rows (:func:`pixel_rows`), and their votes summed before the next chunk
-CHUNK = 8
-
-#: values held per tap and pixel while a chunk is computed (sample point 3, offsets 2,
-#: grid 2, the read depth, the comparisons, and what autograd keeps): an estimate that
-#: sizes the row chunks under the memory budget
-VALUES_PER_TAP = 24
-
-#: the fixed seed of every kernel (the per-pixel rotation has its own ``seed`` setting)
-KERNEL_SEED = 2007
+__all__ = ["CrytekSettings", "crytek_visibility", "sphere_kernel"]
 
 _GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 
@@ -105,25 +94,19 @@ class CrytekSettings(CommonSettings):
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """
 
-    samples: int = 16
-    bias: float | Tensor = 0.0
-    strength: float | Tensor = 1.0
-    seed: int = 0
+    samples: int = setting(16, kind=int, range=(2, 1024), doc="kernel size, even")
+    bias: float | Tensor = setting(0.0, kind=float, range=(0.0, 10.0), learnable=True,
+                                   doc="depth tolerance, fraction of the radius")
+    strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                       doc="occlusion multiplier")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.05
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 2 \
-                or self.samples % 2:
-            raise ValueError(f"samples must be an even int >= 2 (antipodal pairs), got {self.samples!r}")
-        for name in ("bias", "strength"):
-            value = getattr(self, name)
-            if not isinstance(value, Tensor) and not float(value) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise TypeError(f"seed must be an int, got {type(self.seed).__name__}")
-
+        if self.samples % 2:
+            raise ValueError(f"samples must be an even int in [2, 1024] (antipodal pairs), got {self.samples!r}")
 
 def sphere_kernel(samples: int, *, dtype: torch.dtype, device: torch.device | str | None = None) -> Tensor:
     """The fixed kernel: antipodal pairs of offsets inside the unit sphere.
@@ -151,54 +134,6 @@ def sphere_kernel(samples: int, *, dtype: torch.dtype, device: torch.device | st
     lengths = (torch.randperm(pairs, generator=g).to(torch.float64) + 1.0) / pairs  # (P,)
     half = dirs * lengths.unsqueeze(1)
     return torch.cat((half, -half)).to(dtype=dtype, device=device)
-
-
-def sample_chunks(samples: int) -> list[slice]:
-    """Slices of at most :data:`CHUNK` samples covering ``range(samples)``."""
-    return [slice(i, min(i + CHUNK, samples)) for i in range(0, samples, CHUNK)]
-
-
-def pixel_rows(frame: Frame, samples: int) -> list[tuple[int, int]]:
-    """Chunks of output rows whose intermediates, for one chunk of samples, fit the budget.
-
-    The budget is :func:`ssao_torch.sampling.get_memory_budget`; a tap of a pixel holds some
-    :data:`VALUES_PER_TAP` values at once (forward and what autograd keeps).
-
-    Returns:
-        ``(start, stop)`` row ranges covering the image (see :func:`~ssao_torch.sampling.row_chunks`).
-    """
-    b, _, h, w = frame.shape
-    taps = min(CHUNK, samples)
-    return row_chunks(h, b * taps * w * VALUES_PER_TAP * frame.depth.element_size())
-
-
-def buffer_depth_at(frame: Frame, points: Tensor, rows: tuple[int, int]) -> Tensor:
-    """Project view-space sample points with ``K`` and read the depth buffer there.
-
-    Args:
-        frame: the views; points: ``(B, C, 3, h, W)`` sample points of the pixels of output
-            rows ``rows = (start, stop)``, ``h = stop - start``.
-
-    Returns:
-        ``(B, C, h, W)`` buffer depth at each point's projection (bilinear, clamp-to-edge).
-        A point with ``z <= 0`` is projected through a denominator guarded at 1e-3 of its
-        pixel's depth (a finite offset; its own depth is in front of every surface anyway).
-    """
-    b, c, _, h, w = points.shape
-    start, stop = rows
-    K = frame.K.view(b, 1, 3, 3, 1, 1)
-    x, y, z = points[:, :, 0], points[:, :, 1], points[:, :, 2]  # (B, C, h, W)
-    if frame.orthographic:
-        inv_z = torch.ones_like(z)
-    else:
-        guard = 1e-3 * frame.depth[:, :, start:stop].detach()  # (B, 1, h, W)
-        inv_z = 1.0 / torch.clamp_min(z, guard)  # numerical guard, not a model clamp
-    u = (K[:, :, 0, 0] * x + K[:, :, 0, 1] * y) * inv_z + K[:, :, 0, 2]  # (B, C, h, W) pixels
-    v = K[:, :, 1, 1] * y * inv_z + K[:, :, 1, 2]
-    grid_v, grid_u = torch.meshgrid(torch.arange(start, stop, dtype=z.dtype, device=z.device),
-                                    torch.arange(w, dtype=z.dtype, device=z.device), indexing="ij")
-    offsets = torch.stack((u - grid_u, v - grid_v), dim=-1)  # (B, C, h, W, 2)
-    return sample_offsets(frame.depth, offsets, rows=rows)[:, :, 0]
 
 
 def reflection_vectors(frame: Frame, seed: int) -> Tensor:

@@ -54,9 +54,11 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
+from ..settings import setting
+from .common import DENOISE_RANGE
 from .horizon import (
+    QUALITY_PRESETS,
     HorizonSettings,
-    check_range,
     occluder_in_ball,
     over_bands,
     slice_taps,
@@ -135,20 +137,12 @@ class GTAOSettings(HorizonSettings):
     reference (each field's documentation gives the alternatives tried).
     """
 
-    quality: str = "fast"
-    nearest_texel: bool = False
-    denoise: int = 3
-    thin_occluder_compensation: float | Tensor = 0.0
-    solid_behind: bool = False
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_range("thin_occluder_compensation", self.thin_occluder_compensation, 0.0, 1.0)
-        if not isinstance(self.solid_behind, bool):
-            raise TypeError(f"solid_behind must be a bool, got {type(self.solid_behind).__name__}")
-        c = self.thin_occluder_compensation
-        if self.solid_behind and (isinstance(c, Tensor) or c != 0.0):
-            raise ValueError(f"thin_occluder_compensation must be 0 with solid_behind=True, got {c}")
+    quality: str = setting("fast", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
+    nearest_texel: bool = setting(False, kind=bool, doc="also read each tap's nearest texel")
+    denoise: int = setting(3, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    thin_occluder_compensation: float | Tensor = setting(0.0, kind=float, range=(0.0, 1.0), learnable=True,
+                                                         doc="XeGTAO's thickness heuristic")
+    solid_behind: bool = setting(False, kind=bool, doc="a tap is the solid behind its surface point")
 
 
 def _moment_d(h: Tensor, n: Tensor) -> Tensor:

@@ -68,11 +68,14 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import row_chunks, sample_offsets
 from ..vec3 import dot3
-from .common import CommonSettings
-from .horizon import (HorizonSettings, arc_integral, check_range, horizon_angle, over_bands, projections, slice_taps,
+from ..settings import setting
+from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .screen_taps import on_screen
+from .shaping import safe_power
+from .horizon import (COUNT_RANGE, HorizonSettings, arc_integral, horizon_angle, over_bands, projections, slice_taps,
                       slices, step_jitter, tap_image)
 
-__all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS", "check_int", "on_screen", "safe_power"]
+__all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS"]
 
 #: ``"horizon"`` (Bavoil et al. 2008) or ``"per_sample"`` (HBAO+, NVIDIA 2013)
 FORMS = ("horizon", "per_sample")
@@ -81,38 +84,6 @@ WEIGHTINGS = ("cosine", "uniform")
 
 _EPS_DISTANCE = 1e-4  # guard of |v| in units of the radius (a tap on the pixel itself)
 _PER_SAMPLE_FLOATS = 24  # floats per tap of one row band of the per-sample form (offsets, reads, products)
-
-
-def check_int(name: str, value, lo: int) -> None:
-    """A ValueError naming ``name`` unless ``value`` is an int >= ``lo`` (TypeError if not an int)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    if value < lo:
-        raise ValueError(f"{name} must be an int >= {lo}, got {value!r}")
-
-
-def on_screen(offsets: Tensor, height: int, width: int, rows: tuple[int, int] | None = None) -> Tensor:
-    """Whether each tap lands inside the image (pixel centres at integers, edges at -1/2).
-
-    Args:
-        offsets: ``(B, S, h, W, 2)`` tap offsets in pixels of output rows ``rows``
-            (``(start, stop)``, ``h = stop - start``; None = all ``height`` rows).
-
-    Returns:
-        ``(B, S, h, W)`` bool.
-    """
-    r0, r1 = (0, height) if rows is None else rows
-    v, u = torch.meshgrid(torch.arange(r0, r1, dtype=offsets.dtype, device=offsets.device),
-                          torch.arange(width, dtype=offsets.dtype, device=offsets.device), indexing="ij")
-    tu, tv = offsets[..., 0] + u, offsets[..., 1] + v  # (B, S, H, W)
-    return (tu > -0.5) & (tu < width - 0.5) & (tv > -0.5) & (tv < height - 0.5)
-
-
-def safe_power(x: Tensor, power) -> Tensor:
-    """``x ** power`` for ``x >= 0`` with a finite gradient at ``x = 0`` (0 there)."""
-    positive = x > 0
-    base = torch.where(positive, x, torch.ones_like(x))
-    return torch.where(positive, base ** power, torch.zeros_like(x))
 
 
 @dataclass(frozen=True)
@@ -159,35 +130,24 @@ class HBAOSettings(CommonSettings):
     plane by ~0.04.
     """
 
-    denoise: int = 2
-    form: str = "horizon"
-    weighting: str = "cosine"
-    directions: int = 4
-    steps: int = 8
-    bias: float | Tensor = 0.0
-    falloff: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
-    power: float | Tensor = 1.0
-    search: float = 1.0
-    seed: int = 0
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    form: str = setting("horizon", kind=str, choices=FORMS, doc="horizon integral or HBAO+ per-sample sum")
+    weighting: str = setting("cosine", kind=str, choices=WEIGHTINGS, doc="slice measure of the horizon form")
+    directions: int = setting(4, kind=int, range=COUNT_RANGE, doc="slices or screen directions")
+    steps: int = setting(8, kind=int, range=COUNT_RANGE, doc="taps per direction")
+    bias: float | Tensor = setting(0.0, kind=float, range=(0.0, 0.999), learnable=True,
+                                   doc="angle bias (radians) or n.v bias")
+    falloff: float | Tensor = setting(0.1, kind=float, range=(0.0, 1.0), open_low=True, learnable=True,
+                                      doc="attenuation ramp, fraction of 1 - r^2/R^2")
+    strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                       doc="occlusion multiplier")
+    power: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                    doc="visibility exponent")
+    search: float = setting(1.0, kind=float, range=(0.0, 8.0), open_low=True,
+                            doc="screen search radius, projected radii")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.005
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.form not in FORMS:
-            raise ValueError(f"form must be one of {FORMS}, got {self.form!r}")
-        if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
-        check_int("directions", self.directions, 1)
-        check_int("steps", self.steps, 1)
-        check_int("seed", self.seed, -(1 << 62))
-        check_range("bias", self.bias, 0.0, 0.999)
-        check_range("falloff", self.falloff, 0.0, 1.0, lo_open=True)
-        check_range("strength", self.strength, 0.0, math.inf)
-        check_range("power", self.power, 0.0, math.inf, lo_open=True)
-        check_range("search", self.search, 0.0, math.inf, lo_open=True)
-
 
 def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:
     """The paper's horizon integral, in slices through the view vector (section 3).

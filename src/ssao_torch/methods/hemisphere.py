@@ -63,8 +63,9 @@ from ..camera import orthonormal_basis
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from .common import CommonSettings
-from .crytek import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
+from ..settings import setting
+from .common import SEED_RANGE, CommonSettings
+from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
 
 __all__ = ["HemisphereSettings", "hemisphere_visibility", "hemisphere_kernel", "KERNELS", "LENGTHS"]
 
@@ -100,33 +101,18 @@ class HemisphereSettings(CommonSettings):
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """
 
-    samples: int = 16
-    kernel: str = "uniform"
-    lengths: str = "volume"
-    bias: float | Tensor = 0.02
-    strength: float | Tensor = 1.0
-    power: float | Tensor = 1.0
-    seed: int = 0
+    samples: int = setting(16, kind=int, range=(1, 1024), doc="kernel size")
+    kernel: str = setting("uniform", kind=str, choices=KERNELS, doc="direction distribution")
+    lengths: str = setting("volume", kind=str, choices=LENGTHS, doc="length distribution")
+    bias: float | Tensor = setting(0.02, kind=float, range=(0.0, 10.0), learnable=True,
+                                   doc="depth tolerance, fraction of the radius")
+    strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                       doc="occlusion multiplier")
+    power: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                    doc="visibility exponent")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.05
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-            raise ValueError(f"samples must be an int >= 1, got {self.samples!r}")
-        if self.kernel not in KERNELS:
-            raise ValueError(f"kernel must be one of {KERNELS}, got {self.kernel!r}")
-        if self.lengths not in LENGTHS:
-            raise ValueError(f"lengths must be one of {LENGTHS}, got {self.lengths!r}")
-        for name in ("bias", "strength"):
-            value = getattr(self, name)
-            if not isinstance(value, Tensor) and not float(value) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {value!r}")
-        if not isinstance(self.power, Tensor) and not float(self.power) > 0:
-            raise ValueError(f"power must be > 0, got {self.power!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise TypeError(f"seed must be an int, got {type(self.seed).__name__}")
-
 
 def hemisphere_kernel(samples: int, kernel: str = "uniform", lengths: str = "volume", *,
                       dtype: torch.dtype, device: torch.device | str | None = None) -> Tensor:
@@ -136,7 +122,7 @@ def hemisphere_kernel(samples: int, kernel: str = "uniform", lengths: str = "vol
     (uniform), ``u_k = (k + 1/2) / N`` stratified, and azimuth on a golden-angle spiral;
     lengths are ``((j + 1/2) / N)^(1/3)`` (``"volume"``) or Chapman's
     ``lerp(0.1, 1, (j / N)^2)`` (``"centre"``), for ``j`` a permutation of ``k`` seeded
-    by :data:`~ssao_torch.methods.crytek.KERNEL_SEED` (length not tied to direction).
+    by :data:`~ssao_torch.methods.point_taps.KERNEL_SEED` (length not tied to direction).
 
     Returns:
         ``(samples, 3)``.

@@ -57,7 +57,8 @@ from ..frame import Frame
 from ..noise import interleaved_gradient_noise, pixel_noise
 from ..ops import Ops
 from ..sampling import fast_row_chunks, get_memory_budget, row_chunks, sample_lines, sample_offsets
-from .common import CommonSettings
+from ..settings import setting
+from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 
 __all__ = [
     "QUALITY_PRESETS",
@@ -70,7 +71,7 @@ __all__ = [
     "arc_integral",
     "falloff_weight",
     "tap_weight",
-    "check_range",
+    "COUNT_RANGE",
     "tap_image",
     "step_jitter",
     "view_vectors",
@@ -96,6 +97,9 @@ QUALITY_PRESETS: dict[str, tuple[int, int]] = {
     "accurate": (8, 8),
 }
 
+#: accepted slice and step counts
+COUNT_RANGE = (1, 1024)
+
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
 #: An autograd graph up to this many times the memory budget is kept whole (the fastest
 #: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
@@ -112,106 +116,72 @@ def _is_plain(x, value: float) -> bool:
     return not isinstance(x, Tensor) and float(x) == value
 
 
-def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def check_range(name: str, value, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    """A float or tensor setting within [lo, hi] (or (lo, hi]); ValueError naming it."""
-    if isinstance(value, Tensor):
-        values = value.detach().reshape(-1)
-        if value.dim() > 0 and value.numel() != 1:
-            raise ValueError(f"{name} must be a float or a one-element tensor, got shape {tuple(value.shape)}")
-        v = float(values[0])
-    elif _is_number(value):
-        v = float(value)
-    else:
-        raise TypeError(f"{name} must be a float or a tensor, got {type(value).__name__}")
-    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
-    if not ok:
-        bracket = "(" if lo_open else "["
-        raise ValueError(f"{name} must be in {bracket}{lo}, {hi}], got {v}")
-
-
 @dataclass(frozen=True)
 class HorizonSettings(CommonSettings):
     """Sampling settings shared by ``"gtao"`` and ``"bitmask"`` (plus :class:`CommonSettings`).
 
-    Each method's class re-declares the fields whose tuned default differs and says where
-    its defaults came from.
+    Each method's class re-declares the fields whose tuned default differs. How each default
+    was chosen, and the alternatives measured, are in docs/TUNING.md.
 
     Attributes:
         quality: a key of :data:`QUALITY_PRESETS` giving (slices, steps); XeGTAO's
             ``"low"`` 1x2, ``"medium"`` 2x2, ``"high"`` 3x3, ``"ultra"`` 9x3, and this
-            library's ``"fast"`` 1x4 and ``"accurate"`` 8x8 (default here; for ``"gtao"``
-            8x12 scored 0.1 dB lower, 16x8 0.1 dB higher on two scenes at twice the cost).
-        slices: number of slices (int >= 1), overriding the preset; None = the preset's.
-        steps: taps per side of a slice (int >= 1), overriding the preset; None = the preset's.
+            library's ``"fast"`` 1x4 and ``"accurate"`` 8x8 (default here).
+        slices: number of slices, an int in [1, 1024], overriding the preset; None = the preset's.
+        steps: taps per side of a slice, an int in [1, 1024], overriding the preset; None =
+            the preset's.
         falloff: fraction of the radius over which a tap's weight fades linearly from 1 (at
             ``(1 - falloff) * radius``) to 0 (at ``radius``); in [0, 1], 0 = a hard cutoff
-            (floats only; a tensor must be > 0). Learnable. Default 0: the reference's rays
-            stop at the radius (XeGTAO's 0.615 suits its denoiser; 0.1 scored 0.85 dB lower
-            than 0 for ``"gtao"`` on the built-in scenes).
-        search_scale: screen search radius in units of the radius projected at the pixel;
-            > 0. Default 1 (XeGTAO's choice before its radius multiplier; 1.3 and 1.5 scored
-            lower: the taps thin out).
+            (a tensor must be > 0). Learnable. Default 0: the reference's rays stop at the
+            radius (XeGTAO's 0.615 suits its denoiser).
+        search_scale: screen search radius in units of the radius projected at the pixel; in
+            (0, 8]. Default 1 (XeGTAO's choice before its radius multiplier; larger values
+            thin the taps out).
         sample_power: tap distribution exponent: step ``j`` of ``steps`` lies at
-            ``((j + jitter) / steps) ** sample_power`` of the search radius; > 0. Learnable.
-            Default 1 (XeGTAO's "SampleDistributionPower" is 2; 1.5 scored 0.6 dB lower).
-        intensity: visibility = 1 - intensity * estimated occlusion; >= 0, 1 = the physical
-            estimate. Learnable.
+            ``((j + jitter) / steps) ** sample_power`` of the search radius; in (0, 8].
+            Learnable. Default 1 (XeGTAO's "SampleDistributionPower" is 2).
+        intensity: visibility = 1 - intensity * estimated occlusion; in [0, 100], 1 = the
+            physical estimate. Learnable.
         max_radius_fraction: largest screen search radius as a fraction of the larger image
-            side; > 0. Default 0.5 (a sanity bound; 2.0 changed nothing measurable).
-        seed: seed of the per-pixel slice rotation and step jitter (int).
+            side; in (0, 4]. Default 0.5 (a sanity bound).
+        seed: seed of the per-pixel slice rotation and step jitter, an int in [-2^62, 2^62].
         denoise: as in :class:`CommonSettings`, but default 2 (XeGTAO also follows its
-            slices with a spatial denoiser): on the built-in scenes radius 2 lifted the mean
-            PSNR of ``"bitmask"`` from 25.4 to 25.8 dB, radius 4 less; on the held-out
-            scenes, checked after the choice, 24.9 to 25.2 (``python
-            benchmarks/denoise_defaults.py``). ``"gtao"`` redeclares it.
+            slices with a spatial denoiser; ``python benchmarks/denoise_defaults.py``
+            compares radii). ``"gtao"`` redeclares it.
         nearest_texel: True (default here): each tap also reads the depth at its nearest
             texel and, across a depth edge, keeps the candidate that occludes less (see
-            :class:`SliceTaps`); False: the bilinear depth only. For ``"gtao"`` at 8 x 8 the
-            second candidate is worth 0.3 dB for 2.3 times the time, at 1 x 4 under 0.1 dB
-            for 1.9 times (``python benchmarks/gtao_defaults.py``).
+            :class:`SliceTaps`); False: the bilinear depth only, about half the time
+            (``python benchmarks/gtao_defaults.py``).
 
     Soft-mode temperature (``DEFAULT_TEMPERATURE`` 0.02): dimensionless; angles are compared
     in radians, distances in units of ``radius``, screen margins in units of the screen
     search radius, texel snapping in pixels, the background mask as a fraction.
     """
 
-    quality: str = "accurate"
-    slices: int | None = None
-    steps: int | None = None
-    falloff: float | Tensor = 0.0
-    search_scale: float = 1.0
-    sample_power: float | Tensor = 1.0
-    intensity: float | Tensor = 1.0
-    max_radius_fraction: float = 0.5
-    seed: int = 0
-    denoise: int = 2
-    nearest_texel: bool = True
+    quality: str = setting("accurate", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
+    slices: int | None = setting(None, kind=int, range=COUNT_RANGE, optional=True, doc="slices per pixel")
+    steps: int | None = setting(None, kind=int, range=COUNT_RANGE, optional=True, doc="taps per side of a slice")
+    falloff: float | Tensor = setting(0.0, kind=float, range=(0.0, 1.0), learnable=True,
+                                      doc="fraction of the radius of the linear fade")
+    search_scale: float = setting(1.0, kind=float, range=(0.0, 8.0), open_low=True,
+                                  doc="screen search radius, projected radii")
+    sample_power: float | Tensor = setting(1.0, kind=float, range=(0.0, 8.0), open_low=True, learnable=True,
+                                           doc="tap distribution exponent")
+    intensity: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                        doc="occlusion multiplier")
+    max_radius_fraction: float = setting(0.5, kind=float, range=(0.0, 4.0), open_low=True,
+                                         doc="largest screen radius, fraction of the larger image side")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    nearest_texel: bool = setting(True, kind=bool, doc="also read each tap's nearest texel")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.02
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.quality not in QUALITY_PRESETS:
-            raise ValueError(f"quality must be one of {tuple(QUALITY_PRESETS)}, got {self.quality!r}")
-        if not isinstance(self.nearest_texel, bool):
-            raise TypeError(f"nearest_texel must be a bool, got {type(self.nearest_texel).__name__}")
-        for name in ("slices", "steps", "seed"):
-            value = getattr(self, name)
-            if value is None and name != "seed":
-                continue
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-            if name != "seed" and value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value}")
-        check_range("falloff", self.falloff, 0.0, 1.0, lo_open=isinstance(self.falloff, Tensor))
-        check_range("search_scale", self.search_scale, 0.0, math.inf, lo_open=True)
-        check_range("sample_power", self.sample_power, 0.0, math.inf, lo_open=True)
-        check_range("intensity", self.intensity, 0.0, math.inf)
-        check_range("max_radius_fraction", self.max_radius_fraction, 0.0, math.inf, lo_open=True)
+        if isinstance(self.falloff, Tensor) and not bool((self.falloff > 0).all()):
+            # the linear fade divides by a tensor falloff; a plain 0 selects the hard cut
+            raise ValueError(f"falloff given as a tensor must be in (0, 1], got {self.falloff.detach().min().item()!r}")
 
     @property
     def slice_count(self) -> int:

@@ -68,9 +68,10 @@ from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import sample_offsets
-from .common import CommonSettings
-from .hbao import check_int, on_screen, safe_power
-from .horizon import check_range
+from ..settings import setting
+from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .screen_taps import on_screen
+from .shaping import safe_power
 
 __all__ = ["SAOSettings", "sao_visibility", "spiral_taps", "point_pyramid"]
 
@@ -112,34 +113,22 @@ class SAOSettings(CommonSettings):
     about 0.99 in soft mode at this default (0.8 at 0.02).
     """
 
-    denoise: int = 4
-    samples: int = 11
-    turns: int = 7
-    intensity: float | Tensor = 0.7
-    bias: float | Tensor = 1e-3
-    epsilon: float | Tensor = 0.01
-    power: float | Tensor = 1.0
-    mip: bool = False
-    mip_levels: int = 5
-    log_max_offset: int = 3
-    seed: int = 0
+    denoise: int = setting(4, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    samples: int = setting(11, kind=int, range=(1, 1024), doc="spiral taps per pixel")
+    turns: int = setting(7, kind=int, range=(1, 1024), doc="spiral turns")
+    intensity: float | Tensor = setting(0.7, kind=float, range=(0.0, 100.0), learnable=True, doc="sigma")
+    bias: float | Tensor = setting(1e-3, kind=float, range=(0.0, 1.0), learnable=True,
+                                   doc="beta, scene units per unit of depth")
+    epsilon: float | Tensor = setting(0.01, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                      doc="eps, fraction of R^2")
+    power: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                    doc="contrast exponent k")
+    mip: bool = setting(False, kind=bool, doc="read far taps from the point pyramid")
+    mip_levels: int = setting(5, kind=int, range=(1, 16), doc="highest pyramid level")
+    log_max_offset: int = setting(3, kind=int, range=(0, 16), doc="q: taps within 2^(q+1) px read level 0")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.002
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_int("samples", self.samples, 1)
-        check_int("turns", self.turns, 1)
-        check_int("mip_levels", self.mip_levels, 1)
-        check_int("log_max_offset", self.log_max_offset, 0)
-        check_range("intensity", self.intensity, 0.0, math.inf)
-        check_range("bias", self.bias, 0.0, math.inf)
-        check_range("epsilon", self.epsilon, 0.0, math.inf, lo_open=True)
-        check_range("power", self.power, 0.0, math.inf, lo_open=True)
-        if not isinstance(self.mip, bool):
-            raise TypeError(f"mip must be a bool, got {type(self.mip).__name__}")
-        check_int("seed", self.seed, -(1 << 62))
-
 
 def spiral_taps(samples: int, turns: int, rotation: Tensor) -> tuple[Tensor, Tensor]:
     """SAO's spiral: per tap, its fraction of the radius and its unit screen direction.
