@@ -41,7 +41,7 @@ from typing import Any
 from torch import Tensor
 
 __all__ = ["Spec", "setting", "spec_of", "check", "validate", "specs", "learnable_fields", "setting_tensors",
-           "check_batch"]
+           "check_batch", "is_plain"]
 
 _KEY = "ssao_torch.setting"
 
@@ -230,3 +230,9 @@ def check_batch(obj, batch: int) -> None:
             raise ValueError(f"{name} must hold 1 or {batch} values (one per view of the batch), "
                              f"got {value.shape[0]}")
 
+
+
+def is_plain(x: Any, value: float) -> bool:
+    """``x`` is the plain number ``value`` (a tensor setting is never treated as plain, so a
+    method never skips a term whose gradient it needs)."""
+    return not isinstance(x, Tensor) and float(x) == value

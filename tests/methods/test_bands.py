@@ -1,7 +1,7 @@
 """Bands of rows (memory bounding) change memory, never values, for the slice methods and
 hbao's per-sample form.
 
-``horizon.over_bands`` splits the output rows into bands under the memory budget, and each
+``bands.over_bands`` splits the output rows into bands under the memory budget, and each
 band reads the whole frame; under autograd a band whose graph would exceed the budget is
 checkpointed. These tests run each method with a budget so small that every band is one row
 and every chunk one step, and compare with one band for the whole image.
@@ -14,7 +14,7 @@ import analytic
 import ssao_torch
 from ssao_torch.api import gtao_bent_normals
 from ssao_torch.frame import build_frame
-from ssao_torch.methods import horizon
+from ssao_torch.methods import bands, horizon
 from ssao_torch.sampling import memory_budget
 
 #: method -> settings that keep each test fast
@@ -100,10 +100,10 @@ def test_no_checkpoint_without_a_graph(monkeypatch):
 def test_a_graph_under_the_factor_is_kept_whole(monkeypatch):
     depth, K = scene(batch=1)
     settings = horizon.HorizonSettings(**FAST["gtao"])
-    graph = horizon.band_bytes(build_frame(depth, K), settings, graph=True) * depth.shape[2]
+    graph = bands.band_bytes(build_frame(depth, K), settings.sampling, graph=True) * depth.shape[2]
     monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: pytest.fail("checkpointed"))
     x = depth.clone().requires_grad_(True)
-    with memory_budget(graph // horizon.GRAPH_FACTOR + 1):
+    with memory_budget(graph // bands.GRAPH_FACTOR + 1):
         vis = ssao_torch.ssao(x, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
     vis.sum().backward()
     assert float(x.grad.abs().sum()) > 0
@@ -115,6 +115,25 @@ def test_band_bytes_grow_with_steps_and_slices():
     small = horizon.HorizonSettings(slices=2, steps=2)
     more_steps = horizon.HorizonSettings(slices=2, steps=4)
     more_slices = horizon.HorizonSettings(slices=4, steps=2)
-    assert horizon.band_bytes(frame, more_steps) > horizon.band_bytes(frame, small)
-    assert horizon.band_bytes(frame, more_slices) == horizon.band_bytes(frame, small)
-    assert horizon.band_bytes(frame, more_slices, graph=True) == 2 * horizon.band_bytes(frame, small, graph=True)
+    assert bands.band_bytes(frame, more_steps.sampling) > bands.band_bytes(frame, small.sampling)
+    assert bands.band_bytes(frame, more_slices.sampling) == bands.band_bytes(frame, small.sampling)
+    assert bands.band_bytes(frame, more_slices.sampling, graph=True) == 2 * bands.band_bytes(frame, small.sampling, graph=True)
+
+
+@pytest.mark.parametrize("method, name, value", [("hbao", "falloff", 0.2), ("hbao", "strength", 0.9),
+                                                 ("gtao", "intensity", 0.9), ("bitmask", "thickness", 0.8)])
+def test_a_learnable_setting_alone_gets_checkpointed_bands(monkeypatch, method, name, value):
+    """A graph recorded only for a setting's tensor (the depth needs no gradient) is as large
+    as any other: it is checkpointed under a small budget, and the gradient reaches the
+    setting through the checkpointed bands."""
+    depth, K = scene(batch=1)
+    calls = []
+    real = torch.utils.checkpoint.checkpoint
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(1) or real(*a, **k))
+    fast = dict(FAST.get(method, {}))
+    t = torch.tensor(value, dtype=depth.dtype, requires_grad=True)
+    with memory_budget(2**13):  # far below the graph's size over GRAPH_FACTOR
+        vis = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=True, **fast, **{name: t})
+    vis.sum().backward()  # outside the block: the recomputation chunks its taps as the forward did
+    assert calls, "no band was checkpointed"
+    assert t.grad is not None and torch.isfinite(t.grad) and float(t.grad.abs()) > 0

@@ -9,7 +9,8 @@ import torch
 
 import analytic
 from ssao_torch import SSAO, ssao
-from ssao_torch.methods.crytek import VALUES_PER_TAP, CrytekSettings, sphere_kernel
+from ssao_torch.methods.crytek import CrytekSettings, sphere_kernel
+from ssao_torch.methods.point_taps import VALUES_PER_TAP
 from ssao_torch.noise import pixel_noise
 from ssao_torch.sampling import memory_budget
 

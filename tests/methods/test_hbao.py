@@ -13,7 +13,8 @@ from methods.test_crytek import bilinear_pixels, bumpy, check_background, check_
 from ssao_torch import ssao
 from ssao_torch.frame import build_frame
 from ssao_torch.methods.hbao import HBAOSettings
-from ssao_torch.methods.horizon import HorizonSettings, slice_taps, slices, step_jitter, tap_image
+from ssao_torch.methods.slices import SliceSampling, slices
+from ssao_torch.methods.taps import slice_taps, step_jitter, tap_image
 from ssao_torch.noise import pixel_noise
 from ssao_torch.ops import Ops
 
@@ -29,14 +30,14 @@ def slow_horizon(depth, K, radius: float, directions: int, steps: int, bias: flo
                  strength: float, power: float, seed: int, cosine: bool) -> torch.Tensor:
     """Per-pixel loop over the horizon form, hard mode.
 
-    The slice frames and tap offsets come from :mod:`ssao_torch.methods.horizon` (tested
-    there); the per-pixel horizon search, per-sample attenuation and arc measure are
+    The slice frames and tap offsets come from :mod:`ssao_torch.methods.slices` and
+    :mod:`ssao_torch.methods.taps` (tested there); the per-pixel horizon search, per-sample attenuation and arc measure are
     written out here.
     """
     frame = build_frame(depth, K.expand(depth.shape[0], 3, 3))
     b, _, h, w = depth.shape
     r = torch.full((b,), radius, dtype=depth.dtype)
-    sampling = HorizonSettings(slices=directions, steps=steps, seed=seed)
+    sampling = SliceSampling(slice_count=directions, step_count=steps, seed=seed)
     ops = Ops()
     out = torch.zeros_like(depth)
     occ = [[[0.0] * w for _ in range(h)] for _ in range(b)]

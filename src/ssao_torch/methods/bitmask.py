@@ -59,19 +59,14 @@ from torch import Tensor
 from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
-from .horizon import (
-    HorizonSettings,
-    arc_integral,
-    _is_plain,
-    horizon_angle,
-    occluder_in_ball,
-    over_bands,
-    slice_taps,
-    slices,
-    step_jitter,
-    tap_image,
-    tap_weight,
-)
+from ..settings import is_plain, setting_tensors
+from .bands import over_bands
+from .falloff import tap_weight
+from .horizon import HorizonSettings
+from .occluders import occluder_in_ball
+from .slice_integrals import arc_integral, horizon_angle
+from .slices import slices
+from .taps import slice_taps, step_jitter, tap_image
 
 __all__ = ["BitmaskSettings", "bitmask_visibility"]
 
@@ -108,7 +103,7 @@ _MAX_BITS = 62
 def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
     """Hard mode with binary tap weights (``falloff`` 0): the mask is an integer bitmask,
     each tap's sectors a word and the union a bitwise OR, as in the paper's shader."""
-    return not ops.soft and _is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
+    return not ops.soft and is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
 
 
 def _per_pixel(settings: BitmaskSettings, bits: bool) -> int:
@@ -145,9 +140,9 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
     else:
         centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    jitter = step_jitter(frame, settings, rows)  # (1, h, W)
+    jitter = step_jitter(frame, settings.sampling, rows)  # (1, h, W)
     occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
-    for s, sl in slices(frame, radius, settings, ops, rows):
+    for s, sl in slices(frame, radius, settings.sampling, ops, rows):
         n = sl.normal_angle  # (B, 1, h, W)
         start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
         edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, h, W)
@@ -156,12 +151,12 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
             hidden = torch.zeros(n.shape, dtype=torch.int64, device=device)  # (B, 1, h, W): the word
         else:
             unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
-        for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter,
+        for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
                                per_pixel=_per_pixel(settings, bits)):
             # The occluder's part inside the ball; the nearest point decides whether it
             # reaches into the ball at all, and its falloff.
             span = occluder_in_ball(sl, taps, radius, ops, thickness)
-            weight = tap_weight(taps, span.near, radius, settings, ops)  # (C, B, T, h, W)
+            weight = tap_weight(taps, span.near, radius, settings.falloff, ops)  # (C, B, T, h, W)
             side = taps.side
             x_front = (horizon_angle(span.front_d, span.front_v, side) - start) / math.pi  # (C, B, T, h, W) sector units
             x_back = (horizon_angle(span.back_d, span.back_v, side) - start) / math.pi
@@ -215,6 +210,6 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
         raise ValueError(f"bits=True needs hard mode, falloff 0 and sectors <= {_MAX_BITS}, got soft={ops.soft}, "
                          f"falloff={settings.falloff}, sectors={settings.sectors}")
     bits = usable if bits is None else bits
-    return over_bands(frame, radius, settings, ops,
+    return over_bands(frame, radius, settings.sampling, ops,
                       lambda rows: _band_visibility(frame, radius, settings, ops, image, rows, bits),
-                      per_pixel=_per_pixel(settings, bits))
+                      per_pixel=_per_pixel(settings, bits), tensors=setting_tensors(settings))

@@ -14,7 +14,7 @@ from torch import Tensor
 
 from ..settings import setting, validate
 
-__all__ = ["CommonSettings", "TEMPERATURE_RANGE", "SEED_RANGE", "DENOISE_RANGE"]
+__all__ = ["CommonSettings", "TEMPERATURE_RANGE", "SEED_RANGE", "COUNT_RANGE", "DENOISE_RANGE"]
 
 #: accepted soft-mode temperatures (in each method's own dimensionless unit): wide enough
 #: for every default and for annealing, bounded so that soft mode stays finite in value and
@@ -22,6 +22,8 @@ __all__ = ["CommonSettings", "TEMPERATURE_RANGE", "SEED_RANGE", "DENOISE_RANGE"]
 TEMPERATURE_RANGE = (1e-6, 10.0)
 #: accepted noise seeds (any int of this range)
 SEED_RANGE = (-(1 << 62), 1 << 62)
+#: accepted counts of slices, directions and steps
+COUNT_RANGE = (1, 1024)
 #: accepted denoise radii in pixels
 DENOISE_RANGE = (0, 64)
 

@@ -56,17 +56,13 @@ from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE
-from .horizon import (
-    QUALITY_PRESETS,
-    HorizonSettings,
-    occluder_in_ball,
-    over_bands,
-    slice_taps,
-    slices,
-    step_jitter,
-    tap_image,
-    tap_weight,
-)
+from ..settings import setting_tensors
+from .bands import over_bands
+from .falloff import tap_weight
+from .horizon import QUALITY_PRESETS, HorizonSettings
+from .occluders import occluder_in_ball
+from .slices import slices
+from .taps import slice_taps, step_jitter, tap_image
 
 __all__ = ["GTAOSettings", "gtao_visibility", "gtao_visibility_and_bent_normals"]
 
@@ -184,12 +180,12 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
           image: Tensor, rows: tuple[int, int]) -> tuple[Tensor, ...]:
     """Visibility ``(B, 1, h, W)`` (and bent normals ``(B, 3, h, W)`` if ``bent``) of output
     rows ``rows``; ``image``: :func:`tap_image` of the frame."""
-    jitter = step_jitter(frame, settings, rows)  # (1, h, W)
+    jitter = step_jitter(frame, settings.sampling, rows)  # (1, h, W)
     c = settings.thin_occluder_compensation
     r0, r1 = rows
     occlusion = torch.zeros_like(frame.depth[:, :, r0:r1])  # (B, 1, h, W)
     moment = torch.zeros_like(frame.points[:, :, r0:r1]) if bent else None  # (B, 3, h, W)
-    for s, sl in slices(frame, radius, settings, ops, rows):
+    for s, sl in slices(frame, radius, settings.sampling, ops, rows):
         n = sl.normal_angle  # (B, 1, h, W)
         # Horizons as cosines of their angle from v (XeGTAO's form): they start at the edges,
         # cos(n + pi/2) = -sin n and cos(n - pi/2) = sin n, and rise towards v (cosine 1).
@@ -197,7 +193,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
         edge_pos, edge_neg = -sin_n, sin_n  # (B, 1, h, W)
         c_pos, c_neg = edge_pos, edge_neg
         vx, vy, vz = (c.unsqueeze(1) for c in sl.view.unbind(1))  # (B, 1, h, W) each
-        for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter):
+        for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter):
             dx, dy, dz = taps.parts  # (C, B, T, h, W) each
             dist2 = taps.dist2
             if settings.solid_behind:
@@ -214,7 +210,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
                 else:
                     distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
                     cosine = along / distance
-            weight = tap_weight(taps, distance, radius, settings, ops)  # (C, B, T, h, W)
+            weight = tap_weight(taps, distance, radius, settings.falloff, ops)  # (C, B, T, h, W)
             k = taps.half
             # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
             # candidates the one further from v (occluding less, the smaller cosine).
@@ -251,7 +247,9 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
 def _gtao_bands(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool) -> tuple[Tensor, ...]:
     """:func:`_gtao` over the whole image, in bands of rows (:func:`over_bands`)."""
     image = tap_image(frame)  # (B, 2, H, W)
-    return over_bands(frame, radius, settings, ops, lambda rows: _gtao(frame, radius, settings, ops, bent, image, rows))
+    return over_bands(frame, radius, settings.sampling, ops,
+                      lambda rows: _gtao(frame, radius, settings, ops, bent, image, rows),
+                      tensors=setting_tensors(settings))
 
 
 def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops) -> Tensor:

@@ -29,12 +29,12 @@ Which quantity it estimates, and departures, each with its reason:
   ``weighting="cosine"`` (the default) keeps the paper's horizon search and per-sample
   attenuation but measures each horizon increment with the cosine-weighted slice integral
   ``2 |pn| int cos(theta - n) |sin theta| dtheta`` of Jimenez et al. (2016, eq. 10;
-  :func:`~ssao_torch.methods.horizon.arc_integral`), which integrates to the reference's
+  :func:`~ssao_torch.methods.slice_integrals.arc_integral`), which integrates to the reference's
   quantity over the slices. Measured on the built-in scenes, the uniform form is too dark.
 * The slices, their screen directions and search radius and the taps (evenly spaced with a
   per-pixel jitter; each read bilinearly and at the nearest texel, HBAO+'s snapping, and the
   candidate that occludes less taken; off-screen and background taps pulled to the tangent,
-  never occluding) come from :mod:`ssao_torch.methods.horizon`, shared with ``"gtao"`` and
+  never occluding) come from :mod:`ssao_torch.methods.slices` and :mod:`ssao_torch.methods.taps`, shared with ``"gtao"`` and
   ``"bitmask"``. Slices are uniform about ``v`` in view space, the measure the slice
   integral needs; the paper spaces directions evenly on screen (the same at the image
   centre).
@@ -68,12 +68,14 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import row_chunks, sample_offsets
 from ..vec3 import dot3
-from ..settings import setting
-from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from ..settings import setting, setting_tensors
+from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
 from .shaping import safe_power
-from .horizon import (COUNT_RANGE, HorizonSettings, arc_integral, horizon_angle, over_bands, projections, slice_taps,
-                      slices, step_jitter, tap_image)
+from .bands import over_bands
+from .slice_integrals import arc_integral, horizon_angle
+from .slices import SliceSampling, projections, slices
+from .taps import slice_taps, step_jitter, tap_image
 
 __all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS"]
 
@@ -157,13 +159,16 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     rises above it adds ``W(r) (g(theta_old) - g(theta_new))`` with ``g(theta) = -cos theta``
     (``sin h - sin t`` in the paper's elevations, ``weighting="uniform"``) or ``g`` the
     cosine-weighted arc ``2 |pn| int_0^theta cos(t - n_s) sin t dt``
-    (:func:`~ssao_torch.methods.horizon.arc_integral`, ``weighting="cosine"``).
+    (:func:`~ssao_torch.methods.slice_integrals.arc_integral`, ``weighting="cosine"``).
 
     Returns:
         ``(B, 1, H, W)`` occlusion, the mean over the ``2 * directions`` slice sides.
     """
-    sampling = HorizonSettings(slices=settings.directions, steps=settings.steps, search_scale=settings.search,
-                               seed=settings.seed)
+    # The paper's layout: evenly stratified taps (sample power 1), each read bilinearly and at
+    # its nearest texel (HBAO+'s snapping), the screen radius capped at half the image.
+    sampling = SliceSampling(slice_count=settings.directions, step_count=settings.steps,
+                             search_scale=settings.search, max_radius_fraction=0.5, seed=settings.seed,
+                             sample_power=1.0, nearest_texel=True)
     image = tap_image(frame)  # (B, 2, H, W)
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     cosine = settings.weighting == "cosine"
@@ -206,7 +211,7 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
                 total = total + (2.0 * sl.normal_length * occ[sign] if cosine else occ[sign])
         return total / (2 * settings.directions)
 
-    return over_bands(frame, radius, sampling, ops, band)
+    return over_bands(frame, radius, sampling, ops, band, tensors=setting_tensors(settings))
 
 
 def _per_sample_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:

@@ -1,0 +1,87 @@
+"""Bands: a slice method run over bands of output rows sized to the memory budget, with
+checkpointing (Chen, Xu, Zhang, Guestrin 2016, "Training Deep Nets with Sublinear Memory
+Cost"; ``torch.utils.checkpoint``) when autograd records a graph too large to keep whole.
+Shared by ``"gtao"``, ``"bitmask"`` and ``"hbao"``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..frame import Frame
+from ..ops import Ops
+from ..sampling import fast_row_chunks, get_memory_budget, memory_budget, row_chunks
+from .slices import SliceSampling
+from .taps import TAP_FLOATS
+
+__all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands"]
+
+#: An autograd graph up to this many times the memory budget is kept whole (the fastest
+#: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
+GRAPH_FACTOR = 16
+_SLICE_FLOATS = 48  # floats per pixel a slice keeps besides its taps (frame, angles, screen)
+
+
+def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph: bool = False) -> int:
+    """Estimated bytes per output row of one band: a slice and all its taps (forward), or
+    every slice's (``graph``: what autograd keeps for the backward pass).
+
+    Args:
+        frame: the views; sampling: the slice layout; per_pixel: as
+            :func:`~ssao_torch.methods.taps.slice_taps`'.
+    """
+    b, _, _, w = frame.shape
+    candidates = sampling.candidate_count
+    floats = _SLICE_FLOATS + 2 * candidates * sampling.step_count * (TAP_FLOATS + per_pixel)
+    if graph:
+        floats *= sampling.slice_count
+    return b * w * floats * frame.depth.element_size()
+
+
+def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, per_pixel: int = 3,
+               tensors: tuple[Tensor, ...] = ()):
+    """Run ``band(rows)`` over bands of output rows sized to the memory budget and join them.
+
+    The bands' results are those of the whole image (every band reads the whole frame), so
+    this changes memory, not values. When autograd records the call (the frame, the radius,
+    the temperature or any of ``tensors`` requires grad) and the whole image's graph would
+    exceed :data:`GRAPH_FACTOR` times the budget
+    (:func:`~ssao_torch.sampling.get_memory_budget`), bands whose graph fits the budget are
+    each checkpointed (``torch.utils.checkpoint``): their intermediates are recomputed
+    during the backward pass instead of kept, so backward memory grows with the budget, not
+    with the image, for about one more forward pass of time. Below that size the graph is
+    kept whole, the faster backward. ``python -m benchmarks.probe --backward
+    --memory-budget MIB`` measures both (docs/BENCHMARKS.md).
+
+    Args:
+        frame, radius, ops: the method's; sampling: its slice layout (sizes the bands).
+        band: ``rows -> Tensor`` or a tuple of tensors, each ``(B, C, stop - start, W)``.
+        per_pixel: as :func:`~ssao_torch.methods.taps.slice_taps`'.
+        tensors: every tensor of the method's settings (its learnable settings given as
+            tensors), so that a graph recorded for them alone is checkpointed too.
+
+    Returns:
+        ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
+    """
+    h = frame.shape[2]
+    inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
+    recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
+    graph_rows = band_bytes(frame, sampling, per_pixel, graph=True)
+    budget = get_memory_budget()
+    if recorded and graph_rows * h > GRAPH_FACTOR * budget:
+        chunks = row_chunks(h, graph_rows, budget)
+
+        def pinned(rows: tuple[int, int]):
+            # The recomputation runs during backward, perhaps outside the caller's
+            # memory_budget block: it must chunk its taps as the forward did.
+            with memory_budget(budget):
+                return band(rows)
+
+        parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
+    else:
+        chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
+        parts = [band(rows) for rows in chunks]
+    if isinstance(parts[0], Tensor):
+        return torch.cat(parts, dim=2)
+    return tuple(torch.cat(p, dim=2) for p in zip(*parts))

@@ -1,0 +1,252 @@
+"""Taps: the points of a slice's screen line where the depth buffer is read, and their candidates.
+
+Step ``j`` of a slice lies at a stratified, jittered fraction of the screen search radius on
+both sides of the pixel; each tap reads the depth and the foreground mask there (bilinearly,
+and with ``nearest_texel`` also at the nearest texel, XeGTAO's snapping; Strugar and McCalla
+2021) and places its surface point on its own eye ray at that depth (see
+:mod:`~ssao_torch.methods.slices` for why). Shared by ``"gtao"``, ``"bitmask"`` and
+``"hbao"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Iterator
+
+import torch
+from torch import Tensor
+
+from ..frame import Frame
+from ..noise import pixel_noise
+from ..ops import Ops
+from ..sampling import get_memory_budget, sample_lines, sample_offsets
+from ..settings import is_plain
+from .slices import Slice, SliceSampling
+
+__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS"]
+
+_GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
+#: floats per tap candidate inside slice_taps (screen offsets, reads, rays, view-space offsets, masks)
+TAP_FLOATS = 16
+_EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (docs/TUNING.md)
+_ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on screen
+_MIN_REACH = 0.01  # pixels: a tap nearer to the pixel is ignored (its float32 offset is rounding noise)
+
+
+@dataclass(frozen=True)
+class SliceTaps:
+    """A chunk of taps of one slice: ``T = 2 k`` taps, the ``k`` steps on the positive side
+    (towards ``d``) first, then the same steps on the negative side. A tap is a point of the
+    slice's screen line; its surface point lies on that position's eye ray at the depth read
+    there, so it lies on the slice plane. Each tap has ``C`` candidates (index 0: the
+    bilinear depth; with ``nearest_texel``, index 1: the nearest texel's depth across a depth
+    edge, the bilinear one again elsewhere). A method takes, per tap, the candidate that
+    occludes less: across a depth edge the bilinear depth is a fictitious blend of the two
+    surfaces, in front of the far one, while on a smooth surface it is exact and the nearest
+    texel's depth (a staircase) errs towards occlusion.
+
+    ``H`` below is the height of the slice's band of rows.
+
+    Attributes:
+        parts: ``(dx, dy, dz)``, each ``(C, B, T, H, W)``: the view-space offset from the
+            point to each candidate's surface point, by components.
+        dist2: ``(C, B, T, H, W)`` its squared length (> 0).
+        terms: the factors of the taps' weight, ``(a, b, scale)`` terms whose ``ops.step(a -
+            b, scale)`` is 1 on screen and on a foreground pixel (:attr:`weight`).
+        ops: the operator set the weight is made with.
+        rays: ``(rx, ry)``, each ``(B, T, H, W)``: the x and y components of the tap's eye
+            ray ``K^-1 (u, v, 1)`` (every candidate of a tap lies on it), or None for an
+            orthographic camera (whose rays are ``+z``).
+    """
+
+    parts: tuple[Tensor, Tensor, Tensor]
+    dist2: Tensor
+    terms: tuple[tuple[Tensor | float, Tensor | float, Tensor | float], ...]
+    ops: Ops
+    rays: tuple[Tensor, Tensor] | None
+
+    @cached_property
+    def weight(self) -> Tensor:
+        """``(C, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff)."""
+        return self.ops.steps(*self.terms)
+
+    def weight_with(self, *terms: tuple[Tensor | float, Tensor | float, Tensor | float]) -> Tensor:
+        """:attr:`weight` times ``ops.step(a - b, scale)`` of more ``(a, b, scale)`` terms; in
+        hard mode one mask (:meth:`~ssao_torch.ops.Ops.steps`)."""
+        return self.ops.steps(*self.terms, *terms)
+
+    @cached_property
+    def ray_length(self) -> Tensor | float:
+        """``(B, T, H, W)``: distance along the tap's eye ray per unit of view-space z,
+        ``|(rx, ry, 1)|`` (1.0 orthographic)."""
+        if self.rays is None:
+            return 1.0
+        rx, ry = self.rays
+        return torch.sqrt(torch.addcmul(rx * rx, ry, ry) + 1.0)
+
+    @cached_property
+    def ray(self) -> tuple[Tensor | float, Tensor | float, Tensor | float]:
+        """``(ux, uy, uz)``, each ``(B, T, H, W)``: the unit direction of the tap's eye ray,
+        away from the camera (``(0, 0, 1)`` orthographic)."""
+        if self.rays is None:
+            return 0.0, 0.0, 1.0
+        inv = 1.0 / self.ray_length
+        return self.rays[0] * inv, self.rays[1] * inv, inv
+
+    @property
+    def half(self) -> int:
+        """``k``: taps per side in this chunk."""
+        return self.dist2.shape[2] // 2
+
+    @property
+    def side(self) -> Tensor:
+        """``(1, T, 1, 1)``: +1 for the first ``k`` taps, -1 for the others."""
+        k = self.half
+        return torch.cat((torch.ones(k), -torch.ones(k))).to(self.dist2).view(1, 2 * k, 1, 1)
+
+
+def _step_fractions(sampling: SliceSampling, s: int, steps: range, jitter: Tensor) -> Tensor:
+    """``(1, k, H, W)`` stratified tap positions ``(j + frac(jitter + R1(j, s))) / steps`` in (0, 1)."""
+    count = sampling.step_count
+    j = torch.tensor(list(steps), dtype=jitter.dtype, device=jitter.device).view(1, -1, 1, 1)
+    offset = torch.frac(jitter.unsqueeze(0) + _GOLDEN * (s + count * j))  # (1, k, H, W)
+    return (j + offset) / count
+
+
+def _exits(u: Tensor, su: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """Pixels along ``+su`` and ``-su`` (a screen direction component) from texel coordinate
+    ``u`` to the outermost texel centre, ``0`` or ``size - 1``, each moves towards, plus
+    :data:`_ON_TEXEL`; about 1e6 px or more where ``su = 0``."""
+    scale = 1.0 / su.abs().clamp_min(1e-12)
+    up, down = ((size - 1) - u + _ON_TEXEL) * scale, (u + _ON_TEXEL) * scale  # towards size - 1, towards 0
+    forward = su > 0
+    return torch.where(forward, up, down), torch.where(forward, down, up)
+
+
+def line_geometry(frame: Frame, sl: Slice) -> tuple[Tensor, ...]:
+    """Per pixel of a slice's band, what every tap along its screen line shares.
+
+    A tap ``t`` pixels along the unit screen direction ``(su, sv)`` has the pixel's ray
+    ``K^-1 (u, v, 1)`` plus ``t`` times its derivative (the ray is affine in the pixel).
+
+    Returns:
+        ``drx, dry``: ``(B, 1, H, W)`` the change of the ray's x and y components
+        (:attr:`Slice.rays`) per pixel along the line (perspective: the point is ``z (rx, ry,
+        1)``; orthographic: ``(rx, ry, z)``); ``exit_pos, exit_neg``: ``(B, 1, H, W)`` pixels from the pixel to
+        the rectangle of texel centres along ``+-(su, sv)``; ``centre``: ``(B, 1, H, W)``
+        pixels after which a tap's nearest texel is no longer the pixel itself.
+    """
+    _, _, h, w = frame.shape
+    r0, r1 = sl.rows
+    dtype, device = frame.points.dtype, frame.points.device
+    u = torch.arange(w, dtype=dtype, device=device).view(1, 1, 1, w)
+    v = torch.arange(r0, r1, dtype=dtype, device=device).view(1, 1, r1 - r0, 1)
+    su, sv = sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1)  # (B, 1, H, W)
+    kinv = frame.k_inv.view(-1, 3, 3, 1, 1, 1)  # (B, 3, 3, 1, 1, 1)
+    drx = kinv[:, 0, 0] * su + kinv[:, 0, 1] * sv
+    dry = kinv[:, 1, 0] * su + kinv[:, 1, 1] * sv
+    (u_pos, u_neg), (v_pos, v_neg) = _exits(u, su, w), _exits(v, sv, h)
+    exit_pos, exit_neg = torch.minimum(u_pos, v_pos), torch.minimum(u_neg, v_neg)
+    centre = 0.5 / torch.maximum(su.abs(), sv.abs())  # max(|su|, |sv|) >= 1/sqrt(2)
+    return drx, dry, exit_pos, exit_neg, centre
+
+
+def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceSampling, ops: Ops,
+               image: Tensor, jitter: Tensor, per_pixel: int = 3) -> Iterator[SliceTaps]:
+    """The taps of slice ``s`` along its screen line, for the slice's band of rows, in
+    chunks of steps that fit the memory budget.
+
+    Step ``j`` lies ``((j + jitter_j) / steps) ** sample_power * radius_px`` pixels from the
+    pixel on both sides (bilinear taps below a pixel still see the neighbouring texels).
+    Each tap reads the depth and the foreground mask there (:func:`tap_image`), bilinearly
+    and, with ``nearest_texel``, at the nearest texel, and places its surface point on its
+    own eye ray at that depth. Taps read the whole image, whatever the band.
+
+    Args:
+        frame: the views; sl: the slice (its ``rows`` are the band); s: its index;
+        radius: ``(B,)`` world radius; sampling: the slice layout; ops: the operator set.
+        image: ``(B, 2, H, W)`` depth and foreground mask (:func:`tap_image`).
+        jitter: ``(1, h, W)`` per-pixel step jitter in [0, 1) of the band's rows
+            (:func:`step_jitter` with the slice's ``rows``).
+        per_pixel: how many tensors of a tap candidate's size the caller keeps per tap
+            candidate (chunk sizing).
+
+    Yields:
+        :class:`SliceTaps` chunks covering every step, tensors over the band's rows.
+    """
+    b, _, h, w = frame.shape
+    r0, r1 = sl.rows
+    count = sampling.step_count
+    candidates = sampling.candidate_count
+    radius = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
+    per_step = 2 * candidates * b * (r1 - r0) * w * (TAP_FLOATS + per_pixel) * image.element_size()
+    chunk = max(1, get_memory_budget() // per_step)
+    rx0, ry0 = sl.rays
+    drx, dry, exit_pos, exit_neg, centre = line_geometry(frame, sl)
+    neg_px, neg_py, neg_pz = (-c.unsqueeze(1) for c in sl.points.unbind(1))  # (B, 1, h, W) each
+    line = (sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1))  # (B, 1, h, W) each
+    exits = torch.cat((exit_pos, exit_neg), dim=1).unsqueeze(2)  # (B, 2, 1, h, W): per side
+    sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
+    for start in range(0, count, chunk):
+        steps = range(start, min(count, start + chunk))
+        frac = _step_fractions(sampling, s, steps, jitter)  # (1, k, h, W)
+        reach = (frac if is_plain(sampling.sample_power, 1.0) else frac ** sampling.sample_power) * sl.radius_px  # (B, k, h, W)
+        dist = (sides * reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) signed pixels along the line
+        taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px)  # (B, T, 2, h, W)
+        rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
+        ry = torch.addcmul(ry0, dist, dry)
+        z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
+        # A tap (almost) on the pixel itself tells nothing, and its offset is rounding noise
+        # (about 1e-7 |p| in float32, the pixel's point and the tap's ray being computed
+        # differently), or 0, where norms and angles have no derivative: its surface point is
+        # moved along its ray 2 radii behind the pixel's depth, without a gradient to the
+        # depth read (it cannot occlude: it lies beyond the radius).
+        near = (reach < _MIN_REACH).unsqueeze(1)  # (B, 1, k, h, W): on both sides
+        z = torch.where(near, (2.0 * radius - neg_pz).detach().unsqueeze(1), z.unflatten(1, (2, -1))).flatten(1, 2)
+        if candidates == 2:
+            # The nearest texel: floor + [frac > 1/2], read at its centre; in soft mode a smooth
+            # step of the fraction (pixels), rescaled to go exactly from 0 to 1 so that it is
+            # continuous at integers (and the read moves smoothly between texels).
+            offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
+            whole = torch.floor(offsets)
+            ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
+            nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
+            snapped = sample_offsets(image, nearest, rows=(r0, r1))  # (B, T, 2, h, W)
+            zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
+            # The nearest texel counts only when it is not the pixel itself (it tells nothing)
+            # and across a depth edge: its surface point further than EDGE_GAP radii from the
+            # bilinear one (both on the tap's ray).
+            away = ops.step(reach - centre)  # (B, k, h, W), in pixels
+            away = torch.cat((away, away), dim=1)  # (B, T, h, W)
+            ray2 = 1.0 if frame.orthographic else torch.addcmul(rx * rx, ry, ry) + 1.0
+            gap = torch.sqrt((zn - z) ** 2 * ray2 + (1e-12 * radius) ** 2)  # no infinite slope at gap 0
+            use = away * ops.step(gap - _EDGE_GAP * radius, scale=radius)  # (B, T, h, W)
+            z = torch.stack((z, z + use * (zn - z)))  # (2, B, T, h, W)
+            fg = torch.stack((fg, fg + use * (fgn - fg)))
+        else:
+            z, fg = z.unsqueeze(0), fg.unsqueeze(0)  # (1, B, T, h, W)
+        if frame.orthographic:
+            dx, dy = (rx + neg_px).expand_as(z), (ry + neg_py).expand_as(z)
+        else:
+            dx, dy = torch.addcmul(neg_px, z, rx), torch.addcmul(neg_py, z, ry)  # (C, B, T, h, W)
+        dz = z + neg_pz
+        dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz)  # (C, B, T, h, W)
+        # On screen: not beyond the outermost texel centres along the line (there the
+        # clamped lookup reads the border's surface, off the slice).
+        margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
+        terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
+        yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
+                        rays=None if frame.orthographic else (rx, ry))
+
+
+def tap_image(frame: Frame) -> Tensor:
+    """``(B, 2, H, W)``: the depth and the foreground mask, sampled together."""
+    return torch.cat((frame.depth, frame.valid.to(frame.depth.dtype)), dim=1)
+
+
+def step_jitter(frame: Frame, sampling: SliceSampling, rows: tuple[int, int] | None = None) -> Tensor:
+    """``(1, H, W)`` white per-pixel noise in [0, 1) for the step jitter (``seed``); with
+    ``rows = (start, stop)`` those rows only, ``(1, stop - start, W)``."""
+    _, _, h, w = frame.shape
+    return pixel_noise(h, w, seed=sampling.seed, dtype=frame.depth.dtype, device=frame.depth.device, rows=rows)
