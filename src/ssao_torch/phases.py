@@ -1,8 +1,8 @@
 """Periodic taps as contiguous reads: an image split into its phase planes.
 
 A kernel whose tap offsets depend on ``(v mod P, u mod P)`` only (an interleaved jitter
-pattern, the seed kernel) reads, for all pixels of one phase ``(v mod P, u mod P)``, the
-same tap offsets. Split the image into its ``P x P`` phase planes (plane ``(a, c)`` holds
+pattern, such as the 2008 depth-ratio kernel of Auerbach) reads, for all pixels of one
+phase ``(v mod P, u mod P)``, the same tap offsets. Split the image into its ``P x P`` phase planes (plane ``(a, c)`` holds
 the pixels ``(P I + a, P J + c)``, a "pixel unshuffle") and one tap of one phase reads
 each bilinear corner from a single plane at a single whole shift: for consecutive output
 pixels ``j`` the reads are consecutive, so a compiled loop loads them as SIMD vectors

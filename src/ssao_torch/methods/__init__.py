@@ -4,7 +4,7 @@ Every entry of :data:`REGISTRY` maps a method name to a :class:`Method`:
 
 * ``settings``: the frozen dataclass of the method's settings (every field has a default);
 * ``visibility(frame, radius, settings, ops) -> (B, 1, H, W)`` in [0, 1] on valid pixels;
-* ``radius_optional``: whether ``radius=None`` means something (the seed kernel's own radii);
+* ``radius_optional``: whether ``radius=None`` means something (the 2008 depth-ratio kernel's own pixel radii);
 * ``uses_normals``: False for methods that never read ``frame.normals`` (it is then None).
 
 The settings dataclasses all carry ``temperature`` (None = the class's

@@ -1,4 +1,4 @@
-"""Depth-ratio SSAO, the seed kernel (M. Auerbach, 2008, GameStudio wiki).
+"""Depth-ratio SSAO: the 2008 depth-ratio kernel (M. Auerbach, 2008, GameStudio wiki).
 
 The kernel as CONVENTIONS.md describes it in words, read top to bottom:
 
@@ -29,14 +29,12 @@ The kernel has no notion of normals, so it ignores input normals.
 
 Speed and memory: rows are processed in chunks under the sampling memory budget. The raw
 kernel's offsets repeat every 8 pixels: with a gradient its taps come from one periodic
-tile (:func:`ssao_torch.sampling.sample_periodic`, the reference path); without one they
-are read from the buffer's 8 x 8 phase planes (:mod:`ssao_torch.phases`), where each tap of
-a phase is a whole shift of one plane, in bands of plane rows, or, with
-``sampling.set_compile(True)``, as one fused ``torch.compile`` kernel that loads each tap as
-contiguous vectors. At 1024 x 1024 (``make bench``, row 1, docs/BENCHMARKS.md) the
-compiled kernel took 0.95x the time of the same kernel as a GLSL shader on llvmpipe, where
-the per-pixel gathers it replaced took 2.1x, and the eager phase planes 4.8x, where the
-periodic tile took 7.6x to 14.8x in the runs before them.
+tile (:func:`ssao_torch.sampling.sample_periodic`); without one they are read from the
+buffer's 8 x 8 phase planes (:mod:`ssao_torch.phases`), where each tap of a phase is a
+whole shift of one plane, in bands of plane rows, or, with ``sampling.set_compile(True)``,
+as one fused ``torch.compile`` kernel that loads each tap as contiguous vectors. Their
+times against the same kernel as a GLSL shader are in docs/BENCHMARKS.md (``python -m
+benchmarks``, row 1).
 """
 
 from __future__ import annotations
@@ -175,7 +173,7 @@ def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
 
 def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
                           scale: Tensor | None = None) -> Tensor:
-    """The raw accumulated occlusion of the seed kernel.
+    """The raw accumulated occlusion of the 2008 depth-ratio kernel.
 
     Rows are processed in chunks under the sampling memory budget
     (:func:`ssao_torch.sampling.row_chunks`), so peak memory does not grow with taps x

@@ -6,8 +6,8 @@ that everything below it is solid: a thin pole darkens the floor behind it as a 
 The bitmask keeps, per slice, one bit per angular *sector* of the hemisphere, and each tap
 marks only the sectors that its surface can hide, read top to bottom:
 
-1. slices and taps as in GTAO (:mod:`ssao_torch.methods.horizon`): per slice the
-   hemisphere ``[n - pi/2, n + pi/2]`` around the projected normal is cut into ``sectors``
+1. slices and taps as in GTAO (:mod:`ssao_torch.methods.slices`,
+   :mod:`ssao_torch.methods.taps`): per slice the hemisphere ``[n - pi/2, n + pi/2]`` around the projected normal is cut into ``sectors``
    equal angular sectors;
 2. each tap's surface point is the *front* of an occluder of depth ``thickness``: the
    occluder runs along the tap's own eye ray from the front point to a *back* point
@@ -28,9 +28,8 @@ Departures from the paper, with reasons:
   ``radius`` long) at both ends: a segment whose surface point lies outside the ball but
   which reaches into it (a sphere's front seen beside the floor it touches, an edge seen at
   a grazing angle) occludes from where it enters. That is the solid the screen-space
-  reference at the same thickness sees (ignoring such segments scored 26.7 instead of 29.6
-  dB on ``corner``: the harness, ``denoise=0``, at commit ``82a73c0^`` and at ``82a73c0``,
-  which added the clip, each checked out with ``git worktree``); a tap fades with ``falloff`` like GTAO's, by the distance of the
+  reference at the same thickness sees (ignoring such segments darkens too little, see
+  docs/ACCURACY.md); a tap fades with ``falloff`` like GTAO's, by the distance of the
   segment's nearest point;
 * the occluder is extended along the tap's own eye ray by a view-space z of
   ``thickness`` (the paper pushes it along the centre pixel's view vector): that is the

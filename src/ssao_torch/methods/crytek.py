@@ -31,16 +31,15 @@ Departures from the 2007 shader, each for a stated reason:
   beyond 32 m) are not kept: the radius is the user's, in scene units.
 * Screen edges: a sample projected off screen reads the clamped edge texel (clamp-to-edge
   addressing, the shader's sampler state): the border continues the edge surface. Giving
-  off-screen samples the neutral vote instead scored 0.3 dB lower on the built-in scenes
-  (a 96 x 128 development reference), whose floors run off the bottom edge. Background
+  off-screen samples the neutral vote instead scored lower on the built-in scenes, whose
+  floors run off the bottom edge (docs/TUNING.md). Background
   texels hold a depth far behind the scene (:func:`ssao_torch.camera.fill_background`): a
   sample there is always accessible.
 * The range check is a step at one radius, the sphere's own bound. The shipped shader
   blends towards 0.5 with a ramp ``clamp((z_p - z_buffer) / radius, 0, 1)`` that starts at
-  zero depth difference, so it also dilutes occluders well inside the sphere: with it the
-  harness (192 x 256, 256 rays) gives a mean PSNR of 15.8 dB against 17.3 dB with the step.
-  A step at two radii scores 17.7 dB on average but loses on the thin and overhang scenes
-  (halos), so the bound stays at the radius.
+  zero depth difference, so it also dilutes occluders well inside the sphere, and scores
+  lower against the reference. A step at two radii scores higher on average but loses on
+  the thin and overhang scenes (halos), so the bound stays at the radius (docs/TUNING.md).
 * Known weakness, kept because it is the method's: without normals, the range check cannot
   tell a distant occluder from the pixel's own surface seen at a grazing angle (a floor far
   below the horizon, the side walls of a corridor seen along it); samples behind such a
@@ -81,15 +80,15 @@ class CrytekSettings(CommonSettings):
     """Settings of method ``"crytek"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: kernel size, an even int >= 2 (antipodal pairs). Default 16: the shipped
-            Crysis shader's 16 depth reads at high quality (8 directions at two lengths).
-        bias: depth tolerance of the comparison, a fraction of the radius (float or
-            tensor, >= 0). Default 0.0: the paired kernel already makes planes read 1, and a
-            bias only loses on the built-in scenes (mean PSNR 17.28 dB at 0, 16.87 at 0.02;
-            ``benchmarks/kernel_defaults.py``).
-        strength: scales the occlusion ``1 - 2 mean(access)``; unit-less, >= 0 (float or
-            tensor). Default 1.0: the normalised estimate itself.
-        seed: seed of the per-pixel reflection noise, an int.
+        samples: kernel size, an even int in [2, 1024] (antipodal pairs). Default 16: the
+            shipped Crysis shader's 16 depth reads at high quality (8 directions at two lengths).
+        bias: depth tolerance of the comparison, a fraction of the radius, in [0, 10]
+            (learnable). Default 0.0: the paired kernel already makes planes read 1, and a
+            bias only loses on the built-in scenes (``benchmarks/kernel_defaults.py``,
+            docs/TUNING.md).
+        strength: scales the occlusion ``1 - 2 mean(access)``; unit-less, in [0, 100]
+            (learnable). Default 1.0: the normalised estimate itself.
+        seed: seed of the per-pixel reflection noise, an int in [-2^62, 2^62].
 
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """

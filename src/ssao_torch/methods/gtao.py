@@ -3,7 +3,7 @@
 (Strugar, McCalla 2021).
 
 The paper's Algorithm 1, per pixel, read top to bottom (slice machinery in
-:mod:`ssao_torch.methods.horizon`):
+:mod:`ssao_torch.methods.slices` and :mod:`ssao_torch.methods.taps`):
 
 1. for each of the ``slices`` slices (lines 5-6: a rotation ``psi`` about the view vector
    ``v``, jittered per pixel), build the slice direction ``d`` and project the normal into
@@ -37,7 +37,7 @@ Departures from the paper and from XeGTAO, with reasons:
   so taps far in front of or behind the point fade sooner; off by default (the
   infinite-thickness model is what the screen-space reference computes);
 * no depth MIP pyramid (taps read full resolution); the slice and screen-edge departures
-  are those of :mod:`ssao_torch.methods.horizon`.
+  are those of :mod:`ssao_torch.methods.slices`.
 
 Bent normals (the cosine-weighted mean unoccluded direction, the paper's sec. 5) come from
 the closed-form first moments of the visible arcs, with the same control variate: the
@@ -76,61 +76,37 @@ class GTAOSettings(HorizonSettings):
     Attributes:
         thin_occluder_compensation: XeGTAO's thickness heuristic ``c`` in [0, 1): the
             view-direction component of a tap's offset counts ``1 + c`` times in its
-            falloff distance; 0 = off (default, XeGTAO's default too). Learnable.
+            falloff distance; in [0, 1], 0 = off (default, XeGTAO's default too). Learnable.
         solid_behind: False (default, the paper's and XeGTAO's rule): a tap is its surface
             point, ignored beyond ``radius``. True: a tap is everything behind its surface
             point along its eye ray, the solid of the infinite-thickness screen-space
             reference (:func:`ssao_torch.truth.reference.height_field_ao`); its horizon point is
             where that ray enters the ball of ``radius``, and its falloff distance the ray's
-            distance to the point, so ``"gtao"`` converges to that reference. Measured
-            (``python benchmarks/gtao_solid_behind.py``): True is within 0.72 dB of that
-            reference on every built-in and held-out scene, but scores 20.9 / 21.2 dB mean
-            against the ray tracer (built-in / held-out) where False scores 25.4 / 25.5
-            (both without denoise; the solid behind a thin pole darkens the wall behind
-            it), hence the default.
+            distance to the point, so ``"gtao"`` converges to that reference, but it scores
+            lower against the ray tracer (the solid behind a thin pole darkens the wall
+            behind it; ``python benchmarks/gtao_solid_behind.py``, docs/TUNING.md), hence
+            the default.
 
         quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default
             ``"fast"`` (1 slice x 4 steps per side, 8 taps per pixel; see below).
         nearest_texel: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but
             default False (see below).
         denoise: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default 3:
-            with one slice per pixel the blur has more to average. At the defaults above,
-            on the built-in scenes, radius 0 / 2 / 3 / 4 scored 16.1 / 23.0 / 23.3 / 23.3 dB
-            (4 only 0.02 dB above 3, with a wider filter); on the held-out scenes 17.0 /
-            24.0 / 24.3 / 24.3 (``python benchmarks/denoise_defaults.py``). Without it the
-            single slice per pixel is plain noise: ``denoise=0`` needs more slices.
+            with one slice per pixel the blur has more to average (``python
+            benchmarks/denoise_defaults.py`` compares radii). Without it the single slice
+            per pixel is plain noise: ``denoise=0`` needs more slices.
 
     Defaults: ``quality="fast"`` with ``nearest_texel=False`` is the most accurate of the
     candidates measured by ``python benchmarks/gtao_defaults.py`` that runs clearly faster
-    than the 16-tap tutorial SSAO of ``ssao-torch bench`` row 2, so that row's bar ("no
-    slower") holds on a noisy machine (harness PSNR against the ray tracer, built-in /
-    held-out scenes, all with ``denoise=3``; median ms at 512 x 512 of 9 runs on a 2-core
-    Xeon, each candidate in turn with the tutorial, and the ratio of the two medians; this
-    machine's times vary by up to 1.5x between runs, the ratios by about 0.1). 1 x 6 and
-    1 x 8 are 1.2 and 1.8 dB better at about the tutorial's time:
-
-    ================  =============  ===============  ======  ===========
-    slices x steps    nearest_texel  PSNR dB          ms      / tutorial
-    ================  =============  ===============  ======  ===========
-    1 x 4 (default)   False          23.31 / 24.28    116     0.74
-    1 x 4             True           23.34 / 24.27    158     1.26
-    1 x 6             False          24.55 / 25.14    590     1.02
-    2 x 4             False          23.56 / 24.45    190     1.42
-    1 x 8             False          25.06 / 25.33    132     1.07
-    3 x 3 (``high``)  True           22.72 / 23.78    437     2.82
-    8 x 8 (accurate)  False          25.48 / 25.62    722     6.50
-    8 x 8 (accurate)  True           25.79 / 25.93    2323    20.26
-    ================  =============  ===============  ======  ===========
-
-    Steps along a slice are worth more than slices once the denoiser averages neighbouring
-    pixels, whose slices are rotated by the interleaved noise; but one slice per pixel
-    leaves blotchy noise after the blur. ``quality="accurate", nearest_texel=True,
-    denoise=2`` is the choice for accuracy and for figures (25.9 / 26.0 dB, ``ssao-torch eval
-    --set gtao.quality=accurate --set gtao.nearest_texel=true --set gtao.denoise=2``; about
-    20 times the time).
+    than the 16-tap tutorial SSAO (``"hemisphere"``) at the same image size; the candidates,
+    their accuracy and times are in docs/TUNING.md. Steps along a slice are worth more than
+    slices once the denoiser averages neighbouring pixels, whose slices are rotated by the
+    interleaved noise; but one slice per pixel leaves blotchy noise after the blur.
+    ``quality="accurate", nearest_texel=True, denoise=2`` is the choice for accuracy and for
+    figures (``ssao-torch eval --set gtao.quality=accurate --set gtao.nearest_texel=true
+    --set gtao.denoise=2``), at many times the cost.
     The other shared defaults (``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1) were
-    chosen on the seven built-in scenes at 96 x 128 pixels against the ray-traced
-    reference (each field's documentation gives the alternatives tried).
+    chosen on the built-in scenes against the ray-traced reference (docs/TUNING.md).
     """
 
     quality: str = setting("fast", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
@@ -157,7 +133,7 @@ def _occluded_arcs(h_pos: Tensor, h_neg: Tensor, n: Tensor, sin_n: Tensor) -> Te
     """Eq. 10 for the occluded arcs ``[h_pos, n + pi/2]`` and ``[n - pi/2, h_neg]`` of a slice.
 
     With ``A(h) = (cos n + 2 h sin n - cos(2 h - n)) / 4``
-    (:func:`~ssao_torch.methods.horizon.arc_integral`), the sum ``A(n + pi/2) - A(h_pos) +
+    (:func:`~ssao_torch.methods.slice_integrals.arc_integral`), the sum ``A(n + pi/2) - A(h_pos) +
     A(n - pi/2) - A(h_neg)`` simplifies (``cos(2 (n +- pi/2) - n) = -cos n``) to
     ``(2 sin n (2 n - h_pos - h_neg) + 2 cos n + cos(2 h_pos - n) + cos(2 h_neg - n)) / 4``:
     one ``cos n`` instead of four ``cos n, sin n`` pairs (tested against the quadrature of

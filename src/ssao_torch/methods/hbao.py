@@ -99,31 +99,29 @@ class HBAOSettings(CommonSettings):
             reference's quantity) or ``"uniform"`` (the paper's ``sin h - sin t``, solid
             angle). Default ``"cosine"``, the quantity the project measures.
         directions: horizon form: slices, each marched on both sides (``2 * directions``
-            paper directions); per-sample form: screen directions. An int >= 1. Default 4
+            paper directions); per-sample form: screen directions. An int in [1, 1024]. Default 4
             (8 paper directions, as in HBAO+'s ``NUM_DIRECTIONS = 8``).
-        steps: taps per direction, an int >= 1. Default 8 (the paper uses 8 to 16, HBAO+ 4;
-            on the built-in scenes 12 scored 0.35 dB below 8: more taps find more thin
-            occluders that the reference's rays pass behind).
+        steps: taps per direction, an int in [1, 1024]. Default 8 (the paper uses 8 to 16,
+            HBAO+ 4; on the built-in scenes more taps score lower: they find more thin
+            occluders that the reference's rays pass behind; docs/TUNING.md).
         bias: the horizon form's angle bias in radians above the tangent plane (the paper's
             "angle bias"), the per-sample form's bias on ``n . v/|v|`` (HBAO+'s
-            ``NDotVBias``); in [0, 1) (float or tensor). Default 0.0 (tuned: the scenes'
+            ``NDotVBias``); in [0, 0.999] (learnable). Default 0.0 (tuned: the scenes'
             reconstructed normals need none; the paper suggests up to 30 degrees for coarse
             tessellation, HBAO+ 0.1).
         falloff: attenuation ``W = clamp((1 - r^2/R^2) / falloff, 0, 1)``, in (0, 1]
-            (float or tensor). 1 is the paper's ``1 - r^2``; default 0.1, tuned against the
-            ray-traced reference on the built-in scenes (mean PSNR without denoise at
-            falloff 1 / 0.5 / 0.25 / 0.1: 20.6 / 22.4 / 23.0 / 23.3 dB): near the reference's
-            hard cut at ``R``.
-        strength: occlusion multiplier, unit-less, >= 0 (float or tensor). Default 1.0 (the
-            estimate itself).
-        power: exponent on the visibility (HBAO+'s ``PowerExponent``), > 0 (float or
-            tensor). Default 1.0 (no contrast change).
-        search: screen search radius in units of the radius projected at the pixel, > 0
-            (points nearer the camera than the pixel project further out). Default 1.0.
-        seed: seed of the per-pixel rotation and jitter noise, an int.
+            (learnable). 1 is the paper's ``1 - r^2``; default 0.1, tuned against the
+            ray-traced reference on the built-in scenes (docs/TUNING.md): near the
+            reference's hard cut at ``R``.
+        strength: occlusion multiplier, unit-less, in [0, 100] (learnable). Default 1.0
+            (the estimate itself).
+        power: exponent on the visibility (HBAO+'s ``PowerExponent``), in (0, 100]
+            (learnable). Default 1.0 (no contrast change).
+        search: screen search radius in units of the radius projected at the pixel, in
+            (0, 8] (points nearer the camera than the pixel project further out). Default 1.0.
+        seed: seed of the per-pixel rotation and jitter noise, an int in [-2^62, 2^62].
         denoise: as in :class:`CommonSettings`, but default 2: the paper follows HBAO with a
-            cross-bilateral blur of the AO; on the built-in scenes radius 2 lifts the mean
-            PSNR from 22.9 to 24.5 dB (8 directions leave per-pixel noise).
+            cross-bilateral blur of the AO (8 directions leave per-pixel noise; docs/TUNING.md).
 
     ``temperature`` (soft mode) is dimensionless: radians (horizon form) or the elevation
     sine (per-sample form); default 0.005. Each soft running minimum of two equal angles

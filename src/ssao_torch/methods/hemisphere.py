@@ -27,22 +27,19 @@ The tutorial's kernel, read top to bottom:
 ``"volume"`` (the default), ``((k + 1/2) / N)^(1/3)``: points uniform in the half ball.
 
 The defaults were chosen by measurement against the ray-traced reference on the built-in
-scenes (``benchmarks/kernel_defaults.py``: the harness at 192 x 256, 256 rays; mean PSNR at
-64 samples, where noise no longer matters: uniform/volume 22.9 dB, cosine/volume 21.6,
-uniform/centre 19.6, cosine/centre 18.9; with volume lengths uniform beats cosine on every
-scene). A *point* sample at distance ``t`` along ``w`` sees an occluder in that direction
+scenes (``benchmarks/kernel_defaults.py``, docs/TUNING.md: uniform directions with volume
+lengths score best, on every scene). A *point* sample at distance ``t`` along ``w`` sees an occluder in that direction
 only if it lies behind the occluder's surface, so it misses occlusion that a ray would find,
 most often for short samples and for directions near the horizon (where occluders are met
-obliquely): cosine weighting and short lengths make the estimate too bright (mean
-visibility 0.931 against the reference's 0.913 on "contact", 0.929 against 0.873 on
-"grazing"); uniform weighting (0.919, 0.918) and volume-uniform lengths compensate.
+obliquely): cosine weighting and short lengths make the estimate too bright; uniform
+weighting and volume-uniform lengths compensate.
 
 Departures: stratified rather than white-noise kernel directions (lower variance at the
 same sample count); view-space projection with ``K``; comparisons in units of the radius,
 so the result is invariant to scaling depth and radius together. Screen edges and
 background: a sample projected off screen reads the clamped edge texel, as the tutorial's
-sampler does (leaving such samples out of the mean scored 0.3 dB lower on the built-in
-scenes, a 96 x 128 development reference, whose floors run off the bottom edge); a
+sampler does (leaving such samples out of the mean scored lower on the built-in scenes,
+whose floors run off the bottom edge); a
 background texel lies far behind the scene (:func:`ssao_torch.camera.fill_background`) and
 never occludes.
 
@@ -82,21 +79,21 @@ class HemisphereSettings(CommonSettings):
     """Settings of method ``"hemisphere"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: kernel size, an int >= 1. Default 16: Chapman's tutorial kernel.
+        samples: kernel size, an int in [1, 1024]. Default 16: Chapman's tutorial kernel.
         kernel: ``"cosine"`` or ``"uniform"`` directions (see the module docstring); default
             ``"uniform"`` by measurement.
         lengths: ``"volume"`` or ``"centre"`` sample distances (see the module docstring);
             default ``"volume"`` by measurement.
-        bias: depth tolerance of the test, a fraction of the radius (float or tensor, >= 0).
-            Default 0.02. LearnOpenGL uses 0.025 at its radius 0.5, i.e. 0.05; on the
-            built-in scenes (16 samples, ``benchmarks/kernel_defaults.py``) 0.05 scores
-            21.63 dB mean PSNR, 0.02 21.94 and 0 22.09. 0.02 keeps a margin against
-            self-occlusion from quantised depth buffers, which the float32 scenes do not show.
-        strength: scales the mean occlusion; unit-less, >= 0 (float or tensor); default 1.0
-            (the estimate itself).
-        power: exponent of the visibility, > 0 (float or tensor); default 1.0 (the
+        bias: depth tolerance of the test, a fraction of the radius, in [0, 10]
+            (learnable). Default 0.02. LearnOpenGL uses 0.025 at its radius 0.5, i.e. 0.05;
+            on the built-in scenes smaller biases score higher (``benchmarks/kernel_defaults.py``,
+            docs/TUNING.md), and 0.02 keeps a margin against self-occlusion from quantised
+            depth buffers, which the float32 scenes do not show.
+        strength: scales the mean occlusion; unit-less, in [0, 100] (learnable); default
+            1.0 (the estimate itself).
+        power: exponent of the visibility, in (0, 100] (learnable); default 1.0 (the
             tutorial's optional contrast control, off).
-        seed: seed of the per-pixel rotation noise, an int.
+        seed: seed of the per-pixel rotation noise, an int in [-2^62, 2^62].
 
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """

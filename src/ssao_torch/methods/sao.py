@@ -81,30 +81,30 @@ class SAOSettings(CommonSettings):
     """Settings of method ``"sao"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: spiral taps per pixel ``s``, an int >= 1. Default 11 (SAO's reference
+        samples: spiral taps per pixel ``s``, an int in [1, 1024]. Default 11 (SAO's reference
             shader, ``NUM_SAMPLES``).
-        turns: spiral turns ``tau``, an int >= 1. Default 7 (the same shader's
+        turns: spiral turns ``tau``, an int in [1, 1024]. Default 7 (the same shader's
             ``NUM_SPIRAL_TURNS``, prime so that taps do not line up).
-        intensity: ``sigma``, unit-less, >= 0 (float or tensor). Default 0.7, fitted to the
-            ray-traced reference on the built-in scenes (mean PSNR with ``denoise=2``:
-            0.5 / 0.6 / 0.7 -> 21.1 / 21.9 / 22.2 dB; the papers leave it to the artist).
-        bias: ``beta``, the depth-proportional bias, in scene units per unit of depth, >= 0
-            (float or tensor). Default 1e-3 (the Alchemy paper's order of magnitude for
+        intensity: ``sigma``, unit-less, in [0, 100] (learnable). Default 0.7, fitted to the
+            ray-traced reference on the built-in scenes (docs/TUNING.md; the papers leave it
+            to the artist).
+        bias: ``beta``, the depth-proportional bias, in scene units per unit of depth, in
+            [0, 1] (learnable). Default 1e-3 (the Alchemy paper's order of magnitude for
             ``beta``; it hides self-occlusion of reconstructed normals).
-        epsilon: ``eps`` as a fraction of ``R^2``, > 0 (float or tensor). Default 0.01
+        epsilon: ``eps`` as a fraction of ``R^2``, in (0, 100] (learnable). Default 0.01
             (SAO's 0.01 m^2 for its 1 m default radius: "large to avoid overdarkening
             within cracks").
-        power: ``k``, contrast exponent, > 0 (float or tensor). Default 1.0 (Alchemy's
+        power: ``k``, contrast exponent, in (0, 100] (learnable). Default 1.0 (Alchemy's
             ``k = 1``: the estimate itself).
         mip: read far taps from the rotated-grid point pyramid (SAO section 3.1).
             Default False (at the built-in resolutions every level is a few taps wide).
-        mip_levels: highest pyramid level, an int >= 1. Default 5 (SAO's ``MAX_MIP_LEVEL``).
-        log_max_offset: ``q``: taps up to ``2^(q+1)`` pixels read level 0, an int >= 0.
+        mip_levels: highest pyramid level, an int in [1, 16]. Default 5 (SAO's ``MAX_MIP_LEVEL``).
+        log_max_offset: ``q``: taps up to ``2^(q+1)`` pixels read level 0, an int in [0, 16].
             Default 3 (SAO's ``LOG_MAX_OFFSET``).
-        seed: seed of the per-pixel spiral rotation, an int.
+        seed: seed of the per-pixel spiral rotation, an int in [-2^62, 2^62].
         denoise: as in :class:`CommonSettings`, but default 4: SAO always ends with its
             separable depth-aware reconstruction filter of radius ``R = 4`` (SAO section
-            3.3); its 11 taps alone are too noisy (without it, -2 dB on the built-in scenes).
+            3.3); its 11 taps alone are too noisy (docs/TUNING.md).
 
     ``temperature`` (soft mode) is dimensionless: a fraction of the radius for the tap term,
     of ``R^2`` for the range check, of visibility for the final clamp and an octave for the
