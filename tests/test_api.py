@@ -217,12 +217,12 @@ class TestValidation:
 
     @pytest.mark.parametrize("settings,exc,match", [
         (dict(angles="odd"), ValueError, "angles must be one of"),
-        (dict(temperature=0.0), ValueError, "temperature must be finite and > 0"),
+        (dict(temperature=0.0), ValueError, r"temperature must be a float in \[1e-06, 10.0\]"),
         (dict(temperature=-1.0), ValueError, "temperature"),
-        (dict(denoise=-1), ValueError, "denoise must be an int >= 0"),
-        (dict(denoise=1.5), ValueError, "denoise"),
+        (dict(denoise=-1), ValueError, r"denoise must be an int in \[0, 64\]"),
+        (dict(denoise=1.5), TypeError, "denoise"),
         (dict(straight_through="yes"), TypeError, "straight_through must be a bool"),
-        (dict(strength=-1.0), ValueError, "strength must be >= 0"),
+        (dict(strength=-1.0), ValueError, r"strength must be a float in \[0.0, 100.0\]"),
         (dict(soft="yes"), TypeError, "soft must be a bool"),
         (dict(orthographic=1), TypeError, "orthographic must be a bool"),
     ])
