@@ -116,6 +116,12 @@ class GTAOSettings(HorizonSettings):
                                                          doc="XeGTAO's thickness heuristic")
     solid_behind: bool = setting(False, kind=bool, doc="a tap is the solid behind its surface point")
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        c = self.thin_occluder_compensation
+        if self.solid_behind and (isinstance(c, Tensor) or c != 0.0):  # a rule across two fields
+            raise ValueError(f"thin_occluder_compensation must be 0 with solid_behind=True, got {c}")
+
 
 def _moment_d(h: Tensor, n: Tensor) -> Tensor:
     """Antiderivative of ``sin(t)^2 cos(t - n)``: the ``d`` component of a visible arc."""
