@@ -6,8 +6,8 @@ that everything below it is solid: a thin pole darkens the floor behind it as a 
 The bitmask keeps, per slice, one bit per angular *sector* of the hemisphere, and each tap
 marks only the sectors that its surface can hide, read top to bottom:
 
-1. slices and taps as in GTAO (:mod:`ssao_torch.methods.horizon`): per slice the
-   hemisphere ``[n - pi/2, n + pi/2]`` around the projected normal is cut into ``sectors``
+1. slices and taps as in GTAO (:mod:`ssao_torch.methods.slices`,
+   :mod:`ssao_torch.methods.taps`): per slice the hemisphere ``[n - pi/2, n + pi/2]`` around the projected normal is cut into ``sectors``
    equal angular sectors;
 2. each tap's surface point is the *front* of an occluder of depth ``thickness``: the
    occluder runs along the tap's own eye ray from the front point to a *back* point
@@ -28,9 +28,8 @@ Departures from the paper, with reasons:
   ``radius`` long) at both ends: a segment whose surface point lies outside the ball but
   which reaches into it (a sphere's front seen beside the floor it touches, an edge seen at
   a grazing angle) occludes from where it enters. That is the solid the screen-space
-  reference at the same thickness sees (ignoring such segments scored 26.7 instead of 29.6
-  dB on ``corner``: the harness, ``denoise=0``, at commit ``82a73c0^`` and at ``82a73c0``,
-  which added the clip, each checked out with ``git worktree``); a tap fades with ``falloff`` like GTAO's, by the distance of the
+  reference at the same thickness sees (ignoring such segments darkens too little, see
+  docs/ACCURACY.md); a tap fades with ``falloff`` like GTAO's, by the distance of the
   segment's nearest point;
 * the occluder is extended along the tap's own eye ray by a view-space z of
   ``thickness`` (the paper pushes it along the centre pixel's view vector): that is the
@@ -58,20 +57,15 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
-from .horizon import (
-    HorizonSettings,
-    arc_integral,
-    check_range,
-    _is_plain,
-    horizon_angle,
-    occluder_in_ball,
-    over_bands,
-    slice_taps,
-    slices,
-    step_jitter,
-    tap_image,
-    tap_weight,
-)
+from ..settings import setting
+from ..settings import is_plain, setting_tensors
+from .bands import over_bands
+from .falloff import tap_weight
+from .horizon import HorizonSettings
+from .occluders import occluder_in_ball
+from .slice_integrals import arc_integral, horizon_angle
+from .slices import slices
+from .taps import slice_taps, step_jitter, tap_image
 
 __all__ = ["BitmaskSettings", "bitmask_visibility"]
 
@@ -82,25 +76,18 @@ class BitmaskSettings(HorizonSettings):
 
     Attributes:
         thickness: view-space z depth of every occluder behind its surface, in units of
-            ``radius``; > 0. Learnable.
-        sectors: angular sectors per slice (the bits of the mask); int >= 2; 32 as in the
-            paper (one 32-bit word).
+            ``radius``; in (0, 100]. Learnable.
+        sectors: angular sectors per slice (the bits of the mask); an int in [2, 1024]; 32
+            as in the paper (one 32-bit word).
 
     Defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
     ``sample_power`` 1, ``search_scale`` 1, ``thickness`` 1) were chosen on the built-in
     scenes against the ray-traced reference; see docs/ACCURACY.md for the measurement.
     """
 
-    thickness: float | Tensor = 1.0
-    sectors: int = 32
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_range("thickness", self.thickness, 0.0, math.inf, lo_open=True)
-        if isinstance(self.sectors, bool) or not isinstance(self.sectors, int):
-            raise TypeError(f"sectors must be an int, got {type(self.sectors).__name__}")
-        if self.sectors < 2:
-            raise ValueError(f"sectors must be >= 2, got {self.sectors}")
+    thickness: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                        doc="occluder depth, radii")
+    sectors: int = setting(32, kind=int, range=(2, 1024), doc="angular sectors per slice")
 
 
 def _signed_arc(h: Tensor, n: Tensor) -> Tensor:
@@ -115,7 +102,7 @@ _MAX_BITS = 62
 def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
     """Hard mode with binary tap weights (``falloff`` 0): the mask is an integer bitmask,
     each tap's sectors a word and the union a bitwise OR, as in the paper's shader."""
-    return not ops.soft and _is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
+    return not ops.soft and is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
 
 
 def _per_pixel(settings: BitmaskSettings, bits: bool) -> int:
@@ -152,9 +139,9 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
     else:
         centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    jitter = step_jitter(frame, settings, rows)  # (1, h, W)
+    jitter = step_jitter(frame, settings.sampling, rows)  # (1, h, W)
     occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
-    for s, sl in slices(frame, radius, settings, ops, rows):
+    for s, sl in slices(frame, radius, settings.sampling, ops, rows):
         n = sl.normal_angle  # (B, 1, h, W)
         start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
         edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, h, W)
@@ -163,12 +150,12 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
             hidden = torch.zeros(n.shape, dtype=torch.int64, device=device)  # (B, 1, h, W): the word
         else:
             unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
-        for taps in slice_taps(frame, sl, s, radius, settings, ops, image, jitter,
+        for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
                                per_pixel=_per_pixel(settings, bits)):
             # The occluder's part inside the ball; the nearest point decides whether it
             # reaches into the ball at all, and its falloff.
             span = occluder_in_ball(sl, taps, radius, ops, thickness)
-            weight = tap_weight(taps, span.near, radius, settings, ops)  # (C, B, T, h, W)
+            weight = tap_weight(taps, span.near, radius, settings.falloff, ops)  # (C, B, T, h, W)
             side = taps.side
             x_front = (horizon_angle(span.front_d, span.front_v, side) - start) / math.pi  # (C, B, T, h, W) sector units
             x_back = (horizon_angle(span.back_d, span.back_v, side) - start) / math.pi
@@ -222,6 +209,6 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
         raise ValueError(f"bits=True needs hard mode, falloff 0 and sectors <= {_MAX_BITS}, got soft={ops.soft}, "
                          f"falloff={settings.falloff}, sectors={settings.sectors}")
     bits = usable if bits is None else bits
-    return over_bands(frame, radius, settings, ops,
+    return over_bands(frame, radius, settings.sampling, ops,
                       lambda rows: _band_visibility(frame, radius, settings, ops, image, rows, bits),
-                      per_pixel=_per_pixel(settings, bits))
+                      per_pixel=_per_pixel(settings, bits), tensors=setting_tensors(settings))

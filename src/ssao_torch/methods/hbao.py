@@ -29,12 +29,12 @@ Which quantity it estimates, and departures, each with its reason:
   ``weighting="cosine"`` (the default) keeps the paper's horizon search and per-sample
   attenuation but measures each horizon increment with the cosine-weighted slice integral
   ``2 |pn| int cos(theta - n) |sin theta| dtheta`` of Jimenez et al. (2016, eq. 10;
-  :func:`~ssao_torch.methods.horizon.arc_integral`), which integrates to the reference's
+  :func:`~ssao_torch.methods.slice_integrals.arc_integral`), which integrates to the reference's
   quantity over the slices. Measured on the built-in scenes, the uniform form is too dark.
 * The slices, their screen directions and search radius and the taps (evenly spaced with a
   per-pixel jitter; each read bilinearly and at the nearest texel, HBAO+'s snapping, and the
   candidate that occludes less taken; off-screen and background taps pulled to the tangent,
-  never occluding) come from :mod:`ssao_torch.methods.horizon`, shared with ``"gtao"`` and
+  never occluding) come from :mod:`ssao_torch.methods.slices` and :mod:`ssao_torch.methods.taps`, shared with ``"gtao"`` and
   ``"bitmask"``. Slices are uniform about ``v`` in view space, the measure the slice
   integral needs; the paper spaces directions evenly on screen (the same at the image
   centre).
@@ -68,11 +68,16 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import row_chunks, sample_offsets
 from ..vec3 import dot3
-from .common import CommonSettings
-from .horizon import (HorizonSettings, arc_integral, check_range, horizon_angle, over_bands, projections, slice_taps,
-                      slices, step_jitter, tap_image)
+from ..settings import setting, setting_tensors
+from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .screen_taps import on_screen
+from .shaping import safe_power
+from .bands import over_bands
+from .slice_integrals import arc_integral, horizon_angle
+from .slices import SliceSampling, projections, slices
+from .taps import slice_taps, step_jitter, tap_image
 
-__all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS", "check_int", "on_screen", "safe_power"]
+__all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS"]
 
 #: ``"horizon"`` (Bavoil et al. 2008) or ``"per_sample"`` (HBAO+, NVIDIA 2013)
 FORMS = ("horizon", "per_sample")
@@ -81,38 +86,6 @@ WEIGHTINGS = ("cosine", "uniform")
 
 _EPS_DISTANCE = 1e-4  # guard of |v| in units of the radius (a tap on the pixel itself)
 _PER_SAMPLE_FLOATS = 24  # floats per tap of one row band of the per-sample form (offsets, reads, products)
-
-
-def check_int(name: str, value, lo: int) -> None:
-    """A ValueError naming ``name`` unless ``value`` is an int >= ``lo`` (TypeError if not an int)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    if value < lo:
-        raise ValueError(f"{name} must be an int >= {lo}, got {value!r}")
-
-
-def on_screen(offsets: Tensor, height: int, width: int, rows: tuple[int, int] | None = None) -> Tensor:
-    """Whether each tap lands inside the image (pixel centres at integers, edges at -1/2).
-
-    Args:
-        offsets: ``(B, S, h, W, 2)`` tap offsets in pixels of output rows ``rows``
-            (``(start, stop)``, ``h = stop - start``; None = all ``height`` rows).
-
-    Returns:
-        ``(B, S, h, W)`` bool.
-    """
-    r0, r1 = (0, height) if rows is None else rows
-    v, u = torch.meshgrid(torch.arange(r0, r1, dtype=offsets.dtype, device=offsets.device),
-                          torch.arange(width, dtype=offsets.dtype, device=offsets.device), indexing="ij")
-    tu, tv = offsets[..., 0] + u, offsets[..., 1] + v  # (B, S, H, W)
-    return (tu > -0.5) & (tu < width - 0.5) & (tv > -0.5) & (tv < height - 0.5)
-
-
-def safe_power(x: Tensor, power) -> Tensor:
-    """``x ** power`` for ``x >= 0`` with a finite gradient at ``x = 0`` (0 there)."""
-    positive = x > 0
-    base = torch.where(positive, x, torch.ones_like(x))
-    return torch.where(positive, base ** power, torch.zeros_like(x))
 
 
 @dataclass(frozen=True)
@@ -126,31 +99,29 @@ class HBAOSettings(CommonSettings):
             reference's quantity) or ``"uniform"`` (the paper's ``sin h - sin t``, solid
             angle). Default ``"cosine"``, the quantity the project measures.
         directions: horizon form: slices, each marched on both sides (``2 * directions``
-            paper directions); per-sample form: screen directions. An int >= 1. Default 4
+            paper directions); per-sample form: screen directions. An int in [1, 1024]. Default 4
             (8 paper directions, as in HBAO+'s ``NUM_DIRECTIONS = 8``).
-        steps: taps per direction, an int >= 1. Default 8 (the paper uses 8 to 16, HBAO+ 4;
-            on the built-in scenes 12 scored 0.35 dB below 8: more taps find more thin
-            occluders that the reference's rays pass behind).
+        steps: taps per direction, an int in [1, 1024]. Default 8 (the paper uses 8 to 16,
+            HBAO+ 4; on the built-in scenes more taps score lower: they find more thin
+            occluders that the reference's rays pass behind; docs/TUNING.md).
         bias: the horizon form's angle bias in radians above the tangent plane (the paper's
             "angle bias"), the per-sample form's bias on ``n . v/|v|`` (HBAO+'s
-            ``NDotVBias``); in [0, 1) (float or tensor). Default 0.0 (tuned: the scenes'
+            ``NDotVBias``); in [0, 0.999] (learnable). Default 0.0 (tuned: the scenes'
             reconstructed normals need none; the paper suggests up to 30 degrees for coarse
             tessellation, HBAO+ 0.1).
         falloff: attenuation ``W = clamp((1 - r^2/R^2) / falloff, 0, 1)``, in (0, 1]
-            (float or tensor). 1 is the paper's ``1 - r^2``; default 0.1, tuned against the
-            ray-traced reference on the built-in scenes (mean PSNR without denoise at
-            falloff 1 / 0.5 / 0.25 / 0.1: 20.6 / 22.4 / 23.0 / 23.3 dB): near the reference's
-            hard cut at ``R``.
-        strength: occlusion multiplier, unit-less, >= 0 (float or tensor). Default 1.0 (the
-            estimate itself).
-        power: exponent on the visibility (HBAO+'s ``PowerExponent``), > 0 (float or
-            tensor). Default 1.0 (no contrast change).
-        search: screen search radius in units of the radius projected at the pixel, > 0
-            (points nearer the camera than the pixel project further out). Default 1.0.
-        seed: seed of the per-pixel rotation and jitter noise, an int.
+            (learnable). 1 is the paper's ``1 - r^2``; default 0.1, tuned against the
+            ray-traced reference on the built-in scenes (docs/TUNING.md): near the
+            reference's hard cut at ``R``.
+        strength: occlusion multiplier, unit-less, in [0, 100] (learnable). Default 1.0
+            (the estimate itself).
+        power: exponent on the visibility (HBAO+'s ``PowerExponent``), in (0, 100]
+            (learnable). Default 1.0 (no contrast change).
+        search: screen search radius in units of the radius projected at the pixel, in
+            (0, 8] (points nearer the camera than the pixel project further out). Default 1.0.
+        seed: seed of the per-pixel rotation and jitter noise, an int in [-2^62, 2^62].
         denoise: as in :class:`CommonSettings`, but default 2: the paper follows HBAO with a
-            cross-bilateral blur of the AO; on the built-in scenes radius 2 lifts the mean
-            PSNR from 22.9 to 24.5 dB (8 directions leave per-pixel noise).
+            cross-bilateral blur of the AO (8 directions leave per-pixel noise; docs/TUNING.md).
 
     ``temperature`` (soft mode) is dimensionless: radians (horizon form) or the elevation
     sine (per-sample form); default 0.005. Each soft running minimum of two equal angles
@@ -159,35 +130,24 @@ class HBAOSettings(CommonSettings):
     plane by ~0.04.
     """
 
-    denoise: int = 2
-    form: str = "horizon"
-    weighting: str = "cosine"
-    directions: int = 4
-    steps: int = 8
-    bias: float | Tensor = 0.0
-    falloff: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
-    power: float | Tensor = 1.0
-    search: float = 1.0
-    seed: int = 0
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    form: str = setting("horizon", kind=str, choices=FORMS, doc="horizon integral or HBAO+ per-sample sum")
+    weighting: str = setting("cosine", kind=str, choices=WEIGHTINGS, doc="slice measure of the horizon form")
+    directions: int = setting(4, kind=int, range=COUNT_RANGE, doc="slices or screen directions")
+    steps: int = setting(8, kind=int, range=COUNT_RANGE, doc="taps per direction")
+    bias: float | Tensor = setting(0.0, kind=float, range=(0.0, 0.999), learnable=True,
+                                   doc="angle bias (radians) or n.v bias")
+    falloff: float | Tensor = setting(0.1, kind=float, range=(0.0, 1.0), open_low=True, learnable=True,
+                                      doc="attenuation ramp, fraction of 1 - r^2/R^2")
+    strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                       doc="occlusion multiplier")
+    power: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                    doc="visibility exponent")
+    search: float = setting(1.0, kind=float, range=(0.0, 8.0), open_low=True,
+                            doc="screen search radius, projected radii")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.005
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.form not in FORMS:
-            raise ValueError(f"form must be one of {FORMS}, got {self.form!r}")
-        if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
-        check_int("directions", self.directions, 1)
-        check_int("steps", self.steps, 1)
-        check_int("seed", self.seed, -(1 << 62))
-        check_range("bias", self.bias, 0.0, 0.999)
-        check_range("falloff", self.falloff, 0.0, 1.0, lo_open=True)
-        check_range("strength", self.strength, 0.0, math.inf)
-        check_range("power", self.power, 0.0, math.inf, lo_open=True)
-        check_range("search", self.search, 0.0, math.inf, lo_open=True)
-
 
 def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:
     """The paper's horizon integral, in slices through the view vector (section 3).
@@ -197,13 +157,16 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     rises above it adds ``W(r) (g(theta_old) - g(theta_new))`` with ``g(theta) = -cos theta``
     (``sin h - sin t`` in the paper's elevations, ``weighting="uniform"``) or ``g`` the
     cosine-weighted arc ``2 |pn| int_0^theta cos(t - n_s) sin t dt``
-    (:func:`~ssao_torch.methods.horizon.arc_integral`, ``weighting="cosine"``).
+    (:func:`~ssao_torch.methods.slice_integrals.arc_integral`, ``weighting="cosine"``).
 
     Returns:
         ``(B, 1, H, W)`` occlusion, the mean over the ``2 * directions`` slice sides.
     """
-    sampling = HorizonSettings(slices=settings.directions, steps=settings.steps, search_scale=settings.search,
-                               seed=settings.seed)
+    # The paper's layout: evenly stratified taps (sample power 1), each read bilinearly and at
+    # its nearest texel (HBAO+'s snapping), the screen radius capped at half the image.
+    sampling = SliceSampling(slice_count=settings.directions, step_count=settings.steps,
+                             search_scale=settings.search, max_radius_fraction=0.5, seed=settings.seed,
+                             sample_power=1.0, nearest_texel=True)
     image = tap_image(frame)  # (B, 2, H, W)
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     cosine = settings.weighting == "cosine"
@@ -246,7 +209,7 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
                 total = total + (2.0 * sl.normal_length * occ[sign] if cosine else occ[sign])
         return total / (2 * settings.directions)
 
-    return over_bands(frame, radius, sampling, ops, band)
+    return over_bands(frame, radius, sampling, ops, band, tensors=setting_tensors(settings))
 
 
 def _per_sample_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:

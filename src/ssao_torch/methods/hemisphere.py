@@ -27,22 +27,19 @@ The tutorial's kernel, read top to bottom:
 ``"volume"`` (the default), ``((k + 1/2) / N)^(1/3)``: points uniform in the half ball.
 
 The defaults were chosen by measurement against the ray-traced reference on the built-in
-scenes (``benchmarks/kernel_defaults.py``: the harness at 192 x 256, 256 rays; mean PSNR at
-64 samples, where noise no longer matters: uniform/volume 22.9 dB, cosine/volume 21.6,
-uniform/centre 19.6, cosine/centre 18.9; with volume lengths uniform beats cosine on every
-scene). A *point* sample at distance ``t`` along ``w`` sees an occluder in that direction
+scenes (``benchmarks/kernel_defaults.py``, docs/TUNING.md: uniform directions with volume
+lengths score best, on every scene). A *point* sample at distance ``t`` along ``w`` sees an occluder in that direction
 only if it lies behind the occluder's surface, so it misses occlusion that a ray would find,
 most often for short samples and for directions near the horizon (where occluders are met
-obliquely): cosine weighting and short lengths make the estimate too bright (mean
-visibility 0.931 against the reference's 0.913 on "contact", 0.929 against 0.873 on
-"grazing"); uniform weighting (0.919, 0.918) and volume-uniform lengths compensate.
+obliquely): cosine weighting and short lengths make the estimate too bright; uniform
+weighting and volume-uniform lengths compensate.
 
 Departures: stratified rather than white-noise kernel directions (lower variance at the
 same sample count); view-space projection with ``K``; comparisons in units of the radius,
 so the result is invariant to scaling depth and radius together. Screen edges and
 background: a sample projected off screen reads the clamped edge texel, as the tutorial's
-sampler does (leaving such samples out of the mean scored 0.3 dB lower on the built-in
-scenes, a 96 x 128 development reference, whose floors run off the bottom edge); a
+sampler does (leaving such samples out of the mean scored lower on the built-in scenes,
+whose floors run off the bottom edge); a
 background texel lies far behind the scene (:func:`ssao_torch.camera.fill_background`) and
 never occludes.
 
@@ -63,8 +60,9 @@ from ..camera import orthonormal_basis
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from .common import CommonSettings
-from .crytek import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
+from ..settings import setting
+from .common import SEED_RANGE, CommonSettings
+from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
 
 __all__ = ["HemisphereSettings", "hemisphere_visibility", "hemisphere_kernel", "KERNELS", "LENGTHS"]
 
@@ -81,52 +79,37 @@ class HemisphereSettings(CommonSettings):
     """Settings of method ``"hemisphere"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: kernel size, an int >= 1. Default 16: Chapman's tutorial kernel.
+        samples: kernel size, an int in [1, 1024]. Default 16: Chapman's tutorial kernel.
         kernel: ``"cosine"`` or ``"uniform"`` directions (see the module docstring); default
             ``"uniform"`` by measurement.
         lengths: ``"volume"`` or ``"centre"`` sample distances (see the module docstring);
             default ``"volume"`` by measurement.
-        bias: depth tolerance of the test, a fraction of the radius (float or tensor, >= 0).
-            Default 0.02. LearnOpenGL uses 0.025 at its radius 0.5, i.e. 0.05; on the
-            built-in scenes (16 samples, ``benchmarks/kernel_defaults.py``) 0.05 scores
-            21.63 dB mean PSNR, 0.02 21.94 and 0 22.09. 0.02 keeps a margin against
-            self-occlusion from quantised depth buffers, which the float32 scenes do not show.
-        strength: scales the mean occlusion; unit-less, >= 0 (float or tensor); default 1.0
-            (the estimate itself).
-        power: exponent of the visibility, > 0 (float or tensor); default 1.0 (the
+        bias: depth tolerance of the test, a fraction of the radius, in [0, 10]
+            (learnable). Default 0.02. LearnOpenGL uses 0.025 at its radius 0.5, i.e. 0.05;
+            on the built-in scenes smaller biases score higher (``benchmarks/kernel_defaults.py``,
+            docs/TUNING.md), and 0.02 keeps a margin against self-occlusion from quantised
+            depth buffers, which the float32 scenes do not show.
+        strength: scales the mean occlusion; unit-less, in [0, 100] (learnable); default
+            1.0 (the estimate itself).
+        power: exponent of the visibility, in (0, 100] (learnable); default 1.0 (the
             tutorial's optional contrast control, off).
-        seed: seed of the per-pixel rotation noise, an int.
+        seed: seed of the per-pixel rotation noise, an int in [-2^62, 2^62].
 
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """
 
-    samples: int = 16
-    kernel: str = "uniform"
-    lengths: str = "volume"
-    bias: float | Tensor = 0.02
-    strength: float | Tensor = 1.0
-    power: float | Tensor = 1.0
-    seed: int = 0
+    samples: int = setting(16, kind=int, range=(1, 1024), doc="kernel size")
+    kernel: str = setting("uniform", kind=str, choices=KERNELS, doc="direction distribution")
+    lengths: str = setting("volume", kind=str, choices=LENGTHS, doc="length distribution")
+    bias: float | Tensor = setting(0.02, kind=float, range=(0.0, 10.0), learnable=True,
+                                   doc="depth tolerance, fraction of the radius")
+    strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
+                                       doc="occlusion multiplier")
+    power: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                    doc="visibility exponent")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.05
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-            raise ValueError(f"samples must be an int >= 1, got {self.samples!r}")
-        if self.kernel not in KERNELS:
-            raise ValueError(f"kernel must be one of {KERNELS}, got {self.kernel!r}")
-        if self.lengths not in LENGTHS:
-            raise ValueError(f"lengths must be one of {LENGTHS}, got {self.lengths!r}")
-        for name in ("bias", "strength"):
-            value = getattr(self, name)
-            if not isinstance(value, Tensor) and not float(value) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {value!r}")
-        if not isinstance(self.power, Tensor) and not float(self.power) > 0:
-            raise ValueError(f"power must be > 0, got {self.power!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise TypeError(f"seed must be an int, got {type(self.seed).__name__}")
-
 
 def hemisphere_kernel(samples: int, kernel: str = "uniform", lengths: str = "volume", *,
                       dtype: torch.dtype, device: torch.device | str | None = None) -> Tensor:
@@ -136,7 +119,7 @@ def hemisphere_kernel(samples: int, kernel: str = "uniform", lengths: str = "vol
     (uniform), ``u_k = (k + 1/2) / N`` stratified, and azimuth on a golden-angle spiral;
     lengths are ``((j + 1/2) / N)^(1/3)`` (``"volume"``) or Chapman's
     ``lerp(0.1, 1, (j / N)^2)`` (``"centre"``), for ``j`` a permutation of ``k`` seeded
-    by :data:`~ssao_torch.methods.crytek.KERNEL_SEED` (length not tied to direction).
+    by :data:`~ssao_torch.methods.point_taps.KERNEL_SEED` (length not tied to direction).
 
     Returns:
         ``(samples, 3)``.

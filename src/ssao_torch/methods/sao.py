@@ -68,9 +68,10 @@ from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import sample_offsets
-from .common import CommonSettings
-from .hbao import check_int, on_screen, safe_power
-from .horizon import check_range
+from ..settings import setting
+from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .screen_taps import on_screen
+from .shaping import safe_power
 
 __all__ = ["SAOSettings", "sao_visibility", "spiral_taps", "point_pyramid"]
 
@@ -80,30 +81,30 @@ class SAOSettings(CommonSettings):
     """Settings of method ``"sao"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: spiral taps per pixel ``s``, an int >= 1. Default 11 (SAO's reference
+        samples: spiral taps per pixel ``s``, an int in [1, 1024]. Default 11 (SAO's reference
             shader, ``NUM_SAMPLES``).
-        turns: spiral turns ``tau``, an int >= 1. Default 7 (the same shader's
+        turns: spiral turns ``tau``, an int in [1, 1024]. Default 7 (the same shader's
             ``NUM_SPIRAL_TURNS``, prime so that taps do not line up).
-        intensity: ``sigma``, unit-less, >= 0 (float or tensor). Default 0.7, fitted to the
-            ray-traced reference on the built-in scenes (mean PSNR with ``denoise=2``:
-            0.5 / 0.6 / 0.7 -> 21.1 / 21.9 / 22.2 dB; the papers leave it to the artist).
-        bias: ``beta``, the depth-proportional bias, in scene units per unit of depth, >= 0
-            (float or tensor). Default 1e-3 (the Alchemy paper's order of magnitude for
+        intensity: ``sigma``, unit-less, in [0, 100] (learnable). Default 0.7, fitted to the
+            ray-traced reference on the built-in scenes (docs/TUNING.md; the papers leave it
+            to the artist).
+        bias: ``beta``, the depth-proportional bias, in scene units per unit of depth, in
+            [0, 1] (learnable). Default 1e-3 (the Alchemy paper's order of magnitude for
             ``beta``; it hides self-occlusion of reconstructed normals).
-        epsilon: ``eps`` as a fraction of ``R^2``, > 0 (float or tensor). Default 0.01
+        epsilon: ``eps`` as a fraction of ``R^2``, in (0, 100] (learnable). Default 0.01
             (SAO's 0.01 m^2 for its 1 m default radius: "large to avoid overdarkening
             within cracks").
-        power: ``k``, contrast exponent, > 0 (float or tensor). Default 1.0 (Alchemy's
+        power: ``k``, contrast exponent, in (0, 100] (learnable). Default 1.0 (Alchemy's
             ``k = 1``: the estimate itself).
         mip: read far taps from the rotated-grid point pyramid (SAO section 3.1).
             Default False (at the built-in resolutions every level is a few taps wide).
-        mip_levels: highest pyramid level, an int >= 1. Default 5 (SAO's ``MAX_MIP_LEVEL``).
-        log_max_offset: ``q``: taps up to ``2^(q+1)`` pixels read level 0, an int >= 0.
+        mip_levels: highest pyramid level, an int in [1, 16]. Default 5 (SAO's ``MAX_MIP_LEVEL``).
+        log_max_offset: ``q``: taps up to ``2^(q+1)`` pixels read level 0, an int in [0, 16].
             Default 3 (SAO's ``LOG_MAX_OFFSET``).
-        seed: seed of the per-pixel spiral rotation, an int.
+        seed: seed of the per-pixel spiral rotation, an int in [-2^62, 2^62].
         denoise: as in :class:`CommonSettings`, but default 4: SAO always ends with its
             separable depth-aware reconstruction filter of radius ``R = 4`` (SAO section
-            3.3); its 11 taps alone are too noisy (without it, -2 dB on the built-in scenes).
+            3.3); its 11 taps alone are too noisy (docs/TUNING.md).
 
     ``temperature`` (soft mode) is dimensionless: a fraction of the radius for the tap term,
     of ``R^2`` for the range check, of visibility for the final clamp and an octave for the
@@ -112,34 +113,22 @@ class SAOSettings(CommonSettings):
     about 0.99 in soft mode at this default (0.8 at 0.02).
     """
 
-    denoise: int = 4
-    samples: int = 11
-    turns: int = 7
-    intensity: float | Tensor = 0.7
-    bias: float | Tensor = 1e-3
-    epsilon: float | Tensor = 0.01
-    power: float | Tensor = 1.0
-    mip: bool = False
-    mip_levels: int = 5
-    log_max_offset: int = 3
-    seed: int = 0
+    denoise: int = setting(4, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    samples: int = setting(11, kind=int, range=(1, 1024), doc="spiral taps per pixel")
+    turns: int = setting(7, kind=int, range=(1, 1024), doc="spiral turns")
+    intensity: float | Tensor = setting(0.7, kind=float, range=(0.0, 100.0), learnable=True, doc="sigma")
+    bias: float | Tensor = setting(1e-3, kind=float, range=(0.0, 1.0), learnable=True,
+                                   doc="beta, scene units per unit of depth")
+    epsilon: float | Tensor = setting(0.01, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                      doc="eps, fraction of R^2")
+    power: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
+                                    doc="contrast exponent k")
+    mip: bool = setting(False, kind=bool, doc="read far taps from the point pyramid")
+    mip_levels: int = setting(5, kind=int, range=(1, 16), doc="highest pyramid level")
+    log_max_offset: int = setting(3, kind=int, range=(0, 16), doc="q: taps within 2^(q+1) px read level 0")
+    seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.002
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_int("samples", self.samples, 1)
-        check_int("turns", self.turns, 1)
-        check_int("mip_levels", self.mip_levels, 1)
-        check_int("log_max_offset", self.log_max_offset, 0)
-        check_range("intensity", self.intensity, 0.0, math.inf)
-        check_range("bias", self.bias, 0.0, math.inf)
-        check_range("epsilon", self.epsilon, 0.0, math.inf, lo_open=True)
-        check_range("power", self.power, 0.0, math.inf, lo_open=True)
-        if not isinstance(self.mip, bool):
-            raise TypeError(f"mip must be a bool, got {type(self.mip).__name__}")
-        check_int("seed", self.seed, -(1 << 62))
-
 
 def spiral_taps(samples: int, turns: int, rotation: Tensor) -> tuple[Tensor, Tensor]:
     """SAO's spiral: per tap, its fraction of the radius and its unit screen direction.
