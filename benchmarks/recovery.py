@@ -1,0 +1,251 @@
+"""``python -m benchmarks.recovery``: depth recovery from an AO image, per method; docs/RECOVERY.md.
+
+For each method of :data:`ssao_torch.METHODS` at its defaults (radius 0.5, soft mode, with
+and without ``straight_through``), :func:`ssao_torch.inverse.recover_depth` at its defaults
+(Adam, learning rate 0.02, thin-plate prior weight 1, a known 4-pixel border) fits depth to
+the AO image of a shape on a plane (:mod:`benchmarks.recovery_cases`), from half the shape
+and from the bare plane. The target is the image of the true shape rendered the way the
+forward pass renders (soft mode; the hard image with ``straight_through``), so the true
+depth is an exact minimum of the data term. Reported: the visibility loss and the mean
+absolute depth error inside the shape's footprint at the start and the end, and their
+ratio (start / end; >= 2 is the bar). Then the gradient quality
+(:mod:`benchmarks.recovery_gradients`) and a diagnosis: the same bump with one setting
+changed at a time (denoise, temperature, directions or slices, sample count).
+
+``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
+mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
+(``hbao``, ``bitmask``) run on fewer cases and iterations; the report lists the plan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ssao_torch import METHODS, ssao
+from ssao_torch.camera import valid_mask
+from ssao_torch.inverse import recover_depth, visibility_loss
+
+from .recovery_cases import SHAPES, Case, footprint_error, make_case
+from .recovery_gradients import gradient_quality
+
+__all__ = ["Plan", "full_plan", "quick_plan", "run", "main"]
+
+_REPO = Path(__file__).resolve().parents[1]
+RADIUS = 0.5
+SLOW = ("hbao", "bitmask")
+
+#: one setting changed at a time on the bump from half its height (soft mode)
+VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
+    "auerbach": ({"temperature": 0.01}, {"angles": "even"}),
+    "crytek": ({"temperature": 0.2}, {"samples": 64}, {"denoise": 2}),
+    "hemisphere": ({"temperature": 0.2}, {"samples": 64}, {"bias": 0.0}),
+    "hbao": ({"denoise": 0}, {"temperature": 0.02}),
+    "sao": ({"denoise": 0}, {"temperature": 0.008}, {"samples": 33}),
+    "gtao": ({"denoise": 0}, {"temperature": 0.08}, {"quality": "accurate"}, {"slices": 4, "denoise": 0}),
+    "bitmask": ({"quality": "fast"},),
+}
+
+
+@dataclass
+class Plan:
+    """What a run measures; see :func:`full_plan` and :func:`quick_plan`."""
+
+    size: tuple[int, int]
+    methods: tuple[str, ...]
+    shapes: tuple[str, ...]
+    iterations: int
+    slow_shapes: tuple[str, ...]
+    slow_iterations: int
+    blob_count: int
+    variants: dict[str, tuple[dict[str, Any], ...]] = field(default_factory=dict)
+    variant_iterations: int = 25
+
+
+def full_plan() -> Plan:
+    return Plan(size=(48, 64), methods=METHODS, shapes=SHAPES, iterations=25, slow_shapes=("bump", "box"),
+                slow_iterations=15, blob_count=8, variants=VARIANTS, variant_iterations=25)
+
+
+def quick_plan() -> Plan:
+    return Plan(size=(24, 32), methods=("auerbach", "crytek", "gtao"), shapes=("bump", "box"), iterations=6,
+                slow_shapes=("bump",), slow_iterations=3, blob_count=3,
+                variants={"gtao": ({"denoise": 0},)}, variant_iterations=4)
+
+
+def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
+    st = bool(settings.get("straight_through", False))
+    return ssao(case.true, case.K, method=method, radius=RADIUS, soft=not st, **settings)
+
+
+def recover(case: Case, start: torch.Tensor, method: str, iterations: int, **settings: Any) -> dict[str, float]:
+    """One recovery: loss and footprint error at the start and the end."""
+    target = _target(case, method, settings)
+    out = recover_depth(target, start, case.K, method=method, radius=RADIUS, iterations=iterations,
+                        free=case.free, **settings)
+    with torch.no_grad():  # the loss of the returned depth (data_losses holds each step's start)
+        soft = not settings.get("straight_through", False)
+        end_loss = float(visibility_loss(ssao(out.depth, case.K, method=method, radius=RADIUS, soft=soft,
+                                              **settings), target, valid_mask(start)))
+    e0, e1 = footprint_error(start, case), footprint_error(out.depth, case)
+    return {"loss0": float(out.data_losses[0]), "loss1": end_loss, "err0": e0, "err1": e1,
+            "ratio": e0 / max(e1, 1e-12)}
+
+
+def _log(text: str) -> None:
+    print(text, flush=True)
+
+
+def _fmt_settings(s: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in s.items()) or "defaults"
+
+
+def run(plan: Plan) -> dict[str, list]:
+    """Every measurement of ``plan``; returns the rows of the report's tables."""
+    h, w = plan.size
+    cases = {s: make_case(s, h, w) for s in SHAPES if s in plan.shapes or s in plan.slow_shapes}
+    rows: dict[str, list] = {"recovery": [], "gradients": [], "variants": []}
+    for method in plan.methods:
+        slow = method in SLOW
+        shapes = plan.slow_shapes if slow else plan.shapes
+        iters = plan.slow_iterations if slow else plan.iterations
+        for shape in shapes:
+            case = cases[shape]
+            starts = (("half", case.half),) if slow else (("half", case.half), ("plane", case.plane))
+            for start_name, start in starts:
+                for st in (False, True):
+                    if st and start_name == "plane":
+                        continue  # straight-through from the plane: its hard gradients are zero there
+                    t = time.perf_counter()
+                    r = recover(case, start, method, iters, **({"straight_through": True} if st else {}))
+                    rows["recovery"].append((method, shape, start_name, st, iters, r))
+                    _log(f"{method:10s} {shape:8s} {start_name:5s} st={st!s:5s} err {r['err0']:.4f} -> "
+                         f"{r['err1']:.4f} (x{r['ratio']:.2f}) loss {r['loss0']:.2e} -> {r['loss1']:.2e} "
+                         f"[{time.perf_counter() - t:.0f} s]")
+        case = cases["bump"]
+        target = _target(case, method, {})
+        q = gradient_quality(case, case.half, target, method=method, radius=RADIUS,
+                             count=max(3, plan.blob_count // (2 if slow else 1)))
+        rows["gradients"].append((method, "defaults", q))
+        _log(f"{method:10s} gradients {q}")
+    for method, variants in plan.variants.items():
+        if method not in METHODS:
+            continue
+        case = cases["bump"]
+        for settings in ({},) + tuple(variants):
+            if method in SLOW and not settings:
+                continue  # the defaults are in the main table
+            iters = plan.variant_iterations if method not in SLOW else plan.slow_iterations
+            r = recover(case, case.half, method, iters, **settings)
+            q = gradient_quality(case, case.half, _target(case, method, settings), method=method, radius=RADIUS,
+                                 count=max(3, plan.blob_count // 2), **settings)
+            rows["variants"].append((method, _fmt_settings(settings), iters, r, q))
+            _log(f"{method:10s} {_fmt_settings(settings):28s} x{r['ratio']:.2f} {q}")
+    return rows
+
+
+def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) -> str:
+    h, w = plan.size
+    out = [
+        "# Depth recovery from an AO image",
+        "",
+        f"Written by `{command}` ({seconds:.0f} s, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads, "
+        f"{datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}). "
+        "See `benchmarks/recovery.py` for the set-up.",
+        "",
+        f"Set-up: {h} x {w} pixels, fx = {60.0 * h / 48:g}, a plane at z = 2, radius {RADIUS}; "
+        "`recover_depth` at its defaults (Adam, lr 0.02, smoothness 1, a known 4-pixel border). "
+        "The target is the true shape's image rendered as the forward pass renders (soft mode; "
+        "the hard image with straight-through). err = mean |depth - true| inside the footprint "
+        "(scene units); ratio = err at start / err at end (>= 2 is the bar).",
+        "",
+        f"Plan: {plan.iterations} iterations per run for {', '.join(m for m in plan.methods if m not in SLOW)} "
+        f"on {', '.join(plan.shapes)} (from half the shape and from the plane; straight-through from half "
+        f"only, as its hard gradient is zero on a bare plane); {plan.slow_iterations} iterations for "
+        f"{', '.join(m for m in plan.methods if m in SLOW) or 'none'} on {', '.join(plan.slow_shapes)}, "
+        "from half only (each of their iterations costs seconds here).",
+        "",
+        "## Recovery",
+        "",
+        "| method | shape | start | straight-through | iterations | loss start | loss end | err start | err end | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for method, shape, start, st, iters, r in rows["recovery"]:
+        mark = "**" if r["ratio"] >= 2 else ""
+        out.append(f"| {method} | {shape} | {start} | {'yes' if st else 'no'} | {iters} | {r['loss0']:.2e} | "
+                   f"{r['loss1']:.2e} | {r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |")
+    out += ["", "Per method, the cases (rows above) whose ratio is >= 2:", ""]
+    for method in plan.methods:
+        mine = [x for x in rows["recovery"] if x[0] == method]
+        good = sum(1 for x in mine if x[5]["ratio"] >= 2)
+        half = [x for x in mine if x[2] == "half" and not x[3]]
+        good_half = sum(1 for x in half if x[5]["ratio"] >= 2)
+        out.append(f"- {method}: {good} of {len(mine)} (soft from half: {good_half} of {len(half)})")
+    out += [
+        "",
+        "## Gradient quality",
+        "",
+        "At the bump from half its height: the gradient of the soft loss projected on smooth "
+        "Gaussian blobs (sigma 2 px) over the footprint, against the finite difference of the "
+        "soft loss (cos soft), of the hard loss (cos hard), and against the direction to the "
+        "true depth (cos truth, for the descent direction). See `benchmarks/recovery_gradients.py`.",
+        "",
+        "| method | settings | cos soft | cos hard | cos truth |",
+        "|---|---|---|---|---|",
+    ]
+    for method, settings, q in rows["gradients"]:
+        out.append(f"| {method} | {settings} | {q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+    out += [
+        "",
+        "## Diagnosis: one setting changed at a time",
+        "",
+        "The bump from half its height, soft mode, one setting changed from the defaults.",
+        "",
+        "| method | settings | iterations | err start | err end | ratio | cos soft | cos hard | cos truth |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for method, settings, iters, r, q in rows["variants"]:
+        out.append(f"| {method} | {settings} | {iters} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} | "
+                   f"{q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.recovery", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smoke test: 24 x 32, three methods, a few steps")
+    parser.add_argument("--methods", default=None, help="comma-separated methods (default: the plan's)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="markdown report (default docs/RECOVERY.md; with --quick: not written)")
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (default 1)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    plan = quick_plan() if args.quick else full_plan()
+    if args.methods:
+        chosen = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+        unknown = [m for m in chosen if m not in METHODS]
+        if unknown:
+            raise SystemExit(f"--methods must name methods of {METHODS}, got {unknown}")
+        plan.methods = chosen
+        plan.variants = {m: v for m, v in plan.variants.items() if m in chosen}
+    t = time.perf_counter()
+    rows = run(plan)
+    command = "python -m benchmarks.recovery" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
+    text = markdown(rows, plan, command.strip(), time.perf_counter() - t)
+    out = args.out if args.out is not None else (None if args.quick else _REPO / "docs" / "RECOVERY.md")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        _log(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
