@@ -54,6 +54,12 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 }
 
 
+#: optimiser choices of :func:`~ssao_torch.inverse.recover_depth` (the method at its defaults)
+OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
+                                         {"scale": 4, "lr": 0.005, "smoothness": 0.0})
+SECTIONS = ("recovery", "gradients", "variants", "optimiser")
+
+
 @dataclass
 class Plan:
     """What a run measures; see :func:`full_plan` and :func:`quick_plan`."""
@@ -67,17 +73,22 @@ class Plan:
     blob_count: int
     variants: dict[str, tuple[dict[str, Any], ...]] = field(default_factory=dict)
     variant_iterations: int = 25
+    optimiser: tuple[dict[str, Any], ...] = ()
+    optimiser_iterations: int = 40
+    sections: tuple[str, ...] = ("recovery", "gradients", "variants", "optimiser")
 
 
 def full_plan() -> Plan:
     return Plan(size=(48, 64), methods=METHODS, shapes=SHAPES, iterations=25, slow_shapes=("bump", "box"),
-                slow_iterations=15, blob_count=8, variants=VARIANTS, variant_iterations=25)
+                slow_iterations=15, blob_count=8, variants=VARIANTS, variant_iterations=25,
+                optimiser=OPTIMISER, optimiser_iterations=40)
 
 
 def quick_plan() -> Plan:
-    return Plan(size=(24, 32), methods=("auerbach", "crytek", "gtao"), shapes=("bump", "box"), iterations=6,
+    return Plan(size=(24, 32), methods=("auerbach", "crytek", "gtao"), shapes=("bump", "box"), iterations=3,
                 slow_shapes=("bump",), slow_iterations=3, blob_count=3,
-                variants={"gtao": ({"denoise": 0},)}, variant_iterations=4)
+                variants={"gtao": ({"denoise": 0},)}, variant_iterations=4,
+                optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3)
 
 
 def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
@@ -85,11 +96,16 @@ def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
     return ssao(case.true, case.K, method=method, radius=RADIUS, soft=not st, **settings)
 
 
-def recover(case: Case, start: torch.Tensor, method: str, iterations: int, **settings: Any) -> dict[str, float]:
-    """One recovery: loss and footprint error at the start and the end."""
+def recover(case: Case, start: torch.Tensor, method: str, iterations: int, optimiser: dict[str, Any] | None = None,
+            **settings: Any) -> dict[str, float]:
+    """One recovery: loss and footprint error at the start and the end.
+
+    ``optimiser`` holds :func:`recover_depth`'s own arguments (lr, smoothness, scale);
+    ``settings`` the method's.
+    """
     target = _target(case, method, settings)
     out = recover_depth(target, start, case.K, method=method, radius=RADIUS, iterations=iterations,
-                        free=case.free, **settings)
+                        free=case.free, **(optimiser or {}), **settings)
     with torch.no_grad():  # the loss of the returned depth (data_losses holds each step's start)
         soft = not settings.get("straight_through", False)
         end_loss = float(visibility_loss(ssao(out.depth, case.K, method=method, radius=RADIUS, soft=soft,
@@ -111,10 +127,13 @@ def run(plan: Plan) -> dict[str, list]:
     """Every measurement of ``plan``; returns the rows of the report's tables."""
     h, w = plan.size
     cases = {s: make_case(s, h, w) for s in SHAPES if s in plan.shapes or s in plan.slow_shapes}
-    rows: dict[str, list] = {"recovery": [], "gradients": [], "variants": []}
+    rows: dict[str, list] = {"recovery": [], "gradients": [], "variants": [], "optimiser": []}
     for method in plan.methods:
         slow = method in SLOW
-        shapes = plan.slow_shapes if slow else plan.shapes
+        if "recovery" not in plan.sections:
+            shapes = ()
+        else:
+            shapes = plan.slow_shapes if slow else plan.shapes
         iters = plan.slow_iterations if slow else plan.iterations
         for shape in shapes:
             case = cases[shape]
@@ -129,6 +148,8 @@ def run(plan: Plan) -> dict[str, list]:
                     _log(f"{method:10s} {shape:8s} {start_name:5s} st={st!s:5s} err {r['err0']:.4f} -> "
                          f"{r['err1']:.4f} (x{r['ratio']:.2f}) loss {r['loss0']:.2e} -> {r['loss1']:.2e} "
                          f"[{time.perf_counter() - t:.0f} s]")
+        if "gradients" not in plan.sections:
+            continue
         case = cases["bump"]
         target = _target(case, method, {})
         q = gradient_quality(case, case.half, target, method=method, radius=RADIUS,
@@ -136,7 +157,7 @@ def run(plan: Plan) -> dict[str, list]:
         rows["gradients"].append((method, "defaults", q))
         _log(f"{method:10s} gradients {q}")
     for method, variants in plan.variants.items():
-        if method not in METHODS:
+        if method not in METHODS or "variants" not in plan.sections:
             continue
         case = cases["bump"]
         for settings in ({},) + tuple(variants):
@@ -148,6 +169,14 @@ def run(plan: Plan) -> dict[str, list]:
                                  count=max(3, plan.blob_count // 2), **settings)
             rows["variants"].append((method, _fmt_settings(settings), iters, r, q))
             _log(f"{method:10s} {_fmt_settings(settings):28s} x{r['ratio']:.2f} {q}")
+    if "optimiser" in plan.sections:
+        for method in (m for m in plan.methods if m not in SLOW):
+            for shape in ("bump", "box"):
+                case = cases[shape]
+                for choice in ({},) + tuple(plan.optimiser):
+                    r = recover(case, case.half, method, plan.optimiser_iterations, optimiser=choice)
+                    rows["optimiser"].append((method, shape, _fmt_settings(choice), plan.optimiser_iterations, r))
+                    _log(f"{method:10s} {shape:5s} {_fmt_settings(choice):40s} x{r['ratio']:.2f}")
     return rows
 
 
@@ -172,6 +201,9 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         f"only, as its hard gradient is zero on a bare plane); {plan.slow_iterations} iterations for "
         f"{', '.join(m for m in plan.methods if m in SLOW) or 'none'} on {', '.join(plan.slow_shapes)}, "
         "from half only (each of their iterations costs seconds here).",
+    ]
+    if rows["recovery"]:
+        out += [
         "",
         "## Recovery",
         "",
@@ -182,14 +214,16 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         mark = "**" if r["ratio"] >= 2 else ""
         out.append(f"| {method} | {shape} | {start} | {'yes' if st else 'no'} | {iters} | {r['loss0']:.2e} | "
                    f"{r['loss1']:.2e} | {r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |")
-    out += ["", "Per method, the cases (rows above) whose ratio is >= 2:", ""]
-    for method in plan.methods:
+    if rows["recovery"]:
+      out += ["", "Per method, the cases (rows above) whose ratio is >= 2:", ""]
+      for method in plan.methods:
         mine = [x for x in rows["recovery"] if x[0] == method]
         good = sum(1 for x in mine if x[5]["ratio"] >= 2)
         half = [x for x in mine if x[2] == "half" and not x[3]]
         good_half = sum(1 for x in half if x[5]["ratio"] >= 2)
         out.append(f"- {method}: {good} of {len(mine)} (soft from half: {good_half} of {len(half)})")
-    out += [
+    if rows["gradients"]:
+      out += [
         "",
         "## Gradient quality",
         "",
@@ -201,9 +235,10 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         "| method | settings | cos soft | cos hard | cos truth |",
         "|---|---|---|---|---|",
     ]
-    for method, settings, q in rows["gradients"]:
+      for method, settings, q in rows["gradients"]:
         out.append(f"| {method} | {settings} | {q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
-    out += [
+    if rows["variants"]:
+      out += [
         "",
         "## Diagnosis: one setting changed at a time",
         "",
@@ -212,9 +247,25 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         "| method | settings | iterations | err start | err end | ratio | cos soft | cos hard | cos truth |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for method, settings, iters, r, q in rows["variants"]:
+      for method, settings, iters, r, q in rows["variants"]:
         out.append(f"| {method} | {settings} | {iters} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} | "
                    f"{q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+    if rows["optimiser"]:
+        out += [
+            "",
+            "## Optimiser choices",
+            "",
+            "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
+            "arguments changed (`scale`: the unknown depth change lives on a grid that many times "
+            "coarser, bilinearly upsampled).",
+            "",
+            "| method | shape | recover_depth arguments | iterations | loss start | loss end | err start | err end | ratio |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for method, shape, choice, iters, r in rows["optimiser"]:
+            mark = "**" if r["ratio"] >= 2 else ""
+            out.append(f"| {method} | {shape} | {choice} | {iters} | {r['loss0']:.2e} | {r['loss1']:.2e} | "
+                       f"{r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |")
     return "\n".join(out) + "\n"
 
 
@@ -224,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", default=None, help="comma-separated methods (default: the plan's)")
     parser.add_argument("--out", type=Path, default=None,
                         help="markdown report (default docs/RECOVERY.md; with --quick: not written)")
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help=f"comma-separated sections to run, of {SECTIONS} (default all)")
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (default 1)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -235,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--methods must name methods of {METHODS}, got {unknown}")
         plan.methods = chosen
         plan.variants = {m: v for m, v in plan.variants.items() if m in chosen}
+    sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
+    if not sections or any(x not in SECTIONS for x in sections):
+        raise SystemExit(f"--sections must be comma-separated names of {SECTIONS}, got {args.sections!r}")
+    plan.sections = sections
     t = time.perf_counter()
     rows = run(plan)
     command = "python -m benchmarks.recovery" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()

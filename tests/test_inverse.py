@@ -63,6 +63,19 @@ def test_recover_depth_keeps_background_and_rejects_bad_arguments():
         recover_depth(target[..., 1:], flat, K, method="auerbach", radius=1.0)
     with pytest.raises(ValueError, match="free"):
         recover_depth(target, flat, K, method="auerbach", radius=1.0, free=free.float())
+    for bad in (0, True, 2.0):
+        with pytest.raises(ValueError, match="scale must be an int >= 1"):
+            recover_depth(target, flat, K, method="auerbach", radius=1.0, scale=bad)
+
+
+def test_recover_depth_on_a_coarse_grid_changes_depth_smoothly():
+    true, flat, free, K = _bump_scene(12, 16)
+    target = ssao_torch.ssao(true, K, method="auerbach", radius=1.0, soft=True)
+    fine = recover_depth(target, flat, K, method="auerbach", radius=1.0, iterations=3, free=free)
+    coarse = recover_depth(target, flat, K, method="auerbach", radius=1.0, iterations=3, free=free, scale=4)
+    assert bool(torch.equal(coarse.depth[~free], flat[~free]))
+    rough = lambda d: float(smoothness_energy(d, free))  # noqa: E731
+    assert rough(coarse.depth) < rough(fine.depth)
 
 
 def test_smoothness_energy_is_zero_on_planes_and_positive_on_bumps():

@@ -91,11 +91,20 @@ class DepthRecovery:
 
 def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor,
                   iterations: int = 200, lr: float = 0.02, smoothness: float = 1.0, free: Tensor | None = None,
-                  **settings: Any) -> DepthRecovery:
+                  scale: int = 1, **settings: Any) -> DepthRecovery:
     """Fit a depth map to a target visibility image by gradient descent (soft mode).
 
     Minimises ``visibility_loss(ssao(depth), target) + smoothness * smoothness_energy(depth)``
     over ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
+
+    With ``scale > 1`` the unknown ``delta`` lives on a grid ``scale`` times coarser and is
+    bilinearly upsampled to the image (a multi-resolution parameterisation): each step then
+    moves depth smoothly over about ``scale`` pixels. Adam normalises each unknown's step, so
+    at ``scale = 1`` a pixel whose gradient is only sampling noise (a random kernel, a
+    rotated slice) still moves by about ``lr`` per step and the surface roughens; pooling
+    the gradient over ``scale x scale`` pixels averages that noise out. The shape can then
+    be no finer than ``scale`` pixels. ``python -m benchmarks.recovery`` measures both (see
+    docs/RECOVERY.md).
 
     Args:
         target: ``(B, 1, H, W)`` the visibility to match, in [0, 1].
@@ -107,6 +116,8 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
         smoothness: weight of the prior, >= 0.
         free: optional ``(B, 1, H, W)`` bool, the pixels that may change (default: every
             valid pixel); fixing a known border removes the offset ambiguity.
+        scale: an int >= 1, the coarsening factor of the unknown depth change (1 = one
+            unknown per pixel; 4 = one per 4 x 4 pixels, bilinearly upsampled).
 
     Returns:
         :class:`DepthRecovery` with the depth and the per-step loss histories.
@@ -136,13 +147,16 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
     elif free.shape != init_depth.shape or free.dtype != torch.bool:
         raise ValueError(f"free must be a bool tensor of shape {tuple(init_depth.shape)}, "
                          f"got {free.dtype} {tuple(free.shape)}")
+    if isinstance(scale, bool) or not isinstance(scale, int) or scale < 1:
+        raise ValueError(f"scale must be an int >= 1, got {scale!r}")
     free = free & valid
     base = init_depth.detach()
-    delta = torch.zeros_like(base, requires_grad=True)  # (B, 1, H, W)
+    b, _, h, w = base.shape
+    delta = base.new_zeros(b, 1, -(-h // scale), -(-w // scale)).requires_grad_(True)  # (B, 1, H/s, W/s)
     optimizer = torch.optim.Adam([delta], lr=float(lr))
     losses, data_losses = [], []
     for _ in range(iterations):
-        depth = torch.where(free, base + delta, base)
+        depth = torch.where(free, base + _upsample(delta, h, w), base)
         vis = ssao(depth, K, method=method, radius=radius, soft=True, **settings)
         data = visibility_loss(vis, target, valid)
         loss = data + smoothness * smoothness_energy(depth, valid)
@@ -151,8 +165,15 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
         optimizer.step()
         losses.append(loss.detach())
         data_losses.append(data.detach())
-    depth = torch.where(free, base + delta.detach(), base)
+    depth = torch.where(free, base + _upsample(delta.detach(), h, w), base)
     return DepthRecovery(depth=depth, losses=torch.stack(losses), data_losses=torch.stack(data_losses))
+
+
+def _upsample(delta: Tensor, h: int, w: int) -> Tensor:
+    """``(B, 1, h', w')`` -> ``(B, 1, h, w)``, bilinear (the identity when the sizes match)."""
+    if delta.shape[-2:] == (h, w):
+        return delta
+    return F.interpolate(delta, size=(h, w), mode="bilinear", align_corners=False)
 
 
 class DepthRefiner(nn.Module):
