@@ -57,6 +57,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 #: optimiser choices of :func:`~ssao_torch.inverse.recover_depth` (the method at its defaults)
 OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
+NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
 SECTIONS = ("recovery", "gradients", "variants", "optimiser")
 
 
@@ -80,7 +81,7 @@ class Plan:
 
 def full_plan() -> Plan:
     return Plan(size=(48, 64), methods=METHODS, shapes=SHAPES, iterations=25, slow_shapes=("bump", "box"),
-                slow_iterations=15, blob_count=8, variants=VARIANTS, variant_iterations=25,
+                slow_iterations=15, blob_count=6, variants=VARIANTS, variant_iterations=25,
                 optimiser=OPTIMISER, optimiser_iterations=40)
 
 
@@ -180,6 +181,61 @@ def run(plan: Plan) -> dict[str, list]:
     return rows
 
 
+def _recovery_md(rows: list, methods: tuple[str, ...]) -> list[str]:
+    out = [
+        "",
+        "## Recovery",
+        "",
+        "| method | shape | start | straight-through | iterations | loss start | loss end | err start | err end | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for method, shape, start, st, iters, r in rows:
+        mark = "**" if r["ratio"] >= 2 else ""
+        out.append(f"| {method} | {shape} | {start} | {'yes' if st else 'no'} | {iters} | {r['loss0']:.2e} | "
+                   f"{r['loss1']:.2e} | {r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |")
+    out += ["", "Per method, the cases (rows above) whose ratio is >= 2, and those whose loss rose:", ""]
+    for method in methods:
+        mine = [x for x in rows if x[0] == method]
+        good = sum(1 for x in mine if x[5]["ratio"] >= 2)
+        rose = sum(1 for x in mine if x[5]["loss1"] > x[5]["loss0"])
+        out.append(f"- {method}: ratio >= 2 in {good} of {len(mine)}; loss rose in {rose} of {len(mine)}")
+    return out
+
+
+def _gradients_md(rows: list) -> list[str]:
+    out = [
+        "",
+        "## Gradient quality",
+        "",
+        "At the bump from half its height: the gradient of the soft loss projected on smooth "
+        "Gaussian blobs (sigma 2 px) over the footprint, against the finite difference of the "
+        "soft loss (cos soft), of the hard loss (cos hard), and against the direction to the "
+        "true depth (cos truth, for the descent direction). See `benchmarks/recovery_gradients.py`.",
+        "",
+        "| method | settings | cos soft | cos hard | cos truth |",
+        "|---|---|---|---|---|",
+    ]
+    for method, settings, q in rows:
+        out.append(f"| {method} | {settings} | {q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+    return out
+
+
+def _variants_md(rows: list) -> list[str]:
+    out = [
+        "",
+        "## Diagnosis: one setting changed at a time",
+        "",
+        "The bump from half its height, soft mode, one setting changed from the defaults.",
+        "",
+        "| method | settings | iterations | err start | err end | ratio | cos soft | cos hard | cos truth |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for method, settings, iters, r, q in rows:
+        out.append(f"| {method} | {settings} | {iters} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} | "
+                   f"{q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+    return out
+
+
 def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) -> str:
     h, w = plan.size
     out = [
@@ -203,53 +259,11 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         "from half only (each of their iterations costs seconds here).",
     ]
     if rows["recovery"]:
-        out += [
-        "",
-        "## Recovery",
-        "",
-        "| method | shape | start | straight-through | iterations | loss start | loss end | err start | err end | ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for method, shape, start, st, iters, r in rows["recovery"]:
-        mark = "**" if r["ratio"] >= 2 else ""
-        out.append(f"| {method} | {shape} | {start} | {'yes' if st else 'no'} | {iters} | {r['loss0']:.2e} | "
-                   f"{r['loss1']:.2e} | {r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |")
-    if rows["recovery"]:
-      out += ["", "Per method, the cases (rows above) whose ratio is >= 2:", ""]
-      for method in plan.methods:
-        mine = [x for x in rows["recovery"] if x[0] == method]
-        good = sum(1 for x in mine if x[5]["ratio"] >= 2)
-        half = [x for x in mine if x[2] == "half" and not x[3]]
-        good_half = sum(1 for x in half if x[5]["ratio"] >= 2)
-        out.append(f"- {method}: {good} of {len(mine)} (soft from half: {good_half} of {len(half)})")
+        out += _recovery_md(rows["recovery"], plan.methods)
     if rows["gradients"]:
-      out += [
-        "",
-        "## Gradient quality",
-        "",
-        "At the bump from half its height: the gradient of the soft loss projected on smooth "
-        "Gaussian blobs (sigma 2 px) over the footprint, against the finite difference of the "
-        "soft loss (cos soft), of the hard loss (cos hard), and against the direction to the "
-        "true depth (cos truth, for the descent direction). See `benchmarks/recovery_gradients.py`.",
-        "",
-        "| method | settings | cos soft | cos hard | cos truth |",
-        "|---|---|---|---|---|",
-    ]
-      for method, settings, q in rows["gradients"]:
-        out.append(f"| {method} | {settings} | {q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+        out += _gradients_md(rows["gradients"])
     if rows["variants"]:
-      out += [
-        "",
-        "## Diagnosis: one setting changed at a time",
-        "",
-        "The bump from half its height, soft mode, one setting changed from the defaults.",
-        "",
-        "| method | settings | iterations | err start | err end | ratio | cos soft | cos hard | cos truth |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-      for method, settings, iters, r, q in rows["variants"]:
-        out.append(f"| {method} | {settings} | {iters} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} | "
-                   f"{q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
+        out += _variants_md(rows["variants"])
     if rows["optimiser"]:
         out += [
             "",
@@ -299,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out if args.out is not None else (None if args.quick else _REPO / "docs" / "RECOVERY.md")
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
+        old = out.read_text() if out.exists() else ""
+        if NOTES in old:  # the hand-written reading of the tables is kept on regeneration
+            text += "\n" + old[old.index(NOTES):]
         out.write_text(text)
         _log(f"wrote {out}")
     return 0
