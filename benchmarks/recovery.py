@@ -58,7 +58,8 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
 NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
-SECTIONS = ("recovery", "gradients", "variants", "optimiser")
+SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line")
+LINE = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)  # fractions of the shape's height
 
 
 @dataclass
@@ -76,7 +77,7 @@ class Plan:
     variant_iterations: int = 25
     optimiser: tuple[dict[str, Any], ...] = ()
     optimiser_iterations: int = 40
-    sections: tuple[str, ...] = ("recovery", "gradients", "variants", "optimiser")
+    sections: tuple[str, ...] = ("recovery", "gradients", "variants", "optimiser", "line")
 
 
 def full_plan() -> Plan:
@@ -128,7 +129,7 @@ def run(plan: Plan) -> dict[str, list]:
     """Every measurement of ``plan``; returns the rows of the report's tables."""
     h, w = plan.size
     cases = {s: make_case(s, h, w) for s in SHAPES if s in plan.shapes or s in plan.slow_shapes}
-    rows: dict[str, list] = {"recovery": [], "gradients": [], "variants": [], "optimiser": []}
+    rows: dict[str, list] = {"recovery": [], "gradients": [], "variants": [], "optimiser": [], "line": []}
     for method in plan.methods:
         slow = method in SLOW
         if "recovery" not in plan.sections:
@@ -178,7 +179,32 @@ def run(plan: Plan) -> dict[str, list]:
                     r = recover(case, case.half, method, plan.optimiser_iterations, optimiser=choice)
                     rows["optimiser"].append((method, shape, _fmt_settings(choice), plan.optimiser_iterations, r))
                     _log(f"{method:10s} {shape:5s} {_fmt_settings(choice):40s} x{r['ratio']:.2f}")
+    if "line" in plan.sections:
+        case = cases["bump"]
+        for method in plan.methods:
+            target = _target(case, method, {})
+            with torch.no_grad():
+                losses = [float(visibility_loss(ssao(case.plane + t * (case.true - case.plane), case.K, method=method,
+                                                     radius=RADIUS, soft=True), target, valid_mask(case.plane)))
+                          for t in LINE]
+            rows["line"].append((method, losses))
+            _log(f"{method:10s} line {losses}")
     return rows
+
+
+def _line_md(rows: list) -> list[str]:
+    out = [
+        "",
+        "## The soft loss along the straight path through the true bump",
+        "",
+        "Depth = plane + t * (true - plane): t = 0 is the bare plane, 0.5 the half bump, 1 the truth.",
+        "",
+        "| method | " + " | ".join(f"t = {t:g}" for t in LINE) + " |",
+        "|---|" + "---|" * len(LINE),
+    ]
+    for method, losses in rows:
+        out.append(f"| {method} | " + " | ".join(f"{x:.1e}" for x in losses) + " |")
+    return out
 
 
 def _recovery_md(rows: list, methods: tuple[str, ...]) -> list[str]:
@@ -264,6 +290,8 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         out += _gradients_md(rows["gradients"])
     if rows["variants"]:
         out += _variants_md(rows["variants"])
+    if rows["line"]:
+        out += _line_md(rows["line"])
     if rows["optimiser"]:
         out += [
             "",
