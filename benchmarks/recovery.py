@@ -12,6 +12,11 @@ ratio (start / end; >= 2 is the bar). Then the gradient quality
 (:mod:`benchmarks.recovery_gradients`) and a diagnosis: the same bump with one setting
 changed at a time (denoise, temperature, directions or slices, sample count).
 
+``--sections`` picks what runs (recovery, gradients, variants, optimiser, line); the
+committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
+(variants), docs/RECOVERY_OPTIMISER.md (optimiser) and docs/RECOVERY_LINE.md (line), each
+headed by the command that wrote it.
+
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
 (``hbao``, ``bitmask``) run on fewer cases and iterations; the report lists the plan.
