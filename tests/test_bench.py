@@ -94,7 +94,7 @@ def test_probe_measures_the_backward_pass():
     assert set(point) == {"seconds", "peak_rss", "import_rss"}, point
     assert point["peak_rss"] >= point["import_rss"] > 0 and point["seconds"] > 0
     failed = probe("gtao", 12, 16, {"slices": 0}, repeats=1, warmup=False, backward=True)
-    assert "slices must be >= 1" in failed["error"]
+    assert "slices must be an int in" in failed["error"]
 
 
 def test_missing_egl_skips_with_the_reason(monkeypatch):

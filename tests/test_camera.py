@@ -148,7 +148,8 @@ def test_valid_mask_and_fill():
     filled = fill_background(depth, valid)
     assert torch.isfinite(filled).all() and float(filled.detach()[0, 0, 0, 1]) > 3.0
     filled.sum().backward()
-    assert depth.grad.tolist() == [[[[1.0, 0.0, 0.0, 0.0, 0.0, 1.0]]]]
+    # the four background pixels are filled at 4 * 3.0 + 1 and pass their gradient to the largest depth
+    assert depth.grad.tolist() == [[[[1.0, 0.0, 0.0, 0.0, 0.0, 1.0 + 4 * 4.0]]]]
 
 
 @pytest.mark.parametrize("far", [10.0, math.inf])

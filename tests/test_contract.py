@@ -15,6 +15,7 @@ import torch
 import analytic
 import ssao_torch
 from ssao_torch.methods import METHODS, REGISTRY
+from ssao_torch.methods.common import TEMPERATURE_RANGE
 
 #: method -> settings that keep these tests fast (fewer taps; the contract holds at any count)
 FAST: dict[str, dict] = {
@@ -70,8 +71,8 @@ def test_soft_converges_to_hard(method):
     depth, K, _ = analytic.crease(12, 16)
     hard = run(method, depth, K)
     default = REGISTRY[method].settings.DEFAULT_TEMPERATURE
-    errors = [float((run(method, depth, K, soft=True, temperature=default * f) - hard).abs().mean())
-              for f in (1.0, 1e-2, 1e-4)]
+    temperatures = [max(default * f, TEMPERATURE_RANGE[0]) for f in (1.0, 1e-2, 1e-4)]
+    errors = [float((run(method, depth, K, soft=True, temperature=t) - hard).abs().mean()) for t in temperatures]
     assert errors[0] >= errors[1] >= errors[2]
     assert errors[2] < 2e-3
 

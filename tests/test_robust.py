@@ -17,6 +17,7 @@ import torch
 import ssao_torch
 from ssao_torch.api import SSAO, auerbach_occlusion, gtao_bent_normals, ssao
 from ssao_torch.camera import intrinsics_from_fov
+from ssao_torch.methods.common import TEMPERATURE_RANGE
 from ssao_torch.sampling import sample_offsets
 
 METHODS = ssao_torch.METHODS
@@ -45,15 +46,25 @@ def test_nan_grid_reads_the_edge_and_backward_is_finite():
 
 
 @pytest.mark.parametrize("method", ["hbao", "bitmask"])
-def test_extreme_temperature_backward_does_not_crash(method):
-    # A separate process: before the grid guard this died in grid_sampler_2d_backward.
+def test_temperature_beyond_its_range_is_refused(method):
+    d0, K = _scene()
+    with pytest.raises(ValueError, match="temperature"):
+        ssao(d0, K, method=method, radius=0.5, soft=True, temperature=1e10)
+
+
+@pytest.mark.parametrize("end", [0, 1])
+@pytest.mark.parametrize("method", ["hbao", "bitmask"])
+def test_temperature_at_its_range_ends_gives_finite_gradients(method, end):
+    # A separate process: an all-NaN grid once died in grid_sampler_2d_backward here.
+    tau = TEMPERATURE_RANGE[end]
     code = textwrap.dedent(f"""
         import torch, ssao_torch
         from ssao_torch.camera import intrinsics_from_fov
         torch.manual_seed(0)
         d = 2.0 + 0.2 * torch.rand(1, 1, 10, 12); d[..., 6:] += 10.0; d.requires_grad_(True)
         ssao_torch.ssao(d, intrinsics_from_fov(60.0, 10, 12), method={method!r}, radius=0.5, soft=True,
-                        temperature=1e10).sum().backward()
+                        temperature={tau!r}).sum().backward()
+        assert bool(torch.isfinite(d.grad).all())
         print("done")
     """)
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

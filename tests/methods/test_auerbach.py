@@ -105,7 +105,9 @@ class TestAuerbachOcclusion:
     def test_soft_matches_reference(self):
         buf = _buffer(1, 6, 7, seed=5)
         ref, _ = reference_occlusion(buf, tau=0.004)
-        torch.testing.assert_close(auerbach_occlusion(buf, soft=True, temperature=0.004), ref)
+        # the soft window is a difference of sigmoids, slightly negative far from it: clamped to [0, 24]
+        assert float(ref.min()) < 0.0
+        torch.testing.assert_close(auerbach_occlusion(buf, soft=True, temperature=0.004), ref.clamp(0.0, 24.0))
 
     def test_gradcheck_soft(self):
         buf = _buffer(1, 5, 6, seed=11).requires_grad_(True)

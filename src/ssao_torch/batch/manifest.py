@@ -184,7 +184,11 @@ def select_todo(tasks: Sequence[Task], job: Job, overwrite: bool, summary: Summa
             summary.failed.append((task.input, task.error))
             print(f"{task.input}: {task.error}", file=sys.stderr)
             continue
-        verdict, reason = decide(task.output, task.input, record, overwrite)
+        if task.output.parent.is_dir():  # under the writers' lock: never between an output and its record
+            with output_lock(task.output):
+                verdict, reason = decide(task.output, task.input, record, overwrite)
+        else:
+            verdict, reason = decide(task.output, task.input, record, overwrite)
         if verdict == "done":
             summary.skipped.append(task.input)
         elif verdict == "refused":
