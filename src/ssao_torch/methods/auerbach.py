@@ -51,7 +51,7 @@ from ..ops import Ops
 from ..phases import PhaseLayout, bilinear, windows
 from ..sampling import compiled, fast_row_chunks, get_compile, row_chunks, sample_offsets, sample_periodic
 from ..settings import setting
-from .common import CommonSettings
+from .common import DENOISE_RANGE, CommonSettings
 
 __all__ = ["AuerbachSettings", "depth_ratio_occlusion", "auerbach_visibility", "ANGLE_MODES"]
 
@@ -74,12 +74,15 @@ class AuerbachSettings(CommonSettings):
             ``"even"`` (evenly spaced).
         strength: visibility = 1 - strength * occ / 16; unit-less, in [0, 100]; default 1.0
             (one mean tap contribution darkens by itself).
+        denoise: as in :class:`CommonSettings`, default 2 by the rule of docs/TUNING.md
+            (``python -m benchmarks.tuning``); 0 gives the 2008 shader's image itself.
 
     The soft window's temperature is in units of the ratio ``r``; the default 0.0025 is a
     twentieth of the window's width (0.049).
     """
 
     angles: str = setting("original", kind=str, choices=ANGLE_MODES, doc="the four tap directions")
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
     strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,
                                        doc="occlusion multiplier")
 

@@ -61,7 +61,7 @@ from ..settings import setting
 from ..settings import is_plain, setting_tensors
 from .bands import over_bands
 from .falloff import tap_weight
-from .horizon import HorizonSettings
+from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import slices
@@ -80,10 +80,16 @@ class BitmaskSettings(HorizonSettings):
         sectors: angular sectors per slice (the bits of the mask); an int in [2, 1024]; 32
             as in the paper (one 32-bit word).
 
-    Defaults (quality ``"accurate"`` = 8 slices x 8 steps, ``falloff`` 0,
-    ``sample_power`` 1, ``search_scale`` 1, ``thickness`` 1) were chosen on the built-in
-    scenes against the ray-traced reference; see docs/ACCURACY.md for the measurement.
+        quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default
+            ``"balanced"`` (4 slices x 4 steps per side).
+
+    Defaults: ``quality`` by the rule of docs/TUNING.md (``python -m benchmarks.tuning``:
+    the cheapest point within 0.5 dB of the best whose low-frequency noise stays below the
+    report's blotch threshold); ``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1 and
+    ``thickness`` 1 were chosen on the built-in scenes against the ray-traced reference.
     """
+
+    quality: str = setting("balanced", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
 
     thickness: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
                                         doc="occluder depth, radii")

@@ -67,7 +67,7 @@ from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
 from ..settings import setting
-from .common import SEED_RANGE, CommonSettings
+from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
 
 __all__ = ["CrytekSettings", "crytek_visibility", "sphere_kernel"]
@@ -80,8 +80,9 @@ class CrytekSettings(CommonSettings):
     """Settings of method ``"crytek"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: kernel size, an even int in [2, 1024] (antipodal pairs). Default 16: the
-            shipped Crysis shader's 16 depth reads at high quality (8 directions at two lengths).
+        samples: kernel size, an even int in [2, 1024] (antipodal pairs). Default 8 with
+            ``denoise`` 2, by the rule of docs/TUNING.md (``python -m benchmarks.tuning``);
+            the shipped Crysis shader read 16 at high quality, unblurred here.
         bias: depth tolerance of the comparison, a fraction of the radius, in [0, 10]
             (learnable). Default 0.0: the paired kernel already makes planes read 1, and a
             bias only loses on the built-in scenes (``benchmarks/kernel_defaults.py``,
@@ -89,11 +90,14 @@ class CrytekSettings(CommonSettings):
         strength: scales the occlusion ``1 - 2 mean(access)``; unit-less, in [0, 100]
             (learnable). Default 1.0: the normalised estimate itself.
         seed: seed of the per-pixel reflection noise, an int in [-2^62, 2^62].
+        denoise: as in :class:`CommonSettings`, default 2 (see ``samples``).
 
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """
 
-    samples: int = setting(16, kind=int, range=(2, 1024), doc="kernel size, even")
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+
+    samples: int = setting(8, kind=int, range=(2, 1024), doc="kernel size, even")
     bias: float | Tensor = setting(0.0, kind=float, range=(0.0, 10.0), learnable=True,
                                    doc="depth tolerance, fraction of the radius")
     strength: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), learnable=True,

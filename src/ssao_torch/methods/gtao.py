@@ -87,31 +87,25 @@ class GTAOSettings(HorizonSettings):
             behind it; ``python benchmarks/gtao_solid_behind.py``, docs/TUNING.md), hence
             the default.
 
-        quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default
-            ``"fast"`` (1 slice x 4 steps per side, 8 taps per pixel; see below).
+        quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`: default
+            ``"accurate"`` (8 slices x 8 steps per side).
         nearest_texel: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but
-            default False (see below).
-        denoise: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default 3:
-            with one slice per pixel the blur has more to average (``python
-            benchmarks/denoise_defaults.py`` compares radii). Without it the single slice
-            per pixel is plain noise: ``denoise=0`` needs more slices.
+            default False (the second candidate per tap costs more than it gains here).
+        denoise: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`: default 2.
 
-    Defaults: ``quality="fast"`` with ``nearest_texel=False`` is the most accurate of the
-    candidates measured by ``python benchmarks/gtao_defaults.py`` that runs clearly faster
-    than the 16-tap tutorial SSAO (``"hemisphere"``) at the same image size; the candidates,
-    their accuracy and times are in docs/TUNING.md. Steps along a slice are worth more than
-    slices once the denoiser averages neighbouring pixels, whose slices are rotated by the
-    interleaved noise; but one slice per pixel leaves blotchy noise after the blur.
-    ``quality="accurate", nearest_texel=True, denoise=2`` is the choice for accuracy and for
-    figures (``ssao-torch eval --set gtao.quality=accurate --set gtao.nearest_texel=true
-    --set gtao.denoise=2``), at many times the cost.
+    Defaults: by the rule of docs/TUNING.md (``python -m benchmarks.tuning``): among the
+    points whose low-frequency noise stays below the report's blotch threshold, the cheapest
+    within 0.5 dB of the best. One slice per pixel (``quality="fast"``, 1 x 4) is several
+    times cheaper but leaves blotches after the blur, which the threshold excludes; it
+    remains the choice where speed matters more than the picture (a training loss on large
+    batches).
     The other shared defaults (``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1) were
     chosen on the built-in scenes against the ray-traced reference (docs/TUNING.md).
     """
 
-    quality: str = setting("fast", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
+    quality: str = setting("accurate", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
     nearest_texel: bool = setting(False, kind=bool, doc="also read each tap's nearest texel")
-    denoise: int = setting(3, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
     thin_occluder_compensation: float | Tensor = setting(0.0, kind=float, range=(0.0, 1.0), learnable=True,
                                                          doc="XeGTAO's thickness heuristic")
     solid_behind: bool = setting(False, kind=bool, doc="a tap is the solid behind its surface point")

@@ -61,7 +61,7 @@ from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
 from ..settings import setting
-from .common import SEED_RANGE, CommonSettings
+from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
 
 __all__ = ["HemisphereSettings", "hemisphere_visibility", "hemisphere_kernel", "KERNELS", "LENGTHS"]
@@ -79,7 +79,9 @@ class HemisphereSettings(CommonSettings):
     """Settings of method ``"hemisphere"`` (plus :class:`CommonSettings`).
 
     Attributes:
-        samples: kernel size, an int in [1, 1024]. Default 16: Chapman's tutorial kernel.
+        samples: kernel size, an int in [1, 1024]. Default 8 with ``denoise`` 2, by the rule
+            of docs/TUNING.md (``python -m benchmarks.tuning``): the blurred 8-tap kernel is
+            more accurate than Chapman's unblurred 16 and cheaper.
         kernel: ``"cosine"`` or ``"uniform"`` directions (see the module docstring); default
             ``"uniform"`` by measurement.
         lengths: ``"volume"`` or ``"centre"`` sample distances (see the module docstring);
@@ -94,11 +96,14 @@ class HemisphereSettings(CommonSettings):
         power: exponent of the visibility, in (0, 100] (learnable); default 1.0 (the
             tutorial's optional contrast control, off).
         seed: seed of the per-pixel rotation noise, an int in [-2^62, 2^62].
+        denoise: as in :class:`CommonSettings`, default 2 (see ``samples``).
 
     ``temperature`` (soft mode) is a fraction of the radius; default 0.05.
     """
 
-    samples: int = setting(16, kind=int, range=(1, 1024), doc="kernel size")
+    denoise: int = setting(2, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+
+    samples: int = setting(8, kind=int, range=(1, 1024), doc="kernel size")
     kernel: str = setting("uniform", kind=str, choices=KERNELS, doc="direction distribution")
     lengths: str = setting("volume", kind=str, choices=LENGTHS, doc="length distribution")
     bias: float | Tensor = setting(0.02, kind=float, range=(0.0, 10.0), learnable=True,

@@ -25,15 +25,16 @@ __all__ = ["QUALITY_PRESETS", "HorizonSettings"]
 
 #: ``quality`` name -> (slices, steps per side). ``"low"`` to ``"ultra"`` are XeGTAO's
 #: presets (XeGTAO.h, Strugar & McCalla 2021), meant for a spatio-temporal denoiser after
-#: them; ``"fast"`` (the default of ``"gtao"``) and ``"accurate"`` (the default of
-#: ``"bitmask"``) are this library's, chosen against the references (see the settings
-#: classes).
+#: them; ``"fast"``, ``"balanced"`` (the default of ``"bitmask"``) and ``"accurate"`` (the
+#: default of ``"gtao"``) are this library's, chosen against the ray-traced reference by the
+#: rule of docs/TUNING.md (``python -m benchmarks.tuning``).
 QUALITY_PRESETS: dict[str, tuple[int, int]] = {
     "low": (1, 2),
     "medium": (2, 2),
     "high": (3, 3),
     "ultra": (9, 3),
     "fast": (1, 4),
+    "balanced": (4, 4),
     "accurate": (8, 8),
 }
 
