@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import analytic
-from methods.test_crytek import bilinear_pixels, bumpy, check_background, check_module_matches_function
+from method_checks import bilinear_pixels, bumpy, check_background, check_module_matches_function, check_seed
 from ssao_torch import ssao
 from ssao_torch.frame import build_frame
 from ssao_torch.methods.hbao import HBAOSettings
@@ -114,14 +114,6 @@ def slow_per_sample(depth, K, radius: float, directions: int, steps: int, bias: 
 
 
 # fewer slices than the default keep the file fast; the sampling is the same at any count
-def check_seed(method: str) -> None:
-    """Another seed moves the noise, not the mean."""
-    depth, K = bumpy(1, 12, 12, seed=7)
-    a = ssao(depth, K, method=method, radius=0.5, seed=0)
-    b = ssao(depth, K, method=method, radius=0.5, seed=1)
-    assert not torch.equal(a, b)
-    assert abs(float(a.mean() - b.mean())) < 0.05
-
 
 FORMS = [dict(form="horizon", directions=2), dict(form="horizon", weighting="uniform", directions=2),
          dict(form="per_sample")]

@@ -8,10 +8,10 @@ import pytest
 import torch
 
 import analytic
-from methods.test_crytek import (bilinear_pixels, bumpy, check_background, check_batch_invariance,
-                                 check_crease_darker, check_gradcheck, check_module_matches_function,
-                                 check_planes_unoccluded, check_row_chunks, check_scale_invariance, check_slot_darker,
-                                 check_soft_converges_to_hard, pixels, project, sigmoid, soft_clamp01)
+from method_checks import (bilinear_pixels, bumpy, check_background, check_crease_darker, check_gradcheck,
+                           check_module_matches_function, check_planes_unoccluded, check_row_chunks,
+                           check_scale_invariance, check_slot_darker, check_soft_converges_to_hard, pixels, project,
+                           sigmoid, soft_clamp01)
 from ssao_torch import ssao
 from ssao_torch.frame import build_frame
 from ssao_torch.methods.hemisphere import HemisphereSettings, hemisphere_kernel
@@ -71,9 +71,6 @@ class TestHemisphere:
 
     def test_scale_invariance(self):
         check_scale_invariance("hemisphere")
-
-    def test_batch_invariance(self):
-        check_batch_invariance("hemisphere")
 
     def test_soft_converges_to_hard(self):
         check_soft_converges_to_hard("hemisphere")

@@ -1,7 +1,10 @@
 """The per-method contract shared by the slice methods "gtao" and "bitmask".
 
-Each test runs once per method with that method's fast settings; the method-specific tests
-(presets, bent normals, thickness, slow references) stay in test_gtao.py / test_bitmask.py.
+Each test runs once per method with that method's fast settings, and holds these two methods
+to more than ``tests/test_contract.py`` asks of every method (tilted and orthographic planes,
+float32, wider margins, radius gradients); scale and batch invariance are left to that suite.
+The method-specific tests (presets, bent normals, thickness, slow references) stay in
+test_gtao.py / test_bitmask.py.
 """
 
 import math
@@ -65,22 +68,6 @@ def test_slot_darker_than_open_floor(method):
     on_floor = float(run(method, open_floor, K, radius=1.0, **FAST[method])[floor].mean())
     assert in_slot < on_floor - 0.1
     assert on_floor > 0.99
-
-
-def test_scale_invariance(method):
-    depth, K, _ = analytic.crease(16, 20)
-    a = run(method, depth, K, radius=0.5, **FAST[method])
-    b = run(method, depth * 3.7, K, radius=0.5 * 3.7, **FAST[method])
-    assert torch.allclose(a, b, atol=1e-9)
-
-
-def test_batch_invariance(method):
-    fast = FAST[method]
-    crease, K, _ = analytic.crease(16, 20)
-    slot, _, _ = analytic.slot(16, 20)
-    both = run(method, torch.cat((crease, slot)), K, radius=torch.tensor([0.5, 0.7], dtype=torch.float64), **fast)
-    assert torch.allclose(both[0:1], run(method, crease, K, radius=0.5, **fast), atol=1e-12)
-    assert torch.allclose(both[1:2], run(method, slot, K, radius=0.7, **fast), atol=1e-12)
 
 
 def test_soft_converges_to_hard(method):

@@ -9,11 +9,10 @@ import pytest
 import torch
 
 import analytic
+from method_checks import bilinear_pixels, bumpy, check_background, check_module_matches_function, check_seed
 from ssao_torch import ssao
 from ssao_torch.methods.sao import SAOSettings, point_pyramid
 from ssao_torch.noise import pixel_noise
-from methods.test_crytek import bilinear_pixels, bumpy, check_background, check_module_matches_function
-from methods.test_hbao import check_seed
 
 
 def softplus(t: float) -> float:
