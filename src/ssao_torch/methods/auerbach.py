@@ -32,9 +32,11 @@ kernel's offsets repeat every 8 pixels: with a gradient its taps come from one p
 tile (:func:`ssao_torch.sampling.sample_periodic`); without one they are read from the
 buffer's 8 x 8 phase planes (:mod:`ssao_torch.phases`), where each tap of a phase is a
 whole shift of one plane, in bands of plane rows, or, with ``sampling.set_compile(True)``,
-as one fused ``torch.compile`` kernel that loads each tap as contiguous vectors. Their
-times against the same kernel as a GLSL shader are in docs/BENCHMARKS.md (``python -m
-benchmarks``, row 1).
+as one fused ``torch.compile`` kernel that loads each tap as contiguous vectors. The eager
+phase planes stay beside the periodic tile because, without a gradient, whole-plane shifts
+read the taps faster than ``grid_sample`` gathers them (the two are tested to agree in
+``tests/test_sampling_fast.py``). Their times against the same kernel as a GLSL shader are
+in docs/BENCHMARKS.md (``python -m benchmarks``, row 1).
 """
 
 from __future__ import annotations
