@@ -261,7 +261,7 @@ class TestSoftModes:
 
     def test_denoise_smooths_but_keeps_edges(self):
         depth, K = _scene(1, 32, 40)
-        raw = ssao(depth, K, method="auerbach", radius=0.5)
+        raw = ssao(depth, K, method="auerbach", radius=0.5, denoise=0)
         smooth = ssao(depth, K, method="auerbach", radius=0.5, denoise=2)
         tv = lambda x: float((x[..., 1:] - x[..., :-1]).abs().mean())  # noqa: E731
         assert tv(smooth) < tv(raw)

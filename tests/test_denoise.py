@@ -95,7 +95,7 @@ class TestDepthAwareBlur:
     @pytest.mark.parametrize("method", ["crytek", "hemisphere"])
     def test_denoise_setting_smooths_method_output(self, method):
         depth, K, _ = analytic.crease(32, 40)
-        raw = ssao(depth, K, method=method, radius=1.0, samples=8)
+        raw = ssao(depth, K, method=method, radius=1.0, samples=8, denoise=0)
         smooth = ssao(depth, K, method=method, radius=1.0, samples=8, denoise=2)
         assert torch.isfinite(smooth).all() and float((smooth - raw).abs().max()) > 0.01
         # neighbouring differences shrink: the per-pixel noise is averaged away

@@ -31,14 +31,18 @@ def _bump_scene(h=30, w=40, height=0.6, sigma=4.0):
 # The largest allowed RMSE of the recovered depth, as a fraction of the flat wall's RMSE
 # (measured: crytek 0.11, auerbach 0.56 on this scene).
 _RECOVERY = {"crytek": 0.3, "auerbach": 0.7}
+# The settings these were measured at: the unblurred kernels (a blur averages each pixel's
+# gradient with its neighbours', and the bump's flanks then pull against each other).
+_SETTINGS = {"crytek": dict(samples=16, denoise=0), "auerbach": dict(denoise=0)}
 
 
 @pytest.mark.parametrize("method", [m for m in _RECOVERY if m in ssao_torch.METHODS])
 def test_recover_bump_from_its_ao_image(method):
     true, flat, free, K = _bump_scene()
-    target = ssao_torch.ssao(true, K, method=method, radius=1.0, soft=True)
+    settings = _SETTINGS[method]
+    target = ssao_torch.ssao(true, K, method=method, radius=1.0, soft=True, **settings)
     out = recover_depth(target, flat, K, method=method, radius=1.0, iterations=150, lr=0.03,
-                        smoothness=0.3, free=free)
+                        smoothness=0.3, free=free, **settings)
     assert float(out.losses[0] / out.losses[-1]) >= 10.0, "the loss must fall by an order of magnitude"
     err_flat = float(((flat - true)[free] ** 2).mean().sqrt())
     err = float(((out.depth - true)[free] ** 2).mean().sqrt())
@@ -128,7 +132,7 @@ def test_depth_refiner_trained_with_an_ao_loss():
     torch.manual_seed(0)
     h, w = 16, 16
     K = intrinsics_from_fov(60.0, h, w)
-    ao = ssao_torch.SSAO(method="auerbach", radius=1.0, soft=True)
+    ao = ssao_torch.SSAO(method="auerbach", radius=1.0, soft=True, denoise=0)
     g = torch.Generator().manual_seed(1)
     test_clean = _bumpy_batch(4, h, w, torch.Generator().manual_seed(2))
     test_noisy = test_clean * (1 + 0.01 * torch.randn(test_clean.shape, generator=g))

@@ -48,9 +48,10 @@ def test_crytek_recovers_the_bump_2x_on_a_coarse_grid():
     # The per-pixel random kernel's gradient is noisy from pixel to pixel; a coarse
     # parameterisation (scale 2) averages it out and the bump comes back.
     case = make_case("bump", 24, 32)
-    target = ssao(case.true, case.K, method="crytek", radius=0.5, soft=True)
+    settings = dict(samples=16, denoise=0)  # the unblurred kernel this was measured at
+    target = ssao(case.true, case.K, method="crytek", radius=0.5, soft=True, **settings)
     out = recover_depth(target, case.half, case.K, method="crytek", radius=0.5, iterations=40, lr=0.005,
-                        scale=2, free=case.free)
+                        scale=2, free=case.free, **settings)
     before, after = footprint_error(case.half, case), footprint_error(out.depth, case)
     assert after * 2 <= before, f"footprint error {before:.4f} -> {after:.4f}"
     assert bool(torch.equal(out.depth[~case.free], case.half[~case.free])), "known pixels must not move"

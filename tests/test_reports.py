@@ -103,11 +103,10 @@ def test_readme_method_table_quotes_the_reports():
     readme = _table((DOCS.parent / "README.md").read_text(), "method")
     built_in = _table((DOCS / "ACCURACY.md").read_text(), "PSNR vs ray-traced")
     held_out = _table((DOCS / "ACCURACY_HELD_OUT.md").read_text(), "PSNR vs ray-traced")
-    text = (DOCS / "BENCHMARKS.md").read_text()
-    bench = _table(text[text.index("## 4. Against ray tracing"):], "method")
+    tuning = _table((DOCS / "TUNING.md").read_text(), "method")  # the summary: each default's point
     for method in METHODS:
         psnr_built_in, psnr_held_out, ms = readme[method]
         assert psnr_built_in == built_in[method][-1], method
         assert psnr_held_out == held_out[method][-1], method
-        assert ms == bench[method][0], method
+        assert ms == tuning[method][4], method
     assert readme["all-visible (the floor)"][:2] == [built_in["all-visible"][-1], held_out["all-visible"][-1]]

@@ -150,7 +150,7 @@ class TestAuerbachMethod:
     def test_radius_none_is_the_raw_kernel(self):
         depth, K, _ = analytic.crease(32, 40)
         occ = auerbach_occlusion(depth)
-        vis = ssao(depth, K, method="auerbach", radius=None)
+        vis = ssao(depth, K, method="auerbach", radius=None, denoise=0)  # the kernel alone, unblurred
         torch.testing.assert_close(vis, (1 - occ / 16).clamp(0, 1))
 
     def test_radius_sets_the_pixel_radii(self):

@@ -75,7 +75,7 @@ class TestCrytek:
         depth = depth * torch.tensor([1.0, 1.3], dtype=torch.float64).view(2, 1, 1, 1)
         ref = slow_crytek(depth, K, 0.7, 8, 0.02, 5, tau)
         out = ssao(depth, K, method="crytek", radius=0.7, samples=8, bias=0.02, seed=5,
-                   soft=tau is not None, temperature=tau)
+                   soft=tau is not None, temperature=tau, denoise=0)  # the reference has no blur
         assert float((ref - 1).abs().max()) > 0.1  # the scene exercises occlusion
         # soft: torch's softplus switches to the identity beyond 20, the loop does not (~1e-8)
         torch.testing.assert_close(out, ref, atol=1e-9 if tau is None else 1e-7, rtol=0)

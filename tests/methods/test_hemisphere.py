@@ -82,7 +82,8 @@ class TestHemisphere:
         depth = depth * torch.tensor([1.0, 1.3], dtype=torch.float64).view(2, 1, 1, 1)
         settings = dict(samples=8, kernel=kernel, lengths=lengths, bias=0.03, strength=1.5, power=1.3, seed=5)
         ref = slow_hemisphere(depth, K, 0.7, tau=tau, **settings)
-        out = ssao(depth, K, method="hemisphere", radius=0.7, soft=tau is not None, temperature=tau, **settings)
+        out = ssao(depth, K, method="hemisphere", radius=0.7, soft=tau is not None, temperature=tau, denoise=0,
+                   **settings)  # the reference has no blur
         assert float((ref - 1).abs().max()) > 0.1  # the scene exercises occlusion
         # soft: torch's softplus switches to the identity beyond 20, the loop does not (~1e-8)
         torch.testing.assert_close(out, ref, atol=1e-9 if tau is None else 1e-7, rtol=0)

@@ -80,16 +80,18 @@ class BitmaskSettings(HorizonSettings):
         sectors: angular sectors per slice (the bits of the mask); an int in [2, 1024]; 32
             as in the paper (one 32-bit word).
 
-        quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`, but default
-            ``"balanced"`` (4 slices x 4 steps per side).
+        quality: as in :class:`~ssao_torch.methods.horizon.HorizonSettings`: default
+            ``"accurate"`` (8 slices x 8 steps per side). The tuning sweep at 128 x 96
+            (docs/TUNING.md) puts ``"balanced"`` (4 x 4) within 0.5 dB of it at a third of
+            the time, but at the harness's resolution (docs/ACCURACY.md) the gap is larger
+            and 4 x 4 leaves the height field of bitmask's own thickness by more than 1.5 dB
+            on some scenes, so 8 x 8 stays the default; ``"balanced"`` is the cheaper choice.
 
-    Defaults: ``quality`` by the rule of docs/TUNING.md (``python -m benchmarks.tuning``:
-    the cheapest point within 0.5 dB of the best whose low-frequency noise stays below the
-    report's blotch threshold); ``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1 and
-    ``thickness`` 1 were chosen on the built-in scenes against the ray-traced reference.
+    Defaults: ``falloff`` 0, ``sample_power`` 1, ``search_scale`` 1 and ``thickness`` 1 were
+    chosen on the built-in scenes against the ray-traced reference.
     """
 
-    quality: str = setting("balanced", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
+    quality: str = setting("accurate", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
 
     thickness: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
                                         doc="occluder depth, radii")

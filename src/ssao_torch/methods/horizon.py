@@ -25,9 +25,9 @@ __all__ = ["QUALITY_PRESETS", "HorizonSettings"]
 
 #: ``quality`` name -> (slices, steps per side). ``"low"`` to ``"ultra"`` are XeGTAO's
 #: presets (XeGTAO.h, Strugar & McCalla 2021), meant for a spatio-temporal denoiser after
-#: them; ``"fast"``, ``"balanced"`` (the default of ``"bitmask"``) and ``"accurate"`` (the
-#: default of ``"gtao"``) are this library's, chosen against the ray-traced reference by the
-#: rule of docs/TUNING.md (``python -m benchmarks.tuning``).
+#: them; ``"fast"``, ``"balanced"`` and ``"accurate"`` (the default of ``"gtao"`` and
+#: ``"bitmask"``) are this library's, scored against the ray-traced reference in
+#: docs/TUNING.md (``python -m benchmarks.tuning``).
 QUALITY_PRESETS: dict[str, tuple[int, int]] = {
     "low": (1, 2),
     "medium": (2, 2),
