@@ -10,24 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssao_torch import cli
 from ssao_torch.batch import io, manifest
 
-H, W = 12, 16
+from cli_runs import H, W
+from cli_runs import depth_map as _depth
+from cli_runs import run_cli as _run
 SRC = Path(__file__).resolve().parents[1] / "src" / "ssao_torch" / "batch"
 
 
-def _depth(seed: int = 0) -> np.ndarray:
-    return (2.0 + 0.3 * np.random.default_rng(seed).random((H, W))).astype(np.float32)
-
-
-def _run(*argv, capsys=None) -> tuple[int, str, str]:
-    try:
-        status = cli.main(["run", *map(str, argv), "--no-progress"])
-    except SystemExit as stop:  # argparse's usage errors
-        status = stop.code
-    captured = capsys.readouterr() if capsys else None
-    return status, captured.out if captured else "", captured.err if captured else ""
 
 
 def _stamp(path: Path) -> tuple:
