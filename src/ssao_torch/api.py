@@ -18,7 +18,7 @@ from .denoise import depth_aware_blur
 from .frame import Frame, build_frame
 from .multibounce import multi_bounce
 from .methods import METHODS, REGISTRY, Method
-from .methods.auerbach import ANGLE_MODES, AuerbachSettings, depth_ratio_occlusion
+from .methods.auerbach import AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
 from .ops import Ops, make_ops
 from .settings import check_batch
@@ -262,7 +262,8 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
         if normals.device != depth.device:
             raise ValueError(f"normals must be on depth's device {depth.device}, got {normals.device}")
         normals = normals.to(dtype)
-    tau = _check_temperature(config.temperature, type(config).DEFAULT_TEMPERATURE)
+    # the settings validator has checked the temperature (its declared range)
+    tau = type(config).DEFAULT_TEMPERATURE if config.temperature is None else config.temperature
     # straight_through means hard forward, soft backward, whatever ``soft`` says.
     ops = make_ops(soft or config.straight_through, tau, tau, straight_through=config.straight_through)
     limit = _check_max_depth(max_depth)
@@ -321,15 +322,6 @@ def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft:
     return finish(vis, call, depth.dtype), bent.to(depth.dtype).contiguous()
 
 
-def _check_temperature(temperature: Any, default: float) -> float | Tensor:
-    if temperature is None:
-        return default
-    value = float(temperature.detach().min()) if isinstance(temperature, Tensor) else float(temperature)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"temperature must be finite and > 0, got {value}")
-    return temperature
-
-
 _AUERBACH_TAPS = 24  # the seed kernel's taps: occlusion counts at most one per tap
 
 
@@ -356,13 +348,12 @@ def auerbach_occlusion(buffer: Tensor, *, soft: bool = False, temperature: float
         0.0
     """
     dtype = _check_depth(buffer, "buffer")
-    if angles not in ANGLE_MODES:
-        raise ValueError(f"angles must be one of {ANGLE_MODES}, got {angles!r}")
-    tau = _check_temperature(temperature, AuerbachSettings.DEFAULT_TEMPERATURE)
+    config = AuerbachSettings(temperature=temperature, angles=angles)  # the one settings validator
+    tau = AuerbachSettings.DEFAULT_TEMPERATURE if config.temperature is None else config.temperature
     ops = make_ops(soft, tau, tau)
     x, _, _, _ = to_units(buffer.to(dtype), None, None)  # the ratio kernel is scale-free
     valid = valid_mask(x)
-    occ = depth_ratio_occlusion(fill_background(x, valid), ops, angles=angles)
+    occ = depth_ratio_occlusion(fill_background(x, valid), ops, angles=config.angles)
     # The soft window is a difference of sigmoids, which round-off can take below 0.
     occ = torch.where(valid, occ.clamp(0.0, float(_AUERBACH_TAPS)), torch.zeros_like(occ))
     return occ.to(buffer.dtype).contiguous()

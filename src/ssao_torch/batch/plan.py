@@ -5,7 +5,7 @@ Both runners, the local loop (:mod:`ssao_torch.batch.run`) and the Ray one
 sorts the inputs, :func:`plan_tasks` gives each one output name (same stem, the format's
 suffix) and refuses a plan that would write onto an input, :func:`shard` takes every N-th
 task. :class:`Job` checks every option once, before any file is read: the method's
-settings are built and the method is run on a small synthetic depth map, and the
+settings are built (the settings validator checks each one's type and range), and the
 intrinsics the options describe are built and checked.
 """
 
@@ -132,24 +132,6 @@ class Job:
 
             return intrinsics_from_fov(self.fov, height, width, dtype=torch.float64).numpy()
         return None
-
-    def probe(self) -> None:
-        """Run the method once on a small plane (16 x 16 pixels at depth 2), so that a
-        setting the method checks only when it runs (a temperature) fails at planning.
-
-        Raises:
-            ValueError, TypeError: the method's own message about a setting.
-        """
-        import torch
-
-        from ..camera import intrinsics_from_fov
-
-        from ..api import ssao
-
-        K = intrinsics_from_fov(60.0, 16, 16, dtype=torch.float32)
-        radius = None if self.radius is None else 0.5
-        with torch.inference_mode():
-            ssao(torch.full((1, 1, 16, 16), 2.0), K, method=self.method, radius=radius, **dict(self.settings))
 
     def record(self) -> dict[str, Any]:
         """Every option as JSON-able values (for the manifest): what decides an output."""

@@ -238,7 +238,6 @@ def main(args: argparse.Namespace) -> int:
                   npz_key=args.npz_key, exr_channel=args.exr_channel, depth_scale=args.depth_scale,
                   depth_kind=args.depth_kind, near=args.near, far=args.far, reversed_z=args.reversed_z,
                   fov=args.fov, fx=args.fx, fy=args.fy, cx=args.cx, cy=args.cy, max_depth=args.max_depth)
-        job.probe()
         index, count = parse_shard(args.shard)
         device = torch.device(args.device if args.device != "auto" else
                               ("cuda" if torch.cuda.is_available() else "cpu"))
