@@ -197,29 +197,24 @@ def run(plan: Plan) -> dict[str, list]:
     return rows
 
 
+def _section(title: str, intro: str | None, columns: list[str]) -> list[str]:
+    """A report section's opening lines: its heading, an optional paragraph, a table's head."""
+    return ["", f"## {title}", "", *([intro, ""] if intro else []),
+            "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
 def _line_md(rows: list) -> list[str]:
-    out = [
-        "",
-        "## The soft loss along the straight path through the true bump",
-        "",
-        "Depth = plane + t * (true - plane): t = 0 is the bare plane, 0.5 the half bump, 1 the truth.",
-        "",
-        "| method | " + " | ".join(f"t = {t:g}" for t in LINE) + " |",
-        "|---|" + "---|" * len(LINE),
-    ]
+    out = _section("The soft loss along the straight path through the true bump",
+                   "Depth = plane + t * (true - plane): t = 0 is the bare plane, 0.5 the half bump, 1 the truth.",
+                   ["method", *(f"t = {t:g}" for t in LINE)])
     for method, losses in rows:
         out.append(f"| {method} | " + " | ".join(f"{x:.1e}" for x in losses) + " |")
     return out
 
 
 def _recovery_md(rows: list, methods: tuple[str, ...]) -> list[str]:
-    out = [
-        "",
-        "## Recovery",
-        "",
-        "| method | shape | start | straight-through | iterations | loss start | loss end | err start | err end | ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    out = _section("Recovery", None, ["method", "shape", "start", "straight-through", "iterations", "loss start",
+                                      "loss end", "err start", "err end", "ratio"])
     for method, shape, start, st, iters, r in rows:
         mark = "**" if r["ratio"] >= 2 else ""
         out.append(f"| {method} | {shape} | {start} | {'yes' if st else 'no'} | {iters} | {r['loss0']:.2e} | "
@@ -234,33 +229,22 @@ def _recovery_md(rows: list, methods: tuple[str, ...]) -> list[str]:
 
 
 def _gradients_md(rows: list) -> list[str]:
-    out = [
-        "",
-        "## Gradient quality",
-        "",
-        "At the bump from half its height: the gradient of the soft loss projected on smooth "
-        "Gaussian blobs (sigma 2 px) over the footprint, against the finite difference of the "
-        "soft loss (cos soft), of the hard loss (cos hard), and against the direction to the "
-        "true depth (cos truth, for the descent direction). See `benchmarks/recovery_gradients.py`.",
-        "",
-        "| method | settings | cos soft | cos hard | cos truth |",
-        "|---|---|---|---|---|",
-    ]
+    out = _section("Gradient quality",
+                   "At the bump from half its height: the gradient of the soft loss projected on smooth "
+                   "Gaussian blobs (sigma 2 px) over the footprint, against the finite difference of the "
+                   "soft loss (cos soft), of the hard loss (cos hard), and against the direction to the "
+                   "true depth (cos truth, for the descent direction). See `benchmarks/recovery_gradients.py`.",
+                   ["method", "settings", "cos soft", "cos hard", "cos truth"])
     for method, settings, q in rows:
         out.append(f"| {method} | {settings} | {q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
     return out
 
 
 def _variants_md(rows: list) -> list[str]:
-    out = [
-        "",
-        "## Diagnosis: one setting changed at a time",
-        "",
-        "The bump from half its height, soft mode, one setting changed from the defaults.",
-        "",
-        "| method | settings | iterations | err start | err end | ratio | cos soft | cos hard | cos truth |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+    out = _section("Diagnosis: one setting changed at a time",
+                   "The bump from half its height, soft mode, one setting changed from the defaults.",
+                   ["method", "settings", "iterations", "err start", "err end", "ratio", "cos soft", "cos hard",
+                    "cos truth"])
     for method, settings, iters, r, q in rows:
         out.append(f"| {method} | {settings} | {iters} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} | "
                    f"{q['cos_soft']:.3f} | {q['cos_hard']:.3f} | {q['cos_truth']:.3f} |")
@@ -298,17 +282,12 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
     if rows["line"]:
         out += _line_md(rows["line"])
     if rows["optimiser"]:
-        out += [
-            "",
-            "## Optimiser choices",
-            "",
-            "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
-            "arguments changed (`scale`: the unknown depth change lives on a grid that many times "
-            "coarser, bilinearly upsampled).",
-            "",
-            "| method | shape | recover_depth arguments | iterations | loss start | loss end | err start | err end | ratio |",
-            "|---|---|---|---|---|---|---|---|---|",
-        ]
+        out += _section("Optimiser choices",
+                        "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
+                        "arguments changed (`scale`: the unknown depth change lives on a grid that many times "
+                        "coarser, bilinearly upsampled).",
+                        ["method", "shape", "recover_depth arguments", "iterations", "loss start", "loss end",
+                         "err start", "err end", "ratio"])
         for method, shape, choice, iters, r in rows["optimiser"]:
             mark = "**" if r["ratio"] >= 2 else ""
             out.append(f"| {method} | {shape} | {choice} | {iters} | {r['loss0']:.2e} | {r['loss1']:.2e} | "
