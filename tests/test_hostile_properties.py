@@ -10,7 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ssao_torch
-from ssao_torch.api import FOCAL_RANGE, ssao
+from ssao_torch import ssao
+from ssao_torch.checks import FOCAL_RANGE
 
 H, W = 10, 12
 BACKGROUNDS = {"zero": 0.0, "nan": float("nan"), "inf": float("inf"), "huge": None}

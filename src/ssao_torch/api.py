@@ -7,13 +7,13 @@ Data flows one way: user tensors -> checks here -> :func:`~ssao_torch.frame.buil
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from .camera import fill_background, valid_mask
+from .checks import check_depth, check_focal, check_image, check_K, check_max_depth, check_radius, shape_of
 from .denoise import depth_aware_blur
 from .frame import Frame, build_frame
 from .multibounce import multi_bounce
@@ -26,124 +26,6 @@ from .units import to_units
 
 __all__ = ["METHODS", "ssao", "SSAO", "auerbach_occlusion", "gtao_bent_normals", "make_settings", "prepare", "finish",
            "Call"]
-
-
-_LOW_PRECISION = (torch.float16, torch.bfloat16)
-
-#: K's off-pattern entries within this (times max(fx, fy) for K[0, 1] and K[1, 0]) are
-#: round-off (an optimiser step, a finite difference) and read as the pattern's 0 and 1.
-K_TOLERANCE = 1e-5
-
-#: fx, fy accepted, in pixels (perspective) or pixels per radius (orthographic, in the
-#: methods' unit of :mod:`ssao_torch.units`): a field of view from a fraction of a degree
-#: up to nearly 180 degrees over thousands of pixels; beyond it the pixel rays overflow.
-FOCAL_RANGE = (1e-3, 1e7)
-
-
-# --------------------------------------------------------------------------- checks
-
-
-def _shape(x: Tensor) -> str:
-    return "(" + ", ".join(str(s) for s in x.shape) + ")"
-
-
-def _check_image(name: str, x: Any, channels: int) -> None:
-    """A ``(B, channels, H, W)`` floating tensor, or a TypeError/ValueError naming ``name``."""
-    if not isinstance(x, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor of shape (B, {channels}, H, W), got {type(x).__name__}")
-    if not x.is_floating_point():
-        raise TypeError(
-            f"{name} must be a floating-point tensor (float32, float64, float16 or bfloat16), got {x.dtype}"
-        )
-    if x.dim() != 4 or x.shape[1] != channels:
-        raise ValueError(f"{name} must have shape (B, {channels}, H, W), got {_shape(x)}")
-    if x.shape[0] < 1 or x.shape[2] < 1 or x.shape[3] < 1:
-        raise ValueError(f"{name} must have B, H, W >= 1, got shape {_shape(x)}")
-
-
-def _check_depth(depth: Any, name: str = "depth") -> torch.dtype:
-    """Checks ``depth``; returns the dtype the computation runs in."""
-    _check_image(name, depth, 1)
-    return torch.float32 if depth.dtype in _LOW_PRECISION else depth.dtype
-
-
-def _check_K(K: Any, batch: int, dtype: torch.dtype, device: torch.device) -> Tensor:
-    """``(3, 3)``, ``(1, 3, 3)`` or ``(B, 3, 3)`` -> ``(B, 3, 3)`` in ``dtype``."""
-    if not isinstance(K, Tensor):
-        raise TypeError(f"K must be a torch.Tensor of shape (3, 3) or (B, 3, 3), got {type(K).__name__}")
-    if not K.is_floating_point():
-        raise TypeError(f"K must be a floating-point tensor, got {K.dtype}")
-    if K.shape[-2:] != (3, 3) or K.dim() not in (2, 3):
-        raise ValueError(f"K must have shape (3, 3) or (B, 3, 3) with B = {batch}, got {_shape(K)}")
-    if K.dim() == 3 and K.shape[0] not in (1, batch):
-        raise ValueError(f"K must have shape (3, 3) or ({batch}, 3, 3) to match depth's batch, got {_shape(K)}")
-    if K.device != device:
-        raise ValueError(f"K must be on depth's device {device}, got {K.device}")
-    K = K.to(dtype)
-    if K.dim() == 2:
-        K = K.unsqueeze(0)
-    K = K.expand(batch, 3, 3)
-    kd = K.detach()
-    if not bool(torch.isfinite(kd).all()):
-        raise ValueError("K must be finite, got NaN or inf entries")
-    if not bool(((kd[:, 0, 0] > 0) & (kd[:, 1, 1] > 0)).all()):
-        raise ValueError(f"K must have fx > 0 and fy > 0, got fx = {kd[:, 0, 0].tolist()}, fy = {kd[:, 1, 1].tolist()}")
-    f = torch.maximum(kd[:, 0, 0], kd[:, 1, 1])
-    pattern = [((0, 1), 0.0, f), ((1, 0), 0.0, f), ((2, 0), 0.0, None), ((2, 1), 0.0, None), ((2, 2), 1.0, None)]
-    for (i, j), want, relative in pattern:
-        tol = K_TOLERANCE * (relative if relative is not None else 1.0)
-        off = (kd[:, i, j] - want).abs()
-        if not bool((off <= tol).all()):
-            raise ValueError(f"K[{i}, {j}] must be {want} (an intrinsics matrix [[fx, 0, cx], [0, fy, cy], "
-                             f"[0, 0, 1]], skew unsupported; round-off up to {K_TOLERANCE:g} relative allowed), "
-                             f"got {kd[:, i, j].tolist()}")
-    # The pattern's entries are set exactly: within round-off the output does not depend on
-    # them at all (their gradient is 0, and a finite difference sees no change either).
-    zero, one = torch.zeros_like(K[:, 0, 0]), torch.ones_like(K[:, 0, 0])
-    rows = (K[:, 0, 0], zero, K[:, 0, 2], zero, K[:, 1, 1], K[:, 1, 2], zero, zero, one)
-    return torch.stack(rows, dim=1).view(batch, 3, 3)
-
-
-def _check_focal(K: Tensor, orthographic: bool) -> None:
-    """fx, fy of K in the methods' unit (:mod:`ssao_torch.units`) within :data:`FOCAL_RANGE`."""
-    lo, hi = FOCAL_RANGE
-    kd = K.detach()
-    for name, x in (("fx", kd[:, 0, 0]), ("fy", kd[:, 1, 1])):
-        if not bool(((x >= lo) & (x <= hi)).all()):
-            unit = "pixels per radius (orthographic: fx, fy times the radius)" if orthographic else "pixels"
-            raise ValueError(f"K's {name} must be in [{lo:g}, {hi:g}] {unit}, got {x.tolist()}")
-
-
-def _check_radius(radius: Any, batch: int, dtype: torch.dtype, device: torch.device, optional: bool,
-                  method: str) -> Tensor | None:
-    """A positive float or a tensor of shape (), (1,) or (B,) -> ``(B,)`` (or None)."""
-    if radius is None:
-        if optional:
-            return None
-        raise ValueError(f"radius must be a positive number or tensor for method {method!r}, got None")
-    if isinstance(radius, bool) or not isinstance(radius, (int, float, Tensor)):
-        raise TypeError(f"radius must be a float or a tensor, got {type(radius).__name__}")
-    r = radius if isinstance(radius, Tensor) else torch.tensor(float(radius))
-    if r.dim() > 1 or (r.dim() == 1 and r.shape[0] not in (1, batch)):
-        raise ValueError(f"radius must be a scalar or have shape ({batch},), got shape {_shape(r)}")
-    if isinstance(radius, Tensor) and r.device != device:
-        raise ValueError(f"radius must be on depth's device {device}, got {r.device}")
-    r = r.to(dtype=dtype, device=device)
-    if not bool((torch.isfinite(r.detach()) & (r.detach() > 0)).all()):
-        raise ValueError(f"radius must be finite and > 0, got {r.detach().tolist()}")
-    return r.reshape(-1).expand(batch)
-
-
-def _check_max_depth(max_depth: Any) -> float | None:
-    """None, or a positive number (inf = no limit): depths above it are background."""
-    if max_depth is None:
-        return None
-    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, float)):
-        raise TypeError(f"max_depth must be a positive float or None, got {type(max_depth).__name__}")
-    value = float(max_depth)
-    if not value > 0:  # NaN fails too
-        raise ValueError(f"max_depth must be > 0 (or None), got {value}")
-    return None if math.isinf(value) else value
 
 
 def make_settings(method: str, **settings: Any):
@@ -181,7 +63,7 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
             sky constant, a subnormal depth; see :mod:`ssao_torch.units`).
         K: ``(B, 3, 3)`` or ``(3, 3)`` intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in
             pixels (OpenCV camera); no skew. Off-pattern entries within round-off
-            (:data:`K_TOLERANCE`) read as the pattern; ``fx, fy`` in :data:`FOCAL_RANGE`.
+            (:data:`~ssao_torch.checks.K_TOLERANCE`) read as the pattern; ``fx, fy`` in :data:`~ssao_torch.checks.FOCAL_RANGE`.
         method: one of :data:`METHODS`.
         radius: world-space radius of the occlusion neighbourhood in scene units, a float or
             a ``()``/``(B,)`` tensor (learnable). ``None`` only for ``"auerbach"`` (its
@@ -243,7 +125,7 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     Raises:
         TypeError, ValueError: as :func:`ssao` documents.
     """
-    dtype = _check_depth(depth)
+    dtype = check_depth(depth)
     if method not in REGISTRY:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     for flag, value in (("soft", soft), ("orthographic", orthographic)):
@@ -253,12 +135,12 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     config = make_settings(method, **settings)
     b, _, h, w = depth.shape
     check_batch(config, b)
-    K3 = _check_K(K, b, dtype, depth.device)
-    r = _check_radius(radius, b, dtype, depth.device, entry.radius_optional, method)
+    K3 = check_K(K, b, dtype, depth.device)
+    r = check_radius(radius, b, dtype, depth.device, entry.radius_optional, method)
     if normals is not None:
-        _check_image("normals", normals, 3)
+        check_image("normals", normals, 3)
         if normals.shape[0] != b or normals.shape[2:] != depth.shape[2:]:
-            raise ValueError(f"normals must have shape ({b}, 3, {h}, {w}) to match depth, got {_shape(normals)}")
+            raise ValueError(f"normals must have shape ({b}, 3, {h}, {w}) to match depth, got {shape_of(normals)}")
         if normals.device != depth.device:
             raise ValueError(f"normals must be on depth's device {depth.device}, got {normals.device}")
         normals = normals.to(dtype)
@@ -266,9 +148,9 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     tau = type(config).DEFAULT_TEMPERATURE if config.temperature is None else config.temperature
     # straight_through means hard forward, soft backward, whatever ``soft`` says.
     ops = make_ops(soft or config.straight_through, tau, tau, straight_through=config.straight_through)
-    limit = _check_max_depth(max_depth)
+    limit = check_max_depth(max_depth)
     d, K3, r, _ = to_units(depth.to(dtype), K3, r, max_depth=limit, orthographic=orthographic)
-    _check_focal(K3, orthographic)
+    check_focal(K3, orthographic)
     frame = build_frame(d, K3, normals, orthographic=orthographic, with_normals=entry.uses_normals)
     return Call(frame=frame, radius=r, settings=config, ops=ops, method=entry)
 
@@ -347,7 +229,7 @@ def auerbach_occlusion(buffer: Tensor, *, soft: bool = False, temperature: float
         >>> float(occ.abs().max())
         0.0
     """
-    dtype = _check_depth(buffer, "buffer")
+    dtype = check_depth(buffer, "buffer")
     config = AuerbachSettings(temperature=temperature, angles=angles)  # the one settings validator
     tau = AuerbachSettings.DEFAULT_TEMPERATURE if config.temperature is None else config.temperature
     ops = make_ops(soft, tau, tau)
@@ -382,7 +264,7 @@ class SSAO(nn.Module):
                  albedo: float | Tensor | None = None, **settings: Any) -> None:
         super().__init__()
         make_settings(method, **settings)  # fail at construction, not at the first call
-        _check_max_depth(max_depth)
+        check_max_depth(max_depth)
         self.max_depth = max_depth
         self.method = method
         self.soft = soft

@@ -41,14 +41,12 @@ import numbers
 import torch
 from torch import Tensor
 
+from .checks import shape_of
+
 __all__ = ["multi_bounce", "MULTI_BOUNCE_COEFFICIENTS"]
 
 #: ``(slope, intercept)`` in albedo of the cubic's coefficients ``a``, ``b``, ``c`` (Jimenez et al. 2016, sec. 5)
 MULTI_BOUNCE_COEFFICIENTS = ((2.0404, -0.3324), (-4.7951, 0.6417), (2.7552, 0.6903))
-
-
-def _shape(x: Tensor) -> str:
-    return "(" + ", ".join(str(s) for s in x.shape) + ")"
 
 
 def _check_unit_range(name: str, x: Tensor) -> None:
@@ -66,7 +64,7 @@ def _check_visibility(visibility) -> None:
     if not visibility.is_floating_point():
         raise TypeError(f"visibility must be a floating-point tensor, got {visibility.dtype}")
     if visibility.dim() != 4 or visibility.shape[1] != 1:
-        raise ValueError(f"visibility must have shape (B, 1, H, W), got {_shape(visibility)}")
+        raise ValueError(f"visibility must have shape (B, 1, H, W), got {shape_of(visibility)}")
     _check_unit_range("visibility", visibility)
 
 
@@ -82,7 +80,7 @@ def _check_albedo(albedo, visibility: Tensor) -> Tensor | float:
               and albedo.shape[2] in (1, h) and albedo.shape[3] in (1, w))
         if not ok:
             raise ValueError(f"albedo must be a float or a tensor of shape ({b} or 1, 1 or 3, {h} or 1, {w} or 1) "
-                             f"to broadcast against visibility {_shape(visibility)}, got {_shape(albedo)}")
+                             f"to broadcast against visibility {shape_of(visibility)}, got {shape_of(albedo)}")
         if albedo.device != visibility.device:
             raise ValueError(f"albedo must be on visibility's device {visibility.device}, got {albedo.device}")
         _check_unit_range("albedo", albedo)

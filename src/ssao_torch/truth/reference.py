@@ -34,7 +34,7 @@ import trimesh
 from torch import Tensor
 
 from .._extras import require
-from ..api import _check_depth, _check_image, _check_K
+from ..checks import check_depth, check_image, check_K
 from ..camera import orthonormal_basis
 from ..frame import build_frame
 from ..noise import pixel_noise
@@ -270,14 +270,14 @@ def height_field_ao(depth: Tensor, K: Tensor, radius: float, *, thickness: float
         >>> bool((vis == 1).all())
         True
     """
-    dtype = _check_depth(depth)
+    dtype = check_depth(depth)
     radius = _check_positive("radius", radius)
     thickness = _check_positive("thickness", thickness, allow_inf=True)
     rays, steps = _check_count("rays", rays), _check_count("steps", steps)
     b, _, h, w = depth.shape
-    K3 = _check_K(K, b, dtype, depth.device)
+    K3 = check_K(K, b, dtype, depth.device)
     if normals is not None:
-        _check_image("normals", normals, 3)
+        check_image("normals", normals, 3)
         if normals.shape[0] != b or normals.shape[2:] != depth.shape[2:]:
             raise ValueError(f"normals must have shape ({b}, 3, {h}, {w}), got {tuple(normals.shape)}")
         normals = normals.to(dtype)
