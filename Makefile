@@ -33,8 +33,10 @@ install: $(STAMP)
 demo: $(DEMO_STAMP)
 	$(VENV)/bin/ssao-torch demo --out docs/demo.png
 
+# One pytest worker per core, each on one torch thread with OpenMP's passive wait: tiny
+# tensor ops scale badly across threads, and spinning threads starve the other worker.
 test: $(STAMP)
-	$(PY) -m pytest src tests
+	OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -n auto src tests
 
 eval: $(STAMP)
 	$(VENV)/bin/ssao-torch eval

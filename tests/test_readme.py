@@ -16,5 +16,5 @@ def test_readme_examples_run():
     namespace: dict = {}
     exec("\n".join(blocks), namespace)  # noqa: S102 - our own documentation
     vis, loss = namespace["vis"], namespace["loss"]
-    assert vis.shape == (4, 1, 240, 320) and bool(((vis >= 0) & (vis <= 1)).all())
+    assert vis.shape == (2, 1, 240, 320) and bool(((vis >= 0) & (vis <= 1)).all())
     assert torch.isfinite(loss) and namespace["ao"].radius.grad is not None
