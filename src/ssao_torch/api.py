@@ -134,7 +134,7 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     entry = REGISTRY[method]
     config = make_settings(method, **settings)
     b, _, h, w = depth.shape
-    check_batch(config, b)
+    check_batch(config, b, (h, w))
     K3 = check_K(K, b, dtype, depth.device)
     r = check_radius(radius, b, dtype, depth.device, entry.radius_optional, method)
     if normals is not None:

@@ -9,14 +9,18 @@ that declaration, so the same mistake raises the same error in every method:
 * wrong type (a str for a number, a float or a bool for an int, a non-tensor non-number
   for a learnable field, a tensor for a field that is not learnable) -> ``TypeError``;
 * out of range, NaN or infinite, a choice not among the choices, a tensor of a shape other
-  than ``()``, ``(1,)`` or ``(B,)`` -> ``ValueError``;
+  than ``()``, ``(1,)`` or ``(B,)`` (or, for a map field, ``(B, 1, H, W)``) -> ``ValueError``;
 
 each message naming the field, what was expected and what was given.
 
 A learnable field takes a float or a floating tensor of shape ``()``, ``(1,)`` (one value
 for the batch) or ``(B,)`` (one value per view). Tensors of shape ``(1,)`` and ``(B,)`` are
 stored as ``(B, 1, 1, 1)`` views of the given tensor (gradients reach it), so that they
-broadcast against ``(B, C, H, W)`` images and ``(..., B, T, H, W)`` taps alike.
+broadcast against ``(B, C, H, W)`` images and ``(..., B, T, H, W)`` taps alike. A learnable
+field declared with ``map=True`` also takes a per-pixel map, a ``(B, 1, H, W)`` or ``(1, 1,
+H, W)`` tensor (one value per pixel, the batch broadcast), stored as given: its values are
+checked here, its batch and image size against the depth's by :func:`check_batch`
+(:func:`is_map` tells a map from a per-view value).
 
 Example:
     >>> from dataclasses import dataclass
@@ -38,10 +42,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import torch
 from torch import Tensor
 
 __all__ = ["Spec", "setting", "spec_of", "check", "validate", "specs", "learnable_fields", "setting_tensors",
-           "check_batch", "is_plain"]
+           "check_batch", "is_map", "is_plain"]
 
 _KEY = "ssao_torch.setting"
 
@@ -56,6 +61,7 @@ class Spec:
         open_low: the range excludes ``lo`` (``(lo, hi]``).
         choices: the accepted strings of a ``str`` setting.
         learnable: also accepts a tensor of shape ``()``, ``(1,)`` or ``(B,)`` (floats only).
+        map: (learnable only) also accepts a per-pixel ``(B, 1, H, W)`` or ``(1, 1, H, W)`` map.
         optional: None is accepted (it means "the method's own choice").
         doc: one line: what the setting is, its unit.
     """
@@ -67,6 +73,7 @@ class Spec:
     learnable: bool = False
     optional: bool = False
     doc: str = ""
+    map: bool = False
 
     def describe(self) -> str:
         """The expected value in words, e.g. ``"a float in (0, 1]"``."""
@@ -79,13 +86,16 @@ class Spec:
             bracket = "(" if self.open_low else "["
             noun = "an int" if self.kind is int else "a float"
             text = f"{noun} in {bracket}{lo}, {hi}]"
-            if self.learnable:
+            if self.map:
+                text += " (or a tensor of shape (), (1,), (B,), (1, 1, H, W) or (B, 1, H, W) of such values)"
+            elif self.learnable:
                 text += " (or a tensor of shape (), (1,) or (B,) of such values)"
         return text + (" or None" if self.optional else "")
 
 
 def setting(default: Any, *, kind: type, range: tuple[float, float] | None = None, open_low: bool = False,
-            choices: tuple[str, ...] = (), learnable: bool = False, optional: bool = False, doc: str = ""):
+            choices: tuple[str, ...] = (), learnable: bool = False, optional: bool = False, doc: str = "",
+            map: bool = False):
     """A dataclass field declared as a setting (see the module).
 
     Args:
@@ -97,6 +107,7 @@ def setting(default: Any, *, kind: type, range: tuple[float, float] | None = Non
         learnable: a float setting that also accepts tensors.
         optional: None is accepted.
         doc: what the setting is, with its unit.
+        map: a learnable setting that also accepts a per-pixel ``(B, 1, H, W)`` map.
 
     Returns:
         A ``dataclasses.field`` carrying the :class:`Spec` in its metadata.
@@ -110,8 +121,10 @@ def setting(default: Any, *, kind: type, range: tuple[float, float] | None = Non
         raise ValueError("choices must name the accepted strings of a str setting")
     if learnable and kind is not float:
         raise ValueError(f"only float settings can be learnable, got kind {kind.__name__}")
+    if map and not learnable:
+        raise ValueError("only learnable settings can take a map (map=True needs learnable=True)")
     spec = Spec(kind=kind, range=None if range is None else (range[0], range[1]), open_low=open_low,
-                choices=tuple(choices), learnable=learnable, optional=optional, doc=doc)
+                choices=tuple(choices), learnable=learnable, optional=optional, doc=doc, map=map)
     return dataclasses.field(default=default, metadata={_KEY: spec})
 
 
@@ -194,14 +207,18 @@ def _check_tensor(name: str, value: Tensor, spec: Spec) -> Tensor:
         raise _fail_type(name, spec, value)
     if not value.dtype.is_floating_point:
         raise TypeError(f"{name} must be {spec.describe()}, got a tensor of dtype {value.dtype}")
-    if value.dim() > 1:
+    per_pixel = spec.map and value.dim() == 4 and value.shape[1] == 1
+    if value.dim() > 1 and not per_pixel:
         raise ValueError(f"{name} must be {spec.describe()}, got a tensor of shape {tuple(value.shape)}")
     values = value.detach().reshape(-1).double().cpu()
     if values.numel() == 0:
         raise ValueError(f"{name} must be {spec.describe()}, got an empty tensor")
-    bad = [v for v in values.tolist() if not _in_range(v, spec)]
-    if bad:
-        raise ValueError(f"{name} must be {spec.describe()}, got a tensor holding {bad[0]!r}")
+    lo, hi = spec.range
+    inside = torch.isfinite(values) & (values > lo if spec.open_low else values >= lo) & (values <= hi)
+    if not bool(inside.all()):  # one pass over the tensor: a map holds a value per pixel
+        raise ValueError(f"{name} must be {spec.describe()}, got a tensor holding {values[~inside][0].item()!r}")
+    if per_pixel:
+        return value
     if value.dim() == 1:
         return value.view(-1, 1, 1, 1)  # (B, 1, 1, 1): broadcasts over images and taps
     return value
@@ -223,12 +240,24 @@ def validate(obj) -> None:
             object.__setattr__(obj, name, stored)
 
 
-def check_batch(obj, batch: int) -> None:
-    """ValueError unless every per-view ``(B,)`` setting tensor has ``B == batch``."""
+def check_batch(obj, batch: int, size: tuple[int, int] | None = None) -> None:
+    """ValueError unless every per-view ``(B,)`` setting tensor has ``B == batch`` and, with
+    ``size = (H, W)``, every per-pixel map (:func:`is_map`) is ``(batch or 1, 1, H, W)``."""
     for name, value in vars(obj).items():
-        if isinstance(value, Tensor) and value.dim() == 4 and value.shape[0] not in (1, batch):
+        if not (isinstance(value, Tensor) and value.dim() == 4):
+            continue
+        if is_map(value) and size is not None and (value.shape[0] not in (1, batch) or value.shape[2:] != size):
+            raise ValueError(f"{name} must be a map of shape ({batch}, 1, {size[0]}, {size[1]}) or "
+                             f"(1, 1, {size[0]}, {size[1]}) to match depth, got {tuple(value.shape)}")
+        if value.shape[0] not in (1, batch):
             raise ValueError(f"{name} must hold 1 or {batch} values (one per view of the batch), "
                              f"got {value.shape[0]}")
+
+
+def is_map(x: Any) -> bool:
+    """``x`` is a per-pixel setting map (a ``(B, 1, H, W)`` tensor, ``H x W`` not ``1 x 1``),
+    not a number or a per-view ``(B, 1, 1, 1)`` value (a ``1 x 1`` map is the same thing)."""
+    return isinstance(x, Tensor) and x.dim() == 4 and tuple(x.shape[2:]) != (1, 1)
 
 
 

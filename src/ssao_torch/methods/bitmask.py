@@ -43,6 +43,15 @@ Departures from the paper, with reasons:
   bands of different sizes, whose vectorised kernels may round an angle an ulp apart);
 * ``thickness`` is in units of ``radius`` so that scaling the scene and the radius together
   changes nothing;
+* ``thickness`` may be a per-pixel map (learnable, as a fitted or predicted image): each
+  tap's occluder then takes the thickness *read at the tap*, bilinearly and with the same
+  candidates as its depth, not the receiving pixel's. Thickness is a property of the
+  occluder: in the height field of :func:`ssao_torch.truth.reference.height_field_ao` each
+  texel stands for a slab from its depth to its depth plus its own thickness, and a ray is
+  blocked by the slab of the texel it passes over, whoever casts it. A thin pole keeps its
+  small thickness whichever floor pixel looks past it (the receiver's thickness would make
+  the pole as deep as the floor behind it is thick); a uniform map is the float exactly up
+  to rounding;
 * the estimate is ``1 - mean over slices of |pn| * (occluded sectors' weight)``, exactly 1 on
   an unoccluded plane (see :mod:`ssao_torch.methods.gtao`).
 """
@@ -58,7 +67,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
-from ..settings import is_plain, setting_tensors
+from ..settings import is_map, is_plain, setting_tensors
 from .bands import over_bands
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
@@ -76,7 +85,10 @@ class BitmaskSettings(HorizonSettings):
 
     Attributes:
         thickness: view-space z depth of every occluder behind its surface, in units of
-            ``radius``; in (0, 100]. Learnable.
+            ``radius``; in (0, 100]. Learnable: a float, a ``()``/``(1,)``/``(B,)`` tensor, or
+            a per-pixel ``(B, 1, H, W)`` / ``(1, 1, H, W)`` map of the depth's size, the
+            thickness of the surface seen at each pixel (a tap's occluder reads it where
+            the tap reads depth; see the module).
         sectors: angular sectors per slice (the bits of the mask); an int in [2, 1024]; 32
             as in the paper (one 32-bit word).
 
@@ -94,7 +106,7 @@ class BitmaskSettings(HorizonSettings):
     quality: str = setting("accurate", kind=str, choices=tuple(QUALITY_PRESETS), doc="(slices, steps) preset")
 
     thickness: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
-                                        doc="occluder depth, radii")
+                                        map=True, doc="occluder depth, radii")
     sectors: int = setting(32, kind=int, range=(2, 1024), doc="angular sectors per slice")
 
 
@@ -115,8 +127,9 @@ def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
 
 def _per_pixel(settings: BitmaskSettings, bits: bool) -> int:
     """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage, or
-    with ``bits`` the int64 bounds and words, each two floats' size): chunk sizing."""
-    return 28 if bits else 2 * settings.sectors + 16
+    with ``bits`` the int64 bounds and words, each two floats' size; a thickness map adds
+    its read and the tap's thickness): chunk sizing."""
+    return (28 if bits else 2 * settings.sectors + 16) + 2 * is_map(settings.thickness)
 
 
 def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
@@ -136,12 +149,14 @@ def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
 def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
                      rows: tuple[int, int], bits: bool) -> Tensor:
     """Visibility ``(B, 1, h, W)`` of output rows ``rows``; ``image``: :func:`tap_image` of
-    the frame; ``bits``: :func:`_uses_bits` (else the float coverage of the soft mode, which
-    in hard mode gives the same values: the reference the bit path is tested against)."""
+    the frame, with a thickness map as a third channel; ``bits``: :func:`_uses_bits` (else
+    the float coverage of the soft mode, which in hard mode gives the same values: the
+    reference the bit path is tested against)."""
     k_count = settings.sectors
     dtype, device = frame.depth.dtype, frame.depth.device
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
-    thickness = settings.thickness * r  # (B, 1, 1, 1) scene units of z
+    per_tap = is_map(settings.thickness)  # each tap reads its occluder's thickness
+    thickness = None if per_tap else settings.thickness * r  # (B, 1, 1, 1) scene units of z
     index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
     if bits:
         bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
@@ -162,7 +177,8 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
                                per_pixel=_per_pixel(settings, bits)):
             # The occluder's part inside the ball; the nearest point decides whether it
             # reaches into the ball at all, and its falloff.
-            span = occluder_in_ball(sl, taps, radius, ops, thickness)
+            occluder_depth = taps.extra[:, :, :, 0] * r if per_tap else thickness  # (C, B, T, h, W) z
+            span = occluder_in_ball(sl, taps, radius, ops, occluder_depth)
             weight = tap_weight(taps, span.near, radius, settings.falloff, ops)  # (C, B, T, h, W)
             side = taps.side
             x_front = (horizon_angle(span.front_d, span.front_v, side) - start) / math.pi  # (C, B, T, h, W) sector units
@@ -212,6 +228,8 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
     """
     image = tap_image(frame)  # (B, 2, H, W)
+    if is_map(settings.thickness):  # read at the taps with the depth: (B, 3, H, W)
+        image = torch.cat((image, settings.thickness.to(image.dtype).expand(image.shape[0], 1, -1, -1)), dim=1)
     usable = _uses_bits(settings, ops)
     if bits and not usable:
         raise ValueError(f"bits=True needs hard mode, falloff 0 and sectors <= {_MAX_BITS}, got soft={ops.soft}, "

@@ -64,7 +64,8 @@ def occluder_in_ball(sl: Slice, taps: SliceTaps, radius: Tensor, ops: Ops,
     Args:
         sl: the slice (its band's frame); taps: a chunk of its taps; radius: ``(B,)``; ops:
             the operator set.
-        thickness: ``(B, 1, 1, 1)`` scene units of view-space z, or None (unbounded).
+        thickness: ``(B, 1, 1, 1)`` scene units of view-space z, or ``(C, B, T, H, W)`` one
+            per tap candidate (a thickness map read at the taps), or None (unbounded).
 
     Returns:
         An :class:`OccluderSpan`.

@@ -58,6 +58,9 @@ class SliceTaps:
         rays: ``(rx, ry)``, each ``(B, T, H, W)``: the x and y components of the tap's eye
             ray ``K^-1 (u, v, 1)`` (every candidate of a tap lies on it), or None for an
             orthographic camera (whose rays are ``+z``).
+        extra: ``(C, B, T, E, H, W)``: the channels of the tap image after depth and mask
+            (a per-pixel setting map), read where each candidate's depth is read; None when
+            the image has only those two.
     """
 
     parts: tuple[Tensor, Tensor, Tensor]
@@ -65,6 +68,7 @@ class SliceTaps:
     terms: tuple[tuple[Tensor | float, Tensor | float, Tensor | float], ...]
     ops: Ops
     rays: tuple[Tensor, Tensor] | None
+    extra: Tensor | None = None
 
     @cached_property
     def weight(self) -> Tensor:
@@ -166,7 +170,8 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     Args:
         frame: the views; sl: the slice (its ``rows`` are the band); s: its index;
         radius: ``(B,)`` world radius; sampling: the slice layout; ops: the operator set.
-        image: ``(B, 2, H, W)`` depth and foreground mask (:func:`tap_image`).
+        image: ``(B, 2 + E, H, W)`` depth and foreground mask (:func:`tap_image`), then
+            ``E >= 0`` channels more that the taps carry as :attr:`SliceTaps.extra`.
         jitter: ``(1, h, W)`` per-pixel step jitter in [0, 1) of the band's rows
             (:func:`step_jitter` with the slice's ``rows``).
         per_pixel: how many tensors of a tap candidate's size the caller keeps per tap
@@ -197,6 +202,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
+        extra = taps[:, :, 2:] if image.shape[1] > 2 else None  # (B, T, E, h, W)
         # A tap (almost) on the pixel itself tells nothing, and its offset is rounding noise
         # (about 1e-7 |p| in float32, the pixel's point and the tap's ray being computed
         # differently), or 0, where norms and angles have no derivative: its surface point is
@@ -224,8 +230,11 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             use = away * ops.step(gap - _EDGE_GAP * radius, scale=radius)  # (B, T, h, W)
             z = torch.stack((z, z + use * (zn - z)))  # (2, B, T, h, W)
             fg = torch.stack((fg, fg + use * (fgn - fg)))
+            if extra is not None:
+                extra = torch.stack((extra, extra + use.unsqueeze(2) * (snapped[:, :, 2:] - extra)))
         else:
             z, fg = z.unsqueeze(0), fg.unsqueeze(0)  # (1, B, T, h, W)
+            extra = None if extra is None else extra.unsqueeze(0)  # (1, B, T, E, h, W)
         if frame.orthographic:
             dx, dy = (rx + neg_px).expand_as(z), (ry + neg_py).expand_as(z)
         else:
@@ -237,7 +246,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
         terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
         yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
-                        rays=None if frame.orthographic else (rx, ry))
+                        rays=None if frame.orthographic else (rx, ry), extra=extra)
 
 
 def tap_image(frame: Frame) -> Tensor:
