@@ -19,7 +19,8 @@ from nbclient import NotebookClient
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
-EXPECTED = ["01_quickstart", "02_methods_gallery", "03_inverse_rendering", "04_fitting_parameters"]
+EXPECTED = ["01_quickstart", "02_methods_gallery", "03_inverse_rendering", "04_fitting_parameters",
+            "05_learnable_thickness"]
 TIMEOUT_S = 300  # per cell; a whole notebook took 20 to 55 s on a shared, loaded 2-core runner
 
 
