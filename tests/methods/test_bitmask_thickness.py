@@ -156,3 +156,15 @@ def test_only_map_fields_take_maps():
         GTAOSettings(falloff=torch.full((1, 1, 6, 8), 0.1))
     with pytest.raises(ValueError, match="map=True needs learnable=True"):
         setting(1.0, kind=float, range=(0.0, 1.0), map=True)
+
+
+def test_module_learns_a_map_parameter():
+    depth, K = _bumpy_crease(8, 10)
+    t = torch.nn.Parameter(torch.full((1, 1, 8, 10), 0.5, dtype=torch.float64))
+    module = ssao_torch.SSAO(method="bitmask", radius=1.5, soft=True, thickness=t, slices=2, steps=2, sectors=8)
+    assert [name for name, _ in module.named_parameters()] == ["thickness"]
+    vis = module(depth.expand(2, -1, -1, -1), K)
+    vis.sum().backward()
+    assert vis.shape == (2, 1, 8, 10) and float(t.grad.abs().sum()) > 0
+    want = bitmask(depth, K, radius=1.5, soft=True, thickness=0.5, slices=2, steps=2, sectors=8)
+    assert float((vis[:1] - want).detach().abs().max()) < 1e-12
