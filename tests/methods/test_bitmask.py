@@ -69,14 +69,17 @@ def test_bad_settings(field, value, error):
 
 def _in_ball(front, back, p, radius):
     """The part of the segment front -> back inside the ball of the radius around p, or None:
-    its nearest point to p by ternary search, then both ends by bisection."""
+    its nearest point to p by ternary search, then both ends by bisection (in Python floats,
+    exact float64 arithmetic without a tensor op per step)."""
+    f, b, c = ([float(v) for v in x] for x in (front, back, p))
+
     def dist(t):
-        return float((front + t * (back - front) - p).norm())
+        return math.dist([fi + t * (bi - fi) for fi, bi in zip(f, b)], c)
 
     lo, hi = 0.0, 1.0
     for _ in range(100):  # the distance is convex along the segment
-        a, b = lo + (hi - lo) / 3, hi - (hi - lo) / 3
-        lo, hi = (lo, b) if dist(a) <= dist(b) else (a, hi)
+        a, b_ = lo + (hi - lo) / 3, hi - (hi - lo) / 3
+        lo, hi = (lo, b_) if dist(a) <= dist(b_) else (a, hi)
     t_near = 0.5 * (lo + hi)
     if dist(t_near) >= radius:
         return None
