@@ -8,20 +8,27 @@ import pytest
 import torch
 
 import ssao_torch.truth.reference as reference
+from ssao_torch import ssao
 from ssao_torch.cli import main as cli_main
 from ssao_torch.evaluation.harness import (
     ALL_VISIBLE,
+    DENSE,
     HEIGHT_FIELD,
     RAY_TRACED,
     RESEEDED,
+    Results,
+    SceneResult,
+    Score,
     _scene_names,
     evaluate,
     format_table,
+    gtao_gaps,
     mae,
     psnr,
     write_figures,
     write_report,
 )
+from ssao_torch.truth.scenes import load_scene, scene_views
 
 SMALL = dict(height=12, width=16, rays=16, height_field_rays=8, steps=4)
 
@@ -119,6 +126,49 @@ class TestEvaluate:
         assert format_table(results) in text
         # scores only: the project's targets live in tests/test_reports.py, not in the library
         assert "met" not in text.lower().split() and "Bars" not in text and "issue" not in text
+
+
+class TestGtaoGaps:
+    """The diagnostic row ``gtao, 4x steps`` and the verdict on gtao's gap to the height field."""
+
+    def test_the_dense_row_is_gtao_with_four_times_its_steps(self, cached, tmp_path):
+        cache, _ = cached
+        results = evaluate(methods=("gtao",), scenes=("corner",), cache_dir=cache, settings={"gtao": {"slices": 2}},
+                           **SMALL)
+        assert results.rows == ("gtao", DENSE, ALL_VISIBLE) and results.methods == ("gtao",)
+        scene = results.scenes[0]
+        depth = torch.from_numpy(scene.depth)[None, None]
+        _, K, _ = scene_views(load_scene("corner"), SMALL["height"], SMALL["width"])
+        dense = ssao(depth, K, method="gtao", radius=scene.radius, slices=2, steps=32)  # the preset's 8 steps x 4
+        np.testing.assert_array_equal(scene.predictions[DENSE], dense[0, 0].numpy())
+        assert not np.array_equal(scene.predictions[DENSE], scene.predictions["gtao"])
+        assert set(gtao_gaps(results)) == {"corner"}
+        text = write_report(results, tmp_path / "ACCURACY.md").read_text()
+        assert "## gtao against the height field" in text and f"| {DENSE} |" in text
+        with pytest.raises(ValueError, match="gtao"):
+            gtao_gaps(evaluate(methods=("auerbach",), scenes=("corner",), cache_dir=cache, **SMALL))
+
+    @staticmethod
+    def _results(field: float, gtao: float, dense: float) -> Results:
+        """One scene whose PSNR against the ray tracer is given per row."""
+        scores = {(HEIGHT_FIELD, RAY_TRACED): Score(field, 0.1), ("gtao", RAY_TRACED): Score(gtao, 0.1),
+                  (DENSE, RAY_TRACED): Score(dense, 0.1)}
+        scene = SceneResult(name="s", description="", radius=0.5, valid=np.ones((1, 1), bool),
+                            depth=np.ones((1, 1), np.float32), references={}, predictions={}, scores=scores,
+                            milliseconds={})
+        return Results(methods=("gtao",), references=(RAY_TRACED, HEIGHT_FIELD), scenes=(scene,), config={},
+                       computed=0, diagnostics=(DENSE,))
+
+    @pytest.mark.parametrize("field, gtao, dense, verdict", [
+        (26.0, 25.0, 25.0, "within"),     # within 1.5 dB
+        (26.0, 27.0, 20.0, "within"),     # above the height field
+        (26.0, 23.2, 25.9, "sampling"),   # more steps close the gap: the default's
+        (26.0, 23.2, 24.0, "model"),      # more steps keep it: the model's
+    ])
+    def test_verdict(self, field, gtao, dense, verdict):
+        gap, dense_gap, got = gtao_gaps(self._results(field, gtao, dense))["s"]
+        assert got == verdict
+        assert gap == pytest.approx(field - gtao) and dense_gap == pytest.approx(field - dense)
 
 
 def test_command_line_writes_report_and_figures(tmp_path, capsys):

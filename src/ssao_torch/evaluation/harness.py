@@ -18,6 +18,16 @@ floor any method should beat), the two height-field references scored against th
 ray-traced one (what no screen-space method can recover), and a second ray-traced
 reference with another seed (the reference's own Monte Carlo noise).
 
+One diagnostic row stands beside the methods when ``gtao`` is scored: ``gtao, 4x steps``,
+``gtao`` at its settings with four times its steps per side (:data:`DENSE_FACTOR`). It
+tells the two causes of a gap between ``gtao`` and the infinite-thickness height field
+apart: where the default misses the height field and the dense row does not, the gap is
+the default's sampling (taps too sparse to find an occluder, e.g. a ridge foreshortened
+at a grazing view); where the dense row misses it too, the gap is the model's (a tap is
+its surface point and is dropped beyond the radius, Jimenez et al. 2016, sec. 4.3, while
+the height field counts the solid behind it). :func:`gtao_gaps` states the rule and the
+report's "gtao against the height field" section shows it per scene.
+
 The scenes are the built-in ones (:data:`~ssao_torch.truth.scenes.SCENES`, where defaults were
 tuned), the held-out ones (:data:`~ssao_torch.truth.scenes.HELD_OUT`, never used to choose a
 default) or any list of names from both. The harness reports scores only; the project's
@@ -60,6 +70,8 @@ __all__ = [
     "reference_images",
     "ray_traced_reference",
     "format_table",
+    "gtao_gaps",
+    "DENSE_FACTOR",
     "write_report",
     "write_figures",
     "add_arguments",
@@ -71,6 +83,14 @@ HEIGHT_FIELD = "height field"
 ALL_VISIBLE = "all-visible"
 RESEEDED = "ray-traced, seed + 1"
 DEFAULT_CACHE = ".cache/ssao_torch"
+#: the diagnostic row runs ``gtao`` with this many times its steps per side
+DENSE_FACTOR = 4
+#: the method the diagnostic row is of, and the row's name
+DENSE_METHOD = "gtao"
+DENSE = f"{DENSE_METHOD}, {DENSE_FACTOR}x steps"
+#: a method within this many dB of its height field (PSNR against the ray tracer) counts as
+#: reaching it: the tolerance of the project's target for ``gtao``
+GAP_DB = 1.5
 
 
 # --------------------------------------------------------------------------- scores
@@ -254,6 +274,8 @@ class Results:
         scenes: one :class:`SceneResult` per scene.
         config: the harness settings (resolution, rays, thickness, seed, method settings).
         computed: how many reference images were computed rather than read from the cache.
+        diagnostics: the diagnostic rows scored beside the methods (:data:`DENSE` when
+            ``gtao`` is among the methods).
     """
 
     methods: tuple[str, ...]
@@ -261,11 +283,12 @@ class Results:
     scenes: tuple[SceneResult, ...]
     config: dict
     computed: int
+    diagnostics: tuple[str, ...] = ()
 
     @property
     def rows(self) -> tuple[str, ...]:
-        """Methods, then the all-visible guess."""
-        return (*self.methods, ALL_VISIBLE)
+        """Methods, the diagnostic rows, then the all-visible guess."""
+        return (*self.methods, *self.diagnostics, ALL_VISIBLE)
 
     @property
     def reference_rows(self) -> tuple[str, ...]:
@@ -306,12 +329,15 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
         log: called with a line of progress per scene (None = silent).
 
     Returns:
-        :class:`Results`. A method that raises is not caught: methods must work.
+        :class:`Results`, with the diagnostic row :data:`DENSE` (``gtao`` with
+        :data:`DENSE_FACTOR` times its steps, at the given settings otherwise) when ``gtao``
+        is among the methods. A method that raises is not caught: methods must work.
 
     Raises:
         ValueError: unknown method or scene, or a setting for a method not evaluated.
     """
     from .. import METHODS, ssao
+    from ..api import make_settings
     from ..truth.scenes import HELD_OUT, SCENES, load_scene, scene_views
 
     methods = tuple(METHODS if methods is None else methods)
@@ -329,6 +355,12 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
         raise ValueError(f"thickness must be finite and > 0, got {thickness}")
     cache = None if cache_dir is None else Path(cache_dir)
     names = (RAY_TRACED, _height_field_name(math.inf), _height_field_name(thickness))
+    diagnostics = {}
+    if DENSE_METHOD in methods:
+        own = settings.get(DENSE_METHOD, {})
+        base = make_settings(DENSE_METHOD, **own)
+        diagnostics[DENSE] = (DENSE_METHOD, {**own, "slices": base.slice_count,
+                                             "steps": DENSE_FACTOR * base.step_count})
 
     results, computed = [], 0
     for name in scenes:
@@ -346,6 +378,9 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
                 t0 = time.perf_counter()
                 predictions[m] = ssao(depth, K, method=m, radius=scene.radius, normals=normals, **settings.get(m, {}))
                 ms[m] = 1e3 * (time.perf_counter() - t0)
+        for row, (m, row_settings) in diagnostics.items():
+            with torch.no_grad():
+                predictions[row] = ssao(depth, K, method=m, radius=scene.radius, normals=normals, **row_settings)
         predictions[ALL_VISIBLE] = torch.ones_like(depth)
         scores = {(row, ref): Score(psnr(pred, refs[ref], valid), mae(pred, refs[ref], valid))
                   for row, pred in predictions.items() for ref in names}
@@ -362,7 +397,8 @@ def evaluate(methods: Sequence[str] | None = None, scenes: Sequence[str] | None 
             log(f"{name}: {time.perf_counter() - start:.1f} s ({fresh} reference images computed)")
     config = {"height": height, "width": width, "rays": rays, "height_field_rays": height_field_rays,
               "steps": steps, "thickness": thickness, "seed": seed, "settings": settings, "true_normals": true_normals}
-    return Results(methods=methods, references=names, scenes=tuple(results), config=config, computed=computed)
+    return Results(methods=methods, references=names, scenes=tuple(results), config=config, computed=computed,
+                   diagnostics=tuple(diagnostics))
 
 
 # --------------------------------------------------------------------------- output
@@ -398,6 +434,67 @@ def format_table(results: Results) -> str:
           f"{results.score(m, RAY_TRACED).psnr:.1f}"]
          for m in (*results.rows, *results.reference_rows)])
     return mean + "\n\n" + per_scene
+
+
+def gtao_gaps(results: Results, tolerance: float = GAP_DB) -> dict[str, tuple[float, float, str]]:
+    """Per scene, how far ``gtao`` and its dense row fall below the infinite-thickness height field.
+
+    A gap is the height field's PSNR against the ray-traced reference less the row's (dB;
+    negative: the row scores above the height field). The verdict: ``"within"`` (``gtao``'s
+    gap at most ``tolerance``), ``"sampling"`` (beyond it, but :data:`DENSE`'s gap within:
+    more taps close it, so it is the default's) or ``"model"`` (both beyond: it stays as
+    the taps grow, so it is what ``gtao``'s model, a tap is its surface point and is
+    dropped beyond the radius, cannot see).
+
+    Args:
+        results: from :func:`evaluate` with ``gtao`` among the methods.
+        tolerance: dB, >= 0.
+
+    Returns:
+        ``{scene: (gtao's gap, the dense row's gap, verdict)}``.
+
+    Raises:
+        ValueError: ``gtao`` (so its dense row) was not scored.
+    """
+    if DENSE not in results.rows:
+        raise ValueError(f"results must score {DENSE_METHOD!r} (and so {DENSE!r}), got rows {results.rows}")
+    field = _height_field_name(math.inf)
+    out = {}
+    for s in results.scenes:
+        top = s.scores[(field, RAY_TRACED)].psnr
+        gap = top - s.scores[(DENSE_METHOD, RAY_TRACED)].psnr
+        dense = top - s.scores[(DENSE, RAY_TRACED)].psnr
+        verdict = "within" if gap <= tolerance else ("sampling" if dense <= tolerance else "model")
+        out[s.name] = (gap, dense, verdict)
+    return out
+
+
+def _gtao_section(results: Results) -> str:
+    """The report's section on ``gtao``'s gap to the height field ("" without ``gtao``)."""
+    if DENSE not in results.rows:
+        return ""
+    words = {"within": f"within {GAP_DB:g} dB",
+             "sampling": f"the default's sampling ({DENSE_FACTOR}x steps within {GAP_DB:g} dB)",
+             "model": f"the model's ({DENSE_FACTOR}x steps also beyond {GAP_DB:g} dB)"}
+    field = _height_field_name(math.inf)
+    rows = [[name, f"{results.score(field, RAY_TRACED, name).psnr:.1f}",
+             f"{results.score(DENSE_METHOD, RAY_TRACED, name).psnr:.1f}",
+             f"{results.score(DENSE, RAY_TRACED, name).psnr:.1f}", f"{gap:+.1f}", f"{dense:+.1f}", words[verdict]]
+            for name, (gap, dense, verdict) in gtao_gaps(results).items()]
+    table = _markdown(["scene", f"{field} dB", f"{DENSE_METHOD} dB", f"{DENSE} dB", f"{DENSE_METHOD} gap",
+                       f"{DENSE_FACTOR}x steps gap", "verdict"], rows)
+    return f"""## gtao against the height field: the default's sampling or the model
+
+`{DENSE_METHOD}` against the infinite-thickness height field, both scored against the ray-traced
+reference (PSNR, dB). A gap is the height field's score less the row's (negative: the row
+scores higher). `{DENSE}` is `{DENSE_METHOD}` at the same settings with {DENSE_FACTOR} times its steps
+per side: a gap it closes is the default's sampling (taps too sparse to find an occluder),
+a gap it keeps is the model's (a tap is its surface point, dropped beyond the radius, where
+the height field counts the solid behind it; Jimenez et al. 2016, sec. 4.3).
+
+{table}
+
+"""
 
 
 def _config_line(results: Results) -> str:
@@ -471,7 +568,7 @@ Scenes (those marked "held out" were never used to choose a default):
 
 {mae_table}
 
-## Time per ssao() call (ms, this machine, CPU)
+{_gtao_section(results)}## Time per ssao() call (ms, this machine, CPU)
 
 {timing}
 {figure_lines}"""
