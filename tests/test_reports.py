@@ -2,10 +2,21 @@
 
 The harness (``ssao-torch eval``, ``make eval``) writes scores only: ``docs/ACCURACY.md``
 (built-in scenes), ``docs/ACCURACY_HELD_OUT.md`` (held-out scenes) and
-``docs/ACCURACY_TRUE_NORMALS.md`` (built-in scenes, true normals). The targets are asserted
-here, on the per-scene PSNR table (dB against the ray-traced reference), so that a
-regenerated report that misses one fails the tests. Only targets that the reports meet are
-asserted.
+``docs/ACCURACY_TRUE_NORMALS.md`` (built-in scenes, true normals); ``python -m benchmarks.tuning``
+writes ``docs/TUNING.md`` (each default's time at 512 x 512). The targets are asserted here,
+on the per-scene PSNR table (dB against the ray-traced reference) and on the tuning
+summary, so that a regenerated report that misses one fails the tests; a failure's message
+is the measured miss.
+
+Targets, at the defaults, on the built-in and the held-out scenes:
+
+* ``gtao`` within ``MAX_GAP`` of the infinite-thickness height field on every scene, except
+  where the difference is the model's: the report's diagnostic row ``gtao, 4x steps``
+  (``gtao`` with four times its steps) misses the height field by more than ``MAX_GAP`` too,
+  so more taps do not close the gap;
+* ``bitmask`` within ``MAX_GAP`` of the height field at its own thickness on every scene;
+* the most accurate method's default at most ``MAX_TIME_RATIO`` times the time of ``gtao``'s
+  default at 512 x 512.
 """
 
 from __future__ import annotations
@@ -17,8 +28,14 @@ import pytest
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 REPORTS = ("ACCURACY.md", "ACCURACY_HELD_OUT.md", "ACCURACY_TRUE_NORMALS.md")
 METHODS = ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask")
-#: bitmask may fall at most this far below the height field of its own thickness, dB
+#: gtao and bitmask may fall at most this far below their height fields, dB
 MAX_GAP = 1.5
+#: the reports of the gtao target's scenes: built-in and held-out (reconstructed normals)
+TARGET_REPORTS = ("ACCURACY.md", "ACCURACY_HELD_OUT.md")
+#: the harness's diagnostic row: gtao with four times its steps per side
+DENSE = "gtao, 4x steps"
+#: the most accurate method's default may take at most this many times gtao's default's time
+MAX_TIME_RATIO = 5.0
 
 
 def per_scene_psnr(text: str) -> dict[str, dict[str, float]]:
@@ -111,3 +128,55 @@ def test_readme_method_table_quotes_the_reports():
         # the time of the point the sweep chose, or of the default kept beside it
         assert ms in (tuning[method][4], tuning[method][7]), method
     assert readme["all-visible (the floor)"][:2] == [built_in["all-visible"][-1], held_out["all-visible"][-1]]
+
+
+def gtao_misses(table: dict[str, dict[str, float]], gap: float = MAX_GAP) -> dict[str, str]:
+    """``{scene: why}`` where ``gtao`` is more than ``gap`` dB below the infinite-thickness
+    height field and ``gtao, 4x steps`` is not (the default's sampling, not the model's)."""
+    field = table["height field"]
+    out = {}
+    for scene, value in table["gtao"].items():
+        own, dense = field[scene] - value, field[scene] - table[DENSE][scene]
+        if own > gap and dense <= gap:
+            out[scene] = f"gtao {value} dB, height field {field[scene]} dB (gap {own:.1f}); 4x steps {table[DENSE][scene]} dB (gap {dense:.1f})"
+    return out
+
+
+def test_gtao_misses_reads_the_rule():
+    table = {"height field": {"a": 26.0, "b": 26.0, "c": 26.0, "d": 20.0},
+             "gtao": {"a": 25.0, "b": 23.0, "c": 23.0, "d": 25.0},
+             DENSE: {"a": 20.0, "b": 25.5, "c": 24.0, "d": 10.0}}
+    # a: within; b: more steps close the gap (a miss); c: the model's (excused); d: above
+    assert list(gtao_misses(table)) == ["b"]
+
+
+@pytest.mark.parametrize("name", TARGET_REPORTS)
+def test_gtao_within_gap_of_the_height_field_unless_the_model(name):
+    """Per scene, gtao's PSNR at most MAX_GAP below the infinite-thickness height field's,
+    unless the report's dense row shows the gap is the model's."""
+    table = per_scene_psnr((DOCS / name).read_text())
+    assert DENSE in table, f"{name} has no {DENSE!r} row: regenerate it with `make eval`"
+    misses = gtao_misses(table)
+    assert not misses, (f"{name}: gtao more than {MAX_GAP} dB below the infinite-thickness height field where "
+                        f"{DENSE} is within it, so the default's sampling and not the model's: {misses}")
+
+
+def _summary_ms(text: str) -> dict[str, float]:
+    """``{method: its current default's ms}`` from docs/TUNING.md's summary."""
+    return {m: float(cells[7]) for m, cells in _table(text, "method").items()}
+
+
+def test_the_most_accurate_default_at_most_five_times_gtao():
+    """The most accurate method (mean PSNR against the ray tracer, built-in and held-out
+    reports each) at its default, against gtao's default, at 512 x 512 (docs/TUNING.md)."""
+    ms = _summary_ms((DOCS / "TUNING.md").read_text())
+    over = {}
+    for name in TARGET_REPORTS:
+        means = {m: float(cells[-1]) for m, cells in _table((DOCS / name).read_text(), "PSNR vs ray-traced").items()
+                 if m in METHODS}
+        best = max(means, key=means.get)
+        ratio = ms[best] / ms["gtao"]
+        if ratio > MAX_TIME_RATIO:
+            over[name] = (f"{best} ({means[best]} dB) {ms[best]:.0f} ms against gtao {ms['gtao']:.0f} ms: "
+                          f"{ratio:.2f}x")
+    assert not over, f"the most accurate default over {MAX_TIME_RATIO:g}x gtao's time at 512 x 512: {over}"
