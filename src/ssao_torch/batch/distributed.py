@@ -12,6 +12,14 @@ loop does, then returns one status row per file; the driver gathers them into th
 :class:`~ssao_torch.batch.run.Summary`. Inputs and outputs are paths, so every node must see
 the same file system (NFS, a mounted bucket).
 
+Threads: each actor runs torch on ``threads`` CPU threads (default 1) and reserves as many
+CPUs, so a node runs one single-threaded actor per core rather than a few actors whose
+thread teams compete for the same cores. Its environment (``runtime_env`` env_vars, set
+before the actor's process imports torch) has ``OMP_NUM_THREADS`` and
+``OMP_WAIT_POLICY=PASSIVE``, unless the driver's environment or the Ray job's
+``runtime_env`` sets a wait policy, which is then kept
+(:func:`ssao_torch.cli.threads.worker_env`; docs/THREADS.md has the measurements).
+
 Example (a running cluster; ``address="auto"``)::
 
     import ray
@@ -30,11 +38,12 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from ..cli.threads import set_threads, worker_env
 from .manifest import select_todo
 from .plan import Job, Summary, Task
 from .work import Loaded, compute_and_write, try_load
 
-__all__ = ["SSAOPredictor", "run_on_ray"]
+__all__ = ["SSAOPredictor", "actor_env", "run_on_ray"]
 
 _REFUSED = "refused: "  # prefix of a status row's reason for an output refused (not a failure)
 
@@ -45,12 +54,16 @@ class SSAOPredictor:
     Args:
         job: the run's :class:`~ssao_torch.batch.run.Job` (method, radius, settings, reading).
         device: torch device of this actor (``"cuda"`` with ``num_gpus=1``).
+        overwrite: recompute up-to-date outputs too (refused ones are never touched).
+        threads: torch CPU threads of this actor's process (>= 1; None = leave torch's).
 
     ``__call__`` takes ``{"input": (N,) str, "output": (N,) str}`` (numpy columns) and
     returns ``{"input": (N,) str, "reason": (N,) str}``, the reason empty for a written output.
     """
 
-    def __init__(self, job: Job, device: str = "cpu", overwrite: bool = False) -> None:
+    def __init__(self, job: Job, device: str = "cpu", overwrite: bool = False, threads: int | None = None) -> None:
+        if threads is not None:
+            set_threads(threads)
         self.job = job
         self.device = device
         self.overwrite = overwrite
@@ -76,8 +89,20 @@ class SSAOPredictor:
         return {"input": np.array(names), "reason": np.array([reasons[n] for n in names])}
 
 
+def actor_env(threads: int) -> dict[str, str]:
+    """The env_vars of each actor's ``runtime_env`` (:func:`ssao_torch.cli.threads.worker_env`).
+
+    A wait policy in the running Ray job's ``runtime_env`` (``ray.init(runtime_env=...)``)
+    reaches the actors anyway and is left out, so it is never replaced.
+    """
+    import ray
+
+    job_env = ray.get_runtime_context().runtime_env.get("env_vars") if ray.is_initialized() else None
+    return worker_env(threads, inherited=job_env or {})
+
+
 def run_on_ray(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, concurrency: int = 1,
-               num_gpus: float = 0, overwrite: bool = False) -> Summary:
+               num_gpus: float = 0, overwrite: bool = False, threads: int = 1) -> Summary:
     """The tasks' outputs computed by Ray Data actors (``ray.init`` first, or Ray starts a local one).
 
     Args:
@@ -86,12 +111,14 @@ def run_on_ray(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, concurre
         concurrency: number of actors (each holds one module).
         num_gpus: GPUs per actor (0 = CPU); with GPUs the module runs on ``"cuda"``.
         overwrite: recompute up-to-date outputs too (refused ones are never touched).
+        threads: torch CPU threads per actor (>= 1), and the CPUs each actor reserves.
 
     Returns:
         The :class:`~ssao_torch.batch.run.Summary` (done, skipped, failed with reasons).
     """
     import ray.data
 
+    env = actor_env(threads)
     summary = Summary()
     todo = select_todo(tasks, job, overwrite, summary)
     if not todo:
@@ -99,8 +126,9 @@ def run_on_ray(tasks: Sequence[Task], job: Job, *, batch_size: int = 4, concurre
     rows = [{"input": str(t.input), "output": str(t.output)} for t in todo]
     device = "cuda" if num_gpus > 0 else "cpu"
     statuses = ray.data.from_items(rows).map_batches(
-        SSAOPredictor, fn_constructor_kwargs={"job": job, "device": device, "overwrite": overwrite}, batch_size=batch_size,
-        batch_format="numpy", concurrency=concurrency, num_gpus=num_gpus,
+        SSAOPredictor, fn_constructor_kwargs={"job": job, "device": device, "overwrite": overwrite, "threads": threads},
+        batch_size=batch_size, batch_format="numpy", concurrency=concurrency, num_gpus=num_gpus, num_cpus=threads,
+        runtime_env={"env_vars": env},
     ).take_all()
     by_name = {str(task.input): task for task in todo}
     for row in sorted(statuses, key=lambda r: str(r["input"])):

@@ -14,6 +14,11 @@ Exit status: 0 = every input done or up to date; 1 = some file failed or some ou
 refused; 2 = usage (bad option, no input, an output onto an input, an unwritable output
 folder); 130 / 143 = interrupted by SIGINT / SIGTERM. ``--ray`` hands the same plan to
 :mod:`ssao_torch.batch.distributed`; docs/BATCH.md describes both routes.
+
+``--threads`` is torch's CPU thread count: by default the usable cores for the local loop
+(one process) and 1 per Ray actor (one actor per reserved CPU). The OpenMP wait policy is
+not an option: it must be in the environment before torch loads, which the console script
+sees to (:mod:`ssao_torch.cli.threads`; docs/BATCH.md, "Threads").
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Iterator, Sequence
 
 from .._extras import require
-from ..cli.checks import folder_name, folder_problem
+from ..cli.checks import folder_name, folder_problem, positive_int
+from ..cli.threads import set_threads, usable_cores
 from .io import OUTPUT_FORMATS
 from .manifest import select_todo
 from .plan import Job, Summary, Task, collect_inputs, parse_shard, plan_tasks, shard
@@ -201,6 +207,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="png (8-bit), png16, tiff (float32) or npy (float32) visibility; default png")
     run.add_argument("--batch-size", type=_positive_int, default=4, help="same-size maps per forward pass")
     run.add_argument("--workers", type=int, default=2, help="file-reading threads (0 = none)")
+    run.add_argument("--threads", type=positive_int, default=None, metavar="N",
+                     help="torch CPU threads (default: the usable cores here; 1 per Ray actor, and each actor "
+                          "reserves N CPUs); see docs/BATCH.md, Threads")
     run.add_argument("--device", default="auto", help="torch device (default: cuda if available, else cpu)")
     run.add_argument("--shard", default="0/1", metavar="I/N",
                      help="process shard I (0-based) of N of the sorted inputs")
@@ -264,6 +273,7 @@ def main(args: argparse.Namespace) -> int:
     if in_main_thread:
         signal.signal(signal.SIGTERM, _raise_terminated)
     status = 0
+    threads_before = set_threads(args.threads or usable_cores()) if args.ray is None else None
     try:
         if args.ray is None:
             run_tasks(tasks, job, batch_size=args.batch_size, workers=args.workers, device=device,
@@ -276,6 +286,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         if in_main_thread:
             signal.signal(signal.SIGTERM, previous)
+        if threads_before is not None:  # main may run inside a caller's process: leave its setting as found
+            set_threads(threads_before)
     _print_summary(summary, len(tasks), time.perf_counter() - started, args.shard if count > 1 else None)
     if status:
         return status
@@ -291,7 +303,7 @@ def _run_on_ray(tasks: Sequence[Task], job: Job, args: argparse.Namespace) -> Su
     if not ray.is_initialized():
         ray.init(address=args.ray or None)
     return run_on_ray(tasks, job, batch_size=args.batch_size, concurrency=args.ray_actors,
-                      num_gpus=args.ray_gpus, overwrite=args.overwrite)
+                      num_gpus=args.ray_gpus, overwrite=args.overwrite, threads=args.threads or 1)
 
 
 def _in_main_thread() -> bool:

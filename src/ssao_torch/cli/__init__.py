@@ -4,15 +4,20 @@ Each module named in :data:`COMMANDS` provides ``add_arguments(parser)`` and
 ``main(args) -> int`` (the exit status) and keeps its heavy imports inside ``main``. Only
 the module of the command given is imported, so a command whose dependencies are missing
 or broken cannot break the others (nor ``ssao-torch --help``).
+
+The console script is :func:`launch`, which runs :func:`main` under
+``OMP_WAIT_POLICY=PASSIVE`` unless the user set a policy (:mod:`ssao_torch.cli.threads`
+says why and how); :func:`main` itself runs in the caller's process as it is.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-__all__ = ["COMMANDS", "main"]
+__all__ = ["COMMANDS", "main", "launch"]
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -47,5 +52,24 @@ def main(argv: list[str] | None = None) -> int:
     return int(args._module.main(args) or 0)
 
 
-if __name__ == "__main__":
+def launch() -> None:
+    """The ``ssao-torch`` console script: :func:`main` with the wait policy in the environment.
+
+    Importing this package has loaded torch, whose OpenMP runtime read ``OMP_WAIT_POLICY``
+    when it loaded; where the user set none, this process is replaced once (``os.execve``,
+    same interpreter and command line) by one whose environment has ``PASSIVE``. The
+    restart costs one more interpreter start and torch import; a user who sets the
+    variable (any value) skips it.
+    """
+    from .threads import relaunch_env
+
+    env = relaunch_env(os.environ, torch_loaded="torch" in sys.modules)
+    if env is not None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    launch()
