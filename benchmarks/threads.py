@@ -12,7 +12,8 @@ times every method in turn.
 The grid: methods x threads (1, 2, the core count) x wait policy (unset, ``PASSIVE``;
 ``--policies`` adds ``ACTIVE``) x competitor (none, or one busy Python loop that this
 benchmark starts beside the timed process, on top of whatever else the machine runs).
-Each point is the median of ``--repeats`` calls after a warm-up, on the synthetic depth of
+Each point is the median of ``--repeats`` calls after a warm-up (one call where the
+warm-up is slower than 5 s), on the synthetic depth of
 :func:`benchmarks.probe.synthetic_depth`. The report says what to set and why, from these
 numbers; docs/BATCH.md points to it.
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -35,7 +37,8 @@ __all__ = ["Point", "configurations", "measure", "recommendation", "report", "ma
 _REPO = Path(__file__).resolve().parents[1]
 _BUSY = "while True:\n    pass\n"  # one core's worth of competing load, no torch
 _UNSET = "unset"
-_TIMEOUT_S = 300
+_TIMEOUT_S = 300  # per configuration (one process, every method); a method not done by then is "timed out"
+_SLOW_S = 5.0  # a method whose warm-up call takes longer is timed once
 
 
 @dataclass(frozen=True)
@@ -76,28 +79,30 @@ def _env(threads: int, policy: str) -> dict[str, str]:
 def measure(threads: int, policy: str, busy: bool, methods: list[str], height: int, width: int,
             repeats: int) -> dict[Point, float | None]:
     """Seconds of one call of each method in one fresh process (None: it failed or timed out)."""
-    failed: dict[Point, float | None] = {Point(m, threads, policy, busy): None for m in methods}
     competitor = subprocess.Popen([sys.executable, "-c", _BUSY]) if busy else None
+    cmd = [sys.executable, "-m", "benchmarks.threads", "--child", "--methods", ",".join(methods),
+           "--height", str(height), "--width", str(width), "--repeats", str(repeats)]
     try:
-        cmd = [sys.executable, "-m", "benchmarks.threads", "--child", "--methods", ",".join(methods),
-               "--height", str(height), "--width", str(width), "--repeats", str(repeats)]
         out = subprocess.run(cmd, capture_output=True, text=True, cwd=_REPO, env=_env(threads, policy),
-                             timeout=_TIMEOUT_S, check=False)
-    except subprocess.TimeoutExpired:
-        return failed
+                             timeout=_TIMEOUT_S, check=False).stdout
+    except subprocess.TimeoutExpired as late:  # keep the methods done before the limit
+        out = late.stdout.decode() if isinstance(late.stdout, bytes) else (late.stdout or "")
     finally:
         if competitor is not None:
             competitor.kill()
             competitor.wait()
-    if out.returncode != 0:
-        print(out.stderr, file=sys.stderr)
-        return failed
-    seconds = json.loads(out.stdout.strip().splitlines()[-1])
-    return {Point(m, threads, policy, busy): float(seconds[m]) for m in methods}
+    seconds = {}
+    for line in out.splitlines():  # one JSON line per method, as the child finishes it
+        seconds.update(json.loads(line))
+    return {Point(m, threads, policy, busy): seconds.get(m) for m in methods}
 
 
-def _child(methods: list[str], height: int, width: int, repeats: int) -> dict[str, float]:
-    """In the fresh process: the median seconds of one call of each method, after a warm-up."""
+def _child(methods: list[str], height: int, width: int, repeats: int) -> None:
+    """In the fresh process: the median seconds of one call of each method, after a warm-up.
+
+    Prints one JSON line ``{method: seconds}`` per method as soon as it is timed; a method
+    whose warm-up takes longer than ``_SLOW_S`` is timed once.
+    """
     import torch
 
     from ssao_torch import ssao
@@ -105,21 +110,20 @@ def _child(methods: list[str], height: int, width: int, repeats: int) -> dict[st
     from .probe import synthetic_depth
 
     depth, K = synthetic_depth(height, width)
-    seconds = {}
     with torch.no_grad():
         for method in methods:
+            start = time.perf_counter()
             ssao(depth, K, method=method, radius=0.5)
             times = []
-            for _ in range(repeats):
+            for _ in range(repeats if time.perf_counter() - start < _SLOW_S else 1):
                 start = time.perf_counter()
                 ssao(depth, K, method=method, radius=0.5)
                 times.append(time.perf_counter() - start)
-            seconds[method] = statistics.median(times)
-    return seconds
+            print(json.dumps({method: statistics.median(times)}), flush=True)
 
 
 def _s(seconds: float | None) -> str:
-    return "failed" if seconds is None else f"{seconds:.3f}"
+    return "timed out" if seconds is None else f"{seconds:.3f}"
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
@@ -138,48 +142,72 @@ def _table(times: dict[Point, float | None], methods: list[str], policies: list[
     return lines
 
 
-def recommendation(times: dict[Point, float | None], methods: list[str]) -> list[str]:
-    """Findings and advice read off the numbers (never written by hand)."""
-    counts = sorted({p.threads for p in times})
-    many = counts[-1]
-    lines = []
+def _span(values: list[float]) -> str:
+    return f"{min(values):.2f}x to {max(values):.2f}x" if values else "not measured"
 
-    def ratios(make_a, make_b):
-        return [r for m in methods for t in counts if (r := _ratio(times.get(make_a(m, t)), times.get(make_b(m, t))))]
 
-    spin = ratios(lambda m, t: Point(m, t, _UNSET, True), lambda m, t: Point(m, t, "PASSIVE", True))
-    spin_many = [r for m in methods if (r := _ratio(times.get(Point(m, many, _UNSET, True)),
-                                                    times.get(Point(m, many, "PASSIVE", True))))]
-    idle = ratios(lambda m, t: Point(m, t, _UNSET, False), lambda m, t: Point(m, t, "PASSIVE", False))
-    if spin:
-        lines.append(f"- With one more busy process, the unset policy takes {min(spin):.2f}x to {max(spin):.2f}x "
-                     f"the time of `OMP_WAIT_POLICY=PASSIVE` (at {many} threads: {min(spin_many):.2f}x to "
-                     f"{max(spin_many):.2f}x); with no competitor {min(idle):.2f}x to {max(idle):.2f}x.")
-    one = [r for m in methods if (r := _ratio(times.get(Point(m, 1, _UNSET, True)), times.get(Point(m, 1, "PASSIVE", True))))]
-    if one:
-        lines.append(f"- At 1 thread (no thread team, so nothing spins but the calling thread) the same ratio is "
-                     f"{min(one):.2f}x to {max(one):.2f}x with a competitor: what is left of the difference at 1 "
-                     "thread is the noise of the shared machine.")
-    for busy in (False, True):
-        speed = [r for m in methods if (r := _ratio(times.get(Point(m, 1, "PASSIVE", busy)),
-                                                    times.get(Point(m, many, "PASSIVE", busy))))]
-        if speed:
-            where = "with one more busy process" if busy else "with no competitor"
-            lines.append(f"- PASSIVE, {many} threads against 1, {where}: {min(speed):.2f}x to {max(speed):.2f}x "
-                         f"as fast (per call; above 1 = the threads help).")
-    passive_ok = bool(idle) and max(idle) >= 0.9 and bool(spin) and min(spin) >= 1.0
-    lines += ["", "**What to set.**", ""]
-    lines.append(("- Set `OMP_WAIT_POLICY=PASSIVE` in the environment before Python starts (a worker, CI, a shared "
-                  "server): " + ("it costs nothing here without a competitor and saves the spinning with one."
-                                 if passive_ok else "see the rows above for where it helps and where it costs.")))
-    lines.append("- For many files, prefer one process per core, each on 1 thread (`ssao-torch run --threads 1 "
-                 "--shard I/N`, or Ray actors of 1 CPU each): a single-threaded process has no team to spin, "
-                 "and the cores are shared between processes, not between the threads of each.")
+def recommendation(times: dict[Point, float | None], methods: list[str], timeout_s: float = _TIMEOUT_S) -> list[str]:
+    """Findings and advice read off the numbers (never written by hand).
+
+    A timed-out call counts as ``timeout_s`` (so its ratio is a lower bound).
+    """
+    many = max(p.threads for p in times)
+
+    def ratios(a: tuple[int, str], b: tuple[int, str], busy: bool) -> list[float]:
+        out = []
+        for m in methods:
+            ta, tb = times.get(Point(m, *a, busy), -1.0), times.get(Point(m, *b, busy), -1.0)
+            ta, tb = (timeout_s if t is None else t for t in (ta, tb))
+            if ta > 0 and tb > 0:
+                out.append(ta / tb)
+        return out
+
+    spin = {busy: ratios((many, _UNSET), (many, "PASSIVE"), busy) for busy in (False, True)}
+    one = {busy: ratios((1, _UNSET), (1, "PASSIVE"), busy) for busy in (False, True)}
+    gain = {busy: ratios((1, "PASSIVE"), (many, "PASSIVE"), busy) for busy in (False, True)}
+    default = {busy: ratios((many, _UNSET), (1, "PASSIVE"), busy) for busy in (False, True)}
+    lines = [
+        f"- Wait policy at {many} threads, time unset / time PASSIVE: {_span(spin[False])} with no competitor, "
+        f"{_span(spin[True])} with one more busy process.",
+        f"- The same at 1 thread (no thread team; what differs is the noise of the shared machine): "
+        f"{_span(one[False])} with no competitor, {_span(one[True])} with one more busy process.",
+        f"- Threads under PASSIVE, time at 1 thread / time at {many}: {_span(gain[False])} with no competitor, "
+        f"{_span(gain[True])} with one more busy process (above 1: the threads help).",
+        f"- torch's defaults ({many} threads, policy unset) against 1 thread under PASSIVE, time / time: "
+        f"{_span(default[False])} with no competitor, {_span(default[True])} with one more busy process.",
+        "",
+        "**What to set.**",
+        "",
+    ]
+    worst = max(spin[False] + spin[True], default=1.0)
+    if worst > 1.5:
+        lines.append(f"- `OMP_WAIT_POLICY=PASSIVE` in the environment before Python starts, wherever other work "
+                     f"shares the cores (workers, CI, shared servers): here an unset policy was up to {worst:.1f}x "
+                     "slower at the same thread count. `torch.set_num_threads` cannot fix it after import.")
+    else:
+        lines.append(f"- The wait policy made at most {worst:.2f}x difference here; `PASSIVE` is still the safe "
+                     "setting where other work shares the cores.")
+    busy_gain = max(gain[True], default=0.0)
+    if busy_gain < 1.2:
+        lines.append(f"- Threads: with other work on the cores, {many} threads were at best {busy_gain:.2f}x as fast "
+                     "as 1, so for many files run one single-threaded process per core (`ssao-torch run --threads 1 "
+                     "--shard I/N`, or Ray actors of 1 CPU each) rather than one process on every core.")
+    else:
+        lines.append(f"- Threads: {many} threads under PASSIVE were up to {busy_gain:.2f}x as fast as 1 even with "
+                     "a competitor; one process using every core is fine once the policy is PASSIVE.")
+    if max(gain[False] + gain[True], default=0.0) > many:
+        lines.append(f"- A speed-up above {many} (the thread count) is the machine's load, not the method: a "
+                     "process with more runnable threads gets a larger share of loaded cores from the OS "
+                     "scheduler, at the other processes' expense.")
+    lines.append("- What `ssao-torch` does by default (docs/BATCH.md, Threads): the console script starts under "
+                 "`PASSIVE` unless `OMP_WAIT_POLICY` is set; `run` uses the usable cores when a policy is set and "
+                 "1 thread when none is; each Ray actor gets 1 thread, 1 CPU and `PASSIVE` unless the user set a "
+                 "policy.")
     return lines
 
 
 def report(times: dict[Point, float | None], methods: list[str], policies: list[str], *, command: str,
-           height: int, width: int, repeats: int, seconds: float, load: tuple[float, float, float]) -> str:
+           height: int, width: int, repeats: int, rounds: int, seconds: float, load: tuple[float, float, float]) -> str:
     """The markdown of docs/THREADS.md."""
     import torch
 
@@ -189,9 +217,11 @@ def report(times: dict[Point, float | None], methods: list[str], policies: list[
     lines = [
         "# Threads and the OpenMP wait policy",
         "",
-        f"Written by `{command}` (benchmarks/threads.py). Each cell is the median time in seconds of one "
-        f"`ssao()` call (`torch.no_grad()`, float32, {height} x {width}, the method's defaults, median of "
-        f"{repeats} after a warm-up), each in a fresh process whose environment sets `OMP_NUM_THREADS` and "
+        f"Written by `{command}` (benchmarks/threads.py). Each cell is the time in seconds of one "
+        f"`ssao()` call (`torch.no_grad()`, float32, {height} x {width}, the method's defaults): the median of "
+        f"{repeats} after a warm-up (1 where the warm-up took over {_SLOW_S:.0f} s), the fastest of {rounds} "
+        f"rounds over the grid in alternating order; \"timed out\": not done within {_TIMEOUT_S} s. Each "
+        "configuration is a fresh process whose environment sets `OMP_NUM_THREADS` and "
         "`OMP_WAIT_POLICY` (libgomp reads them once, when torch loads it). \"+1 busy\" runs one "
         "busy Python loop, started by the benchmark, beside the timed process.",
         "",
@@ -231,26 +261,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=128)
     parser.add_argument("--width", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per point (the median)")
+    parser.add_argument("--rounds", type=int, default=2, help="passes over the grid, in alternating order (the fastest)")
     parser.add_argument("--out", type=Path, default=None, help="markdown report (default: print only)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)  # one configuration's process
     args = parser.parse_args(argv)
     methods = _names(args.methods, tuple(METHODS), "--methods")
     policies = _names(args.policies, (_UNSET, "PASSIVE", "ACTIVE"), "--policies")
     if args.child:
-        print(json.dumps(_child(methods, args.height, args.width, args.repeats)))
+        _child(methods, args.height, args.width, args.repeats)
         return 0
 
     load = os.getloadavg()
     start = time.perf_counter()
     times: dict[Point, float | None] = {}
-    for threads, policy, busy in configurations(policies):
-        times.update(measure(threads, policy, busy, methods, args.height, args.width, args.repeats))
-        print(f"{threads} threads, {policy}, {'+1 busy' if busy else 'no competitor'}: "
-              + ", ".join(f"{p.method} {_s(s)} s" for p, s in times.items() if (p.threads, p.policy, p.busy)
-                          == (threads, policy, busy)), file=sys.stderr, flush=True)
+    for round_ in range(args.rounds):  # alternate the order, keep each point's fastest round
+        order = configurations(policies)
+        for threads, policy, busy in order if round_ % 2 == 0 else order[::-1]:
+            got = measure(threads, policy, busy, methods, args.height, args.width, args.repeats)
+            for point, seconds in got.items():
+                if seconds is not None:
+                    times[point] = min(seconds, times.get(point) or math.inf)
+                else:
+                    times.setdefault(point, None)
+            print(f"round {round_ + 1}: {threads} threads, {policy}, {'+1 busy' if busy else 'no competitor'}: "
+                  + ", ".join(f"{p.method} {_s(s)} s" for p, s in got.items()), file=sys.stderr, flush=True)
     command = " ".join(["python -m benchmarks.threads", *sys.argv[1:]]) if argv is None else "python -m benchmarks.threads"
     text = report(times, methods, policies, command=command, height=args.height, width=args.width,
-                  repeats=args.repeats, seconds=time.perf_counter() - start, load=load)
+                  repeats=args.repeats, rounds=args.rounds, seconds=time.perf_counter() - start, load=load)
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

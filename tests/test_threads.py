@@ -15,7 +15,9 @@ from ssao_torch import cli
 from ssao_torch.batch import distributed
 from ssao_torch.batch import run as batch
 from ssao_torch.batch.plan import Job, Task
-from ssao_torch.cli.threads import DEFAULT_WAIT_POLICY, WAIT_POLICY, relaunch_env, set_threads, worker_env
+from ssao_torch.cli import threads
+from ssao_torch.cli.threads import (DEFAULT_WAIT_POLICY, WAIT_POLICY, default_threads, relaunch_env, set_threads,
+                                      worker_env)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -35,6 +37,13 @@ def test_no_relaunch_before_torch_loads(monkeypatch):
     monkeypatch.delenv(WAIT_POLICY, raising=False)
     assert relaunch_env({}, torch_loaded=False) is None
     assert os.environ[WAIT_POLICY] == DEFAULT_WAIT_POLICY  # torch reads it when it loads
+
+
+def test_default_threads_are_one_without_a_policy(monkeypatch):
+    monkeypatch.setattr(threads, "usable_cores", lambda: 6)
+    assert default_threads({}) == 1  # idle threads would spin
+    assert default_threads({WAIT_POLICY: "PASSIVE"}) == 6
+    assert default_threads({WAIT_POLICY: "ACTIVE"}) == 6  # the user's choice
 
 
 def test_worker_env_default_and_the_users_policy():
@@ -123,9 +132,12 @@ def test_run_uses_the_threads_and_restores_them(tmp_path, monkeypatch, capsys):
         torch.set_num_threads(2)
         assert cli.main(_argv(tmp_path, "--threads", "1")) == 0
         assert seen == [1] and torch.get_num_threads() == 2
-        monkeypatch.setattr(batch, "usable_cores", lambda: 3)
+        monkeypatch.setattr(threads, "usable_cores", lambda: 3)
+        monkeypatch.setenv(WAIT_POLICY, "PASSIVE")
         assert cli.main(_argv(tmp_path, "--overwrite")) == 0
-        assert seen == [1, 3] and torch.get_num_threads() == 2
+        monkeypatch.delenv(WAIT_POLICY)
+        assert cli.main(_argv(tmp_path, "--overwrite")) == 0
+        assert seen == [1, 3, 1] and torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
     assert "1 done" in capsys.readouterr().out

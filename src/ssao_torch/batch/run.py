@@ -15,8 +15,10 @@ refused; 2 = usage (bad option, no input, an output onto an input, an unwritable
 folder); 130 / 143 = interrupted by SIGINT / SIGTERM. ``--ray`` hands the same plan to
 :mod:`ssao_torch.batch.distributed`; docs/BATCH.md describes both routes.
 
-``--threads`` is torch's CPU thread count: by default the usable cores for the local loop
-(one process) and 1 per Ray actor (one actor per reserved CPU). The OpenMP wait policy is
+``--threads`` is torch's CPU thread count: by default, for the local loop (one process),
+the usable cores where a wait policy is in the environment and 1 where none is
+(:func:`ssao_torch.cli.threads.default_threads`), and 1 per Ray actor (one actor per
+reserved CPU). The OpenMP wait policy is
 not an option: it must be in the environment before torch loads, which the console script
 sees to (:mod:`ssao_torch.cli.threads`; docs/BATCH.md, "Threads").
 """
@@ -35,7 +37,7 @@ from typing import Any, Iterator, Sequence
 
 from .._extras import require
 from ..cli.checks import folder_name, folder_problem, positive_int
-from ..cli.threads import set_threads, usable_cores
+from ..cli.threads import default_threads, set_threads
 from .io import OUTPUT_FORMATS
 from .manifest import select_todo
 from .plan import Job, Summary, Task, collect_inputs, parse_shard, plan_tasks, shard
@@ -208,8 +210,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--batch-size", type=_positive_int, default=4, help="same-size maps per forward pass")
     run.add_argument("--workers", type=int, default=2, help="file-reading threads (0 = none)")
     run.add_argument("--threads", type=positive_int, default=None, metavar="N",
-                     help="torch CPU threads (default: the usable cores here; 1 per Ray actor, and each actor "
-                          "reserves N CPUs); see docs/BATCH.md, Threads")
+                     help="torch CPU threads (default: the usable cores if OMP_WAIT_POLICY is set, as the "
+                          "ssao-torch command does, else 1; 1 per Ray actor, and each actor reserves N CPUs); "
+                          "see docs/BATCH.md, Threads")
     run.add_argument("--device", default="auto", help="torch device (default: cuda if available, else cpu)")
     run.add_argument("--shard", default="0/1", metavar="I/N",
                      help="process shard I (0-based) of N of the sorted inputs")
@@ -273,7 +276,7 @@ def main(args: argparse.Namespace) -> int:
     if in_main_thread:
         signal.signal(signal.SIGTERM, _raise_terminated)
     status = 0
-    threads_before = set_threads(args.threads or usable_cores()) if args.ray is None else None
+    threads_before = set_threads(args.threads or default_threads()) if args.ray is None else None
     try:
         if args.ray is None:
             run_tasks(tasks, job, batch_size=args.batch_size, workers=args.workers, device=device,

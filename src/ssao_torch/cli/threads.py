@@ -29,7 +29,8 @@ from __future__ import annotations
 import os
 from typing import Mapping
 
-__all__ = ["WAIT_POLICY", "DEFAULT_WAIT_POLICY", "usable_cores", "relaunch_env", "worker_env", "set_threads"]
+__all__ = ["WAIT_POLICY", "DEFAULT_WAIT_POLICY", "usable_cores", "default_threads", "relaunch_env", "worker_env",
+           "set_threads"]
 
 #: the environment variable libgomp (and LLVM's libomp) read at load time
 WAIT_POLICY = "OMP_WAIT_POLICY"
@@ -43,6 +44,22 @@ def usable_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # macOS, Windows
         return os.cpu_count() or 1
+
+
+def default_threads(environ: Mapping[str, str] | None = None) -> int:
+    """torch CPU threads of a local run when ``--threads`` is not given.
+
+    The usable cores where a wait policy is set (by the user, or ``PASSIVE`` by the console
+    script); 1 where none is: this process's OpenMP runtime then spins its idle threads,
+    which on a machine with other work is many times slower than one thread
+    (docs/THREADS.md), and one thread has no team to spin.
+
+    Args:
+        environ: the process's environment (default ``os.environ``), taken as what torch
+            saw when it loaded.
+    """
+    environ = os.environ if environ is None else environ
+    return usable_cores() if WAIT_POLICY in environ else 1
 
 
 def relaunch_env(environ: Mapping[str, str], torch_loaded: bool) -> dict[str, str] | None:
