@@ -32,6 +32,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ssao_torch.cli.threads import usable_cores
+
 __all__ = ["Point", "configurations", "measure", "recommendation", "report", "main"]
 
 _REPO = Path(__file__).resolve().parents[1]
@@ -51,17 +53,9 @@ class Point:
     busy: bool  # one competing busy process beside the timed one
 
 
-def _cores() -> int:
-    """CPUs this process may run on (the affinity mask where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
 def configurations(policies: list[str]) -> list[tuple[int, str, bool]]:
     """Every ``(threads, policy, busy)`` of the grid, the competitor-free ones first."""
-    counts = sorted({1, 2, _cores()})
+    counts = sorted({1, 2, usable_cores()})
     return [(t, p, b) for b in (False, True) for t in counts for p in policies]
 
 
@@ -225,7 +219,7 @@ def report(times: dict[Point, float | None], methods: list[str], policies: list[
         "`OMP_WAIT_POLICY` (libgomp reads them once, when torch loads it). \"+1 busy\" runs one "
         "busy Python loop, started by the benchmark, beside the timed process.",
         "",
-        f"- Machine: {info['cpu']}, {_cores()} cores usable; torch {torch.__version__} "
+        f"- Machine: {info['cpu']}, {usable_cores()} cores usable; torch {torch.__version__} "
         f"(parallel backend: {torch.__config__.parallel_info().splitlines()[-1].split(':')[-1].strip()})",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; "
         f"the whole run took {seconds:.0f} s; each configuration is one process, so its "

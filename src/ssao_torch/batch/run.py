@@ -18,9 +18,9 @@ folder); 130 / 143 = interrupted by SIGINT / SIGTERM. ``--ray`` hands the same p
 ``--threads`` is torch's CPU thread count: by default, for the local loop (one process),
 the usable cores where a wait policy is in the environment and 1 where none is
 (:func:`ssao_torch.cli.threads.default_threads`), and 1 per Ray actor (one actor per
-reserved CPU). The OpenMP wait policy is
-not an option: it must be in the environment before torch loads, which the console script
-sees to (:mod:`ssao_torch.cli.threads`; docs/BATCH.md, "Threads").
+reserved CPU). The OpenMP wait policy is not an option: it must be in the environment
+before torch loads, which the console script sees to (:mod:`ssao_torch.cli.threads`;
+docs/BATCH.md, "Threads").
 """
 
 from __future__ import annotations
