@@ -251,3 +251,20 @@ class TestSampleLines:
             sample_lines(img, (good, torch.ones(2, 1, 6, 5, dtype=torch.float64)), dist, rows=(1, 3))
         with pytest.raises(ValueError, match=r"reach must have shape \(2 or 1, 1, 2, 5\), got \(2, 3, 2, 5\)"):
             sample_lines(img, (good, good), dist, rows=(1, 3), reach=dist)
+
+
+def test_sample_lines_outside_autograd_sanitises_like_the_recorded_path():
+    """Outside autograd the grid is made safe in place: NaN and infinite distances read the
+    clamped edge exactly as the recorded path does, and the caller's tensors are untouched."""
+    torch.manual_seed(0)
+    image = torch.rand(1, 2, 6, 8)
+    dist = torch.randn(1, 4, 6, 8) * 3.0
+    dist[0, 0, 1, 2], dist[0, 1, 3, 4], dist[0, 2, 5, 7] = float("nan"), float("inf"), -float("inf")
+    line = (torch.full((1, 1, 6, 8), 0.6), torch.full((1, 1, 6, 8), -0.8))
+    kept = dist.clone()
+    with torch.no_grad():
+        fast = sample_lines(image, line, dist)
+    recorded = sample_lines(image, line, dist.clone().requires_grad_(True)).detach()
+    assert torch.equal(dist.nan_to_num(), kept.nan_to_num()) and bool(dist.isnan().any())
+    assert torch.isfinite(fast).all()
+    assert torch.equal(fast, recorded)

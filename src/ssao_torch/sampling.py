@@ -204,9 +204,10 @@ def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int
 _OFF_IMAGE = 2.0
 
 
-def _safe_grid(grid: Tensor) -> Tensor:
+def _safe_grid(grid: Tensor, fresh: bool = False) -> Tensor:
     """A grid ``grid_sample`` can always take: NaN becomes an off-image tap, and every
-    coordinate is clamped to ``[-2, 2]``.
+    coordinate is clamped to ``[-2, 2]``. ``fresh``: ``grid`` is the caller's own
+    temporary, outside autograd, and is made safe in place (no tap-sized copy).
 
     With ``padding_mode="border"`` a coordinate beyond ``[-1, 1]`` reads the edge texel and
     has no gradient in the coordinate, so the clamp changes neither values nor gradients of
@@ -214,18 +215,21 @@ def _safe_grid(grid: Tensor) -> Tensor:
     taken at an enormous pixel footprint) out of ``grid_sample``, whose backward is not safe
     on them.
     """
-    safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
+    if fresh:
+        safe = grid.nan_to_num_(nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
+    else:
+        safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
     return safe.clamp_(-_OFF_IMAGE, _OFF_IMAGE)  # in place on the fresh copy only
 
 
-def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int) -> Tensor:
+def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, fresh: bool = False) -> Tensor:
     """``(B, C, H, W)`` image rows ``[lo, hi)`` and ``(B or 1, S, h, W, 2)`` normalised
     coordinates of that band -> ``(B, S, C, h, W)``; one ``grid_sample`` per batch item with
-    the taps as its batch (the input expanded, not copied)."""
+    the taps as its batch (the input expanded, not copied). ``fresh``: as :func:`_safe_grid`."""
     b, c, _, w = image.shape
     s = grid.shape[1]
     band = image[:, :, lo:hi]  # (B, C, hb, W), a view
-    grid = _safe_grid(grid.to(image.dtype))
+    grid = _safe_grid(grid.to(image.dtype), fresh=fresh and grid.dtype == image.dtype)
     outs = []
     for i in range(b):
         src = band[i : i + 1].expand(s, c, hi - lo, w)  # (S, C, hb, W)
@@ -345,7 +349,7 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         planes = dist.new_empty((2, *torch.broadcast_shapes(dist.shape, su.shape)))
         torch.addcmul(base_u, dist, su, out=planes[0])
         torch.addcmul(base_v, dist, sv, out=planes[1])
-        grid = planes.movedim(0, -1)
+        return _grid_sample_taps(image, planes.movedim(0, -1), lo, hi, fresh=True)
     return _grid_sample_taps(image, grid, lo, hi)
 
 

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import analytic
+import ssao_torch
 from ssao_torch.api import prepare
 from ssao_torch.methods.falloff import falloff_weight, tap_weight
 from ssao_torch.methods.slices import slices
@@ -36,3 +37,30 @@ def test_tap_weight_is_falloff_times_taps_weight(mode, falloff):
         for a, b in zip(torch.autograd.grad(got.sum(), (depth, radius), retain_graph=True),
                         torch.autograd.grad(expected.sum(), (depth, radius))):
             torch.testing.assert_close(a, b, atol=1e-10, rtol=1e-9)
+
+
+@pytest.mark.parametrize("method", ["gtao", "hbao", "bitmask"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_taps_and_visibility_outside_autograd_equal_the_recorded_ones(method, dtype):
+    """The in-place chains run when autograd records nothing give exactly the values of the
+    recorded (out-of-place) chains: taps (with the nearest-texel candidate) and visibility."""
+    depth, K, _ = analytic.crease(12, 16)
+    depth = depth.to(dtype)
+
+    def run(record: bool):
+        d = depth.clone().requires_grad_(record)
+        call = prepare(d, K.to(dtype), method="gtao", radius=1.5, slices=2, steps=3, nearest_texel=True)
+        frame, settings, ops = call.frame, call.settings, call.ops
+        sampling = settings.sampling
+        image, jitter = tap_image(frame), step_jitter(frame, sampling)
+        out = []
+        for s, sl in slices(frame, call.radius, sampling, ops):
+            for taps in slice_taps(frame, sl, s, call.radius, sampling, ops, image, jitter):
+                out += [*taps.parts, taps.dist2, taps.weight]
+        out.append(ssao_torch.ssao(d, K.to(dtype), method=method, radius=1.5))
+        return [t.detach() for t in out]
+
+    recorded, in_place = run(True), run(False)
+    assert len(recorded) == len(in_place)
+    for a, b in zip(recorded, in_place):
+        assert torch.equal(a, b)

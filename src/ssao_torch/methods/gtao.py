@@ -62,7 +62,7 @@ from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slices import slices
-from .taps import slice_taps, step_jitter, tap_image
+from .taps import recorded, slice_taps, step_jitter, tap_image
 
 __all__ = ["GTAOSettings", "gtao_visibility", "gtao_visibility_and_bent_normals"]
 
@@ -152,6 +152,25 @@ def _candidates(x: Tensor, ops: Ops) -> Tensor:
     return x[0] if x.shape[0] == 1 else ops.minimum(x, dim=0)
 
 
+def _dot_view(parts: tuple[Tensor, Tensor, Tensor], view: tuple[Tensor, Tensor, Tensor]) -> Tensor:
+    """``offset . v``: ``(C, B, T, h, W)`` offsets by components and ``(B, 1, h, W)`` view
+    components; accumulated in place outside autograd (the same arithmetic)."""
+    (dx, dy, dz), (vx, vy, vz) = parts, view
+    out = dx * vx
+    if recorded(dy, dz, vy, vz, out):
+        return torch.addcmul(torch.addcmul(out, dy, vy), dz, vz)
+    return out.addcmul_(dy, vy).addcmul_(dz, vz)
+
+
+def _running_max(horizon: Tensor, taps: Tensor, ops: Ops) -> Tensor:
+    """``(B, 1, h, W)`` running horizon and ``(B, k, h, W)`` tap cosines -> the new running
+    horizon ``(B, 1, h, W)``: the maximum of all (smooth in soft mode). In hard mode the
+    maximum of the taps' maximum and the horizon, without joining them (the same value)."""
+    if not ops.soft:
+        return torch.maximum(horizon, taps.amax(dim=1, keepdim=True))
+    return ops.maximum(torch.cat((horizon, taps), dim=1), dim=1).unsqueeze(1)
+
+
 def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool,
           image: Tensor, rows: tuple[int, int]) -> tuple[Tensor, ...]:
     """Visibility ``(B, 1, h, W)`` (and bent normals ``(B, 3, h, W)`` if ``bent``) of output
@@ -178,14 +197,14 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
                 along, distance = span.front_v, span.near
                 cosine = along * torch.rsqrt(span.front_dist2.clamp_min(1e-30))  # (C, B, T, h, W)
             else:
-                along = torch.addcmul(torch.addcmul(dx * vx, dy, vy), dz, vz)  # (C, B, T, h, W): offset . v
+                along = _dot_view(taps.parts, (vx, vy, vz))  # (C, B, T, h, W): offset . v
                 if isinstance(c, Tensor) or c != 0.0:
                     # |delta + c (delta . v) v|^2 = |delta|^2 + (2 c + c^2) (delta . v)^2
                     distance = torch.sqrt(dist2 + (2.0 * c + c * c) * along * along)
                     cosine = along * torch.rsqrt(dist2)  # (C, B, T, h, W): cosine of the tap's angle from v
                 else:
                     distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
-                    cosine = along / distance
+                    cosine = along / distance if recorded(along) else along.div_(distance)
             weight = tap_weight(taps, distance, radius, settings.falloff, ops)  # (C, B, T, h, W)
             k = taps.half
             # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
@@ -193,8 +212,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
             pos = _candidates(torch.lerp(edge_pos, cosine[:, :, :k], weight[:, :, :k]), ops)  # (B, k, h, W)
             neg = _candidates(torch.lerp(edge_neg, cosine[:, :, k:], weight[:, :, k:]), ops)
             # Algorithm 1, lines 17-27: the horizon closest to v on each side.
-            c_pos = ops.maximum(torch.cat((c_pos, pos), dim=1), dim=1).unsqueeze(1)
-            c_neg = ops.maximum(torch.cat((c_neg, neg), dim=1), dim=1).unsqueeze(1)
+            c_pos, c_neg = _running_max(c_pos, pos, ops), _running_max(c_neg, neg, ops)
         # Back to angles, signed by side. The smooth maximum may pass 1: min(c, 1) = 1 - relu(1 - c)
         # keeps it below smoothly (exactly c in hard mode); the clamp only guards acos' domain.
         lim = 1.0 - 16.0 * torch.finfo(c_pos.dtype).eps

@@ -24,7 +24,8 @@ from ..sampling import get_memory_budget, sample_lines, sample_offsets
 from ..settings import is_plain
 from .slices import Slice, SliceSampling
 
-__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS"]
+__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded",
+           "squared_length"]
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
 #: floats per tap candidate inside slice_taps (screen offsets, reads, rays, view-space offsets, masks)
@@ -210,8 +211,11 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             # continuous at integers (and the read moves smoothly between texels).
             offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
             whole = torch.floor(offsets)
-            ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
-            nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
+            if ops.soft:
+                ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
+                nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
+            else:  # the hard step's ends are exactly 0 and 1, and offsets - whole - 1/2 > 0 is exact
+                nearest = whole + (offsets - whole > 0.5)
             snapped = sample_offsets(image, nearest, rows=(r0, r1))  # (B, T, 2, h, W)
             zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
@@ -231,13 +235,28 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         else:
             dx, dy = torch.addcmul(neg_px, z, rx), torch.addcmul(neg_py, z, ry)  # (C, B, T, h, W)
         dz = z + neg_pz
-        dist2 = torch.addcmul(torch.addcmul(dx * dx, dy, dy), dz, dz)  # (C, B, T, h, W)
+        dist2 = squared_length(dx, dy, dz)  # (C, B, T, h, W)
         # On screen: not beyond the outermost texel centres along the line (there the
         # clamped lookup reads the border's surface, off the slice).
         margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
         terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
         yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
                         rays=None if frame.orthographic else (rx, ry))
+
+
+def recorded(*tensors: Tensor | float) -> bool:
+    """Whether autograd records an operation on ``tensors`` (grad mode on and one of them
+    requires grad): where it does not, a tap-sized chain may run in place."""
+    return torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in tensors)
+
+
+def squared_length(x: Tensor, y: Tensor, z: Tensor) -> Tensor:
+    """``x^2 + y^2 + z^2`` (any broadcastable shapes), accumulated in place outside autograd
+    (the same arithmetic, one tap-sized temporary instead of three)."""
+    out = x * x
+    if recorded(x, y, z):
+        return torch.addcmul(torch.addcmul(out, y, y), z, z)
+    return out.addcmul_(y, y).addcmul_(z, z)
 
 
 def tap_image(frame: Frame) -> Tensor:
