@@ -253,18 +253,24 @@ class TestSampleLines:
             sample_lines(img, (good, good), dist, rows=(1, 3), reach=dist)
 
 
-def test_sample_lines_outside_autograd_sanitises_like_the_recorded_path():
-    """Outside autograd the grid is made safe in place: NaN and infinite distances read the
-    clamped edge exactly as the recorded path does, and the caller's tensors are untouched."""
+@pytest.mark.parametrize("with_reach", [False, True])
+@pytest.mark.parametrize("finite", [False, True])
+def test_sample_lines_outside_autograd_sanitises_like_the_recorded_path(with_reach, finite):
+    """Outside autograd the grid is made safe in place, or not at all where the reach bounds
+    it inside the clamp: NaN and infinite distances read the clamped edge exactly as the
+    recorded path does, finite ones give the same values, and the caller's tensors are
+    untouched."""
     torch.manual_seed(0)
     image = torch.rand(1, 2, 6, 8)
-    dist = torch.randn(1, 4, 6, 8) * 3.0
-    dist[0, 0, 1, 2], dist[0, 1, 3, 4], dist[0, 2, 5, 7] = float("nan"), float("inf"), -float("inf")
+    dist = (torch.rand(1, 4, 6, 8) * 2.0 - 1.0) * 1.5
+    if not finite:
+        dist[0, 0, 1, 2], dist[0, 1, 3, 4], dist[0, 2, 5, 7] = float("nan"), float("inf"), -float("inf")
     line = (torch.full((1, 1, 6, 8), 0.6), torch.full((1, 1, 6, 8), -0.8))
+    reach = torch.full((1, 1, 6, 8), 1.5) if with_reach else None
     kept = dist.clone()
     with torch.no_grad():
-        fast = sample_lines(image, line, dist)
-    recorded = sample_lines(image, line, dist.clone().requires_grad_(True)).detach()
-    assert torch.equal(dist.nan_to_num(), kept.nan_to_num()) and bool(dist.isnan().any())
+        fast = sample_lines(image, line, dist, reach=reach)
+    recorded = sample_lines(image, line, dist.clone().requires_grad_(True), reach=reach).detach()
+    assert torch.equal(dist.nan_to_num(), kept.nan_to_num()) and bool(dist.isnan().any()) != finite
     assert torch.isfinite(fast).all()
     assert torch.equal(fast, recorded)

@@ -222,14 +222,18 @@ def _safe_grid(grid: Tensor, fresh: bool = False) -> Tensor:
     return safe.clamp_(-_OFF_IMAGE, _OFF_IMAGE)  # in place on the fresh copy only
 
 
-def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, fresh: bool = False) -> Tensor:
+def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, fresh: bool = False,
+                      safe: bool = False) -> Tensor:
     """``(B, C, H, W)`` image rows ``[lo, hi)`` and ``(B or 1, S, h, W, 2)`` normalised
     coordinates of that band -> ``(B, S, C, h, W)``; one ``grid_sample`` per batch item with
-    the taps as its batch (the input expanded, not copied). ``fresh``: as :func:`_safe_grid`."""
+    the taps as its batch (the input expanded, not copied). ``fresh``: as :func:`_safe_grid`;
+    ``safe``: the grid is known finite and within ``[-2, 2]`` (:func:`_safe_grid` skipped)."""
     b, c, _, w = image.shape
     s = grid.shape[1]
     band = image[:, :, lo:hi]  # (B, C, hb, W), a view
-    grid = _safe_grid(grid.to(image.dtype), fresh=fresh and grid.dtype == image.dtype)
+    grid = grid.to(image.dtype)
+    if not safe:
+        grid = _safe_grid(grid, fresh=fresh)
     outs = []
     for i in range(b):
         src = band[i : i + 1].expand(s, c, hi - lo, w)  # (S, C, hb, W)
@@ -349,8 +353,28 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         planes = dist.new_empty((2, *torch.broadcast_shapes(dist.shape, su.shape)))
         torch.addcmul(base_u, dist, su, out=planes[0])
         torch.addcmul(base_v, dist, sv, out=planes[1])
-        return _grid_sample_taps(image, planes.movedim(0, -1), lo, hi, fresh=True)
+        safe = reach is not None and _inside_grid_bounds(dist, reach, ((base_u, su), (base_v, sv)))
+        return _grid_sample_taps(image, planes.movedim(0, -1), lo, hi, fresh=True, safe=safe)
     return _grid_sample_taps(image, grid, lo, hi)
+
+
+def _inside_grid_bounds(dist: Tensor, reach: Tensor, planes) -> bool:
+    """Whether every grid coordinate ``base + dist * step`` of :func:`sample_lines` is finite
+    and inside :func:`_safe_grid`'s clamp, so that making the grid safe would change nothing.
+
+    ``dist`` is finite when its sum is (one read of the taps, no write), and then ``|base +
+    dist * step| <= |base| + reach * |step|`` per pixel bounds each coordinate (``|dist| <=
+    reach``, :func:`sample_lines`' contract), with a margin for rounding.
+
+    Args:
+        dist: ``(B, S, h, W)``; reach: ``(B, 1, h, W)``; planes: ``(base, step)`` per grid
+            coordinate, broadcastable to ``reach``.
+    """
+    if not math.isfinite(float(dist.sum())):
+        return False
+    limit = _OFF_IMAGE * (1.0 - 1e-3)
+    bounds = (torch.addcmul(base.abs(), reach, step.abs()).amax() for base, step in planes)
+    return all(float(bound) <= limit for bound in bounds)  # False for a NaN bound
 
 
 def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:

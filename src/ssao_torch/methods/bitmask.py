@@ -125,12 +125,13 @@ def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
     end`` with ``first = floor(lo count - 1/2) + 1`` and ``end = ceil(hi count - 1/2)``, both
     clamped to ``[0, count]`` (the float path's :meth:`~ssao_torch.ops.Ops.window` of the
     centres, tested equal)."""
-    first = (torch.floor(lo * count - 0.5) + 1.0).clamp(0, count).to(torch.int64)
-    end = torch.ceil(hi * count - 0.5).clamp(0, count).to(torch.int64)
-    one = torch.ones((), dtype=torch.int64, device=lo.device)
-    below_end = torch.bitwise_left_shift(one, end) - 1  # bits 0 .. end - 1
-    below_first = torch.bitwise_left_shift(one, first) - 1
-    return below_end & ~below_first  # bits first .. end - 1 (none when end <= first)
+    with torch.no_grad():  # integer words carry no gradient: each chain runs in place
+        first = (lo * count).sub_(0.5).floor_().add_(1.0).clamp_(0, count).to(torch.int64)
+        end = (hi * count).sub_(0.5).ceil_().clamp_(0, count).to(torch.int64)
+        one = torch.ones((), dtype=torch.int64, device=lo.device)
+        below_end = torch.bitwise_left_shift(one, end).sub_(1)  # bits 0 .. end - 1
+        below_first = torch.bitwise_left_shift(one, first).sub_(1)
+        return below_end.bitwise_and_(below_first.bitwise_not_())  # bits first .. end - 1 (none when end <= first)
 
 
 def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,

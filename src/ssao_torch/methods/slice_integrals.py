@@ -26,7 +26,8 @@ def horizon_angle(along_d: Tensor, along_v: Tensor, side: Tensor | float) -> Ten
     Returns:
         ``(..., B, T, H, W)`` in [-pi, pi].
     """
-    return side * torch.atan2(along_d.abs(), along_v)
+    angle = torch.atan2(along_d.abs(), along_v)
+    return angle if isinstance(side, (int, float)) and side == 1 else side * angle  # 1 * x is x
 
 
 def arc_integral(h: Tensor, n: Tensor) -> Tensor:
