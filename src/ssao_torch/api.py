@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from .camera import fill_background, valid_mask
-from .checks import check_depth, check_focal, check_image, check_K, check_max_depth, check_radius, shape_of
+from .checks import check_depth, check_focal, check_K, check_max_depth, check_normals, check_radius
 from .denoise import depth_aware_blur
 from .frame import Frame, build_frame
 from .multibounce import multi_bounce
@@ -21,6 +21,7 @@ from .methods import METHODS, REGISTRY, Method
 from .methods.auerbach import AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
 from .ops import Ops, make_ops
+from .resolution import check_downsample, depth_aware_upsample, downsample_intrinsics
 from .settings import check_batch
 from .units import to_units
 
@@ -53,7 +54,7 @@ def make_settings(method: str, **settings: Any):
 
 def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool = False,
          normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
-         albedo: float | Tensor | None = None, **settings: Any) -> Tensor:
+         albedo: float | Tensor | None = None, downsample: int = 1, **settings: Any) -> Tensor:
     """Ambient visibility from a batch of depth maps.
 
     Args:
@@ -80,6 +81,9 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
             in [0, 1] for multi-bounce visibility (:func:`ssao_torch.multibounce.multi_bounce`,
             Jimenez et al. 2016, sec. 5): a float, or a ``(B, 1, H, W)`` / ``(B, 3, H, W)``
             tensor (learnable; size-1 dimensions broadcast).
+        downsample: 1 (full resolution, the default) or an int ``s`` up to 8: the method
+            runs on every ``s``-th pixel of each row and column and a depth-aware upsample
+            fills the rest (:mod:`ssao_torch.resolution`); about ``s**2`` times less work.
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:
@@ -93,13 +97,41 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         >>> tuple(vis.shape), bool((vis == 1).all())
         ((2, 1, 24, 32), True)
     """
-    call = prepare(depth, K, method=method, radius=radius, soft=soft, normals=normals,
-                   orthographic=orthographic, max_depth=max_depth, **settings)
-    vis = call.method.visibility(call.frame, call.radius, call.settings, call.ops)  # (B, 1, H, W)
-    vis = finish(vis, call, depth.dtype)
+    if check_downsample(downsample) > 1:
+        vis = _downsampled(depth, K, downsample, method=method, radius=radius, soft=soft, normals=normals,
+                           orthographic=orthographic, max_depth=max_depth, **settings)
+    else:
+        call = prepare(depth, K, method=method, radius=radius, soft=soft, normals=normals,
+                       orthographic=orthographic, max_depth=max_depth, **settings)
+        vis = call.method.visibility(call.frame, call.radius, call.settings, call.ops)  # (B, 1, H, W)
+        vis = finish(vis, call, depth.dtype)
     if albedo is None:
         return vis
     return multi_bounce(vis, albedo).to(depth.dtype).contiguous()  # (B, C, H, W); 1 stays 1
+
+
+def _downsampled(depth: Tensor, K: Tensor, s: int, *, method: str, radius: float | Tensor | None, soft: bool,
+                 normals: Tensor | None, orthographic: bool, max_depth: float | None, **settings: Any) -> Tensor:
+    """:func:`ssao` on every ``s``-th pixel, upsampled by depth (:mod:`ssao_torch.resolution`).
+
+    Per-pixel inputs (normals, a setting given as a ``(B, 1, H, W)`` map) are point-sampled
+    with the depth.
+    """
+    dtype = check_depth(depth)
+    b, _, h, w = depth.shape
+    K3 = check_K(K, b, dtype, depth.device)
+    check_normals(normals, depth)
+
+    def every_s(x: Any) -> Any:
+        return x[:, :, ::s, ::s] if isinstance(x, Tensor) and x.dim() == 4 and x.shape[2:] == (h, w) else x
+
+    small = ssao(every_s(depth), downsample_intrinsics(K3, s), method=method, radius=radius, soft=soft,
+                 normals=every_s(normals), orthographic=orthographic, max_depth=max_depth,
+                 **{name: every_s(value) for name, value in settings.items()})  # (B, 1, h', w'); all checked
+    r = check_radius(radius, b, dtype, depth.device, REGISTRY[method].radius_optional, method)
+    d, _, _, _ = to_units(depth.to(dtype), None, r, max_depth=check_max_depth(max_depth))  # background 0
+    vis = depth_aware_upsample(small.to(dtype), every_s(d), every_s(d) > 0, d, d > 0, s)
+    return vis.to(depth.dtype).contiguous()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,12 +169,8 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     check_batch(config, b, (h, w))
     K3 = check_K(K, b, dtype, depth.device)
     r = check_radius(radius, b, dtype, depth.device, entry.radius_optional, method)
+    check_normals(normals, depth)
     if normals is not None:
-        check_image("normals", normals, 3)
-        if normals.shape[0] != b or normals.shape[2:] != depth.shape[2:]:
-            raise ValueError(f"normals must have shape ({b}, 3, {h}, {w}) to match depth, got {shape_of(normals)}")
-        if normals.device != depth.device:
-            raise ValueError(f"normals must be on depth's device {depth.device}, got {normals.device}")
         normals = normals.to(dtype)
     # the settings validator has checked the temperature (its declared range)
     tau = type(config).DEFAULT_TEMPERATURE if config.temperature is None else config.temperature
@@ -261,11 +289,12 @@ class SSAO(nn.Module):
 
     def __init__(self, method: str, radius: float | Tensor | None, soft: bool = False,
                  orthographic: bool = False, max_depth: float | None = None,
-                 albedo: float | Tensor | None = None, **settings: Any) -> None:
+                 albedo: float | Tensor | None = None, downsample: int = 1, **settings: Any) -> None:
         super().__init__()
         make_settings(method, **settings)  # fail at construction, not at the first call
         check_max_depth(max_depth)
         self.max_depth = max_depth
+        self.downsample = check_downsample(downsample)
         self.method = method
         self.soft = soft
         self.orthographic = orthographic
@@ -291,7 +320,8 @@ class SSAO(nn.Module):
         args = self._arguments()
         radius, albedo = args.pop("radius"), args.pop("albedo")
         return ssao(depth, K, method=self.method, radius=radius, soft=self.soft, normals=normals,
-                    orthographic=self.orthographic, max_depth=self.max_depth, albedo=albedo, **args)
+                    orthographic=self.orthographic, max_depth=self.max_depth, albedo=albedo,
+                    downsample=self.downsample, **args)
 
     def extra_repr(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self._plain.items() if v is not None)

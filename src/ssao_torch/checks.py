@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["LOW_PRECISION", "K_TOLERANCE", "FOCAL_RANGE", "shape_of", "check_image", "check_depth", "check_K",
-           "check_focal", "check_radius", "check_max_depth"]
+           "check_focal", "check_radius", "check_max_depth", "check_normals"]
 
 #: Input dtypes computed in float32 (the result is cast back).
 LOW_PRECISION = (torch.float16, torch.bfloat16)
@@ -133,3 +133,15 @@ def check_max_depth(max_depth: Any) -> float | None:
     if not value > 0:  # NaN fails too
         raise ValueError(f"max_depth must be > 0 (or None), got {value}")
     return None if math.isinf(value) else value
+
+
+def check_normals(normals: Any, depth: Tensor) -> None:
+    """None, or ``(B, 3, H, W)`` floating normals matching depth's batch, size and device."""
+    if normals is None:
+        return
+    check_image("normals", normals, 3)
+    b, _, h, w = depth.shape
+    if normals.shape[0] != b or normals.shape[2:] != depth.shape[2:]:
+        raise ValueError(f"normals must have shape ({b}, 3, {h}, {w}) to match depth, got {shape_of(normals)}")
+    if normals.device != depth.device:
+        raise ValueError(f"normals must be on depth's device {depth.device}, got {normals.device}")
