@@ -12,10 +12,11 @@ ratio (start / end; >= 2 is the bar). Then the gradient quality
 (:mod:`benchmarks.recovery_gradients`) and a diagnosis: the same bump with one setting
 changed at a time (denoise, temperature, directions or slices, sample count).
 
-``--sections`` picks what runs (recovery, gradients, variants, optimiser, line); the
-committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
-(variants), docs/RECOVERY_OPTIMISER.md (optimiser) and docs/RECOVERY_LINE.md (line), each
-headed by the command that wrote it.
+``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace);
+the committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
+(variants), docs/RECOVERY_OPTIMISER.md (optimiser), docs/RECOVERY_LINE.md (line) and
+docs/RECOVERY_NULLSPACE.md (nullspace: whether the loss pins the height at all,
+:mod:`benchmarks.recovery_nullspace`), each headed by the command that wrote it.
 
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
@@ -40,6 +41,7 @@ from ssao_torch.inverse import recover_depth, visibility_loss
 
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
+from .recovery_nullspace import descend, near_truth_loss
 
 __all__ = ["Plan", "full_plan", "quick_plan", "run", "main"]
 
@@ -63,7 +65,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
 NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
-SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line")
+SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace")
 LINE = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)  # fractions of the shape's height
 
 
@@ -82,7 +84,8 @@ class Plan:
     variant_iterations: int = 25
     optimiser: tuple[dict[str, Any], ...] = ()
     optimiser_iterations: int = 40
-    sections: tuple[str, ...] = ("recovery", "gradients", "variants", "optimiser", "line")
+    nullspace_iterations: int = 40
+    sections: tuple[str, ...] = SECTIONS
 
 
 def full_plan() -> Plan:
@@ -95,7 +98,7 @@ def quick_plan() -> Plan:
     return Plan(size=(24, 32), methods=("auerbach", "crytek", "gtao"), shapes=("bump", "box"), iterations=3,
                 slow_shapes=("bump",), slow_iterations=3, blob_count=3,
                 variants={"gtao": ({"denoise": 0},)}, variant_iterations=4,
-                optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3)
+                optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3, nullspace_iterations=3)
 
 
 def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
@@ -134,7 +137,7 @@ def run(plan: Plan) -> dict[str, list]:
     """Every measurement of ``plan``; returns the rows of the report's tables."""
     h, w = plan.size
     cases = {s: make_case(s, h, w) for s in SHAPES if s in plan.shapes or s in plan.slow_shapes}
-    rows: dict[str, list] = {"recovery": [], "gradients": [], "variants": [], "optimiser": [], "line": []}
+    rows: dict[str, list] = {name: [] for name in SECTIONS}
     for method in plan.methods:
         slow = method in SLOW
         if "recovery" not in plan.sections:
@@ -194,6 +197,17 @@ def run(plan: Plan) -> dict[str, list]:
                           for t in LINE]
             rows["line"].append((method, losses))
             _log(f"{method:10s} line {losses}")
+    if "nullspace" in plan.sections:
+        for method in plan.methods:
+            slow = method in SLOW
+            for shape in plan.slow_shapes if slow else ("bump", "box"):
+                case = cases[shape]
+                target = _target(case, method, {})
+                iters = plan.slow_iterations if slow else plan.nullspace_iterations
+                r = descend(case, case.half, target, method=method, radius=RADIUS, iterations=iters)
+                r["near"] = near_truth_loss(case, target, method=method, radius=RADIUS)
+                rows["nullspace"].append((method, shape, iters, r))
+                _log(f"{method:10s} {shape:5s} nullspace {r}")
     return rows
 
 
@@ -251,6 +265,23 @@ def _variants_md(rows: list) -> list[str]:
     return out
 
 
+def _nullspace_md(rows: list) -> list[str]:
+    out = _section("Does the loss pin the height?",
+                   "From half the shape, the soft data term alone (no prior) minimised by a descent that only "
+                   "ever lowers it: the gradient blurred over 2 px, a step that grows after a success and "
+                   "halves after a failure (`benchmarks/recovery_nullspace.py`). loss 0.9 = the loss of a depth "
+                   "90 % of the way from the plane to the truth; max change = the largest |depth - start| "
+                   "(scene units; a pixel is 2 / fx = 0.033 wide at z = 2). A loss end far below loss 0.9 with a "
+                   "ratio near 1 means depth maps near the start fit the target better than a nearly true "
+                   "shape: the loss does not pin the height, whatever the optimiser.",
+                   ["method", "shape", "iterations", "loss start", "loss 0.9", "loss end", "max change",
+                    "err start", "err end", "ratio"])
+    for method, shape, iters, r in rows:
+        out.append(f"| {method} | {shape} | {iters} | {r['loss0']:.2e} | {r['near']:.2e} | {r['loss1']:.2e} | "
+                   f"{r['change']:.4f} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} |")
+    return out
+
+
 def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) -> str:
     h, w = plan.size
     out = [
@@ -281,6 +312,8 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         out += _variants_md(rows["variants"])
     if rows["line"]:
         out += _line_md(rows["line"])
+    if rows["nullspace"]:
+        out += _nullspace_md(rows["nullspace"])
     if rows["optimiser"]:
         out += _section("Optimiser choices",
                         "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "

@@ -55,3 +55,18 @@ def test_crytek_recovers_the_bump_2x_on_a_coarse_grid():
     before, after = footprint_error(case.half, case), footprint_error(out.depth, case)
     assert after * 2 <= before, f"footprint error {before:.4f} -> {after:.4f}"
     assert bool(torch.equal(out.depth[~case.free], case.half[~case.free])), "known pixels must not move"
+
+
+def test_nullspace_descent_only_lowers_the_loss_and_reports_its_section(tmp_path):
+    from benchmarks.recovery_nullspace import descend, near_truth_loss
+
+    case = make_case("bump", 24, 32)
+    target = ssao(case.true, case.K, method="sao", radius=0.5, soft=True)
+    r = descend(case, case.half, target, method="sao", radius=0.5, iterations=6)
+    assert r["loss1"] < r["loss0"] and 0.0 < r["change"] < 0.1
+    assert r["err0"] == pytest.approx(footprint_error(case.half, case))
+    assert near_truth_loss(case, target, method="sao", radius=0.5, fraction=1.0) == 0.0
+    out = tmp_path / "NULL.md"
+    assert recovery.main(["--quick", "--methods", "auerbach", "--sections", "nullspace", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "## Does the loss pin the height?" in text and "| auerbach | bump | 3 |" in text
