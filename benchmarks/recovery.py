@@ -37,7 +37,7 @@ import torch
 
 from ssao_torch import METHODS, ssao
 from ssao_torch.camera import valid_mask
-from ssao_torch.inverse import recover_depth, visibility_loss
+from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
@@ -206,6 +206,8 @@ def run(plan: Plan) -> dict[str, list]:
                 iters = plan.slow_iterations if slow else plan.nullspace_iterations
                 r = descend(case, case.half, target, method=method, radius=RADIUS, iterations=iters)
                 r["near"] = near_truth_loss(case, target, method=method, radius=RADIUS)
+                r["prior_true"] = float(smoothness_energy(case.true, valid_mask(case.plane)))
+                r["prior_half"] = float(smoothness_energy(case.half, valid_mask(case.plane)))
                 rows["nullspace"].append((method, shape, iters, r))
                 _log(f"{method:10s} {shape:5s} nullspace {r}")
     return rows
@@ -273,12 +275,16 @@ def _nullspace_md(rows: list) -> list[str]:
                    "90 % of the way from the plane to the truth; max change = the largest |depth - start| "
                    "(scene units; a pixel is 2 / fx = 0.033 wide at z = 2). A loss end far below loss 0.9 with a "
                    "ratio near 1 means depth maps near the start fit the target better than a nearly true "
-                   "shape: the loss does not pin the height, whatever the optimiser.",
+                   "shape: the loss does not pin the height, whatever the optimiser. prior true / prior half: "
+                   "`smoothness_energy` (the thin-plate prior of `recover_depth`, weight `smoothness`) of the true "
+                   "and the half shape; where prior true exceeds loss start + prior half, the objective at "
+                   "smoothness 1 prefers the half shape to the truth.",
                    ["method", "shape", "iterations", "loss start", "loss 0.9", "loss end", "max change",
-                    "err start", "err end", "ratio"])
+                    "err start", "err end", "ratio", "prior true", "prior half"])
     for method, shape, iters, r in rows:
         out.append(f"| {method} | {shape} | {iters} | {r['loss0']:.2e} | {r['near']:.2e} | {r['loss1']:.2e} | "
-                   f"{r['change']:.4f} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} |")
+                   f"{r['change']:.4f} | {r['err0']:.4f} | {r['err1']:.4f} | {r['ratio']:.2f} | "
+                   f"{r['prior_true']:.2e} | {r['prior_half']:.2e} |")
     return out
 
 
