@@ -38,7 +38,7 @@ from ..checks import check_depth, check_image, check_K
 from ..camera import orthonormal_basis
 from ..frame import build_frame
 from ..noise import pixel_noise
-from .scenes import CHUNK_RAYS, RayCaster, _primary, check_normal_mode, smooth_normals
+from .scenes import RayCaster, _primary, check_normal_mode, smooth_normals
 
 __all__ = ["ray_traced_ao", "height_field_ao", "cosine_directions", "REFERENCE_VERSION"]
 
@@ -54,6 +54,9 @@ _OFFSET = 2e-5
 _DEPTH_MARGIN = 1e-5
 #: elements per component of one height-field chunk (rays x steps x pixels)
 _CHUNK_ELEMENTS = 1 << 22
+#: rays traced per chunk of :func:`ray_traced_ao` (directions, origins and their float32
+#: copies for Embree, some 4 MB: within a core's share of a typical L2/L3 cache)
+_TRACE_CHUNK_RAYS = 1 << 16
 #: ray-traced references with more rays than this show a progress bar by default
 _PROGRESS_RAYS = 1 << 23
 
@@ -76,17 +79,53 @@ def cosine_directions(normals: Tensor, first: int, count: int, rays: int, seed: 
         (True, 0.67)
     """
     _, _, h, w = normals.shape
-    dtype, device = normals.dtype, normals.device
-    shift = pixel_noise(h, w, channels=2, seed=seed, dtype=torch.float64, device=device)  # (2, H, W)
-    i = torch.arange(first, first + count, dtype=torch.float64, device=device).view(-1, 1, 1)
-    x = torch.frac((i + 0.5) / rays + shift[0])  # (count, H, W) in [0, 1)
+    shift = pixel_noise(h, w, channels=2, seed=seed, dtype=torch.float64, device=normals.device)  # (2, H, W)
+    t, b = orthonormal_basis(normals)
+    x, y, z = (c.to(normals.dtype)[None, :, None] for c in _lattice(shift, first, count, rays))  # (1, count, 1, H, W)
+    return x * t.unsqueeze(1) + y * b.unsqueeze(1) + z * normals.unsqueeze(1)
+
+
+def _lattice(shift: Tensor, first: int, count: int, rays: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Rays ``first .. first + count - 1`` of the rotated lattice in the tangent frame.
+
+    Args:
+        shift: ``(2, *P)`` float64 per-pixel rotations in [0, 1) for any pixel layout ``P``
+            (an image ``(H, W)``, or the flat list of the pixels that are traced).
+
+    Returns:
+        the components ``x, y, z`` along the tangent, the bitangent and the normal, each
+        ``(count, *P)`` float64: cosine-weighted unit directions (Malley's method).
+    """
+    i = torch.arange(first, first + count, dtype=torch.float64, device=shift.device)
+    i = i.view(-1, *([1] * (shift.dim() - 1)))  # (count, 1, ...)
+    x = torch.frac((i + 0.5) / rays + shift[0])  # (count, *P) in [0, 1)
     y = torch.frac(i * _GOLDEN + shift[1])
     r, phi = torch.sqrt(x), 2.0 * math.pi * y
-    local = torch.stack((r * torch.cos(phi), r * torch.sin(phi), torch.sqrt(1.0 - x)), dim=1)  # (count, 3, H, W)
-    local = local.to(dtype).unsqueeze(0)  # (1, count, 3, H, W)
-    t, b = orthonormal_basis(normals)
-    n = normals.unsqueeze(1)  # (B, 1, 3, H, W)
-    return local[:, :, 0:1] * t.unsqueeze(1) + local[:, :, 1:2] * b.unsqueeze(1) + local[:, :, 2:3] * n
+    return r * torch.cos(phi), r * torch.sin(phi), torch.sqrt(1.0 - x)
+
+
+def _world_directions(local, frame: np.ndarray, R_t: np.ndarray) -> np.ndarray:
+    """World-space ray directions of pixel-list lattice components in their tangent frames.
+
+    The arithmetic is that of :func:`cosine_directions` (``x t + y b + z n`` summed left to
+    right, then the one matrix product by ``R^T``), so the rays are the same bit for bit.
+
+    Args:
+        local: ``x, y, z`` ``(c, N)`` float64 tensors from :func:`_lattice`.
+        frame: ``(3, 3, N)`` float64 view-space ``t, b, n`` of the N pixels.
+        R_t: ``(3, 3)`` the transposed camera-to-world rotation.
+
+    Returns:
+        ``(c * N, 3)`` float64 directions, ray index major.
+    """
+    x, y, z = (v.numpy() for v in local)
+    view = np.empty((x.shape[0], 3, x.shape[1]))  # (c, 3, N)
+    for k in range(3):
+        out = view[:, k]
+        np.multiply(x, frame[0, k], out=out)
+        out += y * frame[1, k]
+        out += z * frame[2, k]
+    return (view.transpose(0, 2, 1) @ R_t).reshape(-1, 3)
 
 
 def _check_count(name: str, value, minimum: int = 1) -> int:
@@ -158,10 +197,17 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     n_rays = n_view
     if normals == "smooth":
         n_rays = smooth_normals(mesh, face, origins + depth[:, None] * directions, n_view, R)  # (H*W, 3)
-    normals_image = torch.from_numpy(n_rays.T.reshape(1, 3, height, width).copy())  # float64
+    # the hemisphere of every traced pixel, as a flat list of N pixels (background is not
+    # traced): its lattice rotation and its tangent frame, computed once for all the rays
     hit_index = torch.from_numpy(np.flatnonzero(hit))
+    shift = pixel_noise(height, width, channels=2, seed=seed, dtype=torch.float64).flatten(1)[:, hit_index]  # (2, N)
+    n_hit = torch.from_numpy(np.ascontiguousarray(n_rays[hit].T)).view(1, 3, count, 1)  # float64
+    frame = torch.stack((*orthonormal_basis(n_hit), n_hit)).view(3, 3, count).numpy()  # (t b n, xyz, N)
+    R_t = R.T
 
-    per_chunk = max(1, CHUNK_RAYS // count)
+    # chunks of a few ray indices for all N pixels, each small enough for the directions,
+    # the origins and Embree's float32 copies of both to stay in the CPU's caches
+    per_chunk = max(1, _TRACE_CHUNK_RAYS // count)
     chunks = range(0, rays, per_chunk)
     if progress is None:
         progress = count * rays > _PROGRESS_RAYS
@@ -172,9 +218,7 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     unoccluded = np.zeros(count)
     for first in chunks:
         c = min(per_chunk, rays - first)
-        w_view = cosine_directions(normals_image, first, c, rays, seed)  # (1, c, 3, H, W)
-        w_view = w_view.flatten(3)[0, :, :, hit_index].permute(0, 2, 1).numpy()  # (c, N, 3)
-        w_world = (w_view @ R.T).reshape(-1, 3)  # (c * N, 3)
+        w_world = _world_directions(_lattice(shift, first, c, rays), frame, R_t)  # (c * N, 3)
         o = np.broadcast_to(start, (c, count, 3)).reshape(-1, 3)
         blocked = caster.occluded(o, w_world, radius).reshape(c, count)
         unoccluded += (~blocked).sum(axis=0)
