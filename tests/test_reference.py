@@ -248,3 +248,69 @@ class TestHeightField:
             height_field_ao(depth, K, R, steps=0)
         with pytest.raises(ValueError, match="normals"):
             height_field_ao(depth, K, R, normals=torch.zeros(1, 3, 4, 4, dtype=depth.dtype))
+
+
+def _slow_cosine_directions(normals, first, count, rays, seed):
+    """The image-shaped direction code ``ray_traced_ao`` used before it traced pixel lists."""
+    from ssao_torch.camera import orthonormal_basis
+    from ssao_torch.noise import pixel_noise
+
+    _, _, h, w = normals.shape
+    shift = pixel_noise(h, w, channels=2, seed=seed, dtype=torch.float64)  # (2, H, W)
+    i = torch.arange(first, first + count, dtype=torch.float64).view(-1, 1, 1)
+    x = torch.frac((i + 0.5) / rays + shift[0])
+    y = torch.frac(i * ((math.sqrt(5.0) - 1.0) / 2.0) + shift[1])
+    r, phi = torch.sqrt(x), 2.0 * math.pi * y
+    local = torch.stack((r * torch.cos(phi), r * torch.sin(phi), torch.sqrt(1.0 - x)), dim=1).to(normals.dtype)
+    local = local.unsqueeze(0)  # (1, count, 3, H, W)
+    t, b = orthonormal_basis(normals)
+    n = normals.unsqueeze(1)
+    return local[:, :, 0:1] * t.unsqueeze(1) + local[:, :, 1:2] * b.unsqueeze(1) + local[:, :, 2:3] * n
+
+
+def _slow_ray_traced_ao(mesh, K, height, width, radius, rays, pose, seed, normals):
+    """``ray_traced_ao`` as it was before it was made faster: every ray's direction built for
+    the whole image, one chunk of a million rays at a time (the slow reference)."""
+    from ssao_torch.truth.reference import _OFFSET
+    from ssao_torch.truth.scenes import CHUNK_RAYS, RayCaster, _primary, smooth_normals
+
+    caster = RayCaster(mesh)
+    depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, caster)
+    hit = face >= 0
+    vis = np.ones(height * width)
+    count = int(hit.sum())
+    points = origins[hit] + depth[hit, None] * directions[hit]
+    start = points + (_OFFSET * float(mesh.scale)) * (n_view[hit] @ R.T)
+    n_rays = n_view if normals == "face" else smooth_normals(mesh, face, origins + depth[:, None] * directions, n_view, R)
+    normals_image = torch.from_numpy(n_rays.T.reshape(1, 3, height, width).copy())
+    hit_index = torch.from_numpy(np.flatnonzero(hit))
+    per_chunk = max(1, CHUNK_RAYS // count)
+    unoccluded = np.zeros(count)
+    for first in range(0, rays, per_chunk):
+        c = min(per_chunk, rays - first)
+        w_view = _slow_cosine_directions(normals_image, first, c, rays, seed)
+        w_view = w_view.flatten(3)[0, :, :, hit_index].permute(0, 2, 1).numpy()  # (c, N, 3)
+        w_world = (w_view @ R.T).reshape(-1, 3)
+        o = np.broadcast_to(start, (c, count, 3)).reshape(-1, 3)
+        unoccluded += (~caster.occluded(o, w_world, radius).reshape(c, count)).sum(axis=0)
+    vis[hit] = unoccluded / rays
+    return torch.from_numpy(vis.reshape(1, 1, height, width).astype(np.float32))
+
+
+@pytest.mark.parametrize("name, normals, rays", [("contact", "face", 40), ("thin", "smooth", 23), ("terrain", "face", 9)])
+def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, monkeypatch):
+    """The fast path traces the very same rays: identical visibility, not just close (the
+    harness caches references by version, and the accuracy reports depend on them). Small
+    chunks of a few ray indices each, the last one partial, exercise the chunking."""
+    from ssao_torch.truth import reference
+    from ssao_torch.truth.scenes import load_scene
+
+    monkeypatch.setattr(reference, "_TRACE_CHUNK_RAYS", 3000)
+
+    scene = load_scene(name)
+    h, w = 24, 32
+    K = scene.intrinsics(h, w)
+    fast = ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays=rays, pose=scene.pose, seed=5, normals=normals)
+    slow = _slow_ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays, scene.pose, 5, normals)
+    assert (fast < 1).float().mean() > 0.2  # a real test: many pixels are occluded
+    assert torch.equal(fast, slow)
