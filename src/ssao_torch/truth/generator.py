@@ -1,0 +1,323 @@
+"""Random training scenes: arrangements of primitives, random cameras and radii, from a seed.
+
+A learned method needs many scenes that are neither the built-in ones (the tuning set) nor
+the held-out ones (the scoring set) of :mod:`ssao_torch.truth.scenes`; this module draws them
+and never builds either set. Each scene is a floor (0.2 thick, like the built-in ones), with
+probability a back wall and a side wall (a room corner), and 4 to 12 parts of these kinds
+(:data:`KINDS`), placed in the square ``[-2, 2]^2`` on the floor or stacked on another part:
+
+* ``box``, ``sphere``, ``cylinder`` (standing or lying), ``torus`` (lying or on edge):
+  contacts and creases of every curvature;
+* ``pole``: a thin cylinder, standing or leaning, and ``clutter``: a heap of small boxes
+  and cylinders: geometry thinner than the radius, what the depth buffer shows worst;
+* ``slab``: a plate over a gap, on two blocks or four legs (a bridge, a table, a shelf):
+  the overhangs and the space under them that the depth buffer hides;
+* ``stairs``: repeated concave and convex edges.
+
+The camera looks at a random point among the parts from a random azimuth, distance and
+height (so its pitch varies from grazing to steeply down), with a random horizontal field of
+view. The whole scene (mesh, camera, radius) is then scaled by a log-uniform factor, so
+the same shapes come at many scales in scene units; the AO radius is a log-uniform
+fraction of the layout too. A view is kept only when enough of its pixels see a surface,
+those surfaces face the camera (the eye is not inside a part) and some of them are
+occluded (:func:`view_is_usable`); otherwise the camera, then the arrangement, is drawn
+again from the same random stream, so the scene is still a function of the seed.
+
+Everything comes from one ``numpy.random.Generator`` seeded with ``(SALT, seed)``: the same
+seed gives the same mesh, camera and radius on every machine (trimesh's primitives and
+:func:`~ssao_torch.truth.scenes.look_at` are deterministic). A scene's name is
+``"generated-<seed>"``, which no built-in or held-out scene can have.
+
+:func:`generated_sample` renders a scene (depth, intrinsics and normals through
+:func:`~ssao_torch.truth.scenes.scene_views`, the reference through
+:func:`~ssao_torch.truth.reference.ray_traced_ao`) and keeps it in an ``.npz`` file keyed
+by the seed, the image size, the rays and the versions of this generator and of the
+reference, so that a training set is traced once.
+
+Example:
+    >>> scene = random_scene(3)
+    >>> scene.name, scene.radius > 0, len(scene.mesh.faces) > 100
+    ('generated-3', True, True)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from torch import Tensor
+
+from .scenes import RayCaster, Scene, _box, _floor, _merge, _on, _rotated, look_at, scene_views
+
+__all__ = ["KINDS", "GENERATOR_VERSION", "Sample", "random_scene", "view_is_usable", "generated_sample"]
+
+#: bumped whenever the scene drawn for a seed changes (cache keys use it)
+GENERATOR_VERSION = 1
+#: mixed into every seed, so that the generator's streams differ from any other use of a seed
+SALT = 0x5CE9E5
+#: the kinds of part a scene is made of
+KINDS = ("box", "sphere", "cylinder", "torus", "pole", "clutter", "slab", "stairs")
+#: parts per scene (inclusive range)
+PARTS = (4, 12)
+#: a usable view: at least this fraction of pixels see a surface ...
+MIN_VALID = 0.5
+#: ... at least this fraction of those face the camera (front faces: the eye is outside every part) ...
+MIN_FRONT = 0.98
+#: ... and their mean visibility is below this (some occlusion), by a coarse trace of the view
+MAX_MEAN_VISIBILITY = 0.97
+#: the coarse trace that checks a view: image size (rows, columns) and rays per pixel
+CHECK_SIZE, CHECK_RAYS = (12, 16), 32
+#: camera draws per arrangement, and arrangements per seed, before giving up
+CAMERA_TRIES, ARRANGEMENT_TRIES = 40, 20
+
+_LAYOUT = 2.0  # parts lie in [-_LAYOUT, _LAYOUT]^2 (unit scale)
+_WALL = 2.6  # the walls' inner faces: y = _WALL (back), x = -_WALL (side)
+
+
+# --------------------------------------------------------------------------- parts
+
+
+def _spot(rng: np.random.Generator, placed: list) -> tuple[float, float, float]:
+    """Where the next part rests: ``(x, y, z)`` on the floor, or on top of a piece placed before."""
+    if placed and rng.random() < 0.25:  # stacked
+        below = placed[int(rng.integers(len(placed)))]
+        cx, cy = below.bounds.mean(axis=0)[:2] + rng.uniform(-0.05, 0.05, 2)
+        return float(cx), float(cy), float(below.bounds[1, 2])
+    x, y = rng.uniform(-_LAYOUT, _LAYOUT, 2)
+    return float(x), float(y), 0.0
+
+
+def _cylinder(radius: float, height: float, sections: int = 24) -> trimesh.Trimesh:
+    return trimesh.creation.cylinder(radius=radius, height=height, sections=sections)
+
+
+def _part(kind: str, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """One part of ``kind`` about the origin, resting on ``z = 0``, turned about z (unit scale)."""
+    if kind == "box":
+        pieces = [_box(rng.uniform(0.1, 1.0, 3), (0, 0, 0))]
+    elif kind == "sphere":
+        pieces = [trimesh.creation.icosphere(subdivisions=int(rng.integers(2, 4)), radius=rng.uniform(0.1, 0.5))]
+    elif kind == "cylinder":
+        piece = _cylinder(rng.uniform(0.05, 0.35), rng.uniform(0.2, 1.2))
+        pieces = [_rotated(piece, 90, (1, 0, 0)) if rng.random() < 0.5 else piece]  # lying or standing
+    elif kind == "torus":
+        major = rng.uniform(0.2, 0.5)
+        piece = trimesh.creation.torus(major, major * rng.uniform(0.15, 0.45), major_sections=32, minor_sections=16)
+        pieces = [_rotated(piece, 90, (1, 0, 0)) if rng.random() < 0.3 else piece]  # on edge or lying
+    elif kind == "pole":
+        piece = _cylinder(rng.uniform(0.01, 0.05), rng.uniform(0.6, 2.0), sections=12)
+        pieces = [_rotated(piece, rng.uniform(0, 30), (1, 0, 0))]  # up to 30 degrees off vertical
+    elif kind == "clutter":
+        pieces = []
+        for _ in range(int(rng.integers(4, 11))):
+            piece = _box(rng.uniform(0.04, 0.25, 3), (0, 0, 0)) if rng.random() < 0.6 else \
+                _cylinder(rng.uniform(0.02, 0.1), rng.uniform(0.05, 0.3), sections=16)
+            pieces.append(_on(_rotated(piece, rng.uniform(0, 180), (0, 0, 1)), *rng.uniform(-0.4, 0.4, 2)))
+    elif kind == "slab":
+        pieces = _slab(rng)
+    elif kind == "stairs":
+        pieces = _stairs(rng)
+    else:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    turn = trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * math.pi), (0, 0, 1))
+    for piece in pieces:
+        piece.apply_transform(turn)
+    low = min(piece.bounds[0, 2] for piece in pieces)
+    for piece in pieces:
+        piece.apply_translation((0, 0, -low))
+    return pieces
+
+
+def _slab(rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """A plate over a gap: on two blocks (a bridge) or four thin legs (a table)."""
+    w, d, t = rng.uniform(0.5, 1.6), rng.uniform(0.3, 1.0), rng.uniform(0.02, 0.1)
+    lift = rng.uniform(0.08, 0.9)  # the gap under the plate
+    pieces = [_box((w, d, t), (0, 0, lift + t / 2))]
+    if rng.random() < 0.5:
+        block = rng.uniform(0.08, 0.3)
+        pieces += [_box((block, d, lift), (s * (w - block) / 2, 0, lift / 2)) for s in (-1, 1)]
+    else:
+        leg = rng.uniform(0.02, 0.06)
+        pieces += [_box((leg, leg, lift), (sx * (w - leg) / 2, sy * (d - leg) / 2, lift / 2))
+                   for sx in (-1, 1) for sy in (-1, 1)]
+    return pieces
+
+
+def _stairs(rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """3 to 7 steps, each a block from the floor to its tread."""
+    steps, tread, riser, width = int(rng.integers(3, 8)), rng.uniform(0.2, 0.45), rng.uniform(0.1, 0.25), rng.uniform(0.6, 2.0)
+    return [_box((width, tread, riser * (i + 1)), (0, tread * i, riser * (i + 1) / 2)) for i in range(steps)]
+
+
+def _arrangement(rng: np.random.Generator) -> tuple[list, tuple[str, ...], tuple[bool, bool]]:
+    """The floor, the walls drawn and the parts: ``(meshes, kinds of the parts, (back, side))``."""
+    parts = [_floor(-8, 8, -8, 8)]
+    walls = (bool(rng.random() < 0.4), bool(rng.random() < 0.3))
+    if walls[0]:
+        parts.append(_box((16, 0.3, 3), (0, _WALL + 0.15, 1.5)))
+    if walls[1]:
+        parts.append(_box((0.3, 16, 3), (-_WALL - 0.15, 0, 1.5)))
+    kinds = tuple(str(k) for k in rng.choice(KINDS, size=int(rng.integers(PARTS[0], PARTS[1] + 1))))
+    placed = []  # the parts' pieces, that later parts may stand on
+    for kind in kinds:
+        pieces = _part(kind, rng)
+        x, y, z = _spot(rng, placed)
+        centre = np.mean([p.bounds.mean(axis=0) for p in pieces], axis=0)
+        for piece in pieces:
+            piece.apply_translation((x - centre[0], y - centre[1], z))
+        placed += pieces
+    return parts + placed, kinds, walls
+
+
+def _camera(rng: np.random.Generator, walls: tuple[bool, bool]) -> tuple[np.ndarray, float] | None:
+    """A pose looking at a point among the parts and a field of view, or None (behind a wall)."""
+    target = np.array([*rng.uniform(-0.8 * _LAYOUT, 0.8 * _LAYOUT, 2), rng.uniform(0.0, 0.6)])
+    azimuth, distance, height = rng.uniform(0, 2 * math.pi), rng.uniform(1.5, 5.0), rng.uniform(0.3, 3.5)
+    eye = target + np.array([distance * math.cos(azimuth), distance * math.sin(azimuth), 0.0])
+    eye[2] = height
+    fov = float(rng.uniform(40.0, 90.0))
+    if (walls[0] and eye[1] > _WALL - 0.2) or (walls[1] and eye[0] < -_WALL + 0.2):
+        return None
+    return look_at(eye, target), fov
+
+
+# --------------------------------------------------------------------------- scenes
+
+
+def view_is_usable(scene: Scene) -> bool:
+    """Whether a scene's camera sees a sensible view, by a coarse look at it.
+
+    At :data:`CHECK_SIZE` pixels: at least :data:`MIN_VALID` of them see a surface, at least
+    :data:`MIN_FRONT` of those see a front face (a camera inside a closed part sees only
+    back faces) and their mean ray-traced visibility (:data:`CHECK_RAYS` rays) is below
+    :data:`MAX_MEAN_VISIBILITY`: the view holds some occlusion to learn from.
+    """
+    from .reference import ray_traced_ao
+    from .scenes import camera_rays
+
+    h, w = CHECK_SIZE
+    K = scene.intrinsics(h, w)
+    origins, directions, _ = camera_rays(K, h, w, scene.pose)
+    caster = RayCaster(scene.mesh)
+    _, face = caster.first_hit(origins, directions)
+    hit = face >= 0
+    if hit.mean() < MIN_VALID:
+        return False
+    front = (scene.mesh.face_normals[face[hit]] * directions[hit]).sum(axis=1) < 0
+    if front.mean() < MIN_FRONT:
+        return False
+    vis = ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays=CHECK_RAYS, pose=scene.pose)
+    return float(vis.flatten()[torch.from_numpy(hit)].mean()) < MAX_MEAN_VISIBILITY
+
+
+def random_scene(seed: int) -> Scene:
+    """The training scene of ``seed``: random parts, camera, scale and radius (module docstring).
+
+    Args:
+        seed: an int >= 0; the same seed gives the same scene.
+
+    Returns:
+        a :class:`~ssao_torch.truth.scenes.Scene` named ``"generated-<seed>"``, its mesh in
+        world space (z up, the floor at ``z = 0``), a usable view (:func:`view_is_usable`).
+
+    Raises:
+        ValueError: ``seed`` is not an int >= 0.
+        RuntimeError: no usable view after :data:`ARRANGEMENT_TRIES` arrangements of
+            :data:`CAMERA_TRIES` cameras each.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    rng = np.random.default_rng([SALT, seed])
+    for _ in range(ARRANGEMENT_TRIES):
+        parts, kinds, walls = _arrangement(rng)
+        mesh = _merge(parts)
+        scale = float(math.exp(rng.uniform(math.log(0.25), math.log(4.0))))  # scene units per layout unit
+        radius = float(math.exp(rng.uniform(math.log(0.15), math.log(1.0))))  # layout units
+        mesh.apply_scale(scale)
+        description = f"{len(kinds)} parts ({', '.join(sorted(set(kinds)))}), walls {walls}, scale {scale:.3g}"
+        for _ in range(CAMERA_TRIES):
+            camera = _camera(rng, walls)
+            if camera is None:
+                continue
+            pose, fov = camera
+            pose[:3, 3] *= scale
+            scene = Scene(name=f"generated-{seed}", mesh=mesh, pose=pose, fov_degrees=fov, radius=radius * scale,
+                          description=description)
+            if view_is_usable(scene):
+                return scene
+    raise RuntimeError(f"no usable view for seed {seed} after {ARRANGEMENT_TRIES} arrangements")
+
+
+# --------------------------------------------------------------------------- samples
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One rendered training view.
+
+    Attributes:
+        name: the scene's name, ``"generated-<seed>"``.
+        depth: ``(1, 1, H, W)`` float32 linear depth (0 = background).
+        K: ``(3, 3)`` float32 intrinsics in pixels.
+        normals: ``(1, 3, H, W)`` float32 true view-space face normals (0 on background).
+        visibility: ``(1, 1, H, W)`` float32 ray-traced reference in [0, 1] (1 on background).
+        radius: the AO radius in scene units.
+    """
+
+    name: str
+    depth: Tensor
+    K: Tensor
+    normals: Tensor
+    visibility: Tensor
+    radius: float
+
+
+def _render(seed: int, height: int, width: int, rays: int, ray_seed: int) -> Sample:
+    from .reference import ray_traced_ao
+
+    scene = random_scene(seed)
+    depth, K, normals = scene_views(scene, height, width)
+    visibility = ray_traced_ao(scene.mesh, K, height, width, scene.radius, rays=rays, pose=scene.pose, seed=ray_seed)
+    return Sample(scene.name, depth, K, normals, visibility, scene.radius)
+
+
+def generated_sample(seed: int, height: int, width: int, *, rays: int = 256, ray_seed: int = 0,
+                     cache_dir: str | Path | None = None) -> Sample:
+    """The rendered view of :func:`random_scene` ``(seed)`` and its ray-traced reference.
+
+    Args:
+        seed: the scene's seed (an int >= 0).
+        height, width: image size in pixels.
+        rays, ray_seed: rays per pixel and seed of :func:`~ssao_torch.truth.reference.ray_traced_ao`.
+        cache_dir: a folder of ``.npz`` files (created if missing), or None: no cache. A
+            file's name holds the seed and a hash of every argument and of
+            :data:`GENERATOR_VERSION` and ``REFERENCE_VERSION``; it is written atomically.
+
+    Returns:
+        a :class:`Sample`; read from the cache when it holds it (then the same arrays).
+    """
+    from .reference import REFERENCE_VERSION
+
+    if cache_dir is None:
+        return _render(seed, height, width, rays, ray_seed)
+    key = {"seed": seed, "height": height, "width": width, "rays": rays, "ray_seed": ray_seed,
+           "generator": GENERATOR_VERSION, "reference": REFERENCE_VERSION}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
+    path = Path(cache_dir) / f"generated-{seed}-{digest}.npz"
+    if path.is_file():
+        with np.load(path) as data:
+            arrays = {name: torch.from_numpy(data[name]) for name in ("depth", "K", "normals", "visibility")}
+            return Sample(str(data["name"]), radius=float(data["radius"]), **arrays)
+    sample = _render(seed, height, width, rays, ray_seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, name=sample.name, radius=sample.radius, depth=sample.depth.numpy(), K=sample.K.numpy(),
+                        normals=sample.normals.numpy(), visibility=sample.visibility.numpy())
+    tmp.replace(path)  # a killed run never leaves a truncated file
+    return sample
