@@ -165,6 +165,8 @@ class TestRayTraced:
             ray_traced_ao(trimesh.creation.box(), K, 4, 4, 0.0)
         with pytest.raises(ValueError, match="rays"):
             ray_traced_ao(trimesh.creation.box(), K, 4, 4, 1.0, rays=0)
+        with pytest.raises(ValueError, match="threads must be an int >= 1"):
+            ray_traced_ao(trimesh.creation.box(), K, 4, 4, 1.0, threads=0)
 
 
 class TestHeightField:
@@ -297,8 +299,9 @@ def _slow_ray_traced_ao(mesh, K, height, width, radius, rays, pose, seed, normal
     return torch.from_numpy(vis.reshape(1, 1, height, width).astype(np.float32))
 
 
-@pytest.mark.parametrize("name, normals, rays", [("contact", "face", 40), ("thin", "smooth", 23), ("terrain", "face", 9)])
-def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, monkeypatch):
+@pytest.mark.parametrize("name, normals, rays, threads", [("contact", "face", 40, 1), ("thin", "smooth", 23, 3),
+                                                          ("terrain", "face", 9, 2)])
+def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, threads, monkeypatch):
     """The fast path traces the very same rays: identical visibility, not just close (the
     harness caches references by version, and the accuracy reports depend on them). Small
     chunks of a few ray indices each, the last one partial, exercise the chunking."""
@@ -310,7 +313,8 @@ def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, monke
     scene = load_scene(name)
     h, w = 24, 32
     K = scene.intrinsics(h, w)
-    fast = ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays=rays, pose=scene.pose, seed=5, normals=normals)
+    fast = ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays=rays, pose=scene.pose, seed=5, normals=normals,
+                         threads=threads)
     slow = _slow_ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays, scene.pose, 5, normals)
     assert (fast < 1).float().mean() > 0.2  # a real test: many pixels are occluded
     assert torch.equal(fast, slow)

@@ -26,6 +26,7 @@ variance than independent rays. Same seed, same pixel: same rays, in both refere
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -142,7 +143,8 @@ def _check_positive(name: str, value, allow_inf: bool = False) -> float:
 
 
 def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: float, rays: int = 256,
-                  pose=None, seed: int = 0, progress: bool | None = None, normals: str = "face") -> Tensor:
+                  pose=None, seed: int = 0, progress: bool | None = None, normals: str = "face",
+                  threads: int | None = None) -> Tensor:
     """Ambient visibility of each pixel's first hit, ray traced against the full mesh.
 
     Every valid pixel casts ``rays`` cosine-weighted rays (see the module docstring) about
@@ -169,6 +171,9 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
         seed: the rays' seed; the result is deterministic for a seed.
         progress: a tqdm bar over ray chunks; None = on when more than 8M rays are cast.
         normals: ``"face"`` or ``"smooth"`` (above).
+        threads: how many threads trace chunks of rays at once (embreex releases the GIL
+            while Embree traces); None = ``torch.get_num_threads()``. The result is the
+            same for every count: each chunk's unoccluded rays are counted exactly.
 
     Returns:
         ``(1, 1, H, W)`` float32 visibility in [0, 1]; 1 on background.
@@ -184,6 +189,7 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     radius = _check_positive("radius", radius)
     rays = _check_count("rays", rays)
     normals = check_normal_mode(normals)
+    threads = torch.get_num_threads() if threads is None else _check_count("threads", threads)
     caster = RayCaster(mesh)
     depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, caster)
     hit = face >= 0  # (H*W,)
@@ -208,20 +214,25 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     # chunks of a few ray indices for all N pixels, each small enough for the directions,
     # the origins and Embree's float32 copies of both to stay in the CPU's caches
     per_chunk = max(1, _TRACE_CHUNK_RAYS // count)
-    chunks = range(0, rays, per_chunk)
-    if progress is None:
-        progress = count * rays > _PROGRESS_RAYS
-    if progress:
-        tqdm = require("tqdm", "truth").tqdm
 
-        chunks = tqdm(chunks, desc="ray-traced AO", unit="chunk")
-    unoccluded = np.zeros(count)
-    for first in chunks:
+    def trace(first: int) -> np.ndarray:
+        """``(N,)`` how many of rays ``first .. first + c - 1`` of each pixel are unoccluded."""
         c = min(per_chunk, rays - first)
         w_world = _world_directions(_lattice(shift, first, c, rays), frame, R_t)  # (c * N, 3)
         o = np.broadcast_to(start, (c, count, 3)).reshape(-1, 3)
-        blocked = caster.occluded(o, w_world, radius).reshape(c, count)
-        unoccluded += (~blocked).sum(axis=0)
+        return (~caster.occluded(o, w_world, radius)).reshape(c, count).sum(axis=0)
+
+    if progress is None:
+        progress = count * rays > _PROGRESS_RAYS
+    starts = range(0, rays, per_chunk)
+    parallel = threads > 1 and len(starts) > 1 and caster.backend == "embree"  # embreex releases the GIL in queries
+    with ThreadPoolExecutor(threads if parallel else 1) as pool:
+        counts = pool.map(trace, starts) if parallel else map(trace, starts)
+        if progress:
+            tqdm = require("tqdm", "truth").tqdm
+
+            counts = tqdm(counts, total=len(starts), desc="ray-traced AO", unit="chunk")
+        unoccluded = sum(counts, np.zeros(count))  # integer counts: exact in any order
     vis[hit] = unoccluded / rays
     return torch.from_numpy(vis.reshape(1, 1, height, width).astype(np.float32))
 
