@@ -318,3 +318,15 @@ def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, threa
     slow = _slow_ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays, scene.pose, 5, normals)
     assert (fast < 1).float().mean() > 0.2  # a real test: many pixels are occluded
     assert torch.equal(fast, slow)
+
+
+def test_speed_benchmark_measures_both_throughputs():
+    """``python -m benchmarks.reference_speed`` on a tiny view: the replayed rays are the
+    traced ones, and both rates come out in the report."""
+    from benchmarks import reference_speed
+
+    got = reference_speed.measure("corner", 12, 16, 8, threads=2, repeats=1)
+    assert got["rays"] % 8 == 0 and 0 < got["rays"] <= 12 * 16 * 8
+    assert got["end_to_end"] > 0 and got["embree"] > 0
+    text = reference_speed.report([("corner", 2, got)], 12, 16, 8, 1, (0.0, 0.0, 0.0), 1.0)
+    assert "python -m benchmarks.reference_speed --out docs/REFERENCE_SPEED.md" in text and "| corner | 2 |" in text
