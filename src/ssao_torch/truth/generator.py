@@ -24,8 +24,10 @@ occluded (:func:`view_is_usable`); otherwise the camera, then the arrangement, i
 again from the same random stream, so the scene is still a function of the seed.
 
 Everything comes from one ``numpy.random.Generator`` seeded with ``(SALT, seed)``: the same
-seed gives the same mesh, camera and radius on every machine (trimesh's primitives and
-:func:`~ssao_torch.truth.scenes.look_at` are deterministic). A scene's name is
+seed gives the same mesh, camera and radius (trimesh's primitives and
+:func:`~ssao_torch.truth.scenes.look_at` are deterministic, and so is the usability check
+for one build of Embree; a view whose coarse check falls right on a threshold could be
+judged otherwise by another build, or by trimesh's own intersector without embreex). A scene's name is
 ``"generated-<seed>"``, which no built-in or held-out scene can have.
 
 :func:`generated_sample` renders a scene (depth, intrinsics and normals through

@@ -55,8 +55,9 @@ _OFFSET = 2e-5
 _DEPTH_MARGIN = 1e-5
 #: elements per component of one height-field chunk (rays x steps x pixels)
 _CHUNK_ELEMENTS = 1 << 22
-#: rays traced per chunk of :func:`ray_traced_ao` (directions, origins and their float32
-#: copies for Embree, some 4 MB: within a core's share of a typical L2/L3 cache)
+#: rays traced per chunk of :func:`ray_traced_ao`: a chunk's temporaries (directions,
+#: origins, their float32 copies for Embree: a few MB) stay in the caches and are reused
+#: by the allocator; much larger chunks page-fault many times more (``getrusage`` minor faults)
 _TRACE_CHUNK_RAYS = 1 << 16
 #: ray-traced references with more rays than this show a progress bar by default
 _PROGRESS_RAYS = 1 << 23
