@@ -302,14 +302,14 @@ def _slow_ray_traced_ao(mesh, K, height, width, radius, rays, pose, seed, normal
 @pytest.mark.parametrize("name, normals, rays, threads", [("contact", "face", 40, 1), ("thin", "smooth", 23, 3),
                                                           ("terrain", "face", 9, 2)])
 def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, threads, monkeypatch):
-    """The fast path traces the very same rays: identical visibility, not just close (the
-    harness caches references by version, and the accuracy reports depend on them). Small
-    chunks of a few ray indices each, the last one partial, exercise the chunking."""
+    """The fast path traces the very same rays: the same float32 origins and directions reach
+    Embree, and the visibility is identical, not just close (the harness caches references
+    by version, and the accuracy reports depend on them). Small chunks of a few ray indices
+    each, the last one partial, exercise the chunking; on several threads too."""
     from ssao_torch.truth import reference
-    from ssao_torch.truth.scenes import load_scene
+    from ssao_torch.truth.scenes import RayCaster, load_scene
 
     monkeypatch.setattr(reference, "_TRACE_CHUNK_RAYS", 3000)
-
     scene = load_scene(name)
     h, w = 24, 32
     K = scene.intrinsics(h, w)
@@ -318,6 +318,26 @@ def test_ray_traced_is_bit_for_bit_the_slow_reference(name, normals, rays, threa
     slow = _slow_ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays, scene.pose, 5, normals)
     assert (fast < 1).float().mean() > 0.2  # a real test: many pixels are occluded
     assert torch.equal(fast, slow)
+
+    occluded = RayCaster.occluded
+    chunks = []  # the rays of each query, in Embree's float32, ray index major in both paths
+
+    def recording(self, origins, directions, max_distance):
+        chunks.append((np.asarray(origins, np.float32), np.asarray(directions, np.float32)))
+        return occluded(self, origins, directions, max_distance)
+
+    monkeypatch.setattr(RayCaster, "occluded", recording)
+    rays_of = {}
+    for key, run in (("fast", lambda: ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays=rays, pose=scene.pose,
+                                                     seed=5, normals=normals, threads=1)),
+                     ("slow", lambda: _slow_ray_traced_ao(scene.mesh, K, h, w, scene.radius, rays, scene.pose, 5,
+                                                          normals))):
+        chunks.clear()
+        run()
+        rays_of[key] = len(chunks), [np.concatenate([chunk[i] for chunk in chunks]) for i in (0, 1)]
+    assert rays_of["fast"][0] > 2 and rays_of["slow"][0] == 1
+    assert np.array_equal(rays_of["fast"][1][0], rays_of["slow"][1][0])  # origins
+    assert np.array_equal(rays_of["fast"][1][1], rays_of["slow"][1][1])  # directions
 
 
 def test_speed_benchmark_measures_both_throughputs():
