@@ -22,6 +22,7 @@ from .gtao import GTAOSettings, gtao_visibility
 from .crytek import CrytekSettings, crytek_visibility
 from .hemisphere import HemisphereSettings, hemisphere_visibility
 from .hbao import HBAOSettings, hbao_visibility
+from .learned import LearnedSettings, learned_visibility
 from .sao import SAOSettings, sao_visibility
 
 __all__ = ["METHODS", "Method", "REGISTRY"]
@@ -43,6 +44,7 @@ REGISTRY: dict[str, Method] = {
     "sao": Method(SAOSettings, sao_visibility),
     "gtao": Method(GTAOSettings, gtao_visibility),
     "bitmask": Method(BitmaskSettings, bitmask_visibility),
+    "learned": Method(LearnedSettings, learned_visibility),
 }
 
 #: The method names accepted by ``method=``: the registry's keys, oldest method first.

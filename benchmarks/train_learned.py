@@ -1,0 +1,189 @@
+"""Train the weights of method ``"learned"`` from scratch and write docs/LEARNED.md.
+
+    OMP_NUM_THREADS=2 python -m benchmarks.train_learned
+
+Data: generated scenes only (:func:`ssao_torch.truth.generator.generated_sample`), training
+seeds ``TRAIN_SEEDS`` and a disjoint validation split ``VAL_SEEDS`` that picks the epoch
+whose weights ship; the built-in and held-out scenes are used for neither (they score the
+method, ``ssao-torch eval``). Samples are traced once and cached under ``.cache/learned``.
+The features of :func:`ssao_torch.methods.learned.learned_features` have no parameters, so
+they are computed once per sample (normals reconstructed from depth, as the method sees them
+by default) and only the network is trained: Adam on the mean squared error over valid
+pixels, a cosine learning-rate schedule, every random draw from ``--seed``.
+
+Writes ``src/ssao_torch/methods/learned_weights.pt``, docs/LEARNED.md and (with matplotlib)
+docs/figures/learned_curve.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import torch
+
+from ssao_torch.frame import build_frame
+from ssao_torch.methods.learned import WEIGHTS_FILE, LearnedNet, learned_features
+from ssao_torch.truth.generator import generated_sample
+
+ROOT = Path(__file__).resolve().parent.parent
+CACHE = ROOT / ".cache" / "learned"
+REPORT = ROOT / "docs" / "LEARNED.md"
+FIGURE = ROOT / "docs" / "figures" / "learned_curve.png"
+
+#: training and validation scene seeds (disjoint; no built-in or held-out scene is generated)
+TRAIN_SEEDS = range(1000, 1400)
+VAL_SEEDS = range(5000, 5048)
+#: sample size (rows, columns) and reference rays per pixel
+SIZE, RAYS = (64, 80), 128
+
+
+def load_split(seeds: range) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Features, reference and valid mask of the samples of ``seeds`` (traced on first use).
+
+    Returns:
+        ``(N, FEATURES, H, W)`` float32 features, ``(N, 1, H, W)`` visibility, ``(N, 1, H, W)`` bool.
+    """
+    feats, targets, masks = [], [], []
+    for seed in seeds:
+        s = generated_sample(seed, *SIZE, rays=RAYS, cache_dir=CACHE)
+        frame = build_frame(s.depth, s.K.unsqueeze(0))
+        with torch.no_grad():
+            feats.append(learned_features(frame, torch.tensor([s.radius], dtype=torch.float32)))
+        targets.append(s.visibility)
+        masks.append(frame.valid)
+    return torch.cat(feats), torch.cat(targets), torch.cat(masks)
+
+
+def psnr(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> float:
+    """Mean over images of the PSNR (dB, peak 1) over each image's valid pixels."""
+    err = ((pred - target) ** 2 * valid).flatten(1).sum(1) / valid.flatten(1).sum(1).clamp_min(1)
+    return float((-10.0 * torch.log10(err.clamp_min(1e-10))).mean())
+
+
+def evaluate(net: LearnedNet, feats, targets, masks) -> float:
+    with torch.no_grad():
+        pred = torch.cat([net(feats[i:i + 16]) for i in range(0, len(feats), 16)])
+    return psnr(pred, targets, masks)
+
+
+def train(args) -> dict:
+    torch.manual_seed(args.seed)
+    t0 = time.perf_counter()
+    train_x, train_y, train_m = load_split(TRAIN_SEEDS[:args.train])
+    val_x, val_y, val_m = load_split(VAL_SEEDS)
+    data_s = time.perf_counter() - t0
+    net = LearnedNet()
+    params = sum(p.numel() for p in net.parameters())
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    steps_per_epoch = math.ceil(len(train_x) / args.batch)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=args.epochs * steps_per_epoch)
+    g = torch.Generator().manual_seed(args.seed)
+    curve, best = [], (-math.inf, None, 0)
+    t1 = time.perf_counter()
+    for epoch in range(1, args.epochs + 1):
+        order = torch.randperm(len(train_x), generator=g)
+        total = 0.0
+        for i in range(0, len(order), args.batch):
+            idx = order[i:i + args.batch]
+            x, y, m = train_x[idx], train_y[idx], train_m[idx]
+            # random flips keep the features' meaning (they are per-pixel, except the 3 x 3 layer's context)
+            if torch.rand((), generator=g) < 0.5:
+                x, y, m = x.flip(-1), y.flip(-1), m.flip(-1)
+            loss = ((net(x) - y) ** 2 * m).sum() / m.sum().clamp_min(1)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss.detach()) * len(idx)
+        val = evaluate(net, val_x, val_y, val_m)
+        train_psnr = -10.0 * math.log10(max(total / len(train_x), 1e-10))
+        curve.append((epoch, train_psnr, val, time.perf_counter() - t1))
+        print(f"epoch {epoch:3d}  train {train_psnr:6.2f} dB  val {val:6.2f} dB  {curve[-1][3]:6.0f} s", flush=True)
+        if val > best[0]:
+            best = (val, {k: v.clone() for k, v in net.state_dict().items()}, epoch)
+        if time.perf_counter() - t1 > args.minutes * 60:
+            print(f"stopping after {args.minutes} minutes", flush=True)
+            break
+    return dict(params=params, curve=curve, best=best, data_s=data_s, train_s=time.perf_counter() - t1,
+                n_train=len(train_x), n_val=len(val_x), net=net)
+
+
+def write_report(args, result: dict) -> None:
+    val, state, epoch = result["best"]
+    lines = [
+        "# Method \"learned\": training",
+        "",
+        "Written by `OMP_NUM_THREADS=2 python -m benchmarks.train_learned` "
+        f"(`--seed {args.seed} --epochs {args.epochs} --train {args.train} --batch {args.batch} --lr {args.lr}`).",
+        "The method is described in `src/ssao_torch/methods/learned.py`; its scores against the ray tracer "
+        "on the built-in and held-out scenes are in the harness's reports.",
+        "",
+        "## Data",
+        "",
+        f"- training: {result['n_train']} generated scenes, seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.start + result['n_train'] - 1} "
+        f"of `ssao_torch.truth.generator.generated_sample`, {SIZE[0]} x {SIZE[1]} pixels, {RAYS} rays per pixel;",
+        f"- validation (picks the epoch): {result['n_val']} generated scenes, seeds {VAL_SEEDS.start}..{VAL_SEEDS.stop - 1}, same size;",
+        "- no built-in or held-out scene is used for training or model selection.",
+        "",
+        "## Network",
+        "",
+        f"- `LearnedNet()`: {result['params']} parameters; weights file "
+        f"`src/ssao_torch/methods/{WEIGHTS_FILE.name}` ({WEIGHTS_FILE.stat().st_size} bytes).",
+        f"- Adam, learning rate {args.lr} with a cosine schedule, batches of {args.batch} images, mean squared error over valid pixels.",
+        "",
+        "## Training curve",
+        "",
+        f"PSNR in dB (peak 1) over valid pixels; the shipped weights are epoch {epoch} (best validation, {val:.2f} dB).",
+        "",
+        "| epoch | train | validation | seconds |",
+        "|---:|---:|---:|---:|",
+    ]
+    lines += [f"| {e} | {t:.2f} | {v:.2f} | {s:.0f} |" for e, t, v, s in result["curve"]]
+    lines += ["", f"Wall time: data (trace or cache read, features) {result['data_s']:.0f} s, "
+              f"training {result['train_s']:.0f} s.", ""]
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        FIGURE.parent.mkdir(parents=True, exist_ok=True)
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        e = [c[0] for c in result["curve"]]
+        ax.plot(e, [c[1] for c in result["curve"]], label="train")
+        ax.plot(e, [c[2] for c in result["curve"]], label="validation")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("PSNR (dB)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(FIGURE, dpi=100)
+        plt.close(fig)
+        lines += [f"![training curve](figures/{FIGURE.name})", ""]
+    except ImportError:
+        pass
+    REPORT.write_text("\n".join(lines))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--train", type=int, default=len(TRAIN_SEEDS), help="training scenes (from the first seed)")
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=3e-3)
+    parser.add_argument("--minutes", type=float, default=12.0, help="stop after this much training wall time")
+    parser.add_argument("--no-write", action="store_true", help="train and print only")
+    args = parser.parse_args(argv)
+    result = train(args)
+    if args.no_write:
+        return
+    _, state, _ = result["best"]
+    net = result["net"]
+    torch.save({"state_dict": state, "hidden": net.hidden, "context": net.context}, WEIGHTS_FILE)
+    write_report(args, result)
+    print(f"wrote {WEIGHTS_FILE} and {REPORT}")
+
+
+if __name__ == "__main__":
+    main()

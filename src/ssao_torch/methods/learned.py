@@ -1,0 +1,220 @@
+"""Learned SSAO: a small network on scale-free depth-buffer features, trained on the ray tracer.
+
+NNAO (D. Holden, J. Saito, T. Komura, 2016, "Neural Network Ambient Occlusion") and Deep
+Shading (O. Nalbach, E. Arabadzhiyska, D. Mehta, H.-P. Seidel, T. Ritschel, 2017) learned
+ambient occlusion from depth and normals. This method does the same on the library's own
+ground truth: the weights are fitted by ``python -m benchmarks.train_learned`` to the
+ray-traced visibility (:func:`ssao_torch.truth.reference.ray_traced_ao`) of generated scenes
+(:mod:`ssao_torch.truth.generator`), never the built-in or held-out scenes; the data, the
+network's size and the training curve are in docs/LEARNED.md.
+
+The pipeline, read top to bottom:
+
+1. **Features** (:func:`learned_features`), per pixel ``p`` with normal ``n`` and radius ``R``:
+   a fixed kernel of :data:`SAMPLES` points ``s_k`` in the unit hemisphere about ``n``
+   (:func:`learned_kernel`), each placed at ``q_k = p + R TBN s_k`` and projected into the
+   depth buffer (bilinear, clamp-to-edge, as the hemisphere method reads it); for each the
+   depth ``z_b`` read there gives ``a_k = (q_z - z_b) / R`` (how far the sample lies behind
+   the visible surface) and ``b_k = (z_p - z_b) / R`` (how far that surface lies in front of
+   the pixel), fed as ``tanh(4 a_k)``, ``tanh(a_k)`` and ``tanh(b_k)``; plus the normal and
+   the cosine between the normal and the direction to the eye. Every feature is a ratio of
+   lengths in units of ``R`` (or a direction), so the result is invariant to scaling depth
+   and radius together; a sample's footprint on screen follows the radius, so it does not
+   depend on the image's resolution either (no "radius in pixels" input: the network is
+   trained at a smaller resolution than it is scored at, and such an input would be
+   extrapolated). Background pixels are filled far behind the scene by the frame
+   (:func:`ssao_torch.camera.fill_background`), so their reads are finite and open.
+2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), one 3 x 3
+   layer for the context of the neighbours, one output layer and a sigmoid stretched by
+   :data:`STRETCH` on either side and clamped to [0, 1], so that exactly open (1) and closed
+   (0) pixels are reached at finite weights. SiLU activations: the output is smooth in every
+   input wherever it is not clamped.
+
+Hard and soft mode are the same (the network is smooth; ``temperature`` has no effect).
+The weights (:data:`WEIGHTS_FILE`, a ``state_dict`` shipped inside the package) are read
+once per dtype and device, without a network connection.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import ClassVar
+
+import torch
+from torch import Tensor, nn
+
+from ..camera import orthonormal_basis
+from ..frame import Frame
+from ..ops import Ops
+from ..settings import setting
+from .common import DENOISE_RANGE, CommonSettings
+from .point_taps import buffer_depth_at, pixel_rows, sample_chunks
+
+__all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel",
+           "load_net", "SAMPLES", "STRETCH", "FEATURES", "WEIGHTS_FILE"]
+
+#: hemisphere samples of the feature kernel (the weights are trained for this kernel)
+SAMPLES = 16
+#: features per pixel: three per sample, the normal, and the cosine to the eye
+FEATURES = 3 * SAMPLES + 4
+#: the sigmoid is stretched to ``(-STRETCH, 1 + STRETCH)`` before the clamp to [0, 1]
+STRETCH = 0.01
+#: the shipped weights, written by ``python -m benchmarks.train_learned``
+WEIGHTS_FILE = Path(__file__).with_name("learned_weights.pt")
+
+_GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+_LENGTH_STRIDE = 7  # coprime to SAMPLES: the k-th direction gets the (7k mod N)-th length
+
+
+@dataclass(frozen=True)
+class LearnedSettings(CommonSettings):
+    """Settings of method ``"learned"`` (plus :class:`CommonSettings`).
+
+    Attributes:
+        denoise: as in :class:`CommonSettings`, default 0: the kernel has no per-pixel
+            noise, so there is nothing to blur.
+
+    ``temperature`` and ``straight_through`` are accepted and change nothing: hard and soft
+    mode are the same smooth network.
+    """
+
+    denoise: int = setting(0, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
+
+    DEFAULT_TEMPERATURE: ClassVar[float] = 1.0
+
+
+def learned_kernel(*, dtype: torch.dtype, device: torch.device | str | None = None) -> Tensor:
+    """The fixed kernel of :data:`SAMPLES` points in the unit hemisphere ``z > 0`` (tangent space).
+
+    Direction ``k`` has ``cos(theta) = 1 - (k + 1/2) / N`` (uniform over the hemisphere) and
+    azimuth ``k`` times the golden angle; its length is ``((j + 1/2) / N)^(1/3)`` with
+    ``j = 7 k mod N`` (uniform in the half ball, length not tied to elevation).
+
+    Returns:
+        ``(SAMPLES, 3)``.
+
+    Example:
+        >>> k = learned_kernel(dtype=torch.float64)
+        >>> tuple(k.shape), bool((k[:, 2] > 0).all()), bool((k.norm(dim=1) < 1).all())
+        ((16, 3), True, True)
+    """
+    k = torch.arange(SAMPLES, dtype=torch.float64)
+    cos_t = 1.0 - (k + 0.5) / SAMPLES
+    sin_t = torch.sqrt(1.0 - cos_t * cos_t)
+    phi = k * _GOLDEN_ANGLE
+    dirs = torch.stack((sin_t * torch.cos(phi), sin_t * torch.sin(phi), cos_t), dim=1)  # (S, 3)
+    j = (k * _LENGTH_STRIDE) % SAMPLES
+    length = ((j + 0.5) / SAMPLES) ** (1.0 / 3.0)
+    return (dirs * length.unsqueeze(1)).to(dtype=dtype, device=device)
+
+
+def learned_features(frame: Frame, radius: Tensor) -> Tensor:
+    """The network's inputs (see the module docstring, step 1).
+
+    Args:
+        frame: the validated views, with normals.
+        radius: ``(B,)`` radius in scene units (may require grad).
+
+    Returns:
+        ``(B, FEATURES, H, W)``, finite, every value in [-1, 1]: per sample ``tanh(4 a)``,
+        ``tanh(a)``, ``tanh(b)`` (sample-major), then the normal ``(3)`` and the cosine
+        between the normal and the direction to the eye.
+    """
+    dtype, device = frame.depth.dtype, frame.depth.device
+    r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
+    kernel = learned_kernel(dtype=dtype, device=device)  # (S, 3)
+    t, b = orthonormal_basis(frame.normals)  # (B, 3, H, W) each
+    basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
+    rows = []
+    for start, stop in pixel_rows(frame, SAMPLES):
+        p = frame.points[:, :, start:stop].unsqueeze(1)  # (B, 1, 3, h, W)
+        z_p = frame.depth[:, :, start:stop]  # (B, 1, h, W)
+        tbn = basis[..., start:stop, :]  # (B, 3, 3, h, W)
+        parts = []
+        for chunk in sample_chunks(SAMPLES):
+            offsets = torch.einsum("ck,bkdhw->bcdhw", kernel[chunk], tbn)  # (B, C, 3, h, W)
+            q = p + r.unsqueeze(1) * offsets  # (B, C, 3, h, W)
+            z_b = buffer_depth_at(frame, q, (start, stop))  # (B, C, h, W)
+            behind = (q[:, :, 2] - z_b) / r  # (B, C, h, W) in units of R
+            in_front = (z_p - z_b) / r
+            parts.append(torch.stack((torch.tanh(4.0 * behind), torch.tanh(behind), torch.tanh(in_front)), dim=2))
+        rows.append(torch.cat(parts, dim=1).flatten(1, 2))  # (B, 3S, h, W)
+    taps = torch.cat(rows, dim=2)  # (B, 3S, H, W)
+    to_eye = -frame.points / frame.points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, H, W)
+    facing = (frame.normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, H, W)
+    return torch.cat((taps, frame.normals, facing), dim=1)
+
+
+class LearnedNet(nn.Module):
+    """The network of method ``"learned"``: ``(B, FEATURES, H, W) -> (B, 1, H, W)`` in ``(-STRETCH, 1 + STRETCH)``.
+
+    1 x 1 (``FEATURES -> hidden``), SiLU, 1 x 1 (``hidden -> hidden``), SiLU, 3 x 3
+    (``hidden -> context``, replicate padding), SiLU, 1 x 1 (``context -> 1``), sigmoid
+    stretched by :data:`STRETCH` (unclamped: training fits it, the method clamps it).
+
+    Args:
+        hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layer.
+
+    Example:
+        >>> net = LearnedNet()
+        >>> tuple(net(torch.zeros(1, FEATURES, 5, 6)).shape), sum(p.numel() for p in net.parameters()) < 200_000
+        ((1, 1, 5, 6), True)
+    """
+
+    def __init__(self, hidden: int = 48, context: int = 24):
+        super().__init__()
+        self.hidden, self.context = hidden, context
+        self.body = nn.Sequential(
+            nn.Conv2d(FEATURES, hidden, 1), nn.SiLU(),
+            nn.Conv2d(hidden, hidden, 1), nn.SiLU(),
+            nn.Conv2d(hidden, context, 3, padding=1, padding_mode="replicate"), nn.SiLU(),
+            nn.Conv2d(context, 1, 1),
+        )
+
+    def forward(self, features: Tensor) -> Tensor:
+        return (1.0 + 2.0 * STRETCH) * torch.sigmoid(self.body(features)) - STRETCH
+
+
+@lru_cache(maxsize=8)
+def load_net(dtype: torch.dtype, device: str) -> LearnedNet:
+    """The shipped network in ``dtype`` on ``device``, read once from :data:`WEIGHTS_FILE`.
+
+    Raises:
+        FileNotFoundError: the weights file is missing (it is written by
+            ``python -m benchmarks.train_learned``).
+    """
+    if not WEIGHTS_FILE.is_file():
+        raise FileNotFoundError(f"method 'learned' needs its weights file {WEIGHTS_FILE}, which is missing; "
+                                "train it with `python -m benchmarks.train_learned`")
+    saved = torch.load(WEIGHTS_FILE, map_location="cpu", weights_only=True)
+    net = LearnedNet(hidden=int(saved["hidden"]), context=int(saved["context"]))
+    net.load_state_dict(saved["state_dict"])
+    net.requires_grad_(False)
+    return net.to(dtype=dtype, device=device).eval()
+
+
+def learned_visibility(frame: Frame, radius: Tensor, settings: LearnedSettings, ops: Ops) -> Tensor:
+    """Method ``"learned"``: the shipped network on :func:`learned_features`.
+
+    Args:
+        frame: the validated views (normals given or reconstructed).
+        radius: ``(B,)`` radius in scene units (may require grad).
+        settings: :class:`LearnedSettings`; ops: unused (hard and soft are the same).
+
+    Returns:
+        ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
+
+    Example:
+        >>> from ssao_torch import ssao
+        >>> from ssao_torch.camera import intrinsics_from_fov
+        >>> floor_and_wall = torch.cat((torch.full((1, 1, 12, 32), 4.0), torch.linspace(3.9, 1.5, 12).view(1, 1, 12, 1)
+        ...                             .expand(1, 1, 12, 32)), dim=2)
+        >>> vis = ssao(floor_and_wall, intrinsics_from_fov(60.0, 24, 32), method="learned", radius=0.5)
+        >>> tuple(vis.shape), bool(((vis >= 0) & (vis <= 1)).all())
+        ((1, 1, 24, 32), True)
+    """
+    net = load_net(frame.depth.dtype, str(frame.depth.device))
+    return torch.clamp(net(learned_features(frame, radius)), 0.0, 1.0)

@@ -1,0 +1,72 @@
+"""Method "learned": the shipped network, its scale-free features, its weights file."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import analytic
+from method_checks import (bumpy, check_background, check_batch_invariance, check_crease_darker,
+                           check_module_matches_function, check_planes_unoccluded, check_row_chunks,
+                           check_scale_invariance)
+from ssao_torch import ssao
+from ssao_torch.frame import build_frame
+from ssao_torch.methods import learned
+from ssao_torch.methods.learned import FEATURES, WEIGHTS_FILE, LearnedNet, learned_features, load_net
+
+
+def test_size_of_network_and_weights():
+    net = load_net(torch.float32, "cpu")
+    assert sum(p.numel() for p in net.parameters()) < 200_000
+    assert WEIGHTS_FILE.stat().st_size < 2_000_000
+
+
+def test_missing_weights_file_is_a_clear_error(monkeypatch, tmp_path):
+    monkeypatch.setattr(learned, "WEIGHTS_FILE", tmp_path / "absent.pt")
+    load_net.cache_clear()
+    try:
+        with pytest.raises(FileNotFoundError, match="absent.pt.*train_learned"):
+            load_net(torch.float64, "cpu")
+    finally:
+        load_net.cache_clear()
+
+
+def test_hard_and_soft_are_the_same():
+    depth, K = bumpy(1, 16, 20, seed=3)
+    hard = ssao(depth, K, method="learned", radius=0.5)
+    soft = ssao(depth, K, method="learned", radius=0.5, soft=True, temperature=0.01)
+    torch.testing.assert_close(hard, soft, atol=0, rtol=0)
+
+
+def test_features_are_bounded_and_scale_free():
+    depth, K = bumpy(2, 12, 16, seed=1)
+    depth[0, 0, :2, :3] = 0.0  # background
+    K3 = K.expand(2, 3, 3)
+    a = learned_features(build_frame(depth, K3), torch.tensor([0.5, 0.8], dtype=torch.float64))
+    b = learned_features(build_frame(depth * 4.0, K3), torch.tensor([2.0, 3.2], dtype=torch.float64))
+    assert a.shape == (2, FEATURES, 12, 16) and bool(torch.isfinite(a).all()) and float(a.abs().max()) <= 1.0
+    torch.testing.assert_close(a, b)
+
+
+def test_resolution_changes_little_on_a_crease():
+    # the kernel's footprint follows the radius, not the pixel grid: half the resolution, a similar image
+    fine, K, _ = analytic.crease(48, 64)
+    coarse, K2, _ = analytic.crease(24, 32)
+    a = ssao(fine, K, method="learned", radius=1.0)[..., ::2, ::2]
+    b = ssao(coarse, K2, method="learned", radius=1.0)
+    assert float((a - b).abs().mean()) < 0.05
+
+
+def test_net_output_range_before_the_clamp():
+    out = LearnedNet()(torch.randn(1, FEATURES, 4, 5) * 100)
+    assert float(out.min()) >= -learned.STRETCH and float(out.max()) <= 1 + learned.STRETCH
+
+
+def test_shared_checks():
+    check_planes_unoccluded("learned")
+    check_crease_darker("learned", margin=0.05)
+    check_scale_invariance("learned")
+    check_batch_invariance("learned")
+    check_background("learned")
+    check_row_chunks("learned")
+    check_module_matches_function("learned")
