@@ -12,7 +12,10 @@ by default) and only the network is trained: Adam on the mean squared error over
 pixels, a cosine learning-rate schedule, every random draw from ``--seed``.
 
 Writes ``src/ssao_torch/methods/learned_weights.pt``, docs/LEARNED.md and (with matplotlib)
-docs/figures/learned_curve.png.
+docs/figures/learned_curve.png; then scores the shipped weights (``--score-only`` does only
+this, rewriting the report's last section): the harness's PSNR against the ray tracer on the
+built-in and held-out scenes at 192 x 256, next to ``gtao``, and the time of one call at
+512 x 512 on one thread against ``gtao``'s default.
 """
 
 from __future__ import annotations
@@ -165,16 +168,77 @@ def write_report(args, result: dict) -> None:
     REPORT.write_text("\n".join(lines))
 
 
+SCORE_HEADING = "## Scores"
+#: methods scored next to ``learned``
+COMPARED = ("gtao", "hemisphere")
+
+
+def _time_at_512(method: str, repeats: int = 3) -> float:
+    """Least wall time (ms) of :func:`ssao_torch.ssao` at 512 x 512 on the first built-in scene, one thread."""
+    from ssao_torch import ssao
+    from ssao_torch.truth.scenes import SCENES, load_scene, scene_views
+
+    scene = load_scene(SCENES[0])
+    depth, K, _ = scene_views(scene, 512, 512)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        best = math.inf
+        with torch.no_grad():
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                ssao(depth, K, method=method, radius=scene.radius)
+                best = min(best, time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(threads)
+    return 1e3 * best
+
+
+def score() -> None:
+    """Rewrite the report's scores section (see the module docstring)."""
+    from ssao_torch.evaluation.harness import RAY_TRACED, evaluate
+    from ssao_torch.truth.scenes import HELD_OUT, SCENES
+
+    methods = ("learned", *COMPARED)
+    lines = [SCORE_HEADING, "",
+             "PSNR (dB) against the ray-traced reference at 192 x 256 (`ssao_torch.evaluation.harness.evaluate`, "
+             "its default rays and cached references), normals reconstructed from depth.", ""]
+    for title, scenes in (("built-in", SCENES), ("held-out", HELD_OUT)):
+        results = evaluate(methods=list(methods), scenes=list(scenes))
+        lines += [f"### {title} scenes", "", "| scene | " + " | ".join(methods) + " |",
+                  "|---|" + "---:|" * len(methods)]
+        means = {m: 0.0 for m in methods}
+        for r in results.scenes:
+            row = [r.scores[(m, RAY_TRACED)].psnr for m in methods]
+            for m, v in zip(methods, row):
+                means[m] += v / len(results.scenes)
+            lines.append(f"| {r.name} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
+        lines += ["| **mean** | " + " | ".join(f"**{means[m]:.2f}**" for m in methods) + " |", ""]
+    times = {m: _time_at_512(m) for m in ("learned", "gtao")}
+    lines += ["### Time", "",
+              "Least of 3 calls at 512 x 512 on one thread (the first built-in scene), in the same run: "
+              + ", ".join(f"`{m}` {t:.0f} ms" for m, t in times.items())
+              + f" (ratio {times['learned'] / times['gtao']:.2f}).", ""]
+    text = REPORT.read_text() if REPORT.is_file() else ""
+    head = text.split(SCORE_HEADING)[0].rstrip("\n")
+    REPORT.write_text(head + "\n\n" + "\n".join(lines))
+    print("\n".join(lines))
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--train", type=int, default=len(TRAIN_SEEDS), help="training scenes (from the first seed)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--minutes", type=float, default=12.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")
+    parser.add_argument("--score-only", action="store_true", help="only score the shipped weights")
     args = parser.parse_args(argv)
+    if args.score_only:
+        score()
+        return
     result = train(args)
     if args.no_write:
         return
@@ -183,6 +247,7 @@ def main(argv=None) -> None:
     torch.save({"state_dict": state, "hidden": net.hidden, "context": net.context}, WEIGHTS_FILE)
     write_report(args, result)
     print(f"wrote {WEIGHTS_FILE} and {REPORT}")
+    score()
 
 
 if __name__ == "__main__":

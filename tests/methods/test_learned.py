@@ -38,14 +38,34 @@ def test_hard_and_soft_are_the_same():
     torch.testing.assert_close(hard, soft, atol=0, rtol=0)
 
 
-def test_features_are_bounded_and_scale_free():
+def test_features_are_scale_free():
     depth, K = bumpy(2, 12, 16, seed=1)
-    depth[0, 0, :2, :3] = 0.0  # background
     K3 = K.expand(2, 3, 3)
     a = learned_features(build_frame(depth, K3), torch.tensor([0.5, 0.8], dtype=torch.float64))
     b = learned_features(build_frame(depth * 4.0, K3), torch.tensor([2.0, 3.2], dtype=torch.float64))
-    assert a.shape == (2, FEATURES, 12, 16) and bool(torch.isfinite(a).all()) and float(a.abs().max()) <= 1.0
+    assert a.shape == (2, FEATURES, 12, 16)
     torch.testing.assert_close(a, b)
+
+
+def test_features_are_bounded_next_to_background():
+    depth, K = bumpy(1, 12, 16, seed=1)
+    depth[0, 0, :4, :5] = 0.0
+    depth[0, 0, 6, 6] = float("nan")
+    a = learned_features(build_frame(depth, K.expand(1, 3, 3)), torch.tensor([0.5], dtype=torch.float64))
+    assert bool(torch.isfinite(a).all()) and float(a.abs().max()) <= 1.0
+
+
+def test_open_plane_is_exactly_visible_by_the_gate():
+    depth, K = analytic.tilted_plane()
+    frame = build_frame(depth, K.expand(1, 3, 3))
+    gate = learned.occlusion_gate(learned_features(frame, torch.tensor([0.5], dtype=torch.float64)))
+    rows = (depth[0, 0] > 0).any(dim=1).nonzero()[:, 0]
+    below_horizon = rows[1:]  # the first row sees the plane edge-on, at the horizon
+    assert float(gate[0, 0, below_horizon].max()) == 0.0
+    fronto, K2 = analytic.fronto_plane(16, 20)
+    gate = learned.occlusion_gate(learned_features(build_frame(fronto, K2.expand(1, 3, 3)),
+                                                   torch.tensor([0.5], dtype=torch.float64)))
+    assert float(gate.max()) == 0.0
 
 
 def test_resolution_changes_little_on_a_crease():
@@ -58,7 +78,8 @@ def test_resolution_changes_little_on_a_crease():
 
 
 def test_net_output_range_before_the_clamp():
-    out = LearnedNet()(torch.randn(1, FEATURES, 4, 5) * 100)
+    with torch.no_grad():
+        out = LearnedNet()(torch.randn(1, FEATURES, 4, 5) * 100)
     assert float(out.min()) >= -learned.STRETCH and float(out.max()) <= 1 + learned.STRETCH
 
 

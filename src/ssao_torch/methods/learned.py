@@ -26,9 +26,16 @@ The pipeline, read top to bottom:
    (:func:`ssao_torch.camera.fill_background`), so their reads are finite and open.
 2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), one 3 x 3
    layer for the context of the neighbours, one output layer and a sigmoid stretched by
-   :data:`STRETCH` on either side and clamped to [0, 1], so that exactly open (1) and closed
-   (0) pixels are reached at finite weights. SiLU activations: the output is smooth in every
-   input wherever it is not clamped.
+   :data:`STRETCH` on either side: the network's occlusion ``1 - v``.
+3. **Gate**: that occlusion is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2 /
+   GATE_SCALE^2)``, the evidence that some sample lies behind the visible surface, and the
+   result clamped to [0, 1]. With no sample behind the surface (a plane with nothing around
+   it) ``g = 0`` and the visibility is exactly 1, as the ground truth says; a regression on
+   the features alone would give the training set's mean over such pixels, slightly below 1
+   (occluders the kernel misses). ``GATE_BIAS`` is the depth tolerance of the hemisphere
+   method, for the same reason: clamped reads off screen and reconstructed normals.
+   SiLU activations and a squared hinge: the output has continuous derivatives wherever
+   it is not clamped.
 
 Hard and soft mode are the same (the network is smooth; ``temperature`` has no effect).
 The weights (:data:`WEIGHTS_FILE`, a ``state_dict`` shipped inside the package) are read
@@ -54,7 +61,7 @@ from .common import DENOISE_RANGE, CommonSettings
 from .point_taps import buffer_depth_at, pixel_rows, sample_chunks
 
 __all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel",
-           "load_net", "SAMPLES", "STRETCH", "FEATURES", "WEIGHTS_FILE"]
+           "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "WEIGHTS_FILE"]
 
 #: hemisphere samples of the feature kernel (the weights are trained for this kernel)
 SAMPLES = 16
@@ -62,6 +69,10 @@ SAMPLES = 16
 FEATURES = 3 * SAMPLES + 4
 #: the sigmoid is stretched to ``(-STRETCH, 1 + STRETCH)`` before the clamp to [0, 1]
 STRETCH = 0.01
+#: samples less than this far behind the surface (a fraction of the radius) are no evidence of occlusion
+GATE_BIAS = 0.02
+#: how far behind the surface (a fraction of the radius, summed in squares over samples) opens the gate to 1 - 1/e
+GATE_SCALE = 0.05
 #: the shipped weights, written by ``python -m benchmarks.train_learned``
 WEIGHTS_FILE = Path(__file__).with_name("learned_weights.pt")
 
@@ -148,12 +159,26 @@ def learned_features(frame: Frame, radius: Tensor) -> Tensor:
     return torch.cat((taps, frame.normals, facing), dim=1)
 
 
+def occlusion_gate(features: Tensor) -> Tensor:
+    """The gate of step 3 (module docstring) from :func:`learned_features`: ``(B, F, H, W) -> (B, 1, H, W)`` in [0, 1).
+
+    Example:
+        >>> open_plane = torch.full((1, FEATURES, 2, 2), -0.5)  # every sample in front of the surface
+        >>> occlusion_gate(open_plane).unique().tolist()
+        [0.0]
+    """
+    behind = features[:, 1:3 * SAMPLES:3]  # (B, S, H, W): tanh(a_k)
+    evidence = (torch.relu(behind - GATE_BIAS) ** 2).sum(dim=1, keepdim=True) / GATE_SCALE ** 2
+    return 1.0 - torch.exp(-evidence)
+
+
 class LearnedNet(nn.Module):
     """The network of method ``"learned"``: ``(B, FEATURES, H, W) -> (B, 1, H, W)`` in ``(-STRETCH, 1 + STRETCH)``.
 
     1 x 1 (``FEATURES -> hidden``), SiLU, 1 x 1 (``hidden -> hidden``), SiLU, 3 x 3
     (``hidden -> context``, replicate padding), SiLU, 1 x 1 (``context -> 1``), sigmoid
-    stretched by :data:`STRETCH` (unclamped: training fits it, the method clamps it).
+    stretched by :data:`STRETCH`, the occlusion it gives scaled by :func:`occlusion_gate`
+    (unclamped: training fits it, the method clamps it).
 
     Args:
         hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layer.
@@ -175,7 +200,8 @@ class LearnedNet(nn.Module):
         )
 
     def forward(self, features: Tensor) -> Tensor:
-        return (1.0 + 2.0 * STRETCH) * torch.sigmoid(self.body(features)) - STRETCH
+        occlusion = (1.0 + 2.0 * STRETCH) * torch.sigmoid(-self.body(features)) - STRETCH
+        return 1.0 - occlusion * occlusion_gate(features)
 
 
 @lru_cache(maxsize=8)
