@@ -26,7 +26,7 @@ class TestPublicNames:
         assert set(ssao_torch.__all__) == {"METHODS", "SSAO", "auerbach_occlusion", "ssao"}
 
     def test_methods_in_conventions_order(self):
-        order = ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask")
+        order = ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask", "learned")
         assert METHODS[0] == "auerbach"
         assert list(METHODS) == [m for m in order if m in METHODS]
 
