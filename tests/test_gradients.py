@@ -320,6 +320,11 @@ class TestStraightThroughOps:
         assert not torch.allclose(results["soft"][0], hard)
 
 
+def _smooth(method: str) -> bool:
+    """The method is one smooth function, with no separate soft mode (its settings' ``SMOOTH``)."""
+    return getattr(REGISTRY[method].settings, "SMOOTH", False)
+
+
 @pytest.mark.parametrize("method", ssao_torch.METHODS)
 class TestStraightThroughMethod:
     def test_forward_equals_hard(self, method):
@@ -330,6 +335,9 @@ class TestStraightThroughMethod:
                              **settings)
         soft = ssao_torch.ssao(depth, _K(), method=method, radius=RADIUS, soft=True, **settings)
         torch.testing.assert_close(st, hard, rtol=0, atol=1e-12)
+        if _smooth(method):  # one smooth function: soft is hard
+            torch.testing.assert_close(soft, hard, rtol=0, atol=0)
+            return
         assert not torch.allclose(soft, hard, atol=1e-6), "soft mode should differ from hard here"
 
     def test_without_soft_flag_still_gives_soft_gradients(self, method):
@@ -356,6 +364,10 @@ class TestStraightThroughMethod:
             grads[name] = torch.zeros_like(x).flatten() if x.grad is None else torch.nan_to_num(x.grad).flatten()
         st, soft = grads["st"], grads["soft"]
         assert bool(torch.isfinite(st).all())
+        if _smooth(method):  # one smooth function: every mode has the same, non-zero, gradient
+            torch.testing.assert_close(st, grads["hard"], rtol=0, atol=0)
+            assert float(st.abs().max()) > 0
+            return
         assert float((st - grads["hard"]).abs().max()) > 0
         cosine = float(st @ soft / (st.norm() * soft.norm()).clamp_min(1e-30))
         assert cosine > 0.5, f"straight-through gradient does not follow the soft one (cos = {cosine:.3f})"

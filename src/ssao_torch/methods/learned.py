@@ -95,6 +95,8 @@ class LearnedSettings(CommonSettings):
     denoise: int = setting(0, kind=int, range=DENOISE_RANGE, doc="blur radius, pixels")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 1.0
+    #: one smooth function: there is no separate soft mode (the straight-through tests read it)
+    SMOOTH: ClassVar[bool] = True
 
 
 def learned_kernel(*, dtype: torch.dtype, device: torch.device | str | None = None) -> Tensor:
