@@ -129,7 +129,8 @@ def test_a_per_view_tensor_works_for_every_learnable_setting(method, name, value
 
 @pytest.mark.parametrize("method", METHODS)
 def test_a_per_view_tensor_of_the_wrong_batch_is_refused(method):
-    name = next(n for n in learnable_fields(REGISTRY[method].settings) if n != "temperature")
+    # the temperature where it is the method's only learnable field
+    name = next((n for n in learnable_fields(REGISTRY[method].settings) if n != "temperature"), "temperature")
     spec = learnable_fields(REGISTRY[method].settings)[name]
     value = torch.full((3,), spec.range[1])
     with pytest.raises(ValueError, match=name):
