@@ -203,6 +203,15 @@ def score() -> None:
     lines = [SCORE_HEADING, "",
              "PSNR (dB) against the ray-traced reference at 192 x 256 (`ssao_torch.evaluation.harness.evaluate`, "
              "its default rays and cached references), normals reconstructed from depth.", ""]
+    from ssao_torch import ssao
+
+    val = {m: 0.0 for m in methods}
+    for seed in VAL_SEEDS:
+        s = generated_sample(seed, *SIZE, rays=RAYS, cache_dir=CACHE)
+        for m in methods:
+            val[m] += psnr(ssao(s.depth, s.K, method=m, radius=s.radius), s.visibility, s.depth > 0) / len(VAL_SEEDS)
+    lines += [f"On the validation split ({len(VAL_SEEDS)} generated scenes, {SIZE[0]} x {SIZE[1]}, mean over scenes): "
+              + ", ".join(f"`{m}` {v:.2f}" for m, v in val.items()) + ".", ""]
     for title, scenes in (("built-in", SCENES), ("held-out", HELD_OUT)):
         results = evaluate(methods=list(methods), scenes=list(scenes))
         lines += [f"### {title} scenes", "", "| scene | " + " | ".join(methods) + " |",
