@@ -223,6 +223,15 @@ def score() -> None:
                 means[m] += v / len(results.scenes)
             lines.append(f"| {r.name} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
         lines += ["| **mean** | " + " | ".join(f"**{means[m]:.2f}**" for m in methods) + " |", ""]
+    lines += [f"### At the training size ({SIZE[0]} x {SIZE[1]})", "",
+              "Mean PSNR (dB) of the same scenes rendered and traced at the training data's size: the gap to "
+              "192 x 256 shows how much the score depends on the resolution.", "",
+              "| scenes | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    for title, scenes in (("built-in", SCENES), ("held-out", HELD_OUT)):
+        results = evaluate(methods=list(methods), scenes=list(scenes), height=SIZE[0], width=SIZE[1])
+        means = [sum(r.scores[(m, RAY_TRACED)].psnr for r in results.scenes) / len(results.scenes) for m in methods]
+        lines.append(f"| {title} | " + " | ".join(f"{v:.2f}" for v in means) + " |")
+    lines.append("")
     times = {m: _time_at_512(m) for m in ("learned", "gtao")}
     lines += ["### Time", "",
               "Least of 3 calls at 512 x 512 on one thread (the first built-in scene), in the same run: "
