@@ -31,7 +31,8 @@ import pytest
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 REPORTS = ("ACCURACY.md", "ACCURACY_HELD_OUT.md", "ACCURACY_TRUE_NORMALS.md")
-METHODS = ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask")
+from ssao_torch import METHODS
+
 #: gtao and bitmask may fall at most this far below their height fields, dB
 MAX_GAP = 1.5
 #: the reports of the gtao target's scenes: built-in and held-out (reconstructed normals)
@@ -125,12 +126,14 @@ def test_readme_method_table_quotes_the_reports():
     built_in = _table((DOCS / "ACCURACY.md").read_text(), "PSNR vs ray-traced")
     held_out = _table((DOCS / "ACCURACY_HELD_OUT.md").read_text(), "PSNR vs ray-traced")
     tuning = _table((DOCS / "TUNING.md").read_text(), "method")  # the summary: each default's point
+    assert set(METHODS) <= set(readme), f"methods missing from the README's table: {set(METHODS) - set(readme)}"
     for method in METHODS:
         psnr_built_in, psnr_held_out, ms = readme[method]
         assert psnr_built_in == built_in[method][-1], method
         assert psnr_held_out == held_out[method][-1], method
-        # the time of the point the sweep chose, or of the default kept beside it
-        assert ms in (tuning[method][4], tuning[method][7]), method
+        # the time of the point the sweep chose, or of the default kept beside it; a method
+        # the sweep does not cover has none here (its time is in its own report)
+        assert ms in ((tuning[method][4], tuning[method][7]) if method in tuning else ("-",)), method
     assert readme["all-visible (the floor)"][:2] == [built_in["all-visible"][-1], held_out["all-visible"][-1]]
 
 
