@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import platform
 import statistics
 import sys
 import time
@@ -25,6 +24,8 @@ import torch
 import ssao_torch
 from ssao_torch.evaluation.harness import DEFAULT_CACHE, psnr, ray_traced_reference
 from ssao_torch.truth.scenes import HELD_OUT, SCENES, load_scene, scene_views
+
+from .suite import machine
 
 FACTORS = (1, 2, 4)
 
@@ -60,18 +61,13 @@ def best_ms(method: str, s: int, view, repeats: int) -> float:
 
 
 def report(rows: list[tuple], command: str, args, seconds: float) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    info = machine()
     head = ["method"] + [f"s={s} built-in / held-out dB" for s in FACTORS] + [f"s={s} ms" for s in FACTORS]
     lines = [
         "# Reduced resolution: accuracy against time",
         "",
-        f"Written by `{command}` ({seconds:.0f} s; {cpu}, {torch.get_num_threads()} thread(s), torch "
-        f"{torch.__version__}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
+        f"Written by `{command}` ({seconds:.0f} s; {info['cpu']}, {info['threads']} thread(s), torch "
+        f"{info['torch']}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
         "",
         f"Every method at its defaults with `downsample=s` (`s=1`: full resolution). PSNR (dB, peak 1) "
         f"against the harness's ray-traced reference (256 rays/pixel, seed 0), mean over the built-in "

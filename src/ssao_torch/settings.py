@@ -260,7 +260,6 @@ def is_map(x: Any) -> bool:
     return isinstance(x, Tensor) and x.dim() == 4 and tuple(x.shape[2:]) != (1, 1)
 
 
-
 def is_plain(x: Any, value: float) -> bool:
     """``x`` is the plain number ``value`` (a tensor setting is never treated as plain, so a
     method never skips a term whose gradient it needs)."""
