@@ -68,6 +68,11 @@ def _neighbours(n: int, small: int, s: int, device: torch.device, dtype: torch.d
     return lo, hi, (pos - lo.to(dtype)).clamp(0.0, 1.0)
 
 
+def _pick(x: Tensor, ys: Tensor, xs: Tensor) -> Tensor:
+    """``(B, C, h, w)`` -> ``(B, C, H, W)``: the low-resolution pixel ``(ys[i], xs[j])`` at ``(i, j)``."""
+    return x[:, :, ys][:, :, :, xs]
+
+
 def depth_aware_upsample(vis: Tensor, depth_small: Tensor, valid_small: Tensor, depth: Tensor, valid: Tensor,
                          s: int, sigma: float = DEPTH_SIGMA) -> Tensor:
     """Visibility of every ``s``-th pixel to every pixel, weighted by depth similarity.
@@ -93,10 +98,10 @@ def depth_aware_upsample(vis: Tensor, depth_small: Tensor, valid_small: Tensor, 
     acc = torch.zeros(vis.shape[0], vis.shape[1], height, width, dtype=vis.dtype, device=vis.device)
     for ys, wy in ((y0, 1.0 - fy), (y1, fy)):
         for xs, wx in ((x0, 1.0 - fx), (x1, fx)):
-            dz = (depth_small[:, :, ys][:, :, :, xs] - z) / (sigma * z)
-            near = valid_small[:, :, ys][:, :, :, xs]
+            dz = (_pick(depth_small, ys, xs) - z) / (sigma * z)
+            near = _pick(valid_small, ys, xs)
             weight = torch.where(near, wy * wx / (1.0 + dz * dz), torch.zeros_like(dz))  # (B, 1, H, W)
-            acc = acc + weight * vis[:, :, ys][:, :, :, xs]
+            acc = acc + weight * _pick(vis, ys, xs)
             total = total + weight
     seen = total > 0
     out = acc / torch.where(seen, total, torch.ones_like(total))
