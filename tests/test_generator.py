@@ -68,7 +68,7 @@ class TestUsableView:
         floor.apply_translation((0, 0, -0.1))
         box = trimesh.creation.box((1.0, 1.0, 1.0))
         box.apply_translation((0, 0, 0.5))
-        return scenes._merge([floor, box])
+        return scenes.merge_parts([floor, box])
 
     def _scene(self, eye, target) -> Scene:
         return Scene("test", self._room(), look_at(eye, target), 60.0, 1.0, "a box on a floor")

@@ -55,7 +55,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from .scenes import RayCaster, Scene, _box, _floor, _merge, _on, _rotated, look_at, scene_views
+from .scenes import RayCaster, Scene, box_mesh, floor_slab, merge_parts, placed_on, rotated, look_at, scene_views
 
 __all__ = ["KINDS", "GENERATOR_VERSION", "Sample", "random_scene", "view_is_usable", "generated_sample"]
 
@@ -102,25 +102,25 @@ def _cylinder(radius: float, height: float, sections: int = 24) -> trimesh.Trime
 def _part(kind: str, rng: np.random.Generator) -> list[trimesh.Trimesh]:
     """One part of ``kind`` about the origin, resting on ``z = 0``, turned about z (unit scale)."""
     if kind == "box":
-        pieces = [_box(rng.uniform(0.1, 1.0, 3), (0, 0, 0))]
+        pieces = [box_mesh(rng.uniform(0.1, 1.0, 3), (0, 0, 0))]
     elif kind == "sphere":
         pieces = [trimesh.creation.icosphere(subdivisions=int(rng.integers(2, 4)), radius=rng.uniform(0.1, 0.5))]
     elif kind == "cylinder":
         piece = _cylinder(rng.uniform(0.05, 0.35), rng.uniform(0.2, 1.2))
-        pieces = [_rotated(piece, 90, (1, 0, 0)) if rng.random() < 0.5 else piece]  # lying or standing
+        pieces = [rotated(piece, 90, (1, 0, 0)) if rng.random() < 0.5 else piece]  # lying or standing
     elif kind == "torus":
         major = rng.uniform(0.2, 0.5)
         piece = trimesh.creation.torus(major, major * rng.uniform(0.15, 0.45), major_sections=32, minor_sections=16)
-        pieces = [_rotated(piece, 90, (1, 0, 0)) if rng.random() < 0.3 else piece]  # on edge or lying
+        pieces = [rotated(piece, 90, (1, 0, 0)) if rng.random() < 0.3 else piece]  # on edge or lying
     elif kind == "pole":
         piece = _cylinder(rng.uniform(0.01, 0.05), rng.uniform(0.6, 2.0), sections=12)
-        pieces = [_rotated(piece, rng.uniform(0, 30), (1, 0, 0))]  # up to 30 degrees off vertical
+        pieces = [rotated(piece, rng.uniform(0, 30), (1, 0, 0))]  # up to 30 degrees off vertical
     elif kind == "clutter":
         pieces = []
         for _ in range(int(rng.integers(4, 11))):
-            piece = _box(rng.uniform(0.04, 0.25, 3), (0, 0, 0)) if rng.random() < 0.6 else \
+            piece = box_mesh(rng.uniform(0.04, 0.25, 3), (0, 0, 0)) if rng.random() < 0.6 else \
                 _cylinder(rng.uniform(0.02, 0.1), rng.uniform(0.05, 0.3), sections=16)
-            pieces.append(_on(_rotated(piece, rng.uniform(0, 180), (0, 0, 1)), *rng.uniform(-0.4, 0.4, 2)))
+            pieces.append(placed_on(rotated(piece, rng.uniform(0, 180), (0, 0, 1)), *rng.uniform(-0.4, 0.4, 2)))
     elif kind == "slab":
         pieces = _slab(rng)
     elif kind == "stairs":
@@ -140,13 +140,13 @@ def _slab(rng: np.random.Generator) -> list[trimesh.Trimesh]:
     """A plate over a gap: on two blocks (a bridge) or four thin legs (a table)."""
     w, d, t = rng.uniform(0.5, 1.6), rng.uniform(0.3, 1.0), rng.uniform(0.02, 0.1)
     lift = rng.uniform(0.08, 0.9)  # the gap under the plate
-    pieces = [_box((w, d, t), (0, 0, lift + t / 2))]
+    pieces = [box_mesh((w, d, t), (0, 0, lift + t / 2))]
     if rng.random() < 0.5:
         block = rng.uniform(0.08, 0.3)
-        pieces += [_box((block, d, lift), (s * (w - block) / 2, 0, lift / 2)) for s in (-1, 1)]
+        pieces += [box_mesh((block, d, lift), (s * (w - block) / 2, 0, lift / 2)) for s in (-1, 1)]
     else:
         leg = rng.uniform(0.02, 0.06)
-        pieces += [_box((leg, leg, lift), (sx * (w - leg) / 2, sy * (d - leg) / 2, lift / 2))
+        pieces += [box_mesh((leg, leg, lift), (sx * (w - leg) / 2, sy * (d - leg) / 2, lift / 2))
                    for sx in (-1, 1) for sy in (-1, 1)]
     return pieces
 
@@ -154,17 +154,17 @@ def _slab(rng: np.random.Generator) -> list[trimesh.Trimesh]:
 def _stairs(rng: np.random.Generator) -> list[trimesh.Trimesh]:
     """3 to 7 steps, each a block from the floor to its tread."""
     steps, tread, riser, width = int(rng.integers(3, 8)), rng.uniform(0.2, 0.45), rng.uniform(0.1, 0.25), rng.uniform(0.6, 2.0)
-    return [_box((width, tread, riser * (i + 1)), (0, tread * i, riser * (i + 1) / 2)) for i in range(steps)]
+    return [box_mesh((width, tread, riser * (i + 1)), (0, tread * i, riser * (i + 1) / 2)) for i in range(steps)]
 
 
 def _arrangement(rng: np.random.Generator) -> tuple[list, tuple[str, ...], tuple[bool, bool]]:
     """The floor, the walls drawn and the parts: ``(meshes, kinds of the parts, (back, side))``."""
-    parts = [_floor(-8, 8, -8, 8)]
+    parts = [floor_slab(-8, 8, -8, 8)]
     walls = (bool(rng.random() < 0.4), bool(rng.random() < 0.3))
     if walls[0]:
-        parts.append(_box((16, 0.3, 3), (0, _WALL + 0.15, 1.5)))
+        parts.append(box_mesh((16, 0.3, 3), (0, _WALL + 0.15, 1.5)))
     if walls[1]:
-        parts.append(_box((0.3, 16, 3), (-_WALL - 0.15, 0, 1.5)))
+        parts.append(box_mesh((0.3, 16, 3), (-_WALL - 0.15, 0, 1.5)))
     kinds = tuple(str(k) for k in rng.choice(KINDS, size=int(rng.integers(PARTS[0], PARTS[1] + 1))))
     placed = []  # the parts' pieces, that later parts may stand on
     for kind in kinds:
@@ -238,7 +238,7 @@ def random_scene(seed: int) -> Scene:
     rng = np.random.default_rng([SALT, seed])
     for _ in range(ARRANGEMENT_TRIES):
         parts, kinds, walls = _arrangement(rng)
-        mesh = _merge(parts)
+        mesh = merge_parts(parts)
         scale = float(math.exp(rng.uniform(math.log(0.25), math.log(4.0))))  # scene units per layout unit
         radius = float(math.exp(rng.uniform(math.log(0.15), math.log(1.0))))  # layout units
         mesh.apply_scale(scale)

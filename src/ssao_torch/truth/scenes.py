@@ -57,6 +57,12 @@ __all__ = [
     "smooth_normals",
     "vertex_normals",
     "NORMAL_MODES",
+    # building blocks of the scenes, shared with the training-scene generator
+    "box_mesh",
+    "placed_on",
+    "rotated",
+    "floor_slab",
+    "merge_parts",
 ]
 
 #: rays per call of the ray engine (bounds the memory of one query to some 100 MB)
@@ -407,7 +413,7 @@ class Scene:
         return intrinsics_from_fov(self.fov_degrees, height, width)
 
 
-def _box(extents, centre, angle_degrees: float = 0.0) -> trimesh.Trimesh:
+def box_mesh(extents, centre, angle_degrees: float = 0.0) -> trimesh.Trimesh:
     """A box of ``extents`` at ``centre``, rotated about z by ``angle_degrees``."""
     m = trimesh.creation.box(extents=extents)
     m.apply_transform(trimesh.transformations.rotation_matrix(math.radians(angle_degrees), (0, 0, 1)))
@@ -415,7 +421,7 @@ def _box(extents, centre, angle_degrees: float = 0.0) -> trimesh.Trimesh:
     return m
 
 
-def _on(mesh: trimesh.Trimesh, x: float, y: float, z: float = 0.0) -> trimesh.Trimesh:
+def placed_on(mesh: trimesh.Trimesh, x: float, y: float, z: float = 0.0) -> trimesh.Trimesh:
     """``mesh`` moved so that its lowest point rests at height ``z`` above ``(x, y)``."""
     low = mesh.bounds[0]
     centre = mesh.bounds.mean(axis=0)
@@ -423,17 +429,18 @@ def _on(mesh: trimesh.Trimesh, x: float, y: float, z: float = 0.0) -> trimesh.Tr
     return mesh
 
 
-def _rotated(mesh: trimesh.Trimesh, angle_degrees: float, axis) -> trimesh.Trimesh:
+def rotated(mesh: trimesh.Trimesh, angle_degrees: float, axis) -> trimesh.Trimesh:
+    """``mesh`` rotated in place by ``angle_degrees`` about ``axis`` through the origin."""
     mesh.apply_transform(trimesh.transformations.rotation_matrix(math.radians(angle_degrees), axis))
     return mesh
 
 
-def _floor(x0: float, x1: float, y0: float, y1: float) -> trimesh.Trimesh:
+def floor_slab(x0: float, x1: float, y0: float, y1: float) -> trimesh.Trimesh:
     """A 0.2-thick slab whose top face is the floor ``z = 0``."""
-    return _box((x1 - x0, y1 - y0, 0.2), ((x0 + x1) / 2, (y0 + y1) / 2, -0.1))
+    return box_mesh((x1 - x0, y1 - y0, 0.2), ((x0 + x1) / 2, (y0 + y1) / 2, -0.1))
 
 
-def _merge(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+def merge_parts(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     mesh = trimesh.util.concatenate(parts)
     mesh.fix_normals(multibody=True)  # consistent outward winding per closed part
     return mesh
@@ -441,93 +448,93 @@ def _merge(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
 
 def _contact() -> tuple[list, np.ndarray, float]:
     parts = [
-        _floor(-4, 4, -5, 3),
-        _box((8, 0.3, 3), (0, 1.6, 1.5)),  # back wall
-        _on(trimesh.creation.torus(0.45, 0.15), -1.0, 0.4),
-        _on(_box((0.7, 0.7, 0.7), (0, 0, 0), 25.0), 0.55, 0.7),
-        _on(trimesh.creation.icosphere(subdivisions=3, radius=0.4), -0.15, -0.35),
-        _on(_rotated(trimesh.creation.cylinder(radius=0.2, height=1.2, sections=48), 90, (1, 0, 0)), 1.45, -0.5),
-        _on(_box((0.9, 0.5, 0.25), (0, 0, 0), -10.0), -0.55, 1.15),  # a low box against the wall
+        floor_slab(-4, 4, -5, 3),
+        box_mesh((8, 0.3, 3), (0, 1.6, 1.5)),  # back wall
+        placed_on(trimesh.creation.torus(0.45, 0.15), -1.0, 0.4),
+        placed_on(box_mesh((0.7, 0.7, 0.7), (0, 0, 0), 25.0), 0.55, 0.7),
+        placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.4), -0.15, -0.35),
+        placed_on(rotated(trimesh.creation.cylinder(radius=0.2, height=1.2, sections=48), 90, (1, 0, 0)), 1.45, -0.5),
+        placed_on(box_mesh((0.9, 0.5, 0.25), (0, 0, 0), -10.0), -0.55, 1.15),  # a low box against the wall
     ]
     return parts, look_at((0.3, -3.6, 2.3), (0.1, 0.35, 0.25)), 55.0
 
 
 def _stairs() -> tuple[list, np.ndarray, float]:
-    parts = [_floor(-4, 4, -4, 4), _box((0.4, 6.0, 3.0), (-1.45, 0.5, 1.5))]  # floor, side wall
+    parts = [floor_slab(-4, 4, -4, 4), box_mesh((0.4, 6.0, 3.0), (-1.45, 0.5, 1.5))]  # floor, side wall
     for i in range(7):  # treads 0.35 deep, risers 0.2 high
-        parts.append(_box((2.5, 0.35 * (7 - i), 0.2), (0.0, 0.35 * i + 0.35 * (7 - i) / 2, 0.1 + 0.2 * i)))
-    parts.append(_box((2.5, 0.3, 1.0), (0.0, 2.6, 1.9)))  # wall above the top step
-    parts.append(_on(_box((0.45, 0.45, 0.45), (0, 0, 0), 15.0), 0.7, -0.5))  # a crate at the foot
+        parts.append(box_mesh((2.5, 0.35 * (7 - i), 0.2), (0.0, 0.35 * i + 0.35 * (7 - i) / 2, 0.1 + 0.2 * i)))
+    parts.append(box_mesh((2.5, 0.3, 1.0), (0.0, 2.6, 1.9)))  # wall above the top step
+    parts.append(placed_on(box_mesh((0.45, 0.45, 0.45), (0, 0, 0), 15.0), 0.7, -0.5))  # a crate at the foot
     return parts, look_at((2.6, -2.6, 2.2), (0.0, 0.9, 0.5)), 60.0
 
 
 def _corner() -> tuple[list, np.ndarray, float]:
     parts = [
-        _floor(-2, 4, -4, 2),
-        _box((0.3, 6.0, 3.0), (-1.85, -1.0, 1.5)),  # left wall, inner face x = -1.7
-        _box((6.0, 0.3, 3.0), (1.0, 1.85, 1.5)),  # back wall, inner face y = 1.7
-        _on(trimesh.creation.icosphere(subdivisions=3, radius=0.45), -1.25, 1.25),  # in the corner
-        _on(trimesh.creation.icosphere(subdivisions=3, radius=0.3), -0.3, 1.4),  # against the back wall
-        _on(trimesh.creation.icosphere(subdivisions=2, radius=0.2), -1.5, 0.2),  # against the left wall
-        _on(trimesh.creation.icosphere(subdivisions=3, radius=0.35), 0.2, 0.4),  # free on the floor
-        _on(_box((0.5, 0.5, 1.2), (0, 0, 0)), 1.45, 1.45),  # a pillar against the back wall
+        floor_slab(-2, 4, -4, 2),
+        box_mesh((0.3, 6.0, 3.0), (-1.85, -1.0, 1.5)),  # left wall, inner face x = -1.7
+        box_mesh((6.0, 0.3, 3.0), (1.0, 1.85, 1.5)),  # back wall, inner face y = 1.7
+        placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.45), -1.25, 1.25),  # in the corner
+        placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.3), -0.3, 1.4),  # against the back wall
+        placed_on(trimesh.creation.icosphere(subdivisions=2, radius=0.2), -1.5, 0.2),  # against the left wall
+        placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.35), 0.2, 0.4),  # free on the floor
+        placed_on(box_mesh((0.5, 0.5, 1.2), (0, 0, 0)), 1.45, 1.45),  # a pillar against the back wall
     ]
     return parts, look_at((1.9, -2.2, 2.0), (-0.6, 0.9, 0.4)), 60.0
 
 
 def _thin() -> tuple[list, np.ndarray, float]:
-    parts = [_floor(-4, 4, -4, 3), _box((8, 0.3, 3), (0, 1.65, 1.5))]
+    parts = [floor_slab(-4, 4, -4, 3), box_mesh((8, 0.3, 3), (0, 1.65, 1.5))]
     for i in range(7):  # a row of thin poles in front of the wall
-        parts.append(_on(trimesh.creation.cylinder(radius=0.035, height=1.4, sections=16), -1.5 + 0.3 * i, 0.6))
+        parts.append(placed_on(trimesh.creation.cylinder(radius=0.035, height=1.4, sections=16), -1.5 + 0.3 * i, 0.6))
     for i in range(4):  # thin plates on edge, closely spaced
-        parts.append(_on(_box((0.6, 0.02, 0.5), (0, 0, 0)), 0.9, -0.3 + 0.12 * i))
-    parts.append(_on(_box((1.2, 0.8, 0.03), (0, 0, 0)), -0.9, -0.6, 0.06))  # a thin plate just above the floor
+        parts.append(placed_on(box_mesh((0.6, 0.02, 0.5), (0, 0, 0)), 0.9, -0.3 + 0.12 * i))
+    parts.append(placed_on(box_mesh((1.2, 0.8, 0.03), (0, 0, 0)), -0.9, -0.6, 0.06))  # a thin plate just above the floor
     for x, y in ((-1.45, -0.95), (-0.35, -0.95), (-1.45, -0.25), (-0.35, -0.25)):
-        parts.append(_on(_box((0.04, 0.04, 0.06), (0, 0, 0)), x, y))  # its four tiny feet
-    parts.append(_on(_box((0.03, 1.2, 0.9), (0, 0, 0)), 1.7, 0.9))  # a thin fin against the wall
+        parts.append(placed_on(box_mesh((0.04, 0.04, 0.06), (0, 0, 0)), x, y))  # its four tiny feet
+    parts.append(placed_on(box_mesh((0.03, 1.2, 0.9), (0, 0, 0)), 1.7, 0.9))  # a thin fin against the wall
     return parts, look_at((0.2, -3.0, 1.9), (0.0, 0.3, 0.35)), 60.0
 
 
 def _overhang() -> tuple[list, np.ndarray, float]:
-    parts = [_floor(-4, 4, -4, 3), _box((8, 0.3, 3), (0, 1.65, 1.5))]
-    parts.append(_box((1.6, 1.0, 0.08), (-0.6, 0.3, 0.74)))  # a table top at 0.7 to 0.78
+    parts = [floor_slab(-4, 4, -4, 3), box_mesh((8, 0.3, 3), (0, 1.65, 1.5))]
+    parts.append(box_mesh((1.6, 1.0, 0.08), (-0.6, 0.3, 0.74)))  # a table top at 0.7 to 0.78
     for dx in (-0.72, 0.72):
         for dy in (-0.42, 0.42):
-            parts.append(_box((0.06, 0.06, 0.7), (-0.6 + dx, 0.3 + dy, 0.35)))
-    parts.append(_on(_box((0.5, 0.5, 0.35), (0, 0, 0), 10.0), -0.5, 0.35))  # a box under the table
-    parts.append(_box((1.4, 0.45, 0.05), (1.2, 1.27, 1.1)))  # a shelf from the wall
-    parts.append(_box((1.4, 0.45, 0.05), (1.2, 1.27, 0.55)))  # and one below it
+            parts.append(box_mesh((0.06, 0.06, 0.7), (-0.6 + dx, 0.3 + dy, 0.35)))
+    parts.append(placed_on(box_mesh((0.5, 0.5, 0.35), (0, 0, 0), 10.0), -0.5, 0.35))  # a box under the table
+    parts.append(box_mesh((1.4, 0.45, 0.05), (1.2, 1.27, 1.1)))  # a shelf from the wall
+    parts.append(box_mesh((1.4, 0.45, 0.05), (1.2, 1.27, 0.55)))  # and one below it
     for dx in (-0.3, 0.3):  # a gate: two posts and a lintel, open below
-        parts.append(_box((0.12, 0.3, 0.45), (1.3 + dx, -0.4, 0.225)))
-    parts.append(_box((0.72, 0.3, 0.1), (1.3, -0.4, 0.5)))
+        parts.append(box_mesh((0.12, 0.3, 0.45), (1.3 + dx, -0.4, 0.225)))
+    parts.append(box_mesh((0.72, 0.3, 0.1), (1.3, -0.4, 0.5)))
     return parts, look_at((0.6, -2.9, 1.8), (0.2, 0.4, 0.5)), 60.0
 
 
 def _grazing() -> tuple[list, np.ndarray, float]:
-    parts = [_floor(-1.5, 1.5, -2, 24), _box((3.0, 0.3, 3.0), (0, 24.0, 1.5))]  # floor, end wall
+    parts = [floor_slab(-1.5, 1.5, -2, 24), box_mesh((3.0, 0.3, 3.0), (0, 24.0, 1.5))]  # floor, end wall
     for side in (-1, 1):
-        parts.append(_box((0.3, 26.0, 1.2), (side * 1.35, 11.0, 0.6)))  # corridor walls
-    parts.append(_box((3.0, 26.0, 0.2), (0.0, 11.0, 1.3)))  # a low ceiling: a tunnel
+        parts.append(box_mesh((0.3, 26.0, 1.2), (side * 1.35, 11.0, 0.6)))  # corridor walls
+    parts.append(box_mesh((3.0, 26.0, 0.2), (0.0, 11.0, 1.3)))  # a low ceiling: a tunnel
     for i in range(12):  # low ridges across the floor, every 1.6 units
-        parts.append(_box((2.4, 0.12, 0.08), (0.0, 0.8 + 1.6 * i, 0.04)))
+        parts.append(box_mesh((2.4, 0.12, 0.08), (0.0, 0.8 + 1.6 * i, 0.04)))
     return parts, look_at((0.0, -1.5, 0.45), (0.0, 10.0, 0.1)), 60.0
 
 
 def _depth_range() -> tuple[list, np.ndarray, float]:
-    parts = [_floor(-6, 6, -2, 42), _box((12, 0.5, 16), (0, 41.25, 8))]  # floor, far wall at y = 41
+    parts = [floor_slab(-6, 6, -2, 42), box_mesh((12, 0.5, 16), (0, 41.25, 8))]  # floor, far wall at y = 41
     for side in (-1, 1):
-        parts.append(_box((0.5, 44.0, 6.0), (side * 5.25, 20.0, 3.0)))  # side walls of a long hall
-    parts.append(_on(_box((0.5, 0.5, 0.5), (0, 0, 0), 30.0), 0.2, 0.1))  # a crate at 1.5 units
-    parts.append(_on(trimesh.creation.icosphere(subdivisions=3, radius=0.25), -0.45, 0.45))
+        parts.append(box_mesh((0.5, 44.0, 6.0), (side * 5.25, 20.0, 3.0)))  # side walls of a long hall
+    parts.append(placed_on(box_mesh((0.5, 0.5, 0.5), (0, 0, 0), 30.0), 0.2, 0.1))  # a crate at 1.5 units
+    parts.append(placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.25), -0.45, 0.45))
     for i, y in enumerate((3.0, 6.0, 10.0, 15.0, 21.0, 28.0, 36.0)):  # rows of crates, growing with distance
         size = 0.4 + 0.04 * y
         for j in range(-3, 4):
             x = j * (size + 0.3) + 0.3 * math.sin(3 * i)
             if abs(x) + size / 2 < 4.9:
                 height = size * (1.0 + (i + j) % 3)  # stacks of one to three
-                parts.append(_on(_box((size, size, height), (0, 0, 0), 7.0 * (i - j)), x, y))
-        parts.append(_on(_box((0.6, 0.6, 5.0), (0, 0, 0)), -4.7, y + 1.5))  # pillars against the walls
-        parts.append(_on(_box((0.6, 0.6, 5.0), (0, 0, 0)), 4.7, y + 1.5))
+                parts.append(placed_on(box_mesh((size, size, height), (0, 0, 0), 7.0 * (i - j)), x, y))
+        parts.append(placed_on(box_mesh((0.6, 0.6, 5.0), (0, 0, 0)), -4.7, y + 1.5))  # pillars against the walls
+        parts.append(placed_on(box_mesh((0.6, 0.6, 5.0), (0, 0, 0)), 4.7, y + 1.5))
     return parts, look_at((0.0, -1.2, 1.3), (0.0, 8.0, 0.6)), 60.0
 
 
@@ -583,49 +590,49 @@ def _open_box(extents, wall: float, centre_xy) -> trimesh.Trimesh:
     """An open-topped box (a pit) of outer ``extents`` with walls ``wall`` thick, standing on z = 0."""
     ex, ey, ez = extents
     x, y = centre_xy
-    parts = [_box((ex, ey, wall), (x, y, wall / 2))]
+    parts = [box_mesh((ex, ey, wall), (x, y, wall / 2))]
     for s in (-1, 1):
-        parts.append(_box((wall, ey, ez), (x + s * (ex - wall) / 2, y, ez / 2)))
-        parts.append(_box((ex - 2 * wall, wall, ez), (x, y + s * (ey - wall) / 2, ez / 2)))
+        parts.append(box_mesh((wall, ey, ez), (x + s * (ex - wall) / 2, y, ez / 2)))
+        parts.append(box_mesh((ex - 2 * wall, wall, ez), (x, y + s * (ey - wall) / 2, ez / 2)))
     return trimesh.util.concatenate(parts)
 
 
 def _tabletop() -> tuple[list, np.ndarray, float]:
     parts = [
-        _floor(-4, 4, -4, 4),
-        _on(trimesh.creation.torus(0.5, 0.17), -0.9, 0.4),  # lying flat
-        _on(_rotated(trimesh.creation.torus(0.35, 0.1), 90, (1, 0, 0)), 1.35, -0.45),  # standing on edge
-        _on(_box((0.65, 0.65, 0.65), (0, 0, 0), 20.0), 0.55, 0.55),
-        _on(_box((0.4, 0.4, 0.4), (0, 0, 0), -15.0), 0.6, 0.55, 0.65),  # stacked on the cube
-        _on(_box((0.3, 0.3, 0.3), (0, 0, 0), 40.0), 0.05, 0.1),  # in the gap between torus and cube
-        _on(trimesh.creation.cone(radius=0.3, height=0.6, sections=48), -0.3, -0.75),
-        _on(trimesh.creation.cylinder(radius=0.45, height=0.03, sections=48), 0.6, -0.9),  # a thin disc
+        floor_slab(-4, 4, -4, 4),
+        placed_on(trimesh.creation.torus(0.5, 0.17), -0.9, 0.4),  # lying flat
+        placed_on(rotated(trimesh.creation.torus(0.35, 0.1), 90, (1, 0, 0)), 1.35, -0.45),  # standing on edge
+        placed_on(box_mesh((0.65, 0.65, 0.65), (0, 0, 0), 20.0), 0.55, 0.55),
+        placed_on(box_mesh((0.4, 0.4, 0.4), (0, 0, 0), -15.0), 0.6, 0.55, 0.65),  # stacked on the cube
+        placed_on(box_mesh((0.3, 0.3, 0.3), (0, 0, 0), 40.0), 0.05, 0.1),  # in the gap between torus and cube
+        placed_on(trimesh.creation.cone(radius=0.3, height=0.6, sections=48), -0.3, -0.75),
+        placed_on(trimesh.creation.cylinder(radius=0.45, height=0.03, sections=48), 0.6, -0.9),  # a thin disc
     ]
     return parts, look_at((0.9, -2.3, 3.3), (0.1, 0.05, 0.2)), 55.0
 
 
 def _lounge() -> tuple[list, np.ndarray, float]:
     parts = [
-        _floor(-3, 4, -4, 2.2),
-        _box((7, 0.3, 3), (0.5, 2.15, 1.5)),  # back wall, inner face y = 2
-        _box((0.3, 6.5, 3), (2.65, -0.95, 1.5)),  # right wall, inner face x = 2.5
-        _box((1.6, 1.1, 0.012), (-0.3, 0.3, 0.006)),  # a rug: a 12 mm step on the floor
-        _box((1.0, 0.6, 0.05), (-0.3, 0.4, 0.425)),  # a low table top at 0.40 to 0.45
+        floor_slab(-3, 4, -4, 2.2),
+        box_mesh((7, 0.3, 3), (0.5, 2.15, 1.5)),  # back wall, inner face y = 2
+        box_mesh((0.3, 6.5, 3), (2.65, -0.95, 1.5)),  # right wall, inner face x = 2.5
+        box_mesh((1.6, 1.1, 0.012), (-0.3, 0.3, 0.006)),  # a rug: a 12 mm step on the floor
+        box_mesh((1.0, 0.6, 0.05), (-0.3, 0.4, 0.425)),  # a low table top at 0.40 to 0.45
     ]
-    parts += [_box((0.05, 0.05, 0.4), (-0.3 + dx, 0.4 + dy, 0.2)) for dx in (-0.45, 0.45) for dy in (-0.25, 0.25)]
-    parts.append(_on(trimesh.creation.icosphere(subdivisions=3, radius=0.15), -0.4, 0.45))  # a ball under it
+    parts += [box_mesh((0.05, 0.05, 0.4), (-0.3 + dx, 0.4 + dy, 0.2)) for dx in (-0.45, 0.45) for dy in (-0.25, 0.25)]
+    parts.append(placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.15), -0.4, 0.45))  # a ball under it
     cx, cy = 1.25, 0.1  # a chair: seat, legs and a back, turned a little
-    chair = [_box((0.45, 0.45, 0.05), (0, 0, 0.45))]
-    chair += [_box((0.04, 0.04, 0.425), (dx, dy, 0.2125)) for dx in (-0.2, 0.2) for dy in (-0.2, 0.2)]
-    chair.append(_box((0.45, 0.04, 0.5), (0, 0.205, 0.725)))
+    chair = [box_mesh((0.45, 0.45, 0.05), (0, 0, 0.45))]
+    chair += [box_mesh((0.04, 0.04, 0.425), (dx, dy, 0.2125)) for dx in (-0.2, 0.2) for dy in (-0.2, 0.2)]
+    chair.append(box_mesh((0.45, 0.04, 0.5), (0, 0.205, 0.725)))
     for part in chair:
         part.apply_transform(trimesh.transformations.rotation_matrix(math.radians(-25), (0, 0, 1)))
         part.apply_translation((cx, cy, 0))
     parts += chair
-    parts.append(_box((1.3, 0.3, 0.04), (0.2, 1.85, 1.0)))  # a shelf on the back wall
-    parts.append(_on(_box((0.25, 0.2, 0.3), (0, 0, 0)), -0.2, 1.88, 1.02))  # boxes on the shelf
-    parts.append(_on(_box((0.18, 0.18, 0.18), (0, 0, 0), 20.0), 0.5, 1.85, 1.02))
-    parts.append(_on(_box((0.5, 0.4, 0.9), (0, 0, 0)), 2.2, 1.75))  # a cabinet in the corner
+    parts.append(box_mesh((1.3, 0.3, 0.04), (0.2, 1.85, 1.0)))  # a shelf on the back wall
+    parts.append(placed_on(box_mesh((0.25, 0.2, 0.3), (0, 0, 0)), -0.2, 1.88, 1.02))  # boxes on the shelf
+    parts.append(placed_on(box_mesh((0.18, 0.18, 0.18), (0, 0, 0), 20.0), 0.5, 1.85, 1.02))
+    parts.append(placed_on(box_mesh((0.5, 0.4, 0.9), (0, 0, 0)), 2.2, 1.75))  # a cabinet in the corner
     return parts, look_at((-1.3, -2.6, 1.8), (0.5, 0.8, 0.5)), 60.0
 
 
@@ -646,26 +653,26 @@ def _terrain() -> tuple[list, np.ndarray, float]:
     parts = [_height_field_solid(x, y, _terrain_height(*np.meshgrid(x, y)), bottom=-0.5)]
     for bx, by, r in ((-0.3, 0.1, 0.28), (1.3, -0.4, 0.2), (0.9, 0.6, 0.12)):  # boulders half sunk
         ground = float(_terrain_height(np.array(bx), np.array(by)))
-        parts.append(_on(trimesh.creation.icosphere(subdivisions=2, radius=r), bx, by, ground - 0.5 * r))
+        parts.append(placed_on(trimesh.creation.icosphere(subdivisions=2, radius=r), bx, by, ground - 0.5 * r))
     return parts, look_at((0.3, -3.0, 2.1), (0.0, 1.3, 0.0)), 60.0
 
 
 def _clutter() -> tuple[list, np.ndarray, float]:
     rng = np.random.default_rng(2024)
-    parts = [_floor(-4, 4, -4, 2.2), _box((8, 0.3, 3), (0, 2.15, 1.5))]
+    parts = [floor_slab(-4, 4, -4, 2.2), box_mesh((8, 0.3, 3), (0, 2.15, 1.5))]
     top = None  # the previous object, to stack on
     for i in range(16):
         if rng.random() < 0.55:
-            part = _box(rng.uniform(0.12, 0.55, 3), (0, 0, 0), rng.uniform(0, 90))
+            part = box_mesh(rng.uniform(0.12, 0.55, 3), (0, 0, 0), rng.uniform(0, 90))
         else:
             part = trimesh.creation.cylinder(radius=rng.uniform(0.06, 0.25), height=rng.uniform(0.2, 0.9), sections=32)
             if rng.random() < 0.5:  # lying down, turned about z
-                _rotated(_rotated(part, 90, (1, 0, 0)), rng.uniform(0, 180), (0, 0, 1))
+                rotated(rotated(part, 90, (1, 0, 0)), rng.uniform(0, 180), (0, 0, 1))
         if top is not None and rng.random() < 0.3:  # stacked on the previous one
             cx, cy = top.bounds.mean(axis=0)[:2]
-            _on(part, cx + rng.uniform(-0.05, 0.05), cy + rng.uniform(-0.05, 0.05), top.bounds[1, 2])
+            placed_on(part, cx + rng.uniform(-0.05, 0.05), cy + rng.uniform(-0.05, 0.05), top.bounds[1, 2])
         else:
-            _on(part, rng.uniform(-1.7, 1.7), rng.uniform(-1.0, 1.8))
+            placed_on(part, rng.uniform(-1.7, 1.7), rng.uniform(-1.0, 1.8))
         parts.append(part)
         top = part
     return parts, look_at((0.5, -3.1, 2.1), (0.0, 0.4, 0.3)), 60.0
@@ -676,17 +683,17 @@ def _cavity() -> tuple[list, np.ndarray, float]:
     bowl = _revolved(np.concatenate((_arc(0.8, 0.8, (0, 70)), _arc(0.72, 0.8, (70, 0)))))
     cup = _revolved([(0, 0), (0.2, 0), (0.2, 0.7), (0.17, 0.7), (0.17, 0.04), (0, 0.04)])  # deep and narrow
     parts = [
-        _floor(-4, 4, -4, 4),
-        _on(bowl, -0.7, 0.3),
-        _on(trimesh.creation.icosphere(subdivisions=3, radius=0.3), -0.7, 0.3, 0.08),  # touching its inside
-        _on(cup, 0.65, 0.9),
-        _on(trimesh.creation.icosphere(subdivisions=2, radius=0.1), 0.65, 0.9, 0.04),
+        floor_slab(-4, 4, -4, 4),
+        placed_on(bowl, -0.7, 0.3),
+        placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.3), -0.7, 0.3, 0.08),  # touching its inside
+        placed_on(cup, 0.65, 0.9),
+        placed_on(trimesh.creation.icosphere(subdivisions=2, radius=0.1), 0.65, 0.9, 0.04),
         _open_box((0.8, 0.8, 0.5), 0.06, (0.8, -0.3)),  # a square pit
     ]
     for s in (-1, 1):  # a gutter: two rails with a cylinder lying between them
-        parts.append(_box((1.6, 0.08, 0.25), (-0.3, -1.05 + s * 0.2, 0.125)))
-    log = _rotated(trimesh.creation.cylinder(radius=0.12, height=1.2, sections=32), 90, (0, 1, 0))
-    parts.append(_on(log, -0.3, -1.05))
+        parts.append(box_mesh((1.6, 0.08, 0.25), (-0.3, -1.05 + s * 0.2, 0.125)))
+    log = rotated(trimesh.creation.cylinder(radius=0.12, height=1.2, sections=32), 90, (0, 1, 0))
+    parts.append(placed_on(log, -0.3, -1.05))
     return parts, look_at((0.3, -2.4, 2.9), (0.0, 0.1, 0.1)), 55.0
 
 
@@ -720,7 +727,7 @@ def load_scene(name: str) -> Scene:
         raise ValueError(f"scene must be one of {SCENES + HELD_OUT}, got {name!r}")
     build, description = builders[name]
     parts, pose, fov = build()
-    return Scene(name=name, mesh=_merge(parts), pose=pose, fov_degrees=fov, radius=_RADIUS,
+    return Scene(name=name, mesh=merge_parts(parts), pose=pose, fov_degrees=fov, radius=_RADIUS,
                  description=description)
 
 
