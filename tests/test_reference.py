@@ -274,10 +274,10 @@ def _slow_ray_traced_ao(mesh, K, height, width, radius, rays, pose, seed, normal
     """``ray_traced_ao`` as it was before it was made faster: every ray's direction built for
     the whole image, one chunk of a million rays at a time (the slow reference)."""
     from ssao_torch.truth.reference import _OFFSET
-    from ssao_torch.truth.scenes import CHUNK_RAYS, RayCaster, _primary, smooth_normals
+    from ssao_torch.truth.scenes import CHUNK_RAYS, RayCaster, primary_hits, smooth_normals
 
     caster = RayCaster(mesh)
-    depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, caster)
+    depth, face, n_view, origins, directions, R = primary_hits(mesh, K, height, width, pose, caster)
     hit = face >= 0
     vis = np.ones(height * width)
     count = int(hit.sum())

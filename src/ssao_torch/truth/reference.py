@@ -39,7 +39,7 @@ from ..checks import check_depth, check_image, check_K
 from ..camera import orthonormal_basis
 from ..frame import build_frame
 from ..noise import pixel_noise
-from .scenes import RayCaster, _primary, check_normal_mode, smooth_normals
+from .scenes import RayCaster, primary_hits, check_normal_mode, smooth_normals
 
 __all__ = ["ray_traced_ao", "height_field_ao", "cosine_directions", "REFERENCE_VERSION"]
 
@@ -192,7 +192,7 @@ def ray_traced_ao(mesh: trimesh.Trimesh, K, height: int, width: int, radius: flo
     normals = check_normal_mode(normals)
     threads = torch.get_num_threads() if threads is None else _check_count("threads", threads)
     caster = RayCaster(mesh)
-    depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, caster)
+    depth, face, n_view, origins, directions, R = primary_hits(mesh, K, height, width, pose, caster)
     hit = face >= 0  # (H*W,)
     vis = np.ones(height * width)
     count = int(hit.sum())

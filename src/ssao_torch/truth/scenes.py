@@ -51,6 +51,7 @@ __all__ = [
     "look_at",
     "RayCaster",
     "camera_rays",
+    "primary_hits",
     "render_depth",
     "render_normals",
     "scene_views",
@@ -205,7 +206,7 @@ def camera_rays(K, height: int, width: int, pose=None) -> tuple[np.ndarray, np.n
     return origins, directions, R
 
 
-def _primary(mesh: trimesh.Trimesh, K, height: int, width: int, pose, caster: RayCaster | None):
+def primary_hits(mesh: trimesh.Trimesh, K, height: int, width: int, pose, caster: RayCaster | None):
     """Depth, hit faces and view-space camera-facing face normals of every pixel (numpy)."""
     caster = RayCaster(mesh) if caster is None else caster
     origins, directions, R = camera_rays(K, height, width, pose)
@@ -269,7 +270,7 @@ def smooth_normals(mesh: trimesh.Trimesh, face: np.ndarray, points: np.ndarray, 
     Args:
         mesh: the scene; face: ``(N,)`` hit faces (``-1`` = no hit); points: ``(N, 3)`` hit
             points in the mesh's space; n_face: ``(N, 3)`` view-space face normals facing the
-            camera (from :func:`_primary`); R: ``(3, 3)`` camera-to-world rotation.
+            camera (from :func:`primary_hits`); R: ``(3, 3)`` camera-to-world rotation.
 
     Returns:
         ``(N, 3)`` float64 unit view-space normals on the camera's side of the hit face
@@ -296,7 +297,7 @@ def smooth_normals(mesh: trimesh.Trimesh, face: np.ndarray, points: np.ndarray, 
 def _view_normals(mesh: trimesh.Trimesh, K, height: int, width: int, pose, normals: str):
     """Depth ``(N,)`` and view-space normals ``(N, 3)`` of the kind ``normals`` (numpy)."""
     normals = check_normal_mode(normals)
-    depth, face, n_view, origins, directions, R = _primary(mesh, K, height, width, pose, None)
+    depth, face, n_view, origins, directions, R = primary_hits(mesh, K, height, width, pose, None)
     if normals == "smooth":
         n_view = smooth_normals(mesh, face, origins + depth[:, None] * directions, n_view, R)
     return depth, n_view
@@ -318,7 +319,7 @@ def render_depth(mesh: trimesh.Trimesh, K, height: int, width: int, pose=None) -
         >>> float(render_depth(plane, intrinsics_from_fov(90.0, 8, 8), 8, 8).max())
         2.0
     """
-    depth = _primary(mesh, K, height, width, pose, None)[0]
+    depth = primary_hits(mesh, K, height, width, pose, None)[0]
     return torch.from_numpy(depth.reshape(1, 1, height, width).astype(np.float32))
 
 
