@@ -360,7 +360,9 @@ def test_real_sigint_then_resume(tmp_path):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
-        while len(list((tmp_path / "out").glob("good*.png"))) < 3 and time.monotonic() < deadline:
+        # wait for the records, written after their outputs: the child is then blocked on the pipe
+        records = tmp_path / "out" / ".ssao-manifest"
+        while len(list(records.glob("good*.png.json"))) < 3 and time.monotonic() < deadline:
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.1)
         assert len(list((tmp_path / "out").glob("good*.png"))) == 3, "the first three outputs never came"
