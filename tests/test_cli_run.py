@@ -291,6 +291,35 @@ def test_simulated_ctrl_c_leaves_complete_outputs_and_resumes(tmp_path, capsys, 
                                    atol=1e-6)
 
 
+@pytest.mark.parametrize("when", ["before", "after"])
+def test_stop_at_an_outputs_rename_resumes_without_refusal(tmp_path, capsys, monkeypatch, when):
+    """A stop just before or just after an output is renamed into place (its record is
+    already written) leaves nothing a resumed run refuses: before, the name lacks the
+    recorded file and is recomputed; after, output and record match and it is skipped."""
+    _good_folder(tmp_path / "in", 3)
+    args = (tmp_path / "in", "--out", tmp_path / "out", "--fov", FOV, "--format", "npy", "--batch-size", 1)
+    real = os.replace
+
+    def stopped_at_the_second_output(src, dst):
+        if Path(dst).name == "good1.npy":
+            if when == "after":
+                real(src, dst)
+            raise KeyboardInterrupt
+        real(src, dst)
+
+    monkeypatch.setattr(os, "replace", stopped_at_the_second_output)
+    status, out = _run(*args, capsys=capsys)
+    assert status == 130 and "interrupted" in out.out
+    assert (tmp_path / "out" / "good1.npy").exists() == (when == "after")
+    monkeypatch.setattr(os, "replace", real)
+    status, out = _run(*args, capsys=capsys)
+    assert status == 0, out
+    assert ("2 done, 1 skipped (up to date), 0 refused" if when == "before"
+            else "1 done, 2 skipped (up to date), 0 refused") in out.out
+    for p in sorted((tmp_path / "in").iterdir()):
+        np.testing.assert_allclose(io.read_visibility(tmp_path / "out" / f"{p.stem}.npy"), _expected(p), atol=1e-6)
+
+
 def test_sigterm_stops_like_ctrl_c_with_status_143(tmp_path, capsys, monkeypatch):
     _good_folder(tmp_path / "in", 3)
     real = io._ENCODERS["npy"]
@@ -360,9 +389,10 @@ def test_real_sigint_then_resume(tmp_path):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
-        # wait for the records, written after their outputs: the child is then blocked on the pipe
-        records = tmp_path / "out" / ".ssao-manifest"
-        while len(list(records.glob("good*.png.json"))) < 3 and time.monotonic() < deadline:
+        # wait for the three outputs and their records: the child is then blocked on the pipe
+        out = tmp_path / "out"
+        while ((len(list(out.glob("good*.png"))) < 3 or len(list((out / ".ssao-manifest").glob("good*.png.json"))) < 3)
+               and time.monotonic() < deadline):
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.1)
         assert len(list((tmp_path / "out").glob("good*.png"))) == 3, "the first three outputs never came"

@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import io
 import os
 import re
 import socket
@@ -63,6 +64,7 @@ __all__ = [
     "read_sidecar",
     "output_path",
     "write_visibility",
+    "encode_visibility",
     "write_depth",
     "write_sidecar",
     "read_visibility",
@@ -351,12 +353,27 @@ def write_visibility(visibility: np.ndarray, path: str | os.PathLike, fmt: str) 
     On any exception (KeyboardInterrupt included) the temporary file is removed and the
     final name is untouched: it is either absent, the old file, or the complete new one.
     """
+    data = encode_visibility(visibility, fmt)
+    atomic_write(Path(path), lambda f: f.write(data))
+
+
+def encode_visibility(visibility: np.ndarray, fmt: str) -> bytes:
+    """The bytes :func:`write_visibility` writes: one visibility image in format ``fmt``.
+
+    Encoding before writing lets a caller know the file's digest before the file exists
+    (the batch tool records an output before renaming it into place).
+
+    Args:
+        visibility: ``(H, W)`` floats in [0, 1]; fmt: one of :data:`OUTPUT_FORMATS`.
+    """
     if fmt not in OUTPUT_FORMATS:
         raise ValueError(f"fmt must be one of {tuple(OUTPUT_FORMATS)}, got {fmt!r}")
     vis = np.asarray(visibility, dtype=np.float32)
     if vis.ndim != 2:
         raise ValueError(f"visibility must have shape (H, W), got {vis.shape}")
-    atomic_write(Path(path), lambda f: _ENCODERS[fmt](vis, f))
+    buffer = io.BytesIO()
+    _ENCODERS[fmt](vis, buffer)
+    return buffer.getvalue()
 
 
 def _encode_png(vis: np.ndarray, f: BinaryIO, peak: int, dtype: type) -> None:

@@ -2,7 +2,11 @@
 
 The model is rsync's and make's: never destroy what you did not create, and redo what is
 out of date. Every output the tool writes gets one record file,
-``<out>/.ssao-manifest/<output name>.json``, written atomically after the output itself:
+``<out>/.ssao-manifest/<output name>.json``, written atomically just *before* the output
+is renamed into place (:func:`ssao_torch.batch.work.compute_and_write`), so a run stopped
+between the two leaves a record whose digest the output name does not match (absent, or
+the previous output): :func:`decide` then recomputes it, where the other order would leave
+an unrecorded output that a resumed run refuses to touch. A record holds
 
 * ``input``: the input's absolute path, size (bytes) and modification time (ns), and the
   same for its intrinsics sidecar (or null);
@@ -22,8 +26,8 @@ out of date. Every output the tool writes gets one record file,
 
 One record file per output, each replaced with ``os.replace``, lets any number of runs and
 shards share one output folder; :func:`output_lock` (``fcntl.flock`` on
-``<output name>.lock``, where the platform has it) makes "check, write the output, write
-its record" one step per output, so two writers of one output leave a record that matches
+``<output name>.lock``, where the platform has it) makes "check, write the record, rename the
+output into place" one step per output, so two writers of one output leave a record that matches
 the file on disk.
 """
 
@@ -41,7 +45,7 @@ from typing import Any, Iterator, Sequence
 from .io import atomic_write
 from .plan import Job, Summary, Task
 
-__all__ = ["MANIFEST_DIR", "record_path", "fingerprint", "file_digest", "read_record", "write_record", "decide",
+__all__ = ["MANIFEST_DIR", "record_path", "fingerprint", "file_digest", "bytes_digest", "read_record", "write_record", "decide",
            "output_lock", "select_todo"]
 
 #: the manifest's folder inside the output folder
@@ -81,6 +85,11 @@ def file_digest(path: Path) -> dict[str, Any]:
     return {"size": size, "sha256": h.hexdigest()}
 
 
+def bytes_digest(data: bytes) -> dict[str, Any]:
+    """:func:`file_digest` of a file that will hold ``data``."""
+    return {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
 def read_record(output: Path) -> dict[str, Any] | None:
     """The record of ``output``, or None (none, unreadable, or not this tool's format)."""
     path = record_path(output)
@@ -93,10 +102,16 @@ def read_record(output: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and data.get("version") == _VERSION else None
 
 
-def write_record(output: Path, input_path: Path, job_record: dict[str, Any]) -> None:
-    """Record ``output`` (already on disk) as made from ``input_path`` with these options."""
+def write_record(output: Path, input_path: Path, job_record: dict[str, Any],
+                 digest: dict[str, Any] | None = None) -> None:
+    """Record ``output`` as made from ``input_path`` with these options.
+
+    Args:
+        digest: the output's :func:`bytes_digest`, given when the record is written before
+            the output is renamed into place; None = digest the file on disk.
+    """
     data = {"version": _VERSION, "tool": "ssao-torch run", "output": output.name, "input": fingerprint(input_path),
-            "digest": file_digest(output), "job": _canonical(job_record)}
+            "digest": file_digest(output) if digest is None else digest, "job": _canonical(job_record)}
     path = record_path(output)
     path.parent.mkdir(exist_ok=True)
     text = json.dumps(data, indent=1, sort_keys=True)

@@ -103,7 +103,7 @@ def compute_and_write(items: Sequence[tuple[Task, Loaded]], module: Any, job: Jo
     Returns:
         ``(task, failure, refusal)`` per item: both None for an output written.
     """
-    from .io import write_visibility
+    from .io import atomic_write, encode_visibility
 
     try:
         images = compute_batch(module, [x.depth for _, x in items], [x.K for _, x in items], device)
@@ -126,8 +126,11 @@ def compute_and_write(items: Sequence[tuple[Task, Loaded]], module: Any, job: Jo
                     results.append((task, None, reason))
                     continue
                 if verdict == "todo":
-                    write_visibility(vis, task.output, job.fmt)
-                    manifest.write_record(task.output, task.input, record)
+                    # Record first, then rename into place: a stop in between leaves a record
+                    # the name does not match, which the next run recomputes (manifest's docstring).
+                    data = encode_visibility(vis, job.fmt)
+                    manifest.write_record(task.output, task.input, record, digest=manifest.bytes_digest(data))
+                    atomic_write(task.output, lambda f: f.write(data))
         except OSError as err:
             results.append((task, f"cannot write {task.output} ({type(err).__name__}: {err})", None))
             continue
