@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ShaderKernel", "shader_available", "FRAGMENT_SHADER"]
+__all__ = ["ShaderKernel", "shader_available", "FRAGMENT_SHADER", "VERTEX_SHADER"]
 
 #: the GLSL source of the seed kernel
 FRAGMENT_SHADER = Path(__file__).with_name("auerbach.frag")
 
-_VERTEX_SHADER = """#version 330
+#: the vertex shader of a full-screen triangle (every shader here draws one)
+VERTEX_SHADER = """#version 330
 in vec2 pos;
 void main() { gl_Position = vec4(pos, 0.0, 1.0); }
 """
@@ -66,7 +67,7 @@ class ShaderKernel:
         self.ctx = moderngl.create_context(standalone=True, backend="egl")
         self.renderer = self.ctx.info["GL_RENDERER"]
         self.height, self.width = height, width
-        self.program = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER.read_text())
+        self.program = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER.read_text())
         triangle = np.array([-1.0, -1.0, 3.0, -1.0, -1.0, 3.0], dtype="f4")  # covers the viewport
         self.vbo = self.ctx.buffer(triangle.tobytes())
         self.vao = self.ctx.vertex_array(self.program, [(self.vbo, "2f", "pos")])

@@ -1,0 +1,57 @@
+"""The GLSL port of ``"gtao"``'s default (benchmarks/gtao.frag, benchmarks/gtao_denoise.frag)
+agrees with ``ssao(..., method="gtao")`` to float rounding; skipped, naming the reason, only
+where moderngl or Mesa's EGL is missing, as the seed kernel's shader test is."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from benchmarks.gtao_shader import GTAOShader, gtao_inputs  # noqa: E402
+from benchmarks.shader import shader_available  # noqa: E402
+from ssao_torch import ssao  # noqa: E402
+from ssao_torch.truth.scenes import load_scene, scene_views  # noqa: E402
+
+_H, _W = 24, 32
+
+
+def _shader_and_torch(name: str):
+    """The port's output on a scene's depth with a hole of background punched in it (taps
+    then read the foreground mask's edge), and that depth, K and radius."""
+    ok, why = shader_available()
+    if not ok:  # the GLSL peer needs moderngl and Mesa's EGL; without them the benchmark notes why
+        pytest.skip(f"the GLSL peer cannot run here: {why}")
+    scene = load_scene(name)
+    depth, K, _ = scene_views(scene, _H, _W)
+    depth[..., 9:13, 14:19] = 0.0  # background
+    shader = GTAOShader(_H, _W)
+    try:
+        out = torch.from_numpy(shader.run(gtao_inputs(depth, K, scene.radius)))
+    finally:
+        shader.release()
+    return out, depth, K, scene.radius
+
+
+@pytest.mark.parametrize("name", ["stairs", "contact"])
+def test_gtao_shader_agrees_with_torch(name):
+    out, depth, K, radius = _shader_and_torch(name)
+    vis = ssao(depth, K, method="gtao", radius=radius)[0, 0]
+    valid = depth[0, 0] > 0
+    assert float(vis[valid].min()) < 0.8  # the scene is occluded somewhere: the port is exercised
+    assert bool((out[~valid] == 1).all())  # the background rule
+    diff = (out - vis).abs()
+    assert float(diff.max()) < 1e-3, f"max difference {float(diff.max()):.2e}"
+
+
+def test_gtao_shader_check_tells_settings_apart():
+    """The tolerance above is far below what a change of the algorithm moves: another noise
+    seed (a different slice rotation and step jitter) differs from the port by much more."""
+    out, depth, K, radius = _shader_and_torch("stairs")
+    other = ssao(depth, K, method="gtao", radius=radius, seed=1)[0, 0]
+    assert float((out - other).abs().max()) > 1e-2
