@@ -17,7 +17,8 @@
 //   * tap j of side +-1 lies (j + frac(jitter + R1(s + STEPS j))) / STEPS of the search
 //     radius along the screen line; its depth and foreground mask are read bilinearly
 //     by hand (texelFetch, the same unnormalisation, clamp and weights as
-//     grid_sample(align_corners=False, padding_mode="border") on the CPU) and its
+//     grid_sample(align_corners=False, padding_mode="border") on the CPU, whatever a
+//     driver's GL_LINEAR precision; llvmpipe's GL_LINEAR read gives the same values) and its
 //     surface point is placed on its own eye ray; a tap nearer than 0.01 px is moved two
 //     radii behind the point; a tap counts (weight 1) when it is on screen (before the
 //     outermost texel centre along the line), on a foreground pixel (mask > 0.5) and
@@ -46,7 +47,7 @@ uniform float radius;          // world radius, in the library's internal unit
 uniform float max_px;          // largest screen search radius, pixels
 uniform float pi_over_slices;  // float32(pi / SLICES)
 uniform float golden;          // float32 R1 step 0.618...
-uniform uint seed_key;         // pixel_noise's per-seed key (hash of seed * 0x9E3779B1)
+uniform uint seed_word;        // pixel_noise's per-seed word, seed * 0x9E3779B1 mod 2^32
 uniform dvec2 ign_shift;       // interleaved gradient noise's seed offset (u, v)
 out float vis_out;
 
@@ -102,7 +103,7 @@ void main() {
     // Noise: interleaved gradient noise (double, as the library) and the white step jitter.
     double iu = double(pix.x) + ign_shift.x, iv = double(pix.y) + ign_shift.y;
     float xi = float(fract(52.9829189LF * fract(0.06711056LF * iu + 0.00583715LF * iv)));
-    uint key = hash32(hash32(seed_key ^ (uint(pix.y) * 0x85EBCA6Bu)) ^ (uint(pix.x) * 0xC2B2AE35u));
+    uint key = hash32(hash32(hash32(seed_word) ^ (uint(pix.y) * 0x85EBCA6Bu)) ^ (uint(pix.x) * 0xC2B2AE35u));
     float jitter = float(key >> 8) / 16777216.0;
     // What every tap shares: the screen extent and the texel-centre exits.
     float inv_z = 1.0 / pt.z;

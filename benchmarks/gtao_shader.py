@@ -10,8 +10,8 @@ What the shaders take is what ``ssao_torch.api.prepare`` builds before the metho
 filled depth and foreground mask, the view-space points, the normals reconstructed from
 depth, ``K^-1``, the radius in the library's internal unit): uploading those is not timed,
 the three draws are (:meth:`GTAOShader.draw`). The torch call it is compared with does all
-of it, normal reconstruction included; :func:`torch_parts` times the parts the shader does
-not port, so that a report can state both.
+of it, normal reconstruction included; :func:`compare` also times the parts the shader does
+not port (:attr:`Comparison.prepare_s`), so that a report can state both.
 
 Run ``python -m benchmarks.gtao_shader`` for the agreement at 256 x 192 and the times at
 512 x 512 and 1024 x 1024 (a small table; docs/BENCHMARKS.md's "gtao against its GLSL
@@ -22,11 +22,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -34,11 +32,11 @@ import torch
 from ssao_torch import ssao
 from ssao_torch.api import prepare
 from ssao_torch.methods.gtao import GTAOSettings
-from ssao_torch.noise import _hash32
 
 from .shader import VERTEX_SHADER, shader_available
+from .suite import interleaved_medians
 
-__all__ = ["GTAOShader", "gtao_inputs", "agreement", "torch_parts", "GTAO_SHADER", "DENOISE_SHADER"]
+__all__ = ["GTAOShader", "GTAOInputs", "gtao_inputs", "compare", "Comparison", "GTAO_SHADER", "DENOISE_SHADER"]
 
 #: the GLSL sources: the method's pass and the blur's
 GTAO_SHADER = Path(__file__).with_name("gtao.frag")
@@ -134,7 +132,7 @@ class GTAOShader:
         self.gtao["pi_over_slices"] = math.pi / 8
         self.gtao["golden"] = _GOLDEN
         seed = GTAOSettings().seed
-        self.gtao["seed_key"] = int(_hash32(torch.tensor(seed * 0x9E3779B1, dtype=torch.int64)))
+        self.gtao["seed_word"] = (seed * 0x9E3779B1) & 0xFFFFFFFF  # pixel_noise's key, before its hash
         self.gtao["ign_shift"] = (_IGN_SHIFT * (seed % 4096), _IGN_SHIFT * (seed // 4096 % 4096))
         self.blur["value_tex"], self.blur["point_tex"] = 3, 1
         self.blur["sigma"] = 0.02
@@ -180,3 +178,103 @@ class GTAOShader:
 
     def release(self) -> None:
         self.ctx.release()
+
+
+def _torch_gtao(depth: torch.Tensor, K: torch.Tensor, radius: float, compiled: bool) -> torch.Tensor:
+    """``ssao(depth, K, method="gtao", radius=radius)``, with ``compile=True`` when ``compiled``."""
+    if compiled:
+        return ssao(depth, K, method="gtao", radius=radius, compile=True)
+    return ssao(depth, K, method="gtao", radius=radius)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One size of :func:`compare`: times in seconds (medians), agreement of the outputs.
+
+    Attributes:
+        size: ``(H, W)``; shader_s: the three draws, ``glFinish`` included; eager_s: the
+            torch call (default path); prepare_s: ``ssao_torch.api.prepare`` alone (checks,
+            background fill, points, normal reconstruction: what the shader is given);
+        compiled_s, compile_s: ``ssao(..., compile=True)`` and its first call, None where
+            ``ssao`` has no ``compile`` argument;
+        flipped: fraction of pixels where torch (the worse of eager and compiled) and the
+            shader differ by more than 1e-3; max_diff: the largest difference anywhere.
+    """
+
+    size: tuple[int, int]
+    shader_s: float
+    eager_s: float
+    prepare_s: float
+    compiled_s: float | None
+    compile_s: float | None
+    flipped: float
+    max_diff: float
+
+
+def compare(height: int, width: int, scene_name: str = "stairs", repeats: int = 3, timed: bool = True) -> Comparison:
+    """The shader against ``ssao(..., method="gtao")`` (float32, hard) on a built-in scene's view.
+
+    Args:
+        height, width: image size; scene_name: a name of ``ssao_torch.truth.scenes.SCENES``;
+        repeats: timed runs of each (medians), after one warm-up; timed: False checks the
+            agreement only (the times are then 0).
+    """
+    from ssao_torch.truth.scenes import load_scene, scene_views
+
+    scene = load_scene(scene_name)
+    depth, K, _ = scene_views(scene, height, width)
+    radius = scene.radius
+    shader = GTAOShader(height, width)
+    inputs = gtao_inputs(depth, K, radius)
+    try:
+        out = torch.from_numpy(shader.run(inputs))
+        with torch.no_grad():
+            outs = [_torch_gtao(depth, K, radius, False)[0, 0]]
+            times = [0.0, 0.0, 0.0]
+            if timed:
+                times = interleaved_medians([shader.draw, lambda: _torch_gtao(depth, K, radius, False),
+                                      lambda: prepare(depth, K, method="gtao", radius=radius)], repeats)
+            compiled_s = compile_s = None
+            try:
+                start = time.perf_counter()
+                outs.append(_torch_gtao(depth, K, radius, True)[0, 0])
+                compile_s = time.perf_counter() - start
+            except TypeError:  # no compile argument on this version of ssao
+                pass
+            if compile_s is not None and timed:
+                compiled_s, _ = interleaved_medians([lambda: _torch_gtao(depth, K, radius, True), shader.draw], repeats)
+    finally:
+        shader.release()
+    diffs = [(o - out).abs() for o in outs]
+    return Comparison(size=(height, width), shader_s=times[0], eager_s=times[1], prepare_s=times[2],
+                      compiled_s=compiled_s, compile_s=compile_s,
+                      flipped=max(float((d > 1e-3).float().mean()) for d in diffs),
+                      max_diff=max(float(d.max()) for d in diffs))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (default 2)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (medians)")
+    parser.add_argument("--scene", default="stairs", help="built-in scene of the views")
+    parser.add_argument("--sizes", default="512x512,1024x1024", help="WxH,... of the timings")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    ok, renderer = shader_available()
+    if not ok:
+        raise SystemExit(f"the GLSL port cannot run here: {renderer}")
+    check = compare(192, 256, args.scene, timed=False)
+    print(f"{renderer}; torch {torch.__version__}, {torch.get_num_threads()} threads; scene {args.scene}")
+    print(f"agreement at 256x192: {check.flipped:.2e} of pixels differ by > 1e-3, max difference {check.max_diff:.1e}")
+    print("| size | shader ms | torch eager ms | eager / shader | torch prepare ms | compiled ms | compiled / shader "
+          "| pixels differing > 1e-3 | max diff |")
+    for size in args.sizes.split(","):
+        w, h = (int(x) for x in size.split("x"))
+        c = compare(h, w, args.scene, args.repeats)
+        compiled = ("-", "-") if c.compiled_s is None else (f"{1e3 * c.compiled_s:.1f}", f"{c.compiled_s / c.shader_s:.2f}")
+        print(f"| {w}x{h} | {1e3 * c.shader_s:.1f} | {1e3 * c.eager_s:.1f} | {c.eager_s / c.shader_s:.2f} "
+              f"| {1e3 * c.prepare_s:.1f} | {compiled[0]} | {compiled[1]} | {c.flipped:.2e} | {c.max_diff:.1e} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -12,7 +12,9 @@ that one run), with ``torch.no_grad()`` except in the backward row. The rows:
 5. PSNR against time for every method at two or three quality presets (a Pareto chart);
 6. soft forward + backward over soft forward;
 7. time and peak resident memory against pixels and taps, each point in a fresh process
-   (:mod:`benchmarks.probe`).
+   (:mod:`benchmarks.probe`);
+8. ``gtao`` at its defaults against its GLSL port on llvmpipe (:mod:`benchmarks.gtao_shader`),
+   after checking that the two agree.
 
 PSNR is against the harness's ray-traced reference (:mod:`ssao_torch.evaluation.harness`, cached on
 disk), averaged over the scenes; times are on one scene view.
@@ -351,6 +353,61 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
     return table
 
 
+def row_gtao_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
+    """Row 8: ``gtao``'s default against its GLSL port (:mod:`benchmarks.gtao_shader`), as row 1."""
+    from .gtao_shader import compare
+    from .shader import shader_available
+
+    table = Table("8. gtao against its GLSL port",
+                  ["size", "shader ms", "torch eager ms", "eager / shader", "torch prepare ms", "compiled ms",
+                   "compiled / shader", "compile s", "pixels differing > 1e-3", "max diff"])
+    bar = "gtao's default fused no slower than its GLSL port at 1024x1024 (compiled / shader <= 1)"
+    ok, renderer = shader_available()
+    if not ok:
+        table.bars.append((bar, None))
+        table.notes.append(f"The shader could not run here: {renderer}.")
+        return table
+    h, w = cfg.eval_size
+    check = compare(h, w, timed=False)
+    ratios: dict[tuple[int, int], float] = {}
+    eager_ratios: dict[tuple[int, int], float] = {}
+    for h, w in cfg.shader_sizes:
+        c = compare(h, w, repeats=cfg.repeats)
+        eager_ratios[(h, w)] = c.eager_s / c.shader_s
+        compiled = ["-", "-", "-"]
+        if c.compiled_s is not None:
+            ratios[(h, w)] = c.compiled_s / c.shader_s
+            compiled = [_ms(c.compiled_s), f"{ratios[(h, w)]:.2f}", f"{c.compile_s:.1f}"]
+        table.rows.append([f"{w}x{h}", _ms(c.shader_s), _ms(c.eager_s), f"{eager_ratios[(h, w)]:.2f}",
+                           _ms(c.prepare_s), *compiled, f"{c.flipped:.2e}", f"{c.max_diff:.1e}"])
+        log(f"gtao shader row {w}x{h}: shader {1e3 * c.shader_s:.1f} ms, eager {1e3 * c.eager_s:.1f} ms, "
+            f"compiled {compiled[0]} ms")
+    if (1024, 1024) in ratios:
+        table.bars.append((bar, ratios[(1024, 1024)] <= 1.0))
+    else:
+        table.bars.append((bar, None))
+        if (1024, 1024) in eager_ratios:
+            table.notes.append("`ssao` has no `compile` argument in this version: the compiled columns are "
+                               f"empty; eager / shader at 1024x1024 is {eager_ratios[(1024, 1024)]:.2f}.")
+    table.notes += [
+        f"Shader: `benchmarks/gtao.frag` (slices and taps) then `benchmarks/gtao_denoise.frag` twice (the "
+        f"depth-aware blur along rows, then columns, with the clamp and the background rule) on {renderer} "
+        "through EGL (moderngl), reads by texelFetch; time of the three draws with the inputs uploaded, "
+        "`glFinish` included, timed in turn with the torch calls it is compared with; "
+        f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset (llvmpipe uses every core)')}. Its inputs are "
+        "what `ssao_torch.api.prepare` builds (filled depth, mask, points, normals reconstructed from depth): "
+        "'torch prepare ms' is that part of the torch call, which the shader does not port.",
+        f"Torch: `ssao(depth, K, method=\"gtao\", radius=scene.radius)` at its defaults (float32, hard, "
+        f"{torch.get_num_threads()} threads) on the `stairs` scene's view; compiled: the same call with "
+        "`compile=True` ('compile s': its first call, compilation included).",
+        f"Agreement at {cfg.eval_size[1]}x{cfg.eval_size[0]} as well, untimed: {check.flipped:.2e} of pixels "
+        f"differ by more than 1e-3, max difference {check.max_diff:.1e}. A pixel differs by more "
+        "than rounding where a tap lies within float rounding of the radius or of the screen edge: it then "
+        "counts on one side only and moves that slice's horizon.",
+    ]
+    return table
+
+
 # --------------------------------------------------------------------------- rows 2 to 6
 
 
@@ -566,7 +623,7 @@ def row_scaling(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
 
 #: row number -> what it needs: "views" (scenes and references) and/or "scores"
 ROWS = {1: (), 2: ("views", "scores"), 3: ("views", "scores"), 4: ("views", "scores"), 5: ("views", "scores"),
-        6: ("views",), 7: ()}
+        6: ("views",), 7: (), 8: ()}
 
 
 def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
@@ -592,6 +649,8 @@ def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
             tables.append(row_backward(cfg, views))
         elif r == 7:
             tables.append(row_scaling(cfg, log))
+        elif r == 8:
+            tables.append(row_gtao_shader(cfg, log))
         log(f"row {r}: {time.perf_counter() - start:.1f} s")
     return tables
 

@@ -55,3 +55,34 @@ def test_gtao_shader_check_tells_settings_apart():
     out, depth, K, radius = _shader_and_torch("stairs")
     other = ssao(depth, K, method="gtao", radius=radius, seed=1)[0, 0]
     assert float((out - other).abs().max()) > 1e-2
+
+
+def test_suite_row_reports_times_agreement_and_the_bar():
+    from benchmarks.suite import config, row_gtao_shader
+
+    ok, why = shader_available()
+    table = row_gtao_shader(config(quick=True), log=lambda line: None)
+    assert table.title == "8. gtao against its GLSL port" and table.header[8] == "pixels differing > 1e-3"
+    assert len(table.bars) == 1 and "1024x1024" in table.bars[0][0]
+    if not ok:  # no EGL: the row is empty and says why instead of failing the suite
+        assert not table.rows and any(why in note for note in table.notes)
+        return
+    (row,) = table.rows  # the quick configuration's one size
+    assert row[0] == "56x40" and float(row[1]) > 0 and float(row[2]) > 0
+    assert float(row[8]) == 0.0 and float(row[9]) < 1e-3
+    assert table.bars[0][1] is None  # no 1024x1024 in the quick run: not measured
+
+
+def test_missing_egl_skips_with_the_reason(monkeypatch):
+    """Without EGL the agreement test skips naming the reason, and the suite's row 8 says why."""
+    import benchmarks.shader as shader_module
+
+    reason = "no EGL context (RuntimeError: libEGL.so not found)"
+    monkeypatch.setattr(shader_module, "shader_available", lambda: (False, reason))
+    monkeypatch.setitem(globals(), "shader_available", shader_module.shader_available)
+    with pytest.raises(pytest.skip.Exception, match="libEGL.so not found"):
+        test_gtao_shader_agrees_with_torch("stairs")
+    from benchmarks.suite import config, row_gtao_shader
+
+    table = row_gtao_shader(config(quick=True), log=lambda line: None)
+    assert not table.rows and table.bars[0][1] is None and any(reason in note for note in table.notes)
