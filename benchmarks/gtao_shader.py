@@ -44,6 +44,7 @@ DENOISE_SHADER = Path(__file__).with_name("gtao_denoise.frag")
 
 _GOLDEN = 0.6180339887498949  # taps.py's R1 step
 _IGN_SHIFT = 5.588238  # noise.py's interleaved gradient noise seed offset per unit
+_BLUR_RADIUS = 2  # gtao_denoise.frag's RADIUS: gtao's default denoise
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,8 @@ def gtao_inputs(depth: torch.Tensor, K: torch.Tensor, radius: float) -> GTAOInpu
         depth: ``(1, 1, H, W)`` float32 linear depth (background <= 0); K: ``(3, 3)``;
         radius: world radius in scene units.
     """
+    if depth.dim() != 4 or depth.shape[:2] != (1, 1):
+        raise ValueError(f"depth must have shape (1, 1, H, W), got {tuple(depth.shape)}")
     call = prepare(depth, K, method="gtao", radius=radius)
     frame, settings = call.frame, call.settings  # the defaults, which the shader hard-codes
     mask = frame.valid[0, 0].to(torch.float32)
@@ -135,19 +138,25 @@ class GTAOShader:
         self.gtao["seed_word"] = (seed * 0x9E3779B1) & 0xFFFFFFFF  # pixel_noise's key, before its hash
         self.gtao["ign_shift"] = (_IGN_SHIFT * (seed % 4096), _IGN_SHIFT * (seed // 4096 % 4096))
         self.blur["value_tex"], self.blur["point_tex"] = 3, 1
-        self.blur["sigma"] = 0.02
-        self.denoise = 0
+        self.blur["sigma"] = 0.02  # depth_aware_blur's default depth_sigma
 
     def upload(self, inputs: GTAOInputs) -> None:
-        """The inputs -> the textures and uniforms (row 0 first)."""
+        """The inputs -> the textures and uniforms (row 0 first).
+
+        Raises:
+            ValueError: inputs of another size, or a blur radius other than the shader's 2.
+        """
+        if inputs.taps.shape[:2] != (self.height, self.width):
+            raise ValueError(f"inputs must be {self.height}x{self.width} (H x W), got "
+                             f"{inputs.taps.shape[0]}x{inputs.taps.shape[1]}")
+        if inputs.denoise != _BLUR_RADIUS:
+            raise ValueError(f"the blur shader's radius is {_BLUR_RADIUS} pixels, got denoise={inputs.denoise}")
         for name in self.textures:
             self.textures[name].write(np.ascontiguousarray(getattr(inputs, name), dtype="f4").tobytes())
         self.gtao["k_inv"] = tuple(float(x) for x in inputs.k_inv.T.reshape(-1))  # column-major
         self.gtao["focal"] = inputs.focal
         self.gtao["radius"] = inputs.radius
-        self.denoise = inputs.denoise
-        if inputs.denoise:
-            self.blur["spatial"] = _spatial(inputs.denoise)
+        self.blur["spatial"] = _spatial(inputs.denoise)
 
     def draw(self) -> None:
         """One frame: the method's pass into target 0, then the blur along rows into target 1
@@ -156,13 +165,12 @@ class GTAOShader:
             tex.use(unit)
         self.fbos[0].use()
         self.vaos[0].render(self._gl.TRIANGLES)
-        if self.denoise:
-            for axis, source, target in (((1, 0), 0, 1), ((0, 1), 1, 0)):
-                self.targets[source].use(3)
-                self.blur["axis"] = axis
-                self.blur["finish"] = int(target == 0)
-                self.fbos[target].use()
-                self.vaos[1].render(self._gl.TRIANGLES)
+        for axis, source, target in (((1, 0), 0, 1), ((0, 1), 1, 0)):
+            self.targets[source].use(3)
+            self.blur["axis"] = axis
+            self.blur["finish"] = int(target == 0)
+            self.fbos[target].use()
+            self.vaos[1].render(self._gl.TRIANGLES)
         self.ctx.finish()
 
     def read(self) -> np.ndarray:

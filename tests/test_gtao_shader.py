@@ -86,3 +86,20 @@ def test_missing_egl_skips_with_the_reason(monkeypatch):
 
     table = row_gtao_shader(config(quick=True), log=lambda line: None)
     assert not table.rows and table.bars[0][1] is None and any(reason in note for note in table.notes)
+
+
+def test_bad_inputs_name_the_argument():
+    from ssao_torch.camera import intrinsics_from_fov
+
+    K = intrinsics_from_fov(60.0, _H, _W)
+    with pytest.raises(ValueError, match=r"depth must have shape \(1, 1, H, W\), got \(2, 1, 24, 32\)"):
+        gtao_inputs(torch.full((2, 1, _H, _W), 3.0), K, 0.5)
+    ok, why = shader_available()
+    if not ok:
+        pytest.skip(f"the GLSL peer cannot run here: {why}")
+    shader = GTAOShader(_H + 1, _W)
+    try:
+        with pytest.raises(ValueError, match="inputs must be 25x32 .H x W., got 24x32"):
+            shader.upload(gtao_inputs(torch.full((1, 1, _H, _W), 3.0), K, 0.5))
+    finally:
+        shader.release()
