@@ -32,7 +32,9 @@
 // (normal_tex, RGB32F); the normal reconstruction itself is not ported. The depth-aware
 // blur and the final clamp are the second and third pass (gtao_denoise.frag). Output:
 // the visibility before the blur (R32F), 1 on background pixels (which the blur gives no
-// weight). Transcendentals are llvmpipe's, not torch's: the two agree to float rounding,
+// weight). The library reads the taps in bands of rows, its normalised coordinates relative
+// to the band; the shader's are the whole image's (a rounding difference). Transcendentals
+// are llvmpipe's, not torch's: the two agree to float rounding,
 // except where a tap lies within rounding of a threshold (the radius, the screen edge).
 
 #define SLICES 8
@@ -41,7 +43,7 @@
 uniform sampler2D tap_tex;     // (depth, foreground mask) per texel, the library's tap image
 uniform sampler2D point_tex;   // (x, y, z, mask): view-space point of each pixel
 uniform sampler2D normal_tex;  // unit normal facing the camera
-uniform mat3 k_inv;            // K^-1 (row-major as uniforms: k_inv[col][row], see gtao_shader.py)
+uniform mat3 k_inv;            // K^-1; GLSL indexes columns first: k_inv[col][row] = K^-1[row][col]
 uniform vec3 focal;            // (fx, skew, fy) of K
 uniform float radius;          // world radius, in the library's internal unit
 uniform float max_px;          // largest screen search radius, pixels
@@ -56,8 +58,8 @@ uint hash32(uint x) {          // lowbias32 (C. Wellons), ssao_torch.noise._hash
     return x;
 }
 
-// One bilinear read of tap_tex at pixel coordinates (pu, pv) given as grid_sample's
-// normalised coordinates (gx, gy): unnormalise, clamp to the texel centres, weight.
+// One bilinear read of tap_tex at grid_sample's normalised coordinates (gx, gy):
+// unnormalise, clamp to the texel centres, weight the four texels.
 vec2 bilinear(float gx, float gy, ivec2 size) {
     float x = (gx + 1.0) * (float(size.x) * 0.5) - 0.5;
     float y = (gy + 1.0) * (float(size.y) * 0.5) - 0.5;
