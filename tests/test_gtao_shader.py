@@ -46,6 +46,8 @@ def test_gtao_shader_agrees_with_torch(name):
     assert float(vis[valid].min()) < 0.8  # the scene is occluded somewhere: the port is exercised
     assert bool((out[~valid] == 1).all())  # the background rule
     diff = (out - vis).abs()
+    # float rounding everywhere: no tap of these views lies within rounding of the radius
+    # (where one would count on one side only and move its slice's horizon)
     assert float(diff.max()) < 1e-3, f"max difference {float(diff.max()):.2e}"
 
 
