@@ -1,6 +1,6 @@
 """Train the weights of method ``"learned"`` from scratch and write docs/LEARNED.md.
 
-    OMP_NUM_THREADS=2 python -m benchmarks.train_learned
+    OMP_NUM_THREADS=1 python -m benchmarks.train_learned
 
 Data: generated scenes only (:func:`ssao_torch.truth.generator.generated_sample`), training
 seeds ``TRAIN_SEEDS`` and a disjoint validation split ``VAL_SEEDS`` that picks the epoch
@@ -21,15 +21,20 @@ built-in and held-out scenes at 192 x 256, next to ``gtao``, and the time of one
 from __future__ import annotations
 
 import argparse
+import hashlib
+import inspect
 import math
+import os
 import time
 from pathlib import Path
 
 import torch
 
+from ssao_torch.camera import valid_mask
 from ssao_torch.frame import build_frame
+from ssao_torch.methods import learned
 from ssao_torch.methods.learned import WEIGHTS_FILE, LearnedNet, learned_features
-from ssao_torch.truth.generator import generated_sample
+from ssao_torch.truth.generator import GENERATOR_VERSION, generated_sample
 
 ROOT = Path(__file__).resolve().parent.parent
 CACHE = ROOT / ".cache" / "learned"
@@ -39,24 +44,42 @@ FIGURE = ROOT / "docs" / "figures" / "learned_curve.png"
 #: training and validation scene seeds (disjoint; no built-in or held-out scene is generated)
 TRAIN_SEEDS = range(1000, 1400)
 VAL_SEEDS = range(5000, 5048)
-#: sample size (rows, columns) and reference rays per pixel
-SIZE, RAYS = (64, 80), 128
+#: sample size (rows, columns), reference rays per pixel of the training and of the validation split
+SIZE, RAYS, VAL_RAYS = (128, 160), 64, 128
+#: training crops (rows, columns): each batch is a random window of its images
+CROP = (64, 80)
 
 
-def load_split(seeds: range) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Features, reference and valid mask of the samples of ``seeds`` (traced on first use).
+def _features_path(seed: int, rays: int) -> Path:
+    """Cache file of one sample's features: its name hashes the sample's arguments and the feature code."""
+    code = "".join(inspect.getsource(f) for f in (learned.learned_features, learned.prior_visibility, learned.learned_kernel))
+    key = f"{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{code}".encode()
+    return CACHE / f"features-{seed}-{hashlib.sha256(key).hexdigest()[:16]}.pt"
+
+
+def load_split(seeds: range, rays: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Features, reference and valid mask of the samples of ``seeds`` (traced and computed on first use).
+
+    Features are kept in float16 (they lie in [-1, 1]) and cached next to the samples.
 
     Returns:
-        ``(N, FEATURES, H, W)`` float32 features, ``(N, 1, H, W)`` visibility, ``(N, 1, H, W)`` bool.
+        ``(N, FEATURES, H, W)`` float16 features, ``(N, 1, H, W)`` visibility, ``(N, 1, H, W)`` bool.
     """
     feats, targets, masks = [], [], []
     for seed in seeds:
-        s = generated_sample(seed, *SIZE, rays=RAYS, cache_dir=CACHE)
-        frame = build_frame(s.depth, s.K.unsqueeze(0))
-        with torch.no_grad():
-            feats.append(learned_features(frame, torch.tensor([s.radius], dtype=torch.float32)))
+        s = generated_sample(seed, *SIZE, rays=rays, cache_dir=CACHE)
+        path = _features_path(seed, rays)
+        if path.is_file():
+            feats.append(torch.load(path, weights_only=True))
+        else:
+            frame = build_frame(s.depth, s.K.unsqueeze(0))
+            with torch.no_grad():
+                feats.append(learned_features(frame, torch.tensor([s.radius], dtype=torch.float32)).half())
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")  # concurrent runs write their own
+            torch.save(feats[-1], tmp)
+            tmp.replace(path)  # a killed run never leaves a truncated file
         targets.append(s.visibility)
-        masks.append(frame.valid)
+        masks.append(valid_mask(s.depth))
     return torch.cat(feats), torch.cat(targets), torch.cat(masks)
 
 
@@ -68,15 +91,15 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> float
 
 def evaluate(net: LearnedNet, feats, targets, masks) -> float:
     with torch.no_grad():
-        pred = torch.cat([net(feats[i:i + 16]) for i in range(0, len(feats), 16)])
+        pred = torch.cat([net(feats[i:i + 16].float()) for i in range(0, len(feats), 16)])
     return psnr(pred, targets, masks)
 
 
 def train(args) -> dict:
     torch.manual_seed(args.seed)
     t0 = time.perf_counter()
-    train_x, train_y, train_m = load_split(TRAIN_SEEDS[:args.train])
-    val_x, val_y, val_m = load_split(VAL_SEEDS)
+    train_x, train_y, train_m = load_split(TRAIN_SEEDS[:args.train], RAYS)
+    val_x, val_y, val_m = load_split(VAL_SEEDS, VAL_RAYS)
     data_s = time.perf_counter() - t0
     net = LearnedNet()
     params = sum(p.numel() for p in net.parameters())
@@ -91,7 +114,10 @@ def train(args) -> dict:
         total = 0.0
         for i in range(0, len(order), args.batch):
             idx = order[i:i + args.batch]
-            x, y, m = train_x[idx], train_y[idx], train_m[idx]
+            top = int(torch.randint(SIZE[0] - CROP[0] + 1, (), generator=g))
+            left = int(torch.randint(SIZE[1] - CROP[1] + 1, (), generator=g))
+            window = (slice(None), slice(None), slice(top, top + CROP[0]), slice(left, left + CROP[1]))
+            x, y, m = train_x[idx][window].float(), train_y[idx][window], train_m[idx][window]
             # random flips keep the features' meaning (they are per-pixel, except the 3 x 3 layer's context)
             if torch.rand((), generator=g) < 0.5:
                 x, y, m = x.flip(-1), y.flip(-1), m.flip(-1)
@@ -119,7 +145,7 @@ def write_report(args, result: dict) -> None:
     lines = [
         "# Method \"learned\": training",
         "",
-        "Written by `OMP_NUM_THREADS=2 python -m benchmarks.train_learned` "
+        "Written by `OMP_NUM_THREADS=1 python -m benchmarks.train_learned` "
         f"(`--seed {args.seed} --epochs {args.epochs} --train {args.train} --batch {args.batch} --lr {args.lr}`).",
         "The method is described in `src/ssao_torch/methods/learned.py`; its scores against the ray tracer "
         "on the built-in and held-out scenes are in the harness's reports.",
@@ -127,8 +153,10 @@ def write_report(args, result: dict) -> None:
         "## Data",
         "",
         f"- training: {result['n_train']} generated scenes, seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.start + result['n_train'] - 1} "
-        f"of `ssao_torch.truth.generator.generated_sample`, {SIZE[0]} x {SIZE[1]} pixels, {RAYS} rays per pixel;",
-        f"- validation (picks the epoch): {result['n_val']} generated scenes, seeds {VAL_SEEDS.start}..{VAL_SEEDS.stop - 1}, same size;",
+        f"of `ssao_torch.truth.generator.generated_sample`, {SIZE[0]} x {SIZE[1]} pixels, {RAYS} rays per pixel; "
+        f"each batch is a random {CROP[0]} x {CROP[1]} window of its images;",
+        f"- validation (picks the epoch): {result['n_val']} generated scenes, seeds {VAL_SEEDS.start}..{VAL_SEEDS.stop - 1}, "
+        f"same size, {VAL_RAYS} rays per pixel (whole images);",
         "- no built-in or held-out scene is used for training or model selection.",
         "",
         "## Network",
@@ -207,7 +235,7 @@ def score() -> None:
 
     val = {m: 0.0 for m in methods}
     for seed in VAL_SEEDS:
-        s = generated_sample(seed, *SIZE, rays=RAYS, cache_dir=CACHE)
+        s = generated_sample(seed, *SIZE, rays=VAL_RAYS, cache_dir=CACHE)
         for m in methods:
             val[m] += psnr(ssao(s.depth, s.K, method=m, radius=s.radius), s.visibility, s.depth > 0) / len(VAL_SEEDS)
     lines += [f"On the validation split ({len(VAL_SEEDS)} generated scenes, {SIZE[0]} x {SIZE[1]}, mean over scenes): "
@@ -246,11 +274,11 @@ def score() -> None:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=20)
-    parser.add_argument("--train", type=int, default=len(TRAIN_SEEDS), help="training scenes (from the first seed)")
+    parser.add_argument("--epochs", type=int, default=8)
+    parser.add_argument("--train", type=int, default=300, help="training scenes (from the first seed)")
     parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--lr", type=float, default=3e-3)
-    parser.add_argument("--minutes", type=float, default=12.0, help="stop after this much training wall time")
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")
     parser.add_argument("--score-only", action="store_true", help="only score the shipped weights")
     args = parser.parse_args(argv)

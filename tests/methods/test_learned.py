@@ -91,3 +91,38 @@ def test_shared_checks():
     check_background("learned")
     check_row_chunks("learned")
     check_module_matches_function("learned")
+
+
+def test_untrained_net_returns_the_prior():
+    # the last layer starts at zero: the output is the prior, stretched
+    net = LearnedNet().double()
+    x = torch.zeros(1, FEATURES, 3, 4, dtype=torch.float64)
+    x[:, 1:3 * learned.SAMPLES:3] = 1.0  # every sample far behind the surface: the gate is 1
+    x[:, -1] = torch.linspace(0.0, 1.0, 12, dtype=torch.float64).view(3, 4)
+    occlusion = (1.0 - x[:, -1:]).clamp(learned.PRIOR_MARGIN, 1.0 - learned.PRIOR_MARGIN)
+    expected = 1.0 - ((1.0 + 2.0 * learned.STRETCH) * occlusion - learned.STRETCH)
+    with torch.no_grad():
+        torch.testing.assert_close(net(x), expected)
+
+
+def test_prior_is_soft_gtao_at_its_quality():
+    depth, K = bumpy(1, 16, 20, seed=2)
+    frame = build_frame(depth, K.expand(1, 3, 3))
+    prior = learned.prior_visibility(frame, torch.tensor([0.5], dtype=torch.float64))
+    gtao = ssao(depth, K, method="gtao", radius=0.5, soft=True, quality=learned.PRIOR.quality)
+    valid = frame.valid
+    torch.testing.assert_close(prior[valid], gtao[valid])
+
+
+def test_beats_its_prior_on_unseen_generated_scenes():
+    # validation seeds (never trained on) at a size unlike the training data's, against the ray tracer
+    from ssao_torch.truth.generator import generated_sample
+
+    gains = []
+    for seed in (5000, 5001, 5002):
+        s = generated_sample(seed, 48, 64, rays=64)
+        valid = s.depth > 0
+        err = {m: float(((ssao(s.depth, s.K, method=m, radius=s.radius, **kw) - s.visibility)[valid] ** 2).mean())
+               for m, kw in (("learned", {}), ("gtao", {"quality": learned.PRIOR.quality, "soft": True}))}
+        gains.append(10.0 * torch.log10(torch.tensor(err["gtao"] / err["learned"])))
+    assert float(torch.stack(gains).mean()) > 0.5

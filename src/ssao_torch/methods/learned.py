@@ -5,8 +5,10 @@ Shading (O. Nalbach, E. Arabadzhiyska, D. Mehta, H.-P. Seidel, T. Ritschel, 2017
 ambient occlusion from depth and normals. This method does the same on the library's own
 ground truth: the weights are fitted by ``python -m benchmarks.train_learned`` to the
 ray-traced visibility (:func:`ssao_torch.truth.reference.ray_traced_ao`) of generated scenes
-(:mod:`ssao_torch.truth.generator`), never the built-in or held-out scenes; the data, the
-network's size and the training curve are in docs/LEARNED.md.
+(:mod:`ssao_torch.truth.generator`) at 128 x 160 pixels, never the built-in or held-out
+scenes; the data, the network's size, the training curve and the scores are in
+docs/LEARNED.md. Unlike the other methods it imports another method (``gtao``, its prior);
+it costs that prior plus its own features and network (timed in docs/LEARNED.md).
 
 The pipeline, read top to bottom:
 
@@ -24,18 +26,26 @@ The pipeline, read top to bottom:
    trained at a smaller resolution than it is scored at, and such an input would be
    extrapolated). Background pixels are filled far behind the scene by the frame
    (:func:`ssao_torch.camera.fill_background`), so their reads are finite and open.
-2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), one 3 x 3
-   layer for the context of the neighbours, one output layer and a sigmoid stretched by
-   :data:`STRETCH` on either side: the network's occlusion ``1 - v``.
-3. **Gate**: that occlusion is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2 /
+   The last feature is a hand-made prior (:func:`prior_visibility`): ``gtao`` (Jimenez,
+   Wu, Pesce, Jarabo, 2016) at quality :data:`PRIOR`, in its soft mode and blurred as
+   ``gtao`` blurs by default. Its horizon search marches pixels along screen lines, so it
+   sees detail at any resolution that the fixed kernel misses; the network learns a
+   correction to it (what the depth buffer does not show: thin occluders, the space
+   behind a silhouette), which the kernel's taps give evidence for. The kernel is the
+   same at every pixel, so its taps alone leave echoes of silhouettes; the prior has none.
+2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), two 3 x 3
+   layers for the context of the neighbours (5 x 5 pixels), one output layer: a correction
+   to the logit of the prior's occlusion, then a sigmoid stretched by :data:`STRETCH` on
+   either side: the network's occlusion ``1 - v``.
+3. **Gate**: the correction is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2 /
    GATE_SCALE^2)``, the evidence that some sample lies behind the visible surface, and the
    result clamped to [0, 1]. With no sample behind the surface (a plane with nothing around
-   it) ``g = 0`` and the visibility is exactly 1, as the ground truth says; a regression on
-   the features alone would give the training set's mean over such pixels, slightly below 1
-   (occluders the kernel misses). ``GATE_BIAS`` is the depth tolerance of the hemisphere
-   method, for the same reason: clamped reads off screen and reconstructed normals.
-   SiLU activations and a squared hinge: the output has continuous derivatives wherever
-   it is not clamped.
+   it) ``g = 0`` and the visibility is the prior's, which is 1 there as the ground truth
+   says; a correction learned on the features alone would give the training set's mean
+   over such pixels, slightly below 1 (occluders the kernel misses). ``GATE_BIAS`` is the
+   depth tolerance of the hemisphere method, for the same reason: clamped reads off screen
+   and reconstructed normals. SiLU activations and a squared hinge: the output has
+   continuous derivatives wherever it is not clamped.
 
 Hard and soft mode are the same (the network is smooth; ``temperature`` has no effect).
 The weights (:data:`WEIGHTS_FILE`, a ``state_dict`` shipped inside the package) are read
@@ -54,19 +64,27 @@ import torch
 from torch import Tensor, nn
 
 from ..camera import orthonormal_basis
+from ..denoise import depth_aware_blur
 from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
+from .gtao import GTAOSettings, gtao_visibility
 from .point_taps import buffer_depth_at, pixel_rows, sample_chunks
 
-__all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel",
-           "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "WEIGHTS_FILE"]
+__all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel", "prior_visibility",
+           "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "PRIOR",
+           "PRIOR_MARGIN", "WEIGHTS_FILE"]
 
 #: hemisphere samples of the feature kernel (the weights are trained for this kernel)
 SAMPLES = 16
-#: features per pixel: three per sample, the normal, and the cosine to the eye
-FEATURES = 3 * SAMPLES + 4
+#: features per pixel: three per sample, the normal, the cosine to the eye, and the prior's visibility
+FEATURES = 3 * SAMPLES + 5
+#: the hand-made prior (:func:`prior_visibility`): ``gtao`` at this quality, soft at its default
+#: temperature (smooth in depth, K and radius), blurred as ``gtao``'s default denoise blurs it
+PRIOR = GTAOSettings(quality="balanced")
+#: the prior's occlusion is clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]`` before its logit
+PRIOR_MARGIN = 0.01
 #: the sigmoid is stretched to ``(-STRETCH, 1 + STRETCH)`` before the clamp to [0, 1]
 STRETCH = 0.01
 #: samples less than this far behind the surface (a fraction of the radius) are no evidence of occlusion
@@ -133,8 +151,8 @@ def learned_features(frame: Frame, radius: Tensor) -> Tensor:
 
     Returns:
         ``(B, FEATURES, H, W)``, finite, every value in [-1, 1]: per sample ``tanh(4 a)``,
-        ``tanh(a)``, ``tanh(b)`` (sample-major), then the normal ``(3)`` and the cosine
-        between the normal and the direction to the eye.
+        ``tanh(a)``, ``tanh(b)`` (sample-major), then the normal ``(3)``, the cosine
+        between the normal and the direction to the eye, and :func:`prior_visibility`.
     """
     dtype, device = frame.depth.dtype, frame.depth.device
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
@@ -158,7 +176,24 @@ def learned_features(frame: Frame, radius: Tensor) -> Tensor:
     taps = torch.cat(rows, dim=2)  # (B, 3S, H, W)
     to_eye = -frame.points / frame.points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, H, W)
     facing = (frame.normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, H, W)
-    return torch.cat((taps, frame.normals, facing), dim=1)
+    return torch.cat((taps, frame.normals, facing, prior_visibility(frame, radius)), dim=1)
+
+
+def prior_visibility(frame: Frame, radius: Tensor) -> Tensor:
+    """The hand-made estimate the network corrects: ``gtao`` with :data:`PRIOR` (module docstring, step 1).
+
+    Soft mode at ``gtao``'s default temperature, so that it is smooth in depth, K and radius
+    like the rest of the features; then ``gtao``'s default depth-aware blur and a clamp.
+
+    Args:
+        frame: the validated views, with normals; radius: ``(B,)`` in scene units.
+
+    Returns:
+        ``(B, 1, H, W)`` visibility in [0, 1].
+    """
+    ops = Ops(soft=True, temperature=type(PRIOR).DEFAULT_TEMPERATURE)
+    vis = gtao_visibility(frame, radius, PRIOR, ops)  # (B, 1, H, W)
+    return depth_aware_blur(vis, frame.depth, frame.valid, PRIOR.denoise).clamp(0.0, 1.0)
 
 
 def occlusion_gate(features: Tensor) -> Tensor:
@@ -178,12 +213,16 @@ class LearnedNet(nn.Module):
     """The network of method ``"learned"``: ``(B, FEATURES, H, W) -> (B, 1, H, W)`` in ``(-STRETCH, 1 + STRETCH)``.
 
     1 x 1 (``FEATURES -> hidden``), SiLU, 1 x 1 (``hidden -> hidden``), SiLU, 3 x 3
-    (``hidden -> context``, replicate padding), SiLU, 1 x 1 (``context -> 1``), sigmoid
-    stretched by :data:`STRETCH`, the occlusion it gives scaled by :func:`occlusion_gate`
-    (unclamped: training fits it, the method clamps it).
+    (``hidden -> context``), SiLU, 3 x 3 (``context -> context``), SiLU (both 3 x 3 with
+    replicate padding: a 5 x 5 context in all), 1 x 1 (``context -> 1``): a correction,
+    scaled by :func:`occlusion_gate`, added to the logit of the prior's occlusion (the last
+    feature, clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]``); its sigmoid, stretched by
+    :data:`STRETCH`, is the occlusion (unclamped: training fits it, the method clamps it).
+    The last layer starts at zero, so an untrained network returns the prior (up to the
+    margin and the stretch).
 
     Args:
-        hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layer.
+        hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layers.
 
     Example:
         >>> net = LearnedNet()
@@ -191,19 +230,23 @@ class LearnedNet(nn.Module):
         ((1, 1, 5, 6), True)
     """
 
-    def __init__(self, hidden: int = 48, context: int = 24):
+    def __init__(self, hidden: int = 64, context: int = 32):
         super().__init__()
         self.hidden, self.context = hidden, context
         self.body = nn.Sequential(
             nn.Conv2d(FEATURES, hidden, 1), nn.SiLU(),
             nn.Conv2d(hidden, hidden, 1), nn.SiLU(),
             nn.Conv2d(hidden, context, 3, padding=1, padding_mode="replicate"), nn.SiLU(),
+            nn.Conv2d(context, context, 3, padding=1, padding_mode="replicate"), nn.SiLU(),
             nn.Conv2d(context, 1, 1),
         )
+        nn.init.zeros_(self.body[-1].weight)
+        nn.init.zeros_(self.body[-1].bias)
 
     def forward(self, features: Tensor) -> Tensor:
-        occlusion = (1.0 + 2.0 * STRETCH) * torch.sigmoid(-self.body(features)) - STRETCH
-        return 1.0 - occlusion * occlusion_gate(features)
+        prior = (1.0 - features[:, -1:]).clamp(PRIOR_MARGIN, 1.0 - PRIOR_MARGIN)  # (B, 1, H, W): its occlusion
+        logit = torch.log(prior) - torch.log1p(-prior) + occlusion_gate(features) * self.body(features)
+        return 1.0 - ((1.0 + 2.0 * STRETCH) * torch.sigmoid(logit) - STRETCH)
 
 
 @lru_cache(maxsize=8)
