@@ -6,10 +6,12 @@ Data: generated scenes only (:func:`ssao_torch.truth.generator.generated_sample`
 seeds ``TRAIN_SEEDS`` and a disjoint validation split ``VAL_SEEDS`` that picks the epoch
 whose weights ship; the built-in and held-out scenes are used for neither (they score the
 method, ``ssao-torch eval``). Samples are traced once and cached under ``.cache/learned``.
-The features of :func:`ssao_torch.methods.learned.learned_features` have no parameters, so
-they are computed once per sample (normals reconstructed from depth, as the method sees them
-by default) and only the network is trained: Adam on the mean squared error over valid
-pixels, a cosine learning-rate schedule, every random draw from ``--seed``.
+The features of :func:`ssao_torch.methods.learned.learned_features` (its ``gtao`` prior
+included) have no parameters, so they are computed once per sample (normals reconstructed
+from depth, as the method sees them by default) and cached there in float16, under a name
+that hashes the feature code; only the network is trained: Adam on the mean squared error
+over valid pixels of a random ``CROP`` window per batch, a cosine learning-rate schedule,
+every random draw from ``--seed`` (two runs give the same weights).
 
 Writes ``src/ssao_torch/methods/learned_weights.pt``, docs/LEARNED.md and (with matplotlib)
 docs/figures/learned_curve.png; then scores the shipped weights (``--score-only`` does only
