@@ -32,7 +32,8 @@ The pipeline, read top to bottom:
    sees detail at any resolution that the fixed kernel misses; the network learns a
    correction to it (what the depth buffer does not show: thin occluders, the space
    behind a silhouette), which the kernel's taps give evidence for. The kernel is the
-   same at every pixel, so its taps alone leave echoes of silhouettes; the prior has none.
+   same at every pixel (its taps alone can leave echoes of silhouettes); the prior's
+   slices turn from pixel to pixel and are blurred, so they do not repeat that pattern.
 2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), two 3 x 3
    layers for the context of the neighbours (5 x 5 pixels), one output layer: a correction
    to the logit of the prior's occlusion, then a sigmoid stretched by :data:`STRETCH` on
