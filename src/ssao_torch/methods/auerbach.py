@@ -54,6 +54,7 @@ from ..phases import PhaseLayout, bilinear, windows
 from ..sampling import compiled, fast_row_chunks, get_compile, row_chunks, sample_offsets, sample_periodic
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
+from .point_taps import fused, read_pixels, run_compiled
 
 __all__ = ["AuerbachSettings", "depth_ratio_occlusion", "auerbach_visibility", "ANGLE_MODES"]
 
@@ -176,6 +177,42 @@ def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
     return layout.merge(parts[0] if len(parts) == 1 else torch.cat(parts, dim=2))
 
 
+def _fused_kernel(buffer: Tensor, root: Tensor, unit: Tensor, jitter: Tensor, v: Tensor, ops: Ops) -> Tensor:
+    """The kernel over a band of ``h`` rows, for :func:`~.point_taps.run_compiled`: every tap
+    read from the whole buffer by :func:`~.point_taps.read_pixels` (no host synchronisation).
+
+    Args:
+        buffer: ``(B, 1, H, W)``; root: ``(B, 1, h, W)`` p of the band's pixels;
+            unit: ``(16, 2)`` :func:`_unit`; jitter: ``(B or 1, 1, h, W)`` the offset
+            length per unit in pixels (``d``, times the scale); v: ``(h, 1)`` the rows.
+
+    Returns:
+        ``(B, 1, h, W)`` occlusion.
+    """
+    w = buffer.shape[-1]
+    u = torch.arange(w, dtype=buffer.dtype, device=buffer.device)
+    du = unit[:, 0].view(1, 16, 1, 1) * jitter  # (B, 16, h, W) pixels
+    dv = unit[:, 1].view(1, 16, 1, 1) * jitter
+    q = torch.sqrt(read_pixels(buffer, u + du, v + dv)[:, :, 0])  # (B, 16, h, W)
+    return _ratio_term(root, q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True)
+
+
+def _fused_occlusion(buffer: Tensor, root: Tensor, unit: Tensor, scale: Tensor | None, ops: Ops) -> Tensor:
+    """The kernel in row chunks of :func:`_fused_kernel`, compiled (forward and backward):
+    ``(B, 1, H, W)`` occlusion, equal to the eager chunks within float rounding."""
+    b, _, h, w = buffer.shape
+    dtype, device = buffer.dtype, buffer.device
+    u = torch.arange(w, dtype=dtype, device=device).view(1, w)
+    occ = []
+    for start, stop in row_chunks(h, b * 16 * w * 7 * buffer.element_size()):
+        v = torch.arange(start, stop, dtype=dtype, device=device).view(-1, 1)
+        jitter = _jitter(v, u).view(1, 1, stop - start, w)
+        if scale is not None:
+            jitter = jitter * scale[:, :, start:stop]  # (B, 1, h, W)
+        occ.append(run_compiled(_fused_kernel, buffer, root[:, :, start:stop], unit, jitter, v, ops))
+    return occ[0] if len(occ) == 1 else torch.cat(occ, dim=2)
+
+
 def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
                           scale: Tensor | None = None) -> Tensor:
     """The raw accumulated occlusion of the 2008 depth-ratio kernel.
@@ -204,6 +241,8 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
         return _phase_occlusion(buffer, ops, angles)
     unit = _unit(angles, dtype, device)  # (16, 2)
     root = torch.sqrt(buffer)  # (B, 1, H, W): p
+    if fused():
+        return _fused_occlusion(buffer, root, unit, scale, ops)
     if scale is None:
         tile = _tile(angles, dtype, device)  # (16, 8, 8, 2)
     else:

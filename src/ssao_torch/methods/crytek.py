@@ -68,7 +68,7 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
-from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
+from .point_taps import KERNEL_SEED, depth_at, fused, pixel_rows, run_compiled, sample_chunks
 
 __all__ = ["CrytekSettings", "crytek_visibility", "sphere_kernel"]
 
@@ -153,6 +153,33 @@ def reflection_vectors(frame: Frame, seed: int) -> Tensor:
     return torch.stack((ring * torch.cos(phi), ring * torch.sin(phi), z)).unsqueeze(0)
 
 
+def _access(depth: Tensor, K: Tensor, orthographic: bool, p: Tensor, z_p: Tensor, m: Tensor, r: Tensor,
+            kernel: Tensor, bias, ops: Ops, rows: tuple[int, int] | None) -> Tensor:
+    """The summed votes of all samples for a band of ``h`` rows (steps 2-5 of the module docstring).
+
+    Args:
+        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; p: ``(B, 1, 3, h, W)`` the
+            pixels' points; z_p: ``(B, 1, h, W)`` their depth; m: ``(1, 1, 3, h, W)`` the
+            reflection vectors; r: ``(B, 1, 1, 1)`` the radius; kernel: ``(S, 3)``;
+            bias: the setting; rows: as :func:`~.point_taps.depth_at` (None = fused read).
+
+    Returns:
+        ``(B, 1, h, W)`` the sum of the votes, in ``[0, S]``.
+    """
+    access = torch.zeros_like(z_p)
+    for chunk in sample_chunks(kernel.shape[0]):
+        s = kernel[chunk].view(1, -1, 3, 1, 1)  # (1, C, 3, 1, 1)
+        # reflect(s, m) = s - 2 (s . m) m, Mittring's per-pixel "mirror" of the kernel
+        s = s - 2.0 * (s * m).sum(dim=2, keepdim=True) * m  # (1, C, 3, h, W)
+        q = p + r.unsqueeze(1) * s  # (B, C, 3, h, W)
+        z_b = depth_at(depth, K, orthographic, q, z_p, rows)  # (B, C, h, W)
+        free = ops.step(z_b - q[:, :, 2] + bias * r, scale=r)  # (B, C, h, W)
+        in_range = ops.step(r - (z_p - z_b), scale=r)  # (B, C, h, W), 0 = occluder beyond R
+        vote = 0.5 + (free - 0.5) * in_range  # an out-of-range sample votes the neutral 0.5
+        access = access + vote.sum(dim=1, keepdim=True)
+    return access
+
+
 def crytek_visibility(frame: Frame, radius: Tensor, settings: CrytekSettings, ops: Ops) -> Tensor:
     """Method ``"crytek"``: sphere samples, depth comparison, range check (Mittring 2007).
 
@@ -178,20 +205,8 @@ def crytek_visibility(frame: Frame, radius: Tensor, settings: CrytekSettings, op
     mirror = reflection_vectors(frame, settings.seed)  # (1, 3, H, W)
     parts = []
     for start, stop in pixel_rows(frame, settings.samples):
-        p = frame.points[:, :, start:stop].unsqueeze(1)  # (B, 1, 3, h, W)
-        z_p = frame.depth[:, :, start:stop]  # (B, 1, h, W)
-        m = mirror[:, :, start:stop].unsqueeze(1)  # (1, 1, 3, h, W)
-        access = torch.zeros_like(z_p)
-        for chunk in sample_chunks(settings.samples):
-            s = kernel[chunk].view(1, -1, 3, 1, 1)  # (1, C, 3, 1, 1)
-            # reflect(s, m) = s - 2 (s . m) m, Mittring's per-pixel "mirror" of the kernel
-            s = s - 2.0 * (s * m).sum(dim=2, keepdim=True) * m  # (1, C, 3, h, W)
-            q = p + r.unsqueeze(1) * s  # (B, C, 3, h, W)
-            z_b = buffer_depth_at(frame, q, (start, stop))  # (B, C, h, W)
-            free = ops.step(z_b - q[:, :, 2] + settings.bias * r, scale=r)  # (B, C, h, W)
-            in_range = ops.step(r - (z_p - z_b), scale=r)  # (B, C, h, W), 0 = occluder beyond R
-            vote = 0.5 + (free - 0.5) * in_range  # an out-of-range sample votes the neutral 0.5
-            access = access + vote.sum(dim=1, keepdim=True)
-        parts.append(access)
+        args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
+                frame.depth[:, :, start:stop], mirror[:, :, start:stop].unsqueeze(1), r, kernel, settings.bias, ops)
+        parts.append(run_compiled(_access, *args, None) if fused() else _access(*args, (start, stop)))
     occlusion = 1.0 - 2.0 * torch.cat(parts, dim=2) / settings.samples  # (B, 1, H, W), 0 on a plane
     return ops.clamp(1.0 - settings.strength * occlusion, 0.0, 1.0)

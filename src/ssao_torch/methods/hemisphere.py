@@ -62,7 +62,7 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
-from .point_taps import KERNEL_SEED, buffer_depth_at, pixel_rows, sample_chunks
+from .point_taps import KERNEL_SEED, depth_at, fused, pixel_rows, run_compiled, sample_chunks
 
 __all__ = ["HemisphereSettings", "hemisphere_visibility", "hemisphere_kernel", "KERNELS", "LENGTHS"]
 
@@ -166,6 +166,33 @@ def tangent_frames(normals: Tensor, angle: Tensor) -> tuple[Tensor, Tensor]:
     return cos_a * t0 + sin_a * b0, cos_a * b0 - sin_a * t0
 
 
+def _occlusion(depth: Tensor, K: Tensor, orthographic: bool, p: Tensor, z_p: Tensor, tbn: Tensor, r: Tensor,
+               kernel: Tensor, bias, ops: Ops, rows: tuple[int, int] | None) -> Tensor:
+    """The summed range-checked occlusion of all samples for a band of ``h`` rows (steps 3-5).
+
+    Args:
+        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; p: ``(B, 1, 3, h, W)`` the
+            pixels' points; z_p: ``(B, 1, h, W)`` their depth; tbn: ``(B, 3, 3, h, W)`` the
+            turned tangent frames (rows t, b, n); r: ``(B, 1, 1, 1)`` the radius; kernel:
+            ``(S, 3)``; bias: the setting; rows: as :func:`~.point_taps.depth_at` (None =
+            fused read).
+
+    Returns:
+        ``(B, 1, h, W)`` in ``[0, S]``.
+    """
+    occlusion = torch.zeros_like(z_p)
+    for chunk in sample_chunks(kernel.shape[0]):
+        offsets = torch.einsum("ck,bkdhw->bcdhw", kernel[chunk], tbn)  # (B, C, 3, h, W) view space
+        q = p + r.unsqueeze(1) * offsets  # (B, C, 3, h, W)
+        z_b = depth_at(depth, K, orthographic, q, z_p, rows)  # (B, C, h, W)
+        occluded = ops.step(q[:, :, 2] - z_b - bias * r, scale=r)  # (B, C, h, W)
+        # smoothstep(0, 1, R / |dz|) with R / |dz| clamped to 1 written as R / max(|dz|, R)
+        x = r / (r + ops.relu((z_p - z_b).abs() - r, scale=r))  # (B, C, h, W) in (0, 1]
+        in_range = x * x * (3.0 - 2.0 * x)
+        occlusion = occlusion + (occluded * in_range).sum(dim=1, keepdim=True)
+    return occlusion
+
+
 def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSettings, ops: Ops) -> Tensor:
     """Method ``"hemisphere"``: the normal-oriented hemisphere kernel (Chapman 2011).
 
@@ -199,20 +226,9 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
     basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
     parts = []
     for start, stop in pixel_rows(frame, settings.samples):
-        p = frame.points[:, :, start:stop].unsqueeze(1)  # (B, 1, 3, h, W)
-        z_p = frame.depth[:, :, start:stop]  # (B, 1, h, W)
-        tbn = basis[..., start:stop, :]  # (B, 3, 3, h, W)
-        occlusion = torch.zeros_like(z_p)
-        for chunk in sample_chunks(settings.samples):
-            offsets = torch.einsum("ck,bkdhw->bcdhw", kernel[chunk], tbn)  # (B, C, 3, h, W) view space
-            q = p + r.unsqueeze(1) * offsets  # (B, C, 3, h, W)
-            z_b = buffer_depth_at(frame, q, (start, stop))  # (B, C, h, W)
-            occluded = ops.step(q[:, :, 2] - z_b - settings.bias * r, scale=r)  # (B, C, h, W)
-            # smoothstep(0, 1, R / |dz|) with R / |dz| clamped to 1 written as R / max(|dz|, R)
-            x = r / (r + ops.relu((z_p - z_b).abs() - r, scale=r))  # (B, C, h, W) in (0, 1]
-            in_range = x * x * (3.0 - 2.0 * x)
-            occlusion = occlusion + (occluded * in_range).sum(dim=1, keepdim=True)
-        parts.append(occlusion)
+        args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
+                frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel, settings.bias, ops)
+        parts.append(run_compiled(_occlusion, *args, None) if fused() else _occlusion(*args, (start, stop)))
     mean = torch.cat(parts, dim=2) / settings.samples  # (B, 1, H, W)
     vis = ops.clamp(1.0 - settings.strength * mean, 0.0, 1.0)  # (B, 1, H, W)
     # pow needs a positive base: the guard only matters where the hard clamp reached 0

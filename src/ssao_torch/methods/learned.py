@@ -58,7 +58,7 @@ from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
-from .point_taps import buffer_depth_at, pixel_rows, sample_chunks
+from .point_taps import depth_at, fused, pixel_rows, run_compiled, sample_chunks
 
 __all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel",
            "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "WEIGHTS_FILE"]
@@ -124,6 +124,30 @@ def learned_kernel(*, dtype: torch.dtype, device: torch.device | str | None = No
     return (dirs * length.unsqueeze(1)).to(dtype=dtype, device=device)
 
 
+def _tap_features(depth: Tensor, K: Tensor, orthographic: bool, p: Tensor, z_p: Tensor, tbn: Tensor, r: Tensor,
+                  kernel: Tensor, rows: tuple[int, int] | None) -> Tensor:
+    """The per-sample features of :func:`learned_features` for a band of ``h`` rows.
+
+    Args:
+        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; p: ``(B, 1, 3, h, W)`` the
+            pixels' points; z_p: ``(B, 1, h, W)`` their depth; tbn: ``(B, 3, 3, h, W)``
+            the frames (rows t, b, n); r: ``(B, 1, 1, 1)``; kernel: ``(S, 3)``; rows: as
+            :func:`~.point_taps.depth_at` (None = fused read).
+
+    Returns:
+        ``(B, 3 S, h, W)`` in [-1, 1], sample-major.
+    """
+    parts = []
+    for chunk in sample_chunks(kernel.shape[0]):
+        offsets = torch.einsum("ck,bkdhw->bcdhw", kernel[chunk], tbn)  # (B, C, 3, h, W)
+        q = p + r.unsqueeze(1) * offsets  # (B, C, 3, h, W)
+        z_b = depth_at(depth, K, orthographic, q, z_p, rows)  # (B, C, h, W)
+        behind = (q[:, :, 2] - z_b) / r  # (B, C, h, W) in units of R
+        in_front = (z_p - z_b) / r
+        parts.append(torch.stack((torch.tanh(4.0 * behind), torch.tanh(behind), torch.tanh(in_front)), dim=2))
+    return torch.cat(parts, dim=1).flatten(1, 2)
+
+
 def learned_features(frame: Frame, radius: Tensor) -> Tensor:
     """The network's inputs (see the module docstring, step 1).
 
@@ -143,18 +167,9 @@ def learned_features(frame: Frame, radius: Tensor) -> Tensor:
     basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
     rows = []
     for start, stop in pixel_rows(frame, SAMPLES):
-        p = frame.points[:, :, start:stop].unsqueeze(1)  # (B, 1, 3, h, W)
-        z_p = frame.depth[:, :, start:stop]  # (B, 1, h, W)
-        tbn = basis[..., start:stop, :]  # (B, 3, 3, h, W)
-        parts = []
-        for chunk in sample_chunks(SAMPLES):
-            offsets = torch.einsum("ck,bkdhw->bcdhw", kernel[chunk], tbn)  # (B, C, 3, h, W)
-            q = p + r.unsqueeze(1) * offsets  # (B, C, 3, h, W)
-            z_b = buffer_depth_at(frame, q, (start, stop))  # (B, C, h, W)
-            behind = (q[:, :, 2] - z_b) / r  # (B, C, h, W) in units of R
-            in_front = (z_p - z_b) / r
-            parts.append(torch.stack((torch.tanh(4.0 * behind), torch.tanh(behind), torch.tanh(in_front)), dim=2))
-        rows.append(torch.cat(parts, dim=1).flatten(1, 2))  # (B, 3S, h, W)
+        args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
+                frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel)
+        rows.append(run_compiled(_tap_features, *args, None) if fused() else _tap_features(*args, (start, stop)))
     taps = torch.cat(rows, dim=2)  # (B, 3S, H, W)
     to_eye = -frame.points / frame.points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, H, W)
     facing = (frame.normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, H, W)

@@ -5,17 +5,29 @@ hemisphere kernel of ``"hemisphere"`` (Filion and McNaughton 2008): both place a
 of 3-D offsets around each pixel's point, read the buffer's depth where each offset projects,
 and compare. This module sizes their chunks (samples and rows) under the memory budget and
 reads the buffer.
+
+It also holds what the fused path of the point-tap methods (``auerbach``, ``crytek``,
+``hemisphere``, ``sao``, ``learned``) shares: :func:`run_compiled` runs a method's per-chunk
+kernel through :func:`ssao_torch.sampling.compiled` (``torch.compile``, forward and, through
+AOTAutograd, backward) when :func:`ssao_torch.sampling.get_compile` is on, and falls back to
+eager with one warning when compilation fails; :func:`read_pixels` and
+:func:`fused_depth_at` read the buffer without the host synchronisation of the eager band
+search, so that a kernel traces as one graph.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from ..frame import Frame
-from ..sampling import row_chunks, sample_offsets
+from ..sampling import compiled, get_compile, row_chunks, sample_offsets
 
-__all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "buffer_depth_at"]
+__all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "buffer_depth_at", "depth_at",
+           "fused_depth_at", "read_pixels", "run_compiled", "fused"]
 
 #: samples per chunk: the taps of one chunk are read in one grid_sample call per chunk of
 #: rows (:func:`pixel_rows`), and their votes summed before the next chunk
@@ -61,18 +73,116 @@ def buffer_depth_at(frame: Frame, points: Tensor, rows: tuple[int, int]) -> Tens
         A point with ``z <= 0`` is projected through a denominator guarded at 1e-3 of its
         pixel's depth (a finite offset; its own depth is in front of every surface anyway).
     """
+    start, stop = rows
+    return depth_at(frame.depth, frame.K, frame.orthographic, points, frame.depth[:, :, start:stop], rows)
+
+
+def depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: Tensor,
+             rows: tuple[int, int] | None) -> Tensor:
+    """:func:`buffer_depth_at` on plain tensors, as a method's row kernel calls it.
+
+    Args:
+        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; points: ``(B, C, 3, h, W)``;
+            z_p: ``(B, 1, h, W)`` the depth of the pixels of those rows.
+        rows: ``(start, stop)`` of the eager path (reads the band of input rows the taps
+            reach), or None for the fused path (:func:`fused_depth_at`, the whole buffer).
+
+    Returns:
+        ``(B, C, h, W)``.
+    """
+    if rows is None:
+        return fused_depth_at(depth, K, orthographic, points, z_p)
     b, c, _, h, w = points.shape
     start, stop = rows
-    K = frame.K.view(b, 1, 3, 3, 1, 1)
+    K = K.view(b, 1, 3, 3, 1, 1)
     x, y, z = points[:, :, 0], points[:, :, 1], points[:, :, 2]  # (B, C, h, W)
-    if frame.orthographic:
+    if orthographic:
         inv_z = torch.ones_like(z)
     else:
-        guard = 1e-3 * frame.depth[:, :, start:stop].detach()  # (B, 1, h, W)
+        guard = 1e-3 * z_p.detach()  # (B, 1, h, W)
         inv_z = 1.0 / torch.clamp_min(z, guard)  # numerical guard, not a model clamp
     u = (K[:, :, 0, 0] * x + K[:, :, 0, 1] * y) * inv_z + K[:, :, 0, 2]  # (B, C, h, W) pixels
     v = K[:, :, 1, 1] * y * inv_z + K[:, :, 1, 2]
     grid_v, grid_u = torch.meshgrid(torch.arange(start, stop, dtype=z.dtype, device=z.device),
                                     torch.arange(w, dtype=z.dtype, device=z.device), indexing="ij")
     offsets = torch.stack((u - grid_u, v - grid_v), dim=-1)  # (B, C, h, W, 2)
-    return sample_offsets(frame.depth, offsets, rows=rows)[:, :, 0]
+    return sample_offsets(depth, offsets, rows=rows)[:, :, 0]
+
+
+def read_pixels(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
+    """Bilinear reads of the whole image at absolute pixel coordinates (clamp-to-edge).
+
+    The convention of :func:`ssao_torch.sampling.sample_offsets` (centres at integers) in one
+    ``grid_sample`` call over the full image: no band of input rows is searched, so there is
+    no host synchronisation and the read traces into a compiled graph. Coordinates that are
+    NaN or far off the image read the edge texel, as the samplers' safe grid does.
+
+    Args:
+        image: ``(B, C, H, W)``; u, v: ``(B, S, h, W)`` pixel coordinates (column, row).
+
+    Returns:
+        ``(B, S, C, h, W)``.
+    """
+    b, c, height, width = image.shape
+    s, h, w = u.shape[1:]
+    gu = (2.0 * u + 1.0) / width - 1.0
+    gv = (2.0 * v + 1.0) / height - 1.0
+    grid = torch.stack((gu, gv), dim=-1).reshape(b, s * h, w, 2)
+    grid = torch.nan_to_num(grid, nan=2.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)
+    out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return out.view(b, c, s, h, w).transpose(1, 2)
+
+
+def fused_depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: Tensor) -> Tensor:
+    """:func:`buffer_depth_at` for a compiled kernel: the same projection and guard, read by
+    :func:`read_pixels` (equal within float rounding: the eager path normalises the
+    coordinates within its band of rows).
+
+    Args:
+        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; points: ``(B, C, 3, h, W)``
+            sample points of some output rows; z_p: ``(B, 1, h, W)`` those pixels' depth.
+
+    Returns:
+        ``(B, C, h, W)`` buffer depth at each point's projection.
+    """
+    b = points.shape[0]
+    K = K.view(b, 1, 3, 3, 1, 1)
+    x, y, z = points[:, :, 0], points[:, :, 1], points[:, :, 2]  # (B, C, h, W)
+    if orthographic:
+        inv_z = torch.ones_like(z)
+    else:
+        inv_z = 1.0 / torch.clamp_min(z, 1e-3 * z_p.detach())  # numerical guard, not a model clamp
+    u = (K[:, :, 0, 0] * x + K[:, :, 0, 1] * y) * inv_z + K[:, :, 0, 2]  # (B, C, h, W) pixels
+    v = K[:, :, 1, 1] * y * inv_z + K[:, :, 1, 2]
+    return read_pixels(depth, u, v)[:, :, 0]
+
+
+def fused() -> bool:
+    """Whether the point-tap methods run their compiled kernels now
+    (:func:`ssao_torch.sampling.get_compile`)."""
+    return get_compile()
+
+
+_FAILED: set = set()
+
+
+def run_compiled(fn, *args):
+    """``compiled(fn)(*args)``; if compiling fails, warn once per ``fn`` and run ``fn(*args)`` eager.
+
+    Compilation needs a C++ compiler on the CPU (Triton on CUDA); without one inductor
+    raises at the first call. The fallback gives the eager result of the same kernel, and
+    later calls of the same ``fn`` go straight to eager. Errors of the kernel itself (a bad
+    shape) are raised again by the eager run, so nothing is hidden.
+
+    Args:
+        fn: a kernel of tensors and static values (ints, floats, bools, an ``Ops``).
+    """
+    if fn not in _FAILED:
+        try:
+            return compiled(fn)(*args)
+        except Exception as error:  # inductor raises many kinds (no compiler, a lowering gap)
+            _FAILED.add(fn)
+            warnings.warn(f"torch.compile of {fn.__qualname__} failed ({type(error).__name__}: "
+                          f"{str(error).splitlines()[0] if str(error) else ''}); running it eager",
+                          RuntimeWarning, stacklevel=2)
+    return fn(*args)

@@ -71,6 +71,7 @@ from ..sampling import sample_offsets
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
+from .point_taps import fused, run_compiled
 from .shaping import safe_power
 
 __all__ = ["SAOSettings", "sao_visibility", "spiral_taps", "point_pyramid"]
@@ -199,6 +200,44 @@ def _level_weights(log_px: Tensor, q: int, levels: int, ops: Ops) -> Tensor:
     return torch.stack([a - b for a, b in zip(upper, lower)])
 
 
+def _tap_sum(c: Tensor, n: Tensor, source: Tensor | None, bias: Tensor, eps: Tensor, r: Tensor,
+             radius_px: Tensor, alpha: Tensor, direction: Tensor, log_max_offset: int, levels: int,
+             ops: Ops) -> Tensor:
+    """The sum over the spiral's taps of the range-checked Alchemy term (steps 2-4).
+
+    Args:
+        c: ``(B, 3, H, W)`` the pixels' points; n: ``(B, 3, H, W)`` their normals;
+            source: ``(B, 3 (L+1), H, W)`` the point pyramid, or None to read ``c``;
+            bias: ``(B, 1, H, W)`` ``beta z``; eps: ``eps R^2``; r: ``(B, 1, 1, 1)`` the
+            radius; radius_px: ``(B, 1, H, W)``; alpha, direction: :func:`spiral_taps`;
+            log_max_offset, levels: the mip settings; ops: the operator set.
+
+    Returns:
+        ``(B, 1, H, W)``, >= 0.
+    """
+    h, w = c.shape[-2:]
+    r2 = r * r
+    total = torch.zeros_like(c[:, :1])  # (B, 1, H, W)
+    for i in range(alpha.shape[0]):
+        h_px = alpha[i] * radius_px  # (B, 1, H, W)
+        offsets = h_px.unsqueeze(-1) * direction[i]  # (B, 1, H, W, 2)
+        inside = on_screen(offsets, h, w)[:, 0:1]  # (B, 1, H, W)
+        if source is not None:
+            taps = sample_offsets(source, offsets)[:, 0].unflatten(1, (-1, 3))  # (B, L+1, 3, H, W)
+            log_px = torch.log2(h_px.clamp_min(1e-6))  # (B, 1, H, W)
+            weight = _level_weights(log_px, log_max_offset, levels, ops)  # (L+1, B, 1, H, W)
+            q = (weight.permute(1, 0, 2, 3, 4) * taps).sum(dim=1)  # (B, 3, H, W)
+        else:
+            q = sample_offsets(c, offsets)[:, 0]  # (B, 3, H, W)
+        v = q - c  # (B, 3, H, W)
+        vv = (v * v).sum(dim=1, keepdim=True)  # (B, 1, H, W)
+        vn = (v * n).sum(dim=1, keepdim=True)
+        term = ops.relu(vn - bias, scale=r) * r / (vv + eps)  # (B, 1, H, W), unit-less
+        in_range = ops.step(r2 - vv, scale=r2)
+        total = total + term * in_range * inside.to(c.dtype)
+    return total
+
+
 def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops) -> Tensor:
     """Method ``"sao"``: Alchemy AO with SAO's spiral taps and optional point pyramid.
 
@@ -222,25 +261,8 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     n = frame.normals
     bias = settings.bias * frame.depth  # (B, 1, H, W): beta z, scene units
     eps = settings.epsilon * r2
-    if settings.mip:
-        source = point_pyramid(c, settings.mip_levels).flatten(1, 2)  # (B, 3 (L+1), H, W)
-    total = torch.zeros_like(frame.depth)  # (B, 1, H, W)
-    for i in range(s):
-        h_px = alpha[i] * radius_px  # (B, 1, H, W)
-        offsets = h_px.unsqueeze(-1) * direction[i]  # (B, 1, H, W, 2)
-        inside = on_screen(offsets, h, w)[:, 0:1]  # (B, 1, H, W)
-        if settings.mip:
-            taps = sample_offsets(source, offsets)[:, 0].unflatten(1, (-1, 3))  # (B, L+1, 3, H, W)
-            log_px = torch.log2(h_px.clamp_min(1e-6))  # (B, 1, H, W)
-            weight = _level_weights(log_px, settings.log_max_offset, settings.mip_levels, ops)  # (L+1, B, 1, H, W)
-            q = (weight.permute(1, 0, 2, 3, 4) * taps).sum(dim=1)  # (B, 3, H, W)
-        else:
-            q = sample_offsets(c, offsets)[:, 0]  # (B, 3, H, W)
-        v = q - c  # (B, 3, H, W)
-        vv = (v * v).sum(dim=1, keepdim=True)  # (B, 1, H, W)
-        vn = (v * n).sum(dim=1, keepdim=True)
-        term = ops.relu(vn - bias, scale=r) * r / (vv + eps)  # (B, 1, H, W), unit-less
-        in_range = ops.step(r2 - vv, scale=r2)
-        total = total + term * in_range * inside.to(dtype)
+    source = point_pyramid(c, settings.mip_levels).flatten(1, 2) if settings.mip else None  # (B, 3 (L+1), H, W)
+    args = (c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset, settings.mip_levels, ops)
+    total = run_compiled(_tap_sum, *args) if fused() else _tap_sum(*args)  # (B, 1, H, W)
     vis = ops.relu(1.0 - 2.0 * settings.intensity / s * total)  # (B, 1, H, W): max(0, .), at most 1
     return safe_power(vis, settings.power)

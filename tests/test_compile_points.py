@@ -1,0 +1,110 @@
+"""The fused (``torch.compile``) path of the point-tap methods equals their eager path.
+
+``ssao_torch.sampling.set_compile(True)`` runs the per-chunk kernels of ``auerbach``,
+``crytek``, ``hemisphere``, ``sao`` and ``learned`` through inductor, forward and backward
+(:func:`ssao_torch.methods.point_taps.run_compiled`). Each case compiles for seconds, so the
+images are small and each method is compiled twice (hard without a gradient, soft with one).
+
+Tolerances, and why they are not zero: the fused path reads each tap from the whole buffer
+(:func:`~ssao_torch.methods.point_taps.read_pixels`) where eager normalises coordinates within
+a band of rows, and inductor fuses and reorders the float32 arithmetic, so values differ by
+float rounding. Soft values: within 1e-5 absolute (visibility is in [0, 1]; a few tap
+terms of rounding at 1e-7 each). Depth gradients: within 1e-3 of the largest gradient, since
+a soft step's derivative multiplies the rounding of its argument by 1 / temperature. Hard
+values: a tap whose comparison lies within rounding of a threshold may flip, so at least
+97 % of pixels agree within 1e-5 and the rest by at most one tap's share.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from ssao_torch import ssao, sampling
+from ssao_torch.camera import intrinsics_from_fov
+from ssao_torch.methods import point_taps
+
+H, W = 16, 20
+#: the largest change in visibility one flipped tap can make (auerbach: 30 * 0.05 / 16;
+#: crytek: 2 / 8; hemisphere: 1 / 8; sao: bounded by its term, well under 0.5)
+ONE_TAP = 0.5
+
+
+def _depth() -> tuple[torch.Tensor, torch.Tensor]:
+    """A tilted floor with bumps and a step (benchmarks/probe.py's synthetic depth, smaller)."""
+    v = torch.linspace(0.0, 1.0, H).view(H, 1)
+    u = torch.linspace(0.0, 1.0, W).view(1, W)
+    depth = 3.0 + 2.0 * v + 0.2 * torch.sin(20.0 * u) * torch.cos(13.0 * v) + 0.5 * (u > 0.6)
+    return depth.view(1, 1, H, W).float(), intrinsics_from_fov(60.0, H, W)
+
+
+@pytest.fixture
+def compile_switch():
+    """Yields a setter of :func:`ssao_torch.sampling.set_compile`; restores the switch after."""
+    old = sampling.get_compile()
+    try:
+        yield sampling.set_compile
+    finally:
+        sampling.set_compile(old)
+
+
+def _run(method: str, soft: bool, grad: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    depth, K = _depth()
+    depth.requires_grad_(grad)
+    vis = ssao(depth, K, method=method, radius=0.5, soft=soft, denoise=0)
+    if not grad:
+        return vis, None
+    (vis * torch.linspace(0.5, 1.5, H * W).view(1, 1, H, W)).sum().backward()
+    return vis.detach(), depth.grad
+
+
+def _compiled_run(compile_switch, method: str, soft: bool, grad: bool):
+    """Eager, then compiled, with no compile failure (no fallback warning)."""
+    compile_switch(False)
+    eager = _run(method, soft, grad)
+    compile_switch(True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        fused = _run(method, soft, grad)
+    return eager, fused
+
+
+@pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "sao"])
+def test_hard_forward_matches_eager(compile_switch, method):
+    (eager, _), (fused, _) = _compiled_run(compile_switch, method, soft=False, grad=False)
+    diff = (eager - fused).abs()
+    assert float((diff <= 1e-5).float().mean()) >= 0.97, f"{method}: {int((diff > 1e-5).sum())} pixels differ"
+    assert float(diff.max()) <= ONE_TAP
+
+
+@pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "sao", "learned"])
+def test_soft_forward_and_gradient_match_eager(compile_switch, method):
+    (eager, eager_grad), (fused, fused_grad) = _compiled_run(compile_switch, method, soft=True, grad=True)
+    assert float((eager - fused).abs().max()) <= 1e-5
+    assert torch.isfinite(fused_grad).all()
+    scale = float(eager_grad.abs().max())
+    assert scale > 0.0
+    assert float((eager_grad - fused_grad).abs().max()) <= 1e-3 * scale
+
+
+def test_fallback_warns_and_returns_the_eager_result(compile_switch, monkeypatch):
+    def broken(fn):
+        def fail(*args):
+            raise RuntimeError("no C++ compiler found")
+        return fail
+
+    monkeypatch.setattr(point_taps, "compiled", broken)
+    monkeypatch.setattr(point_taps, "_FAILED", set())
+    compile_switch(False)
+    eager = _run("crytek", soft=True, grad=True)
+    compile_switch(True)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler found"):
+        fallback = _run("crytek", soft=True, grad=True)
+    assert torch.allclose(fallback[0], eager[0], atol=1e-5)
+    assert torch.allclose(fallback[1], eager[1], atol=1e-3 * float(eager[1].abs().max()))
+    with warnings.catch_warnings():  # once: later calls run eager without a new warning
+        warnings.simplefilter("error", RuntimeWarning)
+        again = _run("crytek", soft=True, grad=True)
+    assert torch.equal(again[0], fallback[0])
