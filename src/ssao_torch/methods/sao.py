@@ -71,7 +71,7 @@ from ..sampling import sample_offsets
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
-from .point_taps import fused, run_compiled
+from .point_taps import fused, read_pixels, run_compiled
 from .shaping import safe_power
 
 __all__ = ["SAOSettings", "sao_visibility", "spiral_taps", "point_pyramid"]
@@ -238,6 +238,32 @@ def _tap_sum(c: Tensor, n: Tensor, source: Tensor | None, bias: Tensor, eps: Ten
     return total
 
 
+def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, radius_px: Tensor, alpha: Tensor,
+                   direction: Tensor, ops: Ops) -> Tensor:
+    """:func:`_tap_sum` without the pyramid, for :func:`~.point_taps.run_compiled`: all taps
+    read in one :func:`~.point_taps.read_pixels` call and summed over the tap dimension (a
+    small graph that inductor fuses; equal to the tap loop within float rounding).
+
+    Returns:
+        ``(B, 1, H, W)``, >= 0.
+    """
+    h, w = c.shape[-2:]
+    r2 = r * r
+    v, u = torch.meshgrid(torch.arange(h, dtype=c.dtype, device=c.device),
+                          torch.arange(w, dtype=c.dtype, device=c.device), indexing="ij")
+    h_px = alpha.unsqueeze(0) * radius_px  # (B, S, H, W)
+    du, dv = h_px * direction[..., 0], h_px * direction[..., 1]
+    tu, tv = u + du, v + dv  # (B, S, H, W) pixel coordinates
+    inside = (tu > -0.5) & (tu < w - 0.5) & (tv > -0.5) & (tv < h - 0.5)  # :func:`on_screen`
+    q = read_pixels(c, tu, tv)  # (B, S, 3, H, W)
+    vec = q - c.unsqueeze(1)
+    vv = (vec * vec).sum(dim=2)  # (B, S, H, W)
+    vn = (vec * n.unsqueeze(1)).sum(dim=2)
+    term = ops.relu(vn - bias, scale=r) * r / (vv + eps)
+    in_range = ops.step(r2 - vv, scale=r2)
+    return (term * in_range * inside.to(c.dtype)).sum(dim=1, keepdim=True)
+
+
 def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops) -> Tensor:
     """Method ``"sao"``: Alchemy AO with SAO's spiral taps and optional point pyramid.
 
@@ -262,7 +288,10 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     bias = settings.bias * frame.depth  # (B, 1, H, W): beta z, scene units
     eps = settings.epsilon * r2
     source = point_pyramid(c, settings.mip_levels).flatten(1, 2) if settings.mip else None  # (B, 3 (L+1), H, W)
-    args = (c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset, settings.mip_levels, ops)
-    total = run_compiled(_tap_sum, *args) if fused() else _tap_sum(*args)  # (B, 1, H, W)
+    if fused() and source is None:
+        total = run_compiled(_fused_tap_sum, c, n, bias, eps, r, radius_px, alpha, direction, ops)
+    else:
+        total = _tap_sum(c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset,
+                         settings.mip_levels, ops)  # (B, 1, H, W)
     vis = ops.relu(1.0 - 2.0 * settings.intensity / s * total)  # (B, 1, H, W): max(0, .), at most 1
     return safe_power(vis, settings.power)
