@@ -36,7 +36,12 @@ as one fused ``torch.compile`` kernel that loads each tap as contiguous vectors.
 phase planes stay beside the periodic tile because, without a gradient, whole-plane shifts
 read the taps faster than ``grid_sample`` gathers them (the two are tested to agree in
 ``tests/test_sampling_fast.py``). Their times against the same kernel as a GLSL shader are
-in docs/BENCHMARKS.md (``python -m benchmarks``, row 1).
+in docs/BENCHMARKS.md (``python -m benchmarks``, row 1). With the switch on, the other
+cases (a gradient, or ``scale``) run :func:`_fused_kernel` per row chunk through
+:func:`~ssao_torch.methods.point_taps.run_compiled`, forward and backward: the taps are
+read from the whole buffer as the other point-tap methods read theirs
+(:func:`~ssao_torch.methods.point_taps.read_pixels`), one ``grid_sample`` whose backward
+AOTAutograd compiles with the rest; the phase kernel stays the no-gradient path.
 """
 
 from __future__ import annotations
@@ -224,7 +229,8 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
     the kernel reads the buffer's phase planes (:func:`_phase_occlusion`; with
     :func:`ssao_torch.sampling.set_compile` on, one fused compiled kernel, after its first,
     compiling, call). With ``scale`` the per-pixel offsets of each chunk go through
-    :func:`~ssao_torch.sampling.sample_offsets`.
+    :func:`~ssao_torch.sampling.sample_offsets`. With the switch on, a gradient or ``scale``
+    runs the compiled :func:`_fused_kernel` per chunk instead (equal within float rounding).
 
     Args:
         buffer: ``(B, 1, H, W)`` stored depth ``D``, finite and > 0 (fill background first).
