@@ -9,7 +9,8 @@ Tolerances, and why they are not zero: the fused path reads each tap from the wh
 (:func:`~ssao_torch.methods.point_taps.read_pixels`) where eager normalises coordinates within
 a band of rows, and inductor fuses and reorders the float32 arithmetic, so values differ by
 float rounding. Soft values: within 1e-5 absolute (visibility is in [0, 1]; a few tap
-terms of rounding at 1e-7 each). Depth gradients: within 1e-3 of the largest gradient, since
+terms of rounding at 1e-7 each), sao within 5e-5 (its tap term divides by
+``v.v + 0.01 R^2``, which multiplies the rounding of a tap's point by up to ``100 / R``). Depth gradients: within 1e-3 of the largest gradient, since
 a soft step's derivative multiplies the rounding of its argument by 1 / temperature. Hard
 values: a tap whose comparison lies within rounding of a threshold may flip, so at least
 97 % of pixels agree within 1e-5 and the rest by at most one tap's share.
@@ -30,6 +31,8 @@ H, W = 16, 20
 #: the largest change in visibility one flipped tap can make (auerbach: 30 * 0.05 / 16;
 #: crytek: 2 / 8; hemisphere: 1 / 8; sao: bounded by its term, well under 0.5)
 ONE_TAP = 0.5
+#: soft values' tolerance (see the module docstring)
+SOFT_ATOL = {"sao": 5e-5}
 
 
 def _depth() -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,7 +85,7 @@ def test_hard_forward_matches_eager(compile_switch, method):
 @pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "sao", "learned"])
 def test_soft_forward_and_gradient_match_eager(compile_switch, method):
     (eager, eager_grad), (fused, fused_grad) = _compiled_run(compile_switch, method, soft=True, grad=True)
-    assert float((eager - fused).abs().max()) <= 1e-5
+    assert float((eager - fused).abs().max()) <= SOFT_ATOL.get(method, 1e-5)
     assert torch.isfinite(fused_grad).all()
     scale = float(eager_grad.abs().max())
     assert scale > 0.0
