@@ -10,10 +10,11 @@ Tolerances, and why they are not zero: the fused path reads each tap from the wh
 a band of rows, and inductor fuses and reorders the float32 arithmetic, so values differ by
 float rounding. Soft values: within 1e-5 absolute (visibility is in [0, 1]; a few tap
 terms of rounding at 1e-7 each), sao within 5e-5 (its tap term divides by
-``v.v + 0.01 R^2``, which multiplies the rounding of a tap's point by up to ``100 / R``). Depth gradients: within 1e-3 of the largest gradient, since
-a soft step's derivative multiplies the rounding of its argument by 1 / temperature. Hard
-values: a tap whose comparison lies within rounding of a threshold may flip, so at least
-97 % of pixels agree within 1e-5 and the rest by at most one tap's share.
+``v.v + 0.01 R^2``, which multiplies the rounding of a tap's point by up to ``100 / R``).
+Depth gradients: within 1e-3 of the largest gradient, since a soft step's derivative
+multiplies the rounding of its argument by 1 / temperature. Hard values: a tap whose
+comparison lies within rounding of a threshold may flip, so at least 97 % of pixels agree
+within 1e-5 and the rest by at most one tap's share.
 """
 
 from __future__ import annotations
