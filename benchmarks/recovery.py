@@ -12,11 +12,13 @@ ratio (start / end; >= 2 is the bar). Then the gradient quality
 (:mod:`benchmarks.recovery_gradients`) and a diagnosis: the same bump with one setting
 changed at a time (denoise, temperature, directions or slices, sample count).
 
-``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace);
+``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace, multi);
 the committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
 (variants), docs/RECOVERY_OPTIMISER.md (optimiser), docs/RECOVERY_LINE.md (line) and
 docs/RECOVERY_NULLSPACE.md (nullspace: whether the loss pins the height at all,
-:mod:`benchmarks.recovery_nullspace`), each headed by the command that wrote it.
+:mod:`benchmarks.recovery_nullspace`) and docs/RECOVERY_MULTI.md (multi: targets at several
+radii and an edge-preserving prior, :mod:`benchmarks.recovery_multi`; ``--sections multi``
+alone writes there by default), each headed by the command that wrote it.
 
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
@@ -41,6 +43,7 @@ from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
+from .recovery_multi import CONFIGS, multi_md, multi_recover
 from .recovery_nullspace import descend, near_truth_loss
 
 __all__ = ["Plan", "full_plan", "quick_plan", "run", "main"]
@@ -65,7 +68,9 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
 NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
-SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace")
+SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace", "multi")
+#: methods whose multi section runs every configuration (the rest: the first and the last)
+MULTI_FULL = ("auerbach", "crytek", "learned")
 LINE = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)  # fractions of the shape's height
 
 
@@ -85,6 +90,9 @@ class Plan:
     optimiser: tuple[dict[str, Any], ...] = ()
     optimiser_iterations: int = 40
     nullspace_iterations: int = 40
+    multi_shapes: tuple[str, ...] = ("bump", "box")
+    multi_iterations: int = 30
+    multi_slow_iterations: int = 10
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -98,7 +106,8 @@ def quick_plan() -> Plan:
     return Plan(size=(24, 32), methods=("auerbach", "crytek", "gtao"), shapes=("bump", "box"), iterations=3,
                 slow_shapes=("bump",), slow_iterations=3, blob_count=3,
                 variants={"gtao": ({"denoise": 0},)}, variant_iterations=4,
-                optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3, nullspace_iterations=3)
+                optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3, nullspace_iterations=3,
+                multi_shapes=("box",), multi_iterations=3, multi_slow_iterations=2)
 
 
 def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
@@ -136,7 +145,8 @@ def _fmt_settings(s: dict[str, Any]) -> str:
 def run(plan: Plan) -> dict[str, list]:
     """Every measurement of ``plan``; returns the rows of the report's tables."""
     h, w = plan.size
-    cases = {s: make_case(s, h, w) for s in SHAPES if s in plan.shapes or s in plan.slow_shapes}
+    cases = {s: make_case(s, h, w) for s in SHAPES
+             if s in plan.shapes or s in plan.slow_shapes or s in plan.multi_shapes}
     rows: dict[str, list] = {name: [] for name in SECTIONS}
     for method in plan.methods:
         slow = method in SLOW
@@ -210,6 +220,17 @@ def run(plan: Plan) -> dict[str, list]:
                 r["prior_half"] = float(smoothness_energy(case.half, valid_mask(case.plane)))
                 rows["nullspace"].append((method, shape, iters, r))
                 _log(f"{method:10s} {shape:5s} nullspace {r}")
+    if "multi" in plan.sections:
+        for method in plan.methods:
+            iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
+            configs = CONFIGS if method in MULTI_FULL else (CONFIGS[0], CONFIGS[-1])
+            for shape in plan.multi_shapes:
+                for name, radii, optimiser in configs:
+                    t = time.perf_counter()
+                    r = multi_recover(cases[shape], method, radii, iters, optimiser)
+                    rows["multi"].append((method, shape, name, iters, r))
+                    _log(f"{method:10s} {shape:5s} {name:28s} x{r['ratio']:.2f} sat {r['saturated']:.2f} "
+                         f"[{time.perf_counter() - t:.0f} s]")
     return rows
 
 
@@ -320,6 +341,11 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         out += _line_md(rows["line"])
     if rows["nullspace"]:
         out += _nullspace_md(rows["nullspace"])
+    if rows["multi"]:
+        out += multi_md(rows["multi"], _section)
+        out += ["", f"Plan: {plan.multi_iterations} iterations per run ({plan.multi_slow_iterations} for "
+                f"{', '.join(SLOW)}) on {', '.join(plan.multi_shapes)}; every configuration for "
+                f"{', '.join(m for m in plan.methods if m in MULTI_FULL)}, the first and the last for the others."]
     if rows["optimiser"]:
         out += _section("Optimiser choices",
                         "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
@@ -361,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(plan)
     command = "python -m benchmarks.recovery" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     text = markdown(rows, plan, command.strip(), time.perf_counter() - t)
-    out = args.out if args.out is not None else (None if args.quick else _REPO / "docs" / "RECOVERY.md")
+    default = _REPO / "docs" / ("RECOVERY_MULTI.md" if sections == ("multi",) else "RECOVERY.md")
+    out = args.out if args.out is not None else (None if args.quick else default)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         old = out.read_text() if out.exists() else ""

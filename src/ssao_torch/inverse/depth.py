@@ -4,19 +4,20 @@ Soft mode (:mod:`ssao_torch.ops`) makes every method differentiable in depth, so
 can be fitted to a target visibility image by gradient descent, in the spirit of
 differentiable rendering (Loper & Black, "OpenDR", ECCV 2014; Kato et al., "Neural 3D Mesh
 Renderer", CVPR 2018). Ambient occlusion alone leaves depth ambiguous (a plane, a global
-offset and a tilt all look unoccluded), so :func:`recover_depth` adds a thin-plate
-smoothness prior, the squared discrete Laplacian (Terzopoulos, "Regularization of inverse
-visual problems involving discontinuities", PAMI 1986), and optimises only the pixels it
-is told are unknown.
+offset and a tilt all look unoccluded), so :func:`recover_depth` adds a smoothness prior
+on the discrete Laplacian (:mod:`ssao_torch.inverse.priors`: the thin plate or its
+edge-preserving Huber form), may match the target at several radii
+(:mod:`ssao_torch.inverse.targets`), and optimises only the pixels it is told are unknown.
 
 * :func:`recover_depth`: Adam (Kingma & Ba, 2015) on a depth map, loss
-  ``mean((ssao(depth) - target)^2) + smoothness * mean(laplacian(depth)^2)``.
+  ``mean_r mean((ssao(depth, r) - target_r)^2) + smoothness * prior(laplacian(depth))``.
 * :class:`DepthRefiner`: a few convolutions that refine a noisy depth map; trained with
   :func:`visibility_loss` so that the refined map's AO matches a target (notebook 03).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,11 +27,10 @@ from torch import Tensor, nn
 
 from ..api import ssao
 from ..camera import valid_mask
+from .priors import PRIORS, prior_energy
+from .targets import paired_targets
 
-__all__ = ["DepthRecovery", "recover_depth", "smoothness_energy", "visibility_loss", "DepthRefiner"]
-
-_LAPLACIAN = ((0.0, 1.0, 0.0), (1.0, -4.0, 1.0), (0.0, 1.0, 0.0))
-
+__all__ = ["DepthRecovery", "recover_depth", "visibility_loss", "DepthRefiner"]
 
 def visibility_loss(vis: Tensor, target: Tensor, valid: Tensor) -> Tensor:
     """Mean squared visibility error over valid pixels.
@@ -50,30 +50,6 @@ def visibility_loss(vis: Tensor, target: Tensor, valid: Tensor) -> Tensor:
     return (err * err).sum() / valid.sum().clamp_min(1)
 
 
-def smoothness_energy(depth: Tensor, valid: Tensor) -> Tensor:
-    """Thin-plate prior: mean squared 5-point Laplacian of depth where all 5 taps are valid.
-
-    Planes (any tilt) cost nothing; curvature does.
-
-    Args:
-        depth: ``(B, 1, H, W)`` finite depth; valid: ``(B, 1, H, W)`` bool.
-
-    Returns:
-        ``()`` the energy in squared scene units.
-
-    Example:
-        >>> x = torch.arange(5.0).view(1, 1, 1, 5).expand(1, 1, 5, 5)  # a tilted plane
-        >>> float(smoothness_energy(x, torch.ones(1, 1, 5, 5, dtype=torch.bool)))
-        0.0
-    """
-    kernel = torch.tensor(_LAPLACIAN, dtype=depth.dtype, device=depth.device).view(1, 1, 3, 3)
-    safe = torch.where(valid, depth, torch.zeros_like(depth))
-    lap = F.conv2d(safe, kernel)  # (B, 1, H-2, W-2)
-    inside = F.conv2d(valid.to(depth.dtype), kernel.abs()) > 7.5  # all 5 taps valid
-    lap = torch.where(inside, lap, torch.zeros_like(lap))
-    return (lap * lap).sum() / inside.sum().clamp_min(1)
-
-
 @dataclass(frozen=True)
 class DepthRecovery:
     """The result of :func:`recover_depth`.
@@ -89,13 +65,20 @@ class DepthRecovery:
     data_losses: Tensor
 
 
-def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor,
-                  iterations: int = 200, lr: float = 0.02, smoothness: float = 1.0, free: Tensor | None = None,
-                  scale: int = 1, **settings: Any) -> DepthRecovery:
+def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tensor, *, method: str,
+                  radius: float | Tensor | Sequence[float], iterations: int = 200, lr: float = 0.02,
+                  smoothness: float = 1.0, prior: str = "thin_plate", free: Tensor | None = None, scale: int = 1,
+                  **settings: Any) -> DepthRecovery:
     """Fit a depth map to a target visibility image by gradient descent (soft mode).
 
-    Minimises ``visibility_loss(ssao(depth), target) + smoothness * smoothness_energy(depth)``
+    Minimises ``mean_r visibility_loss(ssao(depth, radius=r), target_r) + smoothness * prior(depth)``
     over ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
+
+    One radius's AO image leaves a shape's height loosely pinned (near the half height,
+    depth maps that fit the target about as well as the truth exist; docs/RECOVERY_NULLSPACE.md),
+    so the target may be given at several radii: a large radius sees the height of a wide
+    shape, a small one its creases, and the data term is the mean of the per-radius losses.
+    ``python -m benchmarks.recovery --sections multi`` measures it (docs/RECOVERY_MULTI.md).
 
     With ``scale > 1`` the unknown ``delta`` lives on a grid ``scale`` times coarser and is
     bilinearly upsampled to the image (a multi-resolution parameterisation): each step then
@@ -107,13 +90,19 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
     docs/RECOVERY.md).
 
     Args:
-        target: ``(B, 1, H, W)`` the visibility to match, in [0, 1].
+        target: the visibility to match, in [0, 1]: ``(B, 1, H, W)`` for one radius;
+            ``(B, R, H, W)`` or a list of ``R`` ``(B, 1, H, W)`` tensors for ``R`` radii.
         init_depth: ``(B, 1, H, W)`` starting depth (e.g. the bare floor); its background
             pixels stay background.
         K: ``(B, 3, 3)`` or ``(3, 3)`` intrinsics in pixels.
-        method, radius, **settings: as :func:`ssao_torch.ssao` (always ``soft=True``).
+        method, **settings: as :func:`ssao_torch.ssao` (always ``soft=True``).
+        radius: as :func:`ssao_torch.ssao` (a float or tensor, scene units), or a tuple or
+            list of ``R`` positive floats, one per target image, e.g. ``(0.25, 0.5, 1.0)``.
         iterations: optimisation steps, >= 1. lr: Adam's learning rate in scene units, > 0.
         smoothness: weight of the prior, >= 0.
+        prior: one of :data:`~ssao_torch.inverse.priors.PRIORS`: ``"thin_plate"`` (the
+            squared Laplacian) or ``"huber"`` (its Huber penalty at the pixel footprint,
+            mean valid depth / fx: edge-preserving, so a box's sharp edges cost less).
         free: optional ``(B, 1, H, W)`` bool, the pixels that may change (default: every
             valid pixel); fixing a known border removes the offset ambiguity.
         scale: an int >= 1, the coarsening factor of the unknown depth change (1 = one
@@ -129,18 +118,23 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
         >>> out = recover_depth(torch.ones_like(floor), floor, K, method="auerbach", radius=1.0, iterations=2)
         >>> tuple(out.depth.shape), tuple(out.losses.shape)
         ((1, 1, 12, 12), (2,))
+        >>> two = recover_depth(torch.ones(1, 2, 12, 12), floor, K, method="crytek", radius=(0.5, 1.0), iterations=2)
+        >>> tuple(two.depth.shape)
+        (1, 1, 12, 12)
     """
-    if not isinstance(init_depth, Tensor) or not isinstance(target, Tensor):
-        raise TypeError(f"target and init_depth must be tensors, got {type(target).__name__} and "
-                        f"{type(init_depth).__name__}")
-    if target.shape != init_depth.shape:
-        raise ValueError(f"target must have init_depth's shape {tuple(init_depth.shape)}, got {tuple(target.shape)}")
+    if not isinstance(init_depth, Tensor):
+        raise TypeError(f"init_depth must be a tensor, got {type(init_depth).__name__}")
+    if init_depth.dim() != 4 or init_depth.shape[1] != 1:
+        raise ValueError(f"init_depth must have shape (B, 1, H, W), got {tuple(init_depth.shape)}")
+    radii, targets = paired_targets(target, radius, tuple(init_depth.shape))
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
     if not float(lr) > 0:
         raise ValueError(f"lr must be > 0, got {lr!r}")
     if not float(smoothness) >= 0:
         raise ValueError(f"smoothness must be >= 0, got {smoothness!r}")
+    if prior not in PRIORS:
+        raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     valid = valid_mask(init_depth)
     if free is None:
         free = valid
@@ -152,14 +146,15 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
     free = free & valid
     base = init_depth.detach()
     b, _, h, w = base.shape
+    footprint = _pixel_footprint(base, valid, K)
     delta = base.new_zeros(b, 1, -(-h // scale), -(-w // scale)).requires_grad_(True)  # (B, 1, H/s, W/s)
     optimizer = torch.optim.Adam([delta], lr=float(lr))
     losses, data_losses = [], []
     for _ in range(iterations):
         depth = torch.where(free, base + _upsample(delta, h, w), base)
-        vis = ssao(depth, K, method=method, radius=radius, soft=True, **settings)
-        data = visibility_loss(vis, target, valid)
-        loss = data + smoothness * smoothness_energy(depth, valid)
+        data = sum(visibility_loss(ssao(depth, K, method=method, radius=r, soft=True, **settings), t, valid)
+                   for r, t in zip(radii, targets)) / len(radii)
+        loss = data + smoothness * prior_energy(prior, depth, valid, footprint)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -167,6 +162,12 @@ def recover_depth(target: Tensor, init_depth: Tensor, K: Tensor, *, method: str,
         data_losses.append(data.detach())
     depth = torch.where(free, base + _upsample(delta.detach(), h, w), base)
     return DepthRecovery(depth=depth, losses=torch.stack(losses), data_losses=torch.stack(data_losses))
+
+
+def _pixel_footprint(depth: Tensor, valid: Tensor, K: Tensor) -> Tensor:
+    """``()`` the width of a pixel at the mean valid depth, mean depth / mean fx (scene units)."""
+    mean = torch.where(valid, depth, torch.zeros_like(depth)).sum() / valid.sum().clamp_min(1)
+    return mean / K[..., 0, 0].to(depth).mean()
 
 
 def _upsample(delta: Tensor, h: int, w: int) -> Tensor:

@@ -1,0 +1,83 @@
+"""The ``multi`` section of ``python -m benchmarks.recovery``: targets at several radii and
+an edge-preserving prior (docs/RECOVERY_MULTI.md).
+
+Each run fits depth from half the shape with :func:`ssao_torch.inverse.recover_depth`, the
+target being the true shape's soft image at each radius of the run. Besides the loss and
+the footprint error (as in the ``recovery`` section) each row reports ``saturated``: the
+fraction of the footprint where the target is at least ``SATURATED`` at every radius. A
+method that integrates over the hemisphere above the surface's normal sees an unoccluded
+hemisphere on a convex surface whatever its curvature (the top of a bump, the plateau of a
+box), so there the data term does not depend on the height and only the prior sets it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from ssao_torch import ssao
+from ssao_torch.camera import valid_mask
+from ssao_torch.inverse import recover_depth, visibility_loss
+
+from .recovery_cases import Case, footprint_error
+
+__all__ = ["SATURATED", "CONFIGS", "multi_recover", "multi_md"]
+
+#: visibility at or above which a pixel counts as unoccluded (its target carries no height)
+SATURATED = 0.999
+
+#: (name, radii, recover_depth arguments): the single-radius defaults, then the ideas measured
+CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any]], ...] = (
+    ("one radius", (0.5,), {}),
+    ("three radii", (0.25, 0.5, 1.0), {}),
+    ("one radius, huber", (0.5,), {"prior": "huber"}),
+    ("three radii, huber", (0.25, 0.5, 1.0), {"prior": "huber"}),
+    ("three radii, huber, scale 2", (0.25, 0.5, 1.0), {"prior": "huber", "scale": 2, "lr": 0.01}),
+)
+
+
+def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations: int,
+                  optimiser: dict[str, Any]) -> dict[str, float]:
+    """One fit from ``case.half`` to the true shape's soft images at ``radii``.
+
+    Returns:
+        ``loss0``, ``loss1`` (the mean per-radius loss at the start and of the result),
+        ``err0``, ``err1``, ``ratio`` (footprint error at the start, the end, start / end)
+        and ``saturated`` (the fraction of the footprint unoccluded at every radius).
+    """
+    with torch.no_grad():
+        targets = [ssao(case.true, case.K, method=method, radius=r, soft=True) for r in radii]  # (1, 1, H, W) each
+    out = recover_depth(targets, case.half, case.K, method=method, radius=radii, iterations=iterations,
+                        free=case.free, **optimiser)
+    valid = valid_mask(case.half)
+    with torch.no_grad():
+        end = sum(float(visibility_loss(ssao(out.depth, case.K, method=method, radius=r, soft=True), t, valid))
+                  for r, t in zip(radii, targets)) / len(radii)
+        bright = torch.stack([t >= SATURATED for t in targets]).all(dim=0)  # (1, 1, H, W)
+    e0, e1 = footprint_error(case.half, case), footprint_error(out.depth, case)
+    return {"loss0": float(out.data_losses[0]), "loss1": end, "err0": e0, "err1": e1,
+            "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean())}
+
+
+def multi_md(rows: list, section: Any) -> list[str]:
+    """The section's markdown; ``section`` is :func:`benchmarks.recovery._section`."""
+    out = section("Targets at several radii, an edge-preserving prior",
+                  "From half the shape, soft mode, each method at its defaults; `recover_depth` given the "
+                  "target at the radii named (`radius=(0.25, 0.5, 1.0)`, the data term the mean of the "
+                  "per-radius losses), `prior='huber'` (the Huber penalty of the Laplacian at the pixel "
+                  "footprint) and `scale=2, lr=0.01` where named. loss = the mean per-radius soft loss. "
+                  f"saturated = the fraction of the footprint whose target is >= {SATURATED} at every radius "
+                  "(there the image does not depend on the height).",
+                  ["method", "shape", "configuration", "iterations", "loss start", "loss end", "err start",
+                   "err end", "ratio", "saturated"])
+    for method, shape, name, iters, r in rows:
+        mark = "**" if r["ratio"] >= 2 else ""
+        out.append(f"| {method} | {shape} | {name} | {iters} | {r['loss0']:.2e} | {r['loss1']:.2e} | "
+                   f"{r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} | {r['saturated']:.2f} |")
+    best: dict[str, int] = {}
+    for method, _, _, _, r in rows:
+        best[method] = best.get(method, 0) + (r["ratio"] >= 2)
+    out += ["", "Per method, the rows above whose ratio is >= 2:", ""]
+    out += [f"- {m}: {n} of {sum(1 for x in rows if x[0] == m)}" for m, n in best.items()]
+    return out

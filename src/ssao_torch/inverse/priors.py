@@ -1,0 +1,98 @@
+"""Smoothness priors on a depth map for :func:`ssao_torch.inverse.recover_depth`.
+
+Ambient occlusion alone leaves depth ambiguous, so the fit adds a prior on the depth's
+curvature, measured by the 5-point discrete Laplacian where all five taps are valid:
+
+* ``"thin_plate"``: the mean squared Laplacian (Terzopoulos, "Regularization of inverse
+  visual problems involving discontinuities", PAMI 1986). Planes of any tilt cost nothing;
+  its cost grows with the square of the curvature, so it pulls hard on sharp edges.
+* ``"huber"``: the mean Huber penalty of the Laplacian (Huber, "Robust estimation of a
+  location parameter", 1964), quadratic up to ``delta`` and linear beyond, an
+  edge-preserving prior in the sense of robust regularisation (Charbonnier et al.,
+  "Deterministic edge-preserving regularization in computed imaging", IEEE TIP 1997).
+  ``delta`` is the pixel footprint, mean valid depth / fx (scene units): the Laplacian a
+  crease of about 45 degrees leaves, so small ripples cost as under the thin plate and a
+  box's edge costs in proportion to its height, not its square.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = ["PRIORS", "laplacian", "smoothness_energy", "huber_energy", "prior_energy"]
+
+#: the names :func:`prior_energy` accepts
+PRIORS = ("thin_plate", "huber")
+
+_LAPLACIAN = ((0.0, 1.0, 0.0), (1.0, -4.0, 1.0), (0.0, 1.0, 0.0))
+
+
+def laplacian(depth: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """The 5-point Laplacian of depth and where all 5 taps are valid.
+
+    Args:
+        depth: ``(B, 1, H, W)`` finite depth; valid: ``(B, 1, H, W)`` bool.
+
+    Returns:
+        ``(B, 1, H-2, W-2)`` the Laplacian (scene units, 0 where a tap is invalid) and
+        ``(B, 1, H-2, W-2)`` bool, where all taps are valid.
+    """
+    kernel = torch.tensor(_LAPLACIAN, dtype=depth.dtype, device=depth.device).view(1, 1, 3, 3)
+    safe = torch.where(valid, depth, torch.zeros_like(depth))
+    lap = F.conv2d(safe, kernel)  # (B, 1, H-2, W-2)
+    inside = F.conv2d(valid.to(depth.dtype), kernel.abs()) > 7.5  # all 5 taps valid
+    return torch.where(inside, lap, torch.zeros_like(lap)), inside
+
+
+def smoothness_energy(depth: Tensor, valid: Tensor) -> Tensor:
+    """Thin-plate prior: mean squared 5-point Laplacian of depth where all 5 taps are valid.
+
+    Planes (any tilt) cost nothing; curvature does.
+
+    Args:
+        depth: ``(B, 1, H, W)`` finite depth; valid: ``(B, 1, H, W)`` bool.
+
+    Returns:
+        ``()`` the energy in squared scene units.
+
+    Example:
+        >>> x = torch.arange(5.0).view(1, 1, 1, 5).expand(1, 1, 5, 5)  # a tilted plane
+        >>> float(smoothness_energy(x, torch.ones(1, 1, 5, 5, dtype=torch.bool)))
+        0.0
+    """
+    lap, inside = laplacian(depth, valid)
+    return (lap * lap).sum() / inside.sum().clamp_min(1)
+
+
+def huber_energy(depth: Tensor, valid: Tensor, delta: float | Tensor) -> Tensor:
+    """Edge-preserving prior: mean Huber penalty of the Laplacian where all 5 taps are valid.
+
+    Per pixel ``x^2`` for ``|x| <= delta`` and ``2 delta |x| - delta^2`` beyond (continuous,
+    with a continuous derivative), so it equals :func:`smoothness_energy` on gentle shapes.
+
+    Args:
+        depth: ``(B, 1, H, W)`` finite depth; valid: ``(B, 1, H, W)`` bool.
+        delta: the threshold in scene units, > 0.
+
+    Returns:
+        ``()`` the energy in squared scene units.
+
+    Example:
+        >>> x = torch.zeros(1, 1, 3, 3)
+        >>> x[..., 1, 1] = 1.0  # a spike: Laplacian -4 at the centre
+        >>> float(huber_energy(x, torch.ones(1, 1, 3, 3, dtype=torch.bool), 0.5))
+        3.75
+    """
+    lap, inside = laplacian(depth, valid)
+    a = lap.abs()
+    pen = torch.where(a <= delta, lap * lap, 2.0 * delta * a - delta * delta)  # (B, 1, H-2, W-2)
+    return torch.where(inside, pen, torch.zeros_like(pen)).sum() / inside.sum().clamp_min(1)
+
+
+def prior_energy(name: str, depth: Tensor, valid: Tensor, footprint: float | Tensor) -> Tensor:
+    """The prior ``name`` of :data:`PRIORS`; ``footprint`` (scene units) is Huber's ``delta``."""
+    if name == "thin_plate":
+        return smoothness_energy(depth, valid)
+    return huber_energy(depth, valid, footprint)
