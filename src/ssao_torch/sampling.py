@@ -36,6 +36,7 @@ Three samplers, one convention:
 from __future__ import annotations
 
 import math
+import warnings
 from contextlib import contextmanager
 from typing import Iterator
 
@@ -57,7 +58,9 @@ __all__ = [
     "pixel_to_grid",
     "set_compile",
     "get_compile",
+    "compiling",
     "compiled",
+    "fused",
 ]
 
 #: Default budget, in bytes, for the intermediates of one chunk of taps (256 * 2**20): it
@@ -76,6 +79,7 @@ FAST_CHUNK_BYTES: int = 16 * 2**20
 _budget: list[int] = [DEFAULT_MAX_BYTES]
 _compile: list[bool] = [False]
 _compiled: dict = {}
+_eager: set = set()  # functions whose compilation failed: they run eager, after one warning
 
 
 def get_memory_budget() -> int:
@@ -190,7 +194,7 @@ def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int
     is called only then: it reads the offsets back, a host sync). Outside the band every
     read is clamped to the image edge anyway, so clamping to the band's edge gives the same
     values."""
-    if rows is None:
+    if rows is None or torch.compiler.is_compiling():  # a compiled graph reads no value back
         return 0, height
     dv_min, dv_max = (float(x) for x in span())
     if not (math.isfinite(dv_min) and math.isfinite(dv_max)):
@@ -370,7 +374,7 @@ def _inside_grid_bounds(dist: Tensor, reach: Tensor, planes) -> bool:
         dist: ``(B, S, h, W)``; reach: ``(B, 1, h, W)``; planes: ``(base, step)`` per grid
             coordinate, broadcastable to ``reach``.
     """
-    if not math.isfinite(float(dist.sum())):
+    if torch.compiler.is_compiling() or not math.isfinite(float(dist.sum())):  # no read-back in a graph
         return False
     limit = _OFF_IMAGE * (1.0 - 1e-3)
     bounds = (torch.addcmul(base.abs(), reach, step.abs()).amax() for base, step in planes)
@@ -440,3 +444,75 @@ def compiled(fn):
     if fn not in _compiled:
         _compiled[fn] = torch.compile(fn, dynamic=False, options={"assert_indirect_indexing": False})
     return _compiled[fn]
+
+
+@contextmanager
+def compiling(enabled: bool) -> Iterator[None]:
+    """Context manager: :func:`set_compile` inside the block, the previous state after
+    (also when the block raises); ``ssao(..., compile=True)`` runs its method inside it.
+
+    Example:
+        >>> with compiling(True):
+        ...     get_compile()
+        True
+        >>> get_compile()
+        False
+    """
+    previous = get_compile()
+    set_compile(enabled)
+    try:
+        yield
+    finally:
+        _compile[0] = previous
+
+
+#: What a failed compilation raises: inductor's errors (a missing or broken C++ compiler,
+#: code generation) and dynamo's wrapper of any backend failure.
+_COMPILE_ERRORS: tuple[type[BaseException], ...] = (
+    torch._dynamo.exc.BackendCompilerFailed,
+    torch._inductor.exc.InductorError,
+    torch._inductor.exc.InvalidCxxCompiler,
+    torch._inductor.exc.CppCompileError,
+)
+
+
+def fused(fn, *args):
+    """``compiled(fn)(*args)``, or ``fn(*args)`` eager where compiling fails.
+
+    A compilation that fails (no C++ compiler on the CPU, no Triton on CUDA, an inductor
+    error) warns once per function, naming the error, and ``fn`` runs eager from then on,
+    with the same values. Under autograd a probe compiles one small forward and backward
+    first, since AOTAutograd compiles the backward only when it first runs, too late to
+    fall back.
+    """
+    if fn in _eager:
+        return fn(*args)
+    try:
+        if torch.is_grad_enabled() and _probe_failure() is not None:
+            raise _probe_failure()
+        return compiled(fn)(*args)
+    except _COMPILE_ERRORS as error:
+        _eager.add(fn)
+        warnings.warn(f"torch.compile of {fn.__qualname__} failed ({type(error).__name__}: "
+                      f"{str(error).strip().splitlines()[0] if str(error).strip() else ''}); it runs eager "
+                      "(a C++ compiler such as g++ is needed on the CPU, Triton on CUDA)", RuntimeWarning,
+                      stacklevel=2)
+        return fn(*args)
+
+
+_probe: list = []  # [None] after a working probe, [error] after a failed one
+
+
+def _probe_failure() -> BaseException | None:
+    """The error of compiling and differentiating ``x * x`` (once per process), or None."""
+    if not _probe:
+        def square(x: Tensor) -> Tensor:
+            return x * x
+
+        try:
+            x = torch.ones(2, requires_grad=True)
+            torch.compile(square, dynamic=False)(x).sum().backward()
+            _probe.append(None)
+        except _COMPILE_ERRORS as error:
+            _probe.append(error)
+    return _probe[0]

@@ -11,11 +11,11 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
-from ..sampling import fast_row_chunks, get_memory_budget, memory_budget, row_chunks
-from .slices import SliceSampling
+from ..sampling import fast_row_chunks, fused, get_compile, get_memory_budget, memory_budget, row_chunks
+from .slices import Slice, SliceSampling
 from .taps import TAP_FLOATS
 
-__all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands"]
+__all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands", "over_slice"]
 
 #: An autograd graph up to this many times the memory budget is kept whole (the fastest
 #: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
@@ -39,9 +39,9 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
     return b * w * floats * frame.depth.element_size()
 
 
-def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, per_pixel: int = 3,
-               tensors: tuple[Tensor, ...] = ()):
-    """Run ``band(rows)`` over bands of output rows sized to the memory budget and join them.
+def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, args: tuple = (),
+               per_pixel: int = 3, tensors: tuple[Tensor, ...] = ()):
+    """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
     this changes memory, not values. When autograd records the call (the frame, the radius,
@@ -54,9 +54,15 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     kept whole, the faster backward. ``python -m benchmarks.probe --backward
     --memory-budget MIB`` measures both (docs/BENCHMARKS.md).
 
+    Fused (:func:`~ssao_torch.sampling.get_compile` on): one band of every row, whose
+    slices the method runs through :func:`over_slice`: the compiled slices keep no
+    tap-sized tensor, so no band is needed, and one band compiles once per image shape,
+    where bands of varying heights would each compile.
+
     Args:
         frame, radius, ops: the method's; sampling: its slice layout (sizes the bands).
-        band: ``rows -> Tensor`` or a tuple of tensors, each ``(B, C, stop - start, W)``.
+        band: a function ``(*args, rows) -> Tensor`` or a tuple of tensors, each ``(B, C,
+            stop - start, W)``; args: its leading arguments.
         per_pixel: as :func:`~ssao_torch.methods.taps.slice_taps`'.
         tensors: every tensor of the method's settings (its learnable settings given as
             tensors), so that a graph recorded for them alone is checkpointed too.
@@ -65,6 +71,8 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
     """
     h = frame.shape[2]
+    if get_compile():  # one band: the compiled slices (over_slice) keep no tap-sized tensor
+        return band(*args, (0, h))
     inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
     graph_rows = band_bytes(frame, sampling, per_pixel, graph=True)
@@ -76,12 +84,34 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             # The recomputation runs during backward, perhaps outside the caller's
             # memory_budget block: it must chunk its taps as the forward did.
             with memory_budget(budget):
-                return band(rows)
+                return band(*args, rows)
 
         parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
     else:
         chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
-        parts = [band(rows) for rows in chunks]
+        parts = [band(*args, rows) for rows in chunks]
     if isinstance(parts[0], Tensor):
         return torch.cat(parts, dim=2)
     return tuple(torch.cat(p, dim=2) for p in zip(*parts))
+
+
+def over_slice(fn, args: tuple, s: int, sl: Slice):
+    """``fn(*args, s, sl)``: one slice's taps and their arithmetic, eager, or fused
+    (:func:`~ssao_torch.sampling.get_compile` on) through ``torch.compile``
+    (:func:`~ssao_torch.sampling.fused`), forward and, under autograd, backward.
+
+    Compiled, the slice index goes in as a 0-d tensor, so that one compiled kernel serves
+    every slice of the image (a Python int would be compiled into it, once per slice).
+    Inductor fuses the taps' reads and arithmetic into loops over the pixels, so no
+    tap-sized tensor is kept; for the backward pass AOTAutograd's partitioner keeps the
+    slice's inputs and recomputes the fused chains (recomputation chosen per operation,
+    as in Chen et al.) instead of storing every tap.
+
+    Args:
+        fn: a module-level function ``(*args, s, sl) -> ...`` (module-level, so that its
+            compiled form is made once and kept); args: its leading arguments;
+            s: the slice's index; sl: the slice (:func:`~ssao_torch.methods.slices.slices`).
+    """
+    if not get_compile():
+        return fn(*args, s, sl)
+    return fused(fn, *args, torch.tensor(float(s), dtype=sl.normal_angle.dtype), sl)

@@ -148,7 +148,7 @@ def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
 
 
 def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
-                     rows: tuple[int, int], bits: bool) -> Tensor:
+                     bits: bool, rows: tuple[int, int]) -> Tensor:
     """Visibility ``(B, 1, h, W)`` of output rows ``rows``; ``image``: :func:`tap_image` of
     the frame, with a thickness map as a third channel; ``bits``: :func:`_uses_bits` (else
     the float coverage of the soft mode, which in hard mode gives the same values: the
@@ -236,6 +236,5 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
         raise ValueError(f"bits=True needs hard mode, falloff 0 and sectors <= {_MAX_BITS}, got soft={ops.soft}, "
                          f"falloff={settings.falloff}, sectors={settings.sectors}")
     bits = usable if bits is None else bits
-    return over_bands(frame, radius, settings.sampling, ops,
-                      lambda rows: _band_visibility(frame, radius, settings, ops, image, rows, bits),
-                      per_pixel=_per_pixel(settings, bits), tensors=setting_tensors(settings))
+    return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
+                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, bits), tensors=setting_tensors(settings))

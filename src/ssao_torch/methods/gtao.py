@@ -57,11 +57,11 @@ from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE
 from ..settings import setting_tensors
-from .bands import over_bands
+from .bands import over_bands, over_slice
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
-from .slices import slices
+from .slices import Slice, slices
 from .taps import recorded, slice_taps, step_jitter, tap_image
 
 __all__ = ["GTAOSettings", "gtao_visibility", "gtao_visibility_and_bent_normals"]
@@ -171,63 +171,74 @@ def _running_max(horizon: Tensor, taps: Tensor, ops: Ops) -> Tensor:
     return ops.maximum(torch.cat((horizon, taps), dim=1), dim=1).unsqueeze(1)
 
 
+def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool, image: Tensor,
+                jitter: Tensor, s: int | Tensor, sl: Slice) -> tuple[Tensor, Tensor | None]:
+    """One slice's occluded arcs weighted by ``|pn|`` ``(B, 1, h, W)`` (and, if ``bent``, its
+    visible minus open first moment ``(B, 3, h, W)``); ``image``: :func:`tap_image` of the
+    frame, ``jitter``: :func:`step_jitter` of the slice's rows."""
+    c = settings.thin_occluder_compensation
+    n = sl.normal_angle  # (B, 1, h, W)
+    # Horizons as cosines of their angle from v (XeGTAO's form): they start at the edges,
+    # cos(n + pi/2) = -sin n and cos(n - pi/2) = sin n, and rise towards v (cosine 1).
+    sin_n = torch.sin(n)
+    edge_pos, edge_neg = -sin_n, sin_n  # (B, 1, h, W)
+    c_pos, c_neg = edge_pos, edge_neg
+    vx, vy, vz = (c.unsqueeze(1) for c in sl.view.unbind(1))  # (B, 1, h, W) each
+    for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter):
+        dx, dy, dz = taps.parts  # (C, B, T, h, W) each
+        dist2 = taps.dist2
+        if settings.solid_behind:
+            # The ray behind the tap's surface: its first point in the ball is the horizon point.
+            span = occluder_in_ball(sl, taps, radius, ops, None)
+            along, distance = span.front_v, span.near
+            cosine = along * torch.rsqrt(span.front_dist2.clamp_min(1e-30))  # (C, B, T, h, W)
+        else:
+            along = _dot_view(taps.parts, (vx, vy, vz))  # (C, B, T, h, W): offset . v
+            if isinstance(c, Tensor) or c != 0.0:
+                # |delta + c (delta . v) v|^2 = |delta|^2 + (2 c + c^2) (delta . v)^2
+                distance = torch.sqrt(dist2 + (2.0 * c + c * c) * along * along)
+                cosine = along * torch.rsqrt(dist2)  # (C, B, T, h, W): cosine of the tap's angle from v
+            else:
+                distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
+                cosine = along / distance if recorded(along) else along.div_(distance)
+        weight = tap_weight(taps, distance, radius, settings.falloff, ops)  # (C, B, T, h, W)
+        k = taps.half
+        # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
+        # candidates the one further from v (occluding less, the smaller cosine).
+        pos = _candidates(torch.lerp(edge_pos, cosine[:, :, :k], weight[:, :, :k]), ops)  # (B, k, h, W)
+        neg = _candidates(torch.lerp(edge_neg, cosine[:, :, k:], weight[:, :, k:]), ops)
+        # Algorithm 1, lines 17-27: the horizon closest to v on each side.
+        c_pos, c_neg = _running_max(c_pos, pos, ops), _running_max(c_neg, neg, ops)
+    # Back to angles, signed by side. The smooth maximum may pass 1: min(c, 1) = 1 - relu(1 - c)
+    # keeps it below smoothly (exactly c in hard mode); the clamp only guards acos' domain.
+    lim = 1.0 - 16.0 * torch.finfo(c_pos.dtype).eps
+    c_pos, c_neg = (1.0 - ops.relu(1.0 - c) for c in (c_pos, c_neg))
+    h_pos = torch.acos(c_pos.clamp(-lim, lim))  # (B, 1, h, W) in [0, n + pi/2]
+    h_neg = -torch.acos(c_neg.clamp(-lim, lim))  # in [n - pi/2, 0]
+    # Eq. 10: the occluded arcs between each horizon and the hemisphere's edge.
+    occluded = sl.normal_length * _occluded_arcs(h_pos, h_neg, n, sin_n)  # (B, 1, h, W)
+    if not bent:
+        return occluded, None
+    # Visible minus open first moments (d and v components) of the slice.
+    top, bottom = n + _HALF_PI, n - _HALF_PI  # the hemisphere's edges on the + and - sides
+    md = _moment_d(h_pos, n) - _moment_d(top, n) + _moment_d(h_neg, n) - _moment_d(bottom, n)
+    mv = _moment_v(h_pos, n) - _moment_v(top, n) + _moment_v(h_neg, n) - _moment_v(bottom, n)
+    return occluded, sl.normal_length * (md * sl.direction + mv * sl.view)
+
+
 def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool,
           image: Tensor, rows: tuple[int, int]) -> tuple[Tensor, ...]:
     """Visibility ``(B, 1, h, W)`` (and bent normals ``(B, 3, h, W)`` if ``bent``) of output
     rows ``rows``; ``image``: :func:`tap_image` of the frame."""
     jitter = step_jitter(frame, settings.sampling, rows)  # (1, h, W)
-    c = settings.thin_occluder_compensation
     r0, r1 = rows
     occlusion = torch.zeros_like(frame.depth[:, :, r0:r1])  # (B, 1, h, W)
     moment = torch.zeros_like(frame.points[:, :, r0:r1]) if bent else None  # (B, 3, h, W)
     for s, sl in slices(frame, radius, settings.sampling, ops, rows):
-        n = sl.normal_angle  # (B, 1, h, W)
-        # Horizons as cosines of their angle from v (XeGTAO's form): they start at the edges,
-        # cos(n + pi/2) = -sin n and cos(n - pi/2) = sin n, and rise towards v (cosine 1).
-        sin_n = torch.sin(n)
-        edge_pos, edge_neg = -sin_n, sin_n  # (B, 1, h, W)
-        c_pos, c_neg = edge_pos, edge_neg
-        vx, vy, vz = (c.unsqueeze(1) for c in sl.view.unbind(1))  # (B, 1, h, W) each
-        for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter):
-            dx, dy, dz = taps.parts  # (C, B, T, h, W) each
-            dist2 = taps.dist2
-            if settings.solid_behind:
-                # The ray behind the tap's surface: its first point in the ball is the horizon point.
-                span = occluder_in_ball(sl, taps, radius, ops, None)
-                along, distance = span.front_v, span.near
-                cosine = along * torch.rsqrt(span.front_dist2.clamp_min(1e-30))  # (C, B, T, h, W)
-            else:
-                along = _dot_view(taps.parts, (vx, vy, vz))  # (C, B, T, h, W): offset . v
-                if isinstance(c, Tensor) or c != 0.0:
-                    # |delta + c (delta . v) v|^2 = |delta|^2 + (2 c + c^2) (delta . v)^2
-                    distance = torch.sqrt(dist2 + (2.0 * c + c * c) * along * along)
-                    cosine = along * torch.rsqrt(dist2)  # (C, B, T, h, W): cosine of the tap's angle from v
-                else:
-                    distance = torch.sqrt(dist2)  # (C, B, T, h, W), > 0 (slice_taps moves a tap off the point)
-                    cosine = along / distance if recorded(along) else along.div_(distance)
-            weight = tap_weight(taps, distance, radius, settings.falloff, ops)  # (C, B, T, h, W)
-            k = taps.half
-            # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
-            # candidates the one further from v (occluding less, the smaller cosine).
-            pos = _candidates(torch.lerp(edge_pos, cosine[:, :, :k], weight[:, :, :k]), ops)  # (B, k, h, W)
-            neg = _candidates(torch.lerp(edge_neg, cosine[:, :, k:], weight[:, :, k:]), ops)
-            # Algorithm 1, lines 17-27: the horizon closest to v on each side.
-            c_pos, c_neg = _running_max(c_pos, pos, ops), _running_max(c_neg, neg, ops)
-        # Back to angles, signed by side. The smooth maximum may pass 1: min(c, 1) = 1 - relu(1 - c)
-        # keeps it below smoothly (exactly c in hard mode); the clamp only guards acos' domain.
-        lim = 1.0 - 16.0 * torch.finfo(c_pos.dtype).eps
-        c_pos, c_neg = (1.0 - ops.relu(1.0 - c) for c in (c_pos, c_neg))
-        h_pos = torch.acos(c_pos.clamp(-lim, lim))  # (B, 1, h, W) in [0, n + pi/2]
-        h_neg = -torch.acos(c_neg.clamp(-lim, lim))  # in [n - pi/2, 0]
-        # Eq. 10: the occluded arcs between each horizon and the hemisphere's edge.
-        occluded = _occluded_arcs(h_pos, h_neg, n, sin_n)  # (B, 1, h, W)
-        occlusion = occlusion + sl.normal_length * occluded
+        occluded, slice_moment = over_slice(_gtao_slice, (frame, radius, settings, ops, bent, image, jitter), s, sl)
+        occlusion = occlusion + occluded
         if moment is not None:
-            # Visible minus open first moments (d and v components) of the slice.
-            top, bottom = n + _HALF_PI, n - _HALF_PI  # the hemisphere's edges on the + and - sides
-            md = _moment_d(h_pos, n) - _moment_d(top, n) + _moment_d(h_neg, n) - _moment_d(bottom, n)
-            mv = _moment_v(h_pos, n) - _moment_v(top, n) + _moment_v(h_neg, n) - _moment_v(bottom, n)
-            moment = moment + sl.normal_length * (md * sl.direction + mv * sl.view)
+            moment = moment + slice_moment
     count = settings.slice_count
     vis = 1.0 - settings.intensity * occlusion / count  # (B, 1, h, W)
     if moment is None:
@@ -241,8 +252,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
 def _gtao_bands(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool) -> tuple[Tensor, ...]:
     """:func:`_gtao` over the whole image, in bands of rows (:func:`over_bands`)."""
     image = tap_image(frame)  # (B, 2, H, W)
-    return over_bands(frame, radius, settings.sampling, ops,
-                      lambda rows: _gtao(frame, radius, settings, ops, bent, image, rows),
+    return over_bands(frame, radius, settings.sampling, ops, _gtao, (frame, radius, settings, ops, bent, image),
                       tensors=setting_tensors(settings))
 
 

@@ -11,8 +11,7 @@ and with ``nearest_texel`` also at the nearest texel, XeGTAO's snapping; Strugar
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
-from typing import Iterator
+from typing import Callable, Iterator, TypeVar
 
 import torch
 from torch import Tensor
@@ -33,6 +32,25 @@ TAP_FLOATS = 16
 _EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (docs/TUNING.md)
 _ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on screen
 _MIN_REACH = 0.01  # pixels: a tap nearer to the pixel is ignored (its float32 offset is rounding noise)
+
+
+_T = TypeVar("_T")
+
+
+def _cached(method: Callable[..., _T]) -> property:
+    """A read-only attribute computed on first use and kept on the (frozen) instance:
+    ``functools.cached_property`` without its lock, a lock being what ``torch.compile``
+    cannot trace (Python 3.11's ``cached_property`` takes one)."""
+    slot = "_cached_" + method.__name__
+
+    def get(self) -> _T:
+        kept = self.__dict__  # written directly: the instance is frozen
+        if slot not in kept:
+            kept[slot] = method(self)
+        return kept[slot]
+
+    get.__doc__ = method.__doc__
+    return property(get)
 
 
 @dataclass(frozen=True)
@@ -71,7 +89,7 @@ class SliceTaps:
     rays: tuple[Tensor, Tensor] | None
     extra: Tensor | None = None
 
-    @cached_property
+    @_cached
     def weight(self) -> Tensor:
         """``(C, B, T, H, W)`` in [0, 1]: on screen, on a foreground pixel (no falloff)."""
         return self.ops.steps(*self.terms)
@@ -81,7 +99,7 @@ class SliceTaps:
         hard mode one mask (:meth:`~ssao_torch.ops.Ops.steps`)."""
         return self.ops.steps(*self.terms, *terms)
 
-    @cached_property
+    @_cached
     def ray_length(self) -> Tensor | float:
         """``(B, T, H, W)``: distance along the tap's eye ray per unit of view-space z,
         ``|(rx, ry, 1)|`` (1.0 orthographic)."""
@@ -90,7 +108,7 @@ class SliceTaps:
         rx, ry = self.rays
         return torch.sqrt(torch.addcmul(rx * rx, ry, ry) + 1.0)
 
-    @cached_property
+    @_cached
     def ray(self) -> tuple[Tensor | float, Tensor | float, Tensor | float]:
         """``(ux, uy, uz)``, each ``(B, T, H, W)``: the unit direction of the tap's eye ray,
         away from the camera (``(0, 0, 1)`` orthographic)."""
