@@ -21,6 +21,7 @@ from .methods import METHODS, REGISTRY, Method
 from .methods.auerbach import AuerbachSettings, depth_ratio_occlusion
 from .methods.gtao import gtao_visibility_and_bent_normals
 from .ops import Ops, make_ops
+from .sampling import compiling, get_compile
 from .resolution import check_downsample, depth_aware_upsample, downsample_intrinsics
 from .settings import check_batch
 from .units import to_units
@@ -54,7 +55,8 @@ def make_settings(method: str, **settings: Any):
 
 def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool = False,
          normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
-         albedo: float | Tensor | None = None, downsample: int = 1, **settings: Any) -> Tensor:
+         albedo: float | Tensor | None = None, downsample: int = 1, compile: bool = False,
+         **settings: Any) -> Tensor:
     """Ambient visibility from a batch of depth maps.
 
     Args:
@@ -84,6 +86,15 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         downsample: 1 (full resolution, the default) or an int ``s`` up to 8: the method
             runs on every ``s``-th pixel of each row and column and a depth-aware upsample
             fills the rest (:mod:`ssao_torch.resolution`); about ``s**2`` times less work.
+        compile: False (the default) or True: the method's fused ``torch.compile`` kernels
+            (where it has them: the slice methods ``"gtao"``, ``"hbao"``, ``"bitmask"``
+            forward and backward, hard and soft) run for the duration of the call
+            (:func:`ssao_torch.sampling.compiling`); the values are the eager ones within
+            float rounding. The first call compiles (seconds to minutes on the CPU, cached
+            on disk by inductor), and so does every new image shape, dtype, device or
+            mode; it needs a C++ compiler on the CPU (without one it warns and runs eager).
+            False leaves the process-wide switch (:func:`ssao_torch.sampling.set_compile`)
+            as it is.
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:
@@ -97,6 +108,17 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         >>> tuple(vis.shape), bool((vis == 1).all())
         ((2, 1, 24, 32), True)
     """
+    if not isinstance(compile, bool):
+        raise TypeError(f"compile must be a bool (True or False), got {compile!r} of type {type(compile).__name__}")
+    with compiling(compile or get_compile()):  # False leaves sampling.set_compile's state
+        return _ssao(depth, K, method=method, radius=radius, soft=soft, normals=normals, orthographic=orthographic,
+                     max_depth=max_depth, albedo=albedo, downsample=downsample, **settings)
+
+
+def _ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool,
+          normals: Tensor | None, orthographic: bool, max_depth: float | None, albedo: float | Tensor | None,
+          downsample: int, **settings: Any) -> Tensor:
+    """:func:`ssao` after its ``compile`` argument."""
     if check_downsample(downsample) > 1:
         vis = _downsampled(depth, K, downsample, method=method, radius=radius, soft=soft, normals=normals,
                            orthographic=orthographic, max_depth=max_depth, **settings)
@@ -289,8 +311,12 @@ class SSAO(nn.Module):
 
     def __init__(self, method: str, radius: float | Tensor | None, soft: bool = False,
                  orthographic: bool = False, max_depth: float | None = None,
-                 albedo: float | Tensor | None = None, downsample: int = 1, **settings: Any) -> None:
+                 albedo: float | Tensor | None = None, downsample: int = 1, compile: bool = False,
+                 **settings: Any) -> None:
         super().__init__()
+        if not isinstance(compile, bool):
+            raise TypeError(f"compile must be a bool (True or False), got {compile!r} of type {type(compile).__name__}")
+        self.fused = compile  # not ``self.compile``: that is nn.Module.compile
         make_settings(method, **settings)  # fail at construction, not at the first call
         check_max_depth(max_depth)
         self.max_depth = max_depth
@@ -321,7 +347,7 @@ class SSAO(nn.Module):
         radius, albedo = args.pop("radius"), args.pop("albedo")
         return ssao(depth, K, method=self.method, radius=radius, soft=self.soft, normals=normals,
                     orthographic=self.orthographic, max_depth=self.max_depth, albedo=albedo,
-                    downsample=self.downsample, **args)
+                    downsample=self.downsample, compile=self.fused, **args)
 
     def extra_repr(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self._plain.items() if v is not None)

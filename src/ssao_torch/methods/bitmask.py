@@ -68,12 +68,12 @@ from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
 from ..settings import is_map, is_plain, setting_tensors
-from .bands import over_bands
+from .bands import over_bands, over_slice
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slice_integrals import arc_integral, horizon_angle
-from .slices import slices
+from .slices import Slice, slices
 from .taps import slice_taps, step_jitter, tap_image
 
 __all__ = ["BitmaskSettings", "bitmask_visibility"]
@@ -147,12 +147,10 @@ def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
         return below_end.bitwise_and_(below_first.bitwise_not_())  # bits first .. end - 1 (none when end <= first)
 
 
-def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
-                     bits: bool, rows: tuple[int, int]) -> Tensor:
-    """Visibility ``(B, 1, h, W)`` of output rows ``rows``; ``image``: :func:`tap_image` of
-    the frame, with a thickness map as a third channel; ``bits``: :func:`_uses_bits` (else
-    the float coverage of the soft mode, which in hard mode gives the same values: the
-    reference the bit path is tested against)."""
+def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
+                     jitter: Tensor, s: int | Tensor, sl: Slice) -> Tensor:
+    """One slice's occluded sectors, weighted by ``|pn|`` and the sectors' cosine weights,
+    ``(B, 1, h, W)`` (:func:`_band_visibility`)."""
     k_count = settings.sectors
     dtype, device = frame.depth.dtype, frame.depth.device
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
@@ -163,55 +161,64 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
     else:
         centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
+    n = sl.normal_angle  # (B, 1, h, W)
+    start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
+    edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, h, W)
+    sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
+    if bits:
+        hidden = torch.zeros(n.shape, dtype=torch.int64, device=device)  # (B, 1, h, W): the word
+    else:
+        unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
+    for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
+                           per_pixel=_per_pixel(settings, bits)):
+        # The occluder's part inside the ball; the nearest point decides whether it
+        # reaches into the ball at all, and its falloff.
+        occluder_depth = taps.extra[:, :, :, 0] * r if per_tap else thickness  # (C, B, T, h, W) z
+        span = occluder_in_ball(sl, taps, radius, ops, occluder_depth)
+        weight = tap_weight(taps, span.near, radius, settings.falloff, ops)  # (C, B, T, h, W)
+        side = taps.side
+        x_front = (horizon_angle(span.front_d, span.front_v, side) - start) / math.pi  # (C, B, T, h, W) sector units
+        x_back = (horizon_angle(span.back_d, span.back_v, side) - start) / math.pi
+        k = taps.half
+        # Positive side: the back point is further from v; negative side: mirrored.
+        lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2)  # (C, B, T, h, W)
+        hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2)
+        # A sector is hidden by a tap when all its candidates hide it (the one that
+        # occludes less decides, as in GTAO); the mask is the union over taps.
+        if bits:
+            # (lo < hi also keeps a NaN angle out of the integer cast, as the window does)
+            word = torch.where((weight > 0.5) & (lo < hi), _sector_bits(lo, hi, k_count), 0)  # (C, B, T, h, W)
+            for c in range(1, word.shape[0]):
+                word[0] &= word[c]
+            for t in range(word.shape[2]):
+                hidden |= word[0, :, t:t + 1]
+        else:
+            cover = weight.unsqueeze(3) * ops.window(centres, lo.unsqueeze(3), hi.unsqueeze(3),
+                                                     scale=1.0 / math.pi)  # (C, B, T, K, h, W)
+            hidden_by_tap = cover[0]
+            for c in range(1, cover.shape[0]):
+                hidden_by_tap = hidden_by_tap * cover[c]  # (B, T, K, h, W)
+            # A loop of products, not torch.prod: prod's backward looks for zeros (which a
+            # saturated sigmoid gives) and then takes cumulative products both ways.
+            for t in range(hidden_by_tap.shape[1]):
+                unoccluded = unoccluded * (1.0 - hidden_by_tap[:, t])
+    if bits:
+        occluded = ((hidden >> bit_index) & 1).to(dtype)  # (B, K, h, W)
+    else:
+        occluded = 1.0 - unoccluded
+    return sl.normal_length * (sector_weight * occluded).sum(dim=1, keepdim=True)
+
+
+def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
+                     bits: bool, rows: tuple[int, int]) -> Tensor:
+    """Visibility ``(B, 1, h, W)`` of output rows ``rows``; ``image``: :func:`tap_image` of
+    the frame, with a thickness map as a third channel; ``bits``: :func:`_uses_bits` (else
+    the float coverage of the soft mode, which in hard mode gives the same values: the
+    reference the bit path is tested against)."""
     jitter = step_jitter(frame, settings.sampling, rows)  # (1, h, W)
     occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
     for s, sl in slices(frame, radius, settings.sampling, ops, rows):
-        n = sl.normal_angle  # (B, 1, h, W)
-        start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
-        edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, h, W)
-        sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
-        if bits:
-            hidden = torch.zeros(n.shape, dtype=torch.int64, device=device)  # (B, 1, h, W): the word
-        else:
-            unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
-        for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
-                               per_pixel=_per_pixel(settings, bits)):
-            # The occluder's part inside the ball; the nearest point decides whether it
-            # reaches into the ball at all, and its falloff.
-            occluder_depth = taps.extra[:, :, :, 0] * r if per_tap else thickness  # (C, B, T, h, W) z
-            span = occluder_in_ball(sl, taps, radius, ops, occluder_depth)
-            weight = tap_weight(taps, span.near, radius, settings.falloff, ops)  # (C, B, T, h, W)
-            side = taps.side
-            x_front = (horizon_angle(span.front_d, span.front_v, side) - start) / math.pi  # (C, B, T, h, W) sector units
-            x_back = (horizon_angle(span.back_d, span.back_v, side) - start) / math.pi
-            k = taps.half
-            # Positive side: the back point is further from v; negative side: mirrored.
-            lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2)  # (C, B, T, h, W)
-            hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2)
-            # A sector is hidden by a tap when all its candidates hide it (the one that
-            # occludes less decides, as in GTAO); the mask is the union over taps.
-            if bits:
-                # (lo < hi also keeps a NaN angle out of the integer cast, as the window does)
-                word = torch.where((weight > 0.5) & (lo < hi), _sector_bits(lo, hi, k_count), 0)  # (C, B, T, h, W)
-                for c in range(1, word.shape[0]):
-                    word[0] &= word[c]
-                for t in range(word.shape[2]):
-                    hidden |= word[0, :, t:t + 1]
-            else:
-                cover = weight.unsqueeze(3) * ops.window(centres, lo.unsqueeze(3), hi.unsqueeze(3),
-                                                         scale=1.0 / math.pi)  # (C, B, T, K, h, W)
-                hidden_by_tap = cover[0]
-                for c in range(1, cover.shape[0]):
-                    hidden_by_tap = hidden_by_tap * cover[c]  # (B, T, K, h, W)
-                # A loop of products, not torch.prod: prod's backward looks for zeros (which a
-                # saturated sigmoid gives) and then takes cumulative products both ways.
-                for t in range(hidden_by_tap.shape[1]):
-                    unoccluded = unoccluded * (1.0 - hidden_by_tap[:, t])
-        if bits:
-            occluded = ((hidden >> bit_index) & 1).to(dtype)  # (B, K, h, W)
-        else:
-            occluded = 1.0 - unoccluded
-        occlusion = occlusion + sl.normal_length * (sector_weight * occluded).sum(dim=1, keepdim=True)
+        occlusion = occlusion + over_slice(_slice_occlusion, (frame, radius, settings, ops, image, bits, jitter), s, sl)
     return 1.0 - settings.intensity * occlusion / settings.slice_count
 
 

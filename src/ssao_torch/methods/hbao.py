@@ -72,9 +72,9 @@ from ..settings import setting, setting_tensors
 from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
 from .shaping import safe_power
-from .bands import over_bands
+from .bands import over_bands, over_slice
 from .slice_integrals import arc_integral, horizon_angle
-from .slices import SliceSampling, projections, slices
+from .slices import Slice, SliceSampling, projections, slices
 from .taps import slice_taps, step_jitter, tap_image
 
 __all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS"]
@@ -150,46 +150,53 @@ class HBAOSettings(CommonSettings):
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.005
 
 
+def _horizon_slice(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops, sampling: SliceSampling,
+                   image: Tensor, jitter: Tensor, s: int | Tensor, sl: Slice) -> tuple[Tensor, Tensor]:
+    """One slice's occlusion of the positive and of the negative side, ``(B, 1, h, W)`` each (:func:`_horizon_occlusion`);
+    ``image``: :func:`tap_image` of the frame, ``jitter``: :func:`step_jitter` of the slice's rows."""
+    r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
+    cosine = settings.weighting == "cosine"
+    signs = (1.0, -1.0)
+    n_sides = {sign: sign * sl.normal_angle for sign in signs}  # (B, 1, h, W): this side positive
+    tangents = {sign: n_sides[sign] + 0.5 * math.pi for sign in signs}  # angle of the tangent plane from v
+    horizons = {sign: tangents[sign] - settings.bias for sign in signs}  # (B, 1, h, W): paper's angle bias
+    occ = {sign: torch.zeros_like(sl.normal_angle) for sign in signs}
+    for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
+        k = taps.half
+        along_d, along_v = projections(taps.parts, sl)  # (C, B, T, h, W): the candidates
+        for sign in signs:
+            part = slice(0, k) if sign > 0 else slice(k, 2 * k)
+            tangent, n_side = tangents[sign], n_sides[sign]
+            # (C, B, k, h, W): unsigned angle from v, in [0, pi]
+            theta = horizon_angle(along_d[:, :, part], along_v[:, :, part], 1.0)
+            # An off-screen or background candidate is pulled down to the tangent (no
+            # occlusion); of the candidates the one that occludes less is taken, as
+            # "gtao" does.
+            theta = ops.maximum(tangent + taps.weight[:, :, part] * (theta - tangent), dim=0)  # (B, k, h, W)
+            dist2 = taps.dist2[:, :, part]  # (C, B, k, h, W)
+            atten = ops.minimum(ops.clamp((1.0 - dist2 / (r * r)) / settings.falloff, 0.0, 1.0), dim=0)
+            # The running horizon before and after each step (the paper's loop over
+            # steps, as one running minimum); a step adds W(r) (g(before) - g(after)).
+            running = ops.cummin(torch.cat((horizons[sign], theta), dim=1), dim=1)  # (B, k + 1, h, W)
+            before, after = running[:, :-1], running[:, 1:]
+            if cosine:
+                gain = arc_integral(before, n_side) - arc_integral(after, n_side)
+            else:
+                gain = torch.cos(after) - torch.cos(before)
+            occ[sign] = occ[sign] + (atten * gain).sum(dim=1, keepdim=True)
+            horizons[sign] = running[:, -1:]
+    return tuple(2.0 * sl.normal_length * occ[sign] if cosine else occ[sign] for sign in signs)
+
+
 def _horizon_band(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops, sampling: SliceSampling,
                   image: Tensor, rows: tuple[int, int]) -> Tensor:
     """Occlusion ``(B, 1, h, W)`` of output rows ``rows`` (:func:`_horizon_occlusion`);
     ``image``: :func:`tap_image` of the frame."""
-    r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
-    cosine = settings.weighting == "cosine"
     jitter = step_jitter(frame, sampling, rows)  # (1, h, W)
     total = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
     for s, sl in slices(frame, radius, sampling, ops, rows):
-        signs = (1.0, -1.0)
-        n_sides = {sign: sign * sl.normal_angle for sign in signs}  # (B, 1, h, W): this side positive
-        tangents = {sign: n_sides[sign] + 0.5 * math.pi for sign in signs}  # angle of the tangent plane from v
-        horizons = {sign: tangents[sign] - settings.bias for sign in signs}  # (B, 1, h, W): paper's angle bias
-        occ = {sign: torch.zeros_like(sl.normal_angle) for sign in signs}
-        for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
-            k = taps.half
-            along_d, along_v = projections(taps.parts, sl)  # (C, B, T, h, W): the candidates
-            for sign in signs:
-                part = slice(0, k) if sign > 0 else slice(k, 2 * k)
-                tangent, n_side = tangents[sign], n_sides[sign]
-                # (C, B, k, h, W): unsigned angle from v, in [0, pi]
-                theta = horizon_angle(along_d[:, :, part], along_v[:, :, part], 1.0)
-                # An off-screen or background candidate is pulled down to the tangent (no
-                # occlusion); of the candidates the one that occludes less is taken, as
-                # "gtao" does.
-                theta = ops.maximum(tangent + taps.weight[:, :, part] * (theta - tangent), dim=0)  # (B, k, h, W)
-                dist2 = taps.dist2[:, :, part]  # (C, B, k, h, W)
-                atten = ops.minimum(ops.clamp((1.0 - dist2 / (r * r)) / settings.falloff, 0.0, 1.0), dim=0)
-                # The running horizon before and after each step (the paper's loop over
-                # steps, as one running minimum); a step adds W(r) (g(before) - g(after)).
-                running = ops.cummin(torch.cat((horizons[sign], theta), dim=1), dim=1)  # (B, k + 1, h, W)
-                before, after = running[:, :-1], running[:, 1:]
-                if cosine:
-                    gain = arc_integral(before, n_side) - arc_integral(after, n_side)
-                else:
-                    gain = torch.cos(after) - torch.cos(before)
-                occ[sign] = occ[sign] + (atten * gain).sum(dim=1, keepdim=True)
-                horizons[sign] = running[:, -1:]
-        for sign in signs:
-            total = total + (2.0 * sl.normal_length * occ[sign] if cosine else occ[sign])
+        for side in over_slice(_horizon_slice, (frame, radius, settings, ops, sampling, image, jitter), s, sl):
+            total = total + side
     return total / (2 * settings.directions)
 
 
