@@ -1,7 +1,9 @@
 """One point of the scaling row: time and peak resident memory of one method in this process.
 
 Run as ``python -m benchmarks.probe --method gtao --height 2160 --width 3840`` from the
-repository root; prints one JSON line ``{"seconds", "peak_rss", "import_rss"}`` (bytes).
+repository root; prints one JSON line ``{"seconds", "min_seconds", "first_seconds", "peak_rss",
+"import_rss"}`` (seconds; bytes). ``--compile`` runs ``ssao(..., compile=True)``: then
+``first_seconds``, the untimed first call, includes the compilation.
 The depth is synthetic (a tilted plane with bumps and a step, 3 to 6 scene units away) so
 that no mesh is loaded or rendered in the measured process. ``peak_rss`` is
 the process's own high-water mark (``VmHWM``; ``ru_maxrss`` elsewhere), torch included.
@@ -60,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="ssao_torch.sampling.set_memory_budget in MiB (default: the library's)")
     parser.add_argument("--backward", action="store_true",
                         help="time and measure the soft mode's forward + backward (gradient w.r.t. depth)")
+    parser.add_argument("--compile", action="store_true", help="ssao(..., compile=True): the fused kernels")
     args = parser.parse_args(argv)
 
     import torch
@@ -78,18 +81,22 @@ def main(argv: list[str] | None = None) -> int:
     def call():
         if not args.backward:
             with torch.no_grad():
-                ssao(depth, K, method=args.method, radius=args.radius, **settings)
+                ssao(depth, K, method=args.method, radius=args.radius, compile=args.compile, **settings)
             return
         x = depth.clone().requires_grad_(True)
-        ssao(x, K, method=args.method, radius=args.radius, soft=True, **settings).sum().backward()
+        ssao(x, K, method=args.method, radius=args.radius, soft=True, compile=args.compile, **settings).sum().backward()
 
+    first = None
     if not args.no_warmup:
+        start = time.perf_counter()
         call()
+        first = time.perf_counter() - start
     for _ in range(max(1, args.repeats)):
         start = time.perf_counter()
         call()
         times.append(time.perf_counter() - start)
-    print(json.dumps({"seconds": statistics.median(times), "peak_rss": _rss(), "import_rss": import_rss}))
+    print(json.dumps({"seconds": statistics.median(times), "min_seconds": min(times), "first_seconds": first,
+                      "peak_rss": _rss(), "import_rss": import_rss}))
     return 0
 
 

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from ssao_torch import SSAO, ssao
+from ssao_torch.api import gtao_bent_normals
 from ssao_torch import sampling
 from ssao_torch.camera import intrinsics_from_fov
 from ssao_torch.methods import bands
@@ -42,6 +43,8 @@ class TestArgument:
             ssao(_depth(), K, method="gtao", radius=0.5, compile=value)
         with pytest.raises(TypeError, match="compile must be a bool"):
             SSAO(method="gtao", radius=0.5, compile=value)
+        with pytest.raises(TypeError, match="compile must be a bool"):
+            gtao_bent_normals(_depth(), K, radius=0.5, compile=value)
 
     def test_switch_on_inside_and_restored_after(self, monkeypatch):
         seen = []

@@ -108,11 +108,15 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
         >>> tuple(vis.shape), bool((vis == 1).all())
         ((2, 1, 24, 32), True)
     """
-    if not isinstance(compile, bool):
-        raise TypeError(f"compile must be a bool (True or False), got {compile!r} of type {type(compile).__name__}")
+    _check_compile(compile)
     with compiling(compile or get_compile()):  # False leaves sampling.set_compile's state
         return _ssao(depth, K, method=method, radius=radius, soft=soft, normals=normals, orthographic=orthographic,
                      max_depth=max_depth, albedo=albedo, downsample=downsample, **settings)
+
+
+def _check_compile(compile: Any) -> None:
+    if not isinstance(compile, bool):
+        raise TypeError(f"compile must be a bool (True or False), got {compile!r} of type {type(compile).__name__}")
 
 
 def _ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None, soft: bool,
@@ -227,11 +231,11 @@ def finish(vis: Tensor, call: Call, dtype: torch.dtype) -> Tensor:
 
 def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft: bool = False,
                       normals: Tensor | None = None, orthographic: bool = False, max_depth: float | None = None,
-                      **settings: Any) -> tuple[Tensor, Tensor]:
+                      compile: bool = False, **settings: Any) -> tuple[Tensor, Tensor]:
     """GTAO visibility and bent normals (Jimenez et al. 2016) from a batch of depth maps.
 
-    Arguments as :func:`ssao` with ``method="gtao"``; ``settings`` are fields of
-    :class:`~ssao_torch.methods.gtao.GTAOSettings`.
+    Arguments as :func:`ssao` with ``method="gtao"`` (``compile`` included); ``settings``
+    are fields of :class:`~ssao_torch.methods.gtao.GTAOSettings`.
 
     Returns:
         ``(B, 1, H, W)`` visibility (exactly :func:`ssao`'s) and ``(B, 3, H, W)`` unit bent
@@ -244,9 +248,11 @@ def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft:
         >>> tuple(bent.shape), bool(torch.allclose(bent[0, :, 4, 4], torch.tensor([0.0, 0.0, -1.0]), atol=1e-5))
         ((1, 3, 8, 8), True)
     """
+    _check_compile(compile)
     call = prepare(depth, K, method="gtao", radius=radius, soft=soft, normals=normals,
                    orthographic=orthographic, max_depth=max_depth, **settings)
-    vis, bent = gtao_visibility_and_bent_normals(call.frame, call.radius, call.settings, call.ops)
+    with compiling(compile or get_compile()):
+        vis, bent = gtao_visibility_and_bent_normals(call.frame, call.radius, call.settings, call.ops)
     if call.settings.denoise > 0:
         bent = depth_aware_blur(bent, call.frame.depth, call.frame.valid, call.settings.denoise)
         bent = bent * torch.rsqrt((bent * bent).sum(dim=1, keepdim=True).clamp_min(1e-30))

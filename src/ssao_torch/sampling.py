@@ -420,8 +420,12 @@ def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | N
 def set_compile(enabled: bool) -> None:
     """Let methods run their fused ``torch.compile`` kernels (where they have one).
 
-    Only calls that need no gradient use them; the first call per dtype and device compiles
-    (seconds). Example: ``set_compile(True)`` before a loop of ``auerbach_occlusion`` calls.
+    The seed kernel uses them for calls that need no gradient; the slice methods
+    (``"gtao"``, ``"hbao"``, ``"bitmask"``, :func:`ssao_torch.methods.bands.over_slice`)
+    forward and backward. The first call per shape, dtype, device and mode compiles
+    (seconds to minutes). Example: ``set_compile(True)`` before a loop of
+    ``auerbach_occlusion`` calls; :func:`compiling` or ``ssao(..., compile=True)`` for one
+    block or call.
     """
     if not isinstance(enabled, bool):
         raise TypeError(f"enabled must be a bool, got {type(enabled).__name__}")
@@ -481,9 +485,13 @@ def fused(fn, *args):
 
     A compilation that fails (no C++ compiler on the CPU, no Triton on CUDA, an inductor
     error) warns once per function, naming the error, and ``fn`` runs eager from then on,
-    with the same values. Under autograd a probe compiles one small forward and backward
-    first, since AOTAutograd compiles the backward only when it first runs, too late to
-    fall back.
+    with the same values. Under autograd a probe compiles one small CPU forward and
+    backward first, since AOTAutograd compiles the backward only when it first runs, too
+    late to fall back.
+
+    Args:
+        fn: a module-level function (its compiled form is kept, :func:`compiled`);
+            args: its arguments.
     """
     if fn in _eager:
         return fn(*args)
