@@ -55,9 +55,10 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     --memory-budget MIB`` measures both (docs/BENCHMARKS.md).
 
     Fused (:func:`~ssao_torch.sampling.get_compile` on): one band of every row, whose
-    slices the method runs through :func:`over_slice`: the compiled slices keep no
-    tap-sized tensor, so no band is needed, and one band compiles once per image shape,
-    where bands of varying heights would each compile.
+    slices the method runs through :func:`over_slice`: one band compiles once per image
+    shape, where bands of varying heights would each compile, and the fused slices hold
+    far fewer tap-sized tensors than eager ones (``python -m benchmarks.probe --backward
+    --compile`` measures the peak).
 
     Args:
         frame, radius, ops: the method's; sampling: its slice layout (sizes the bands).
@@ -102,10 +103,10 @@ def over_slice(fn, args: tuple, s: int, sl: Slice):
 
     Compiled, the slice index goes in as a 0-d tensor, so that one compiled kernel serves
     every slice of the image (a Python int would be compiled into it, once per slice).
-    Inductor fuses the taps' reads and arithmetic into loops over the pixels, so no
-    tap-sized tensor is kept; for the backward pass AOTAutograd's partitioner keeps the
-    slice's inputs and recomputes the fused chains (recomputation chosen per operation,
-    as in Chen et al.) instead of storing every tap.
+    Inductor fuses the taps' reads and arithmetic into loops over the pixels; for the
+    backward pass AOTAutograd's partitioner keeps few tensors and recomputes the cheap
+    fused chains (recomputation chosen per operation, as in Chen et al.) instead of
+    storing every tap.
 
     Args:
         fn: a module-level function ``(*args, s, sl) -> ...`` (module-level, so that its
@@ -114,4 +115,5 @@ def over_slice(fn, args: tuple, s: int, sl: Slice):
     """
     if not get_compile():
         return fn(*args, s, sl)
-    return fused(fn, *args, torch.tensor(float(s), dtype=sl.normal_angle.dtype), sl)
+    index = torch.tensor(float(s), dtype=sl.normal_angle.dtype, device=sl.normal_angle.device)
+    return fused(fn, *args, index, sl)
