@@ -470,14 +470,15 @@ def compiling(enabled: bool) -> Iterator[None]:
         _compile[0] = previous
 
 
-#: What a failed compilation raises: inductor's errors (a missing or broken C++ compiler,
-#: code generation) and dynamo's wrapper of any backend failure.
-_COMPILE_ERRORS: tuple[type[BaseException], ...] = (
-    torch._dynamo.exc.BackendCompilerFailed,
-    torch._inductor.exc.InductorError,
-    torch._inductor.exc.InvalidCxxCompiler,
-    torch._inductor.exc.CppCompileError,
-)
+def _compile_errors() -> tuple[type[BaseException], ...]:
+    """What a failed compilation raises: inductor's errors (a missing or broken C++
+    compiler, code generation) and dynamo's wrapper of any backend failure (imported
+    here, not with this module: ``torch._dynamo`` takes long to import)."""
+    import torch._dynamo.exc
+    import torch._inductor.exc
+
+    return (torch._dynamo.exc.BackendCompilerFailed, torch._inductor.exc.InductorError,
+            torch._inductor.exc.InvalidCxxCompiler, torch._inductor.exc.CppCompileError)
 
 
 def fused(fn, *args):
@@ -499,7 +500,7 @@ def fused(fn, *args):
         if torch.is_grad_enabled() and _probe_failure() is not None:
             raise _probe_failure()
         return compiled(fn)(*args)
-    except _COMPILE_ERRORS as error:
+    except _compile_errors() as error:
         _eager.add(fn)
         warnings.warn(f"torch.compile of {fn.__qualname__} failed ({type(error).__name__}: "
                       f"{str(error).strip().splitlines()[0] if str(error).strip() else ''}); it runs eager "
@@ -521,6 +522,6 @@ def _probe_failure() -> BaseException | None:
             x = torch.ones(2, requires_grad=True)
             torch.compile(square, dynamic=False)(x).sum().backward()
             _probe.append(None)
-        except _COMPILE_ERRORS as error:
+        except _compile_errors() as error:
             _probe.append(error)
     return _probe[0]
