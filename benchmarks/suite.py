@@ -14,7 +14,8 @@ that one run), with ``torch.no_grad()`` except in the backward row. The rows:
 7. time and peak resident memory against pixels and taps, each point in a fresh process
    (:mod:`benchmarks.probe`);
 8. ``gtao`` at its defaults against its GLSL port on llvmpipe (:mod:`benchmarks.gtao_shader`),
-   after checking that the two agree.
+   after checking that the two agree;
+9. the fused path (``compile=True``) against the eager one, forward and backward.
 
 PSNR is against the harness's ray-traced reference (:mod:`ssao_torch.evaluation.harness`, cached on
 disk), averaged over the scenes; times are on one scene view.
@@ -620,12 +621,68 @@ def row_scaling(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
     return table
 
 
+# --------------------------------------------------------------------------- row 9
+
+
+#: the methods of row 9 (each compiles three graphs, for minutes on a CPU; see the row's notes)
+FUSED_METHODS = ("crytek", "gtao")
+
+
+def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Table:
+    """Row 9: ``compile=True`` against the eager path, hard forward, soft forward and soft
+    forward + backward, with the first call's time (compilation included) and agreement."""
+    name = views.names[0]
+    depth, K, radius = views.depth[name], views.K[name], views.radius[name]
+    h, w = cfg.eval_size
+    table = Table("9. The fused path (`compile=True`)",
+                  ["method", "mode", "eager ms", "fused ms", "fused / eager", "first fused call s",
+                   "max diff (values)"])
+    ratios: dict[str, float] = {}
+    for method in (m for m in FUSED_METHODS if m in cfg.method_names):
+        fused_s: dict[str, float] = {}
+        for mode in ("hard forward", "soft forward", "soft forward + backward"):
+            soft, backward = mode != "hard forward", mode.endswith("backward")
+            results = {}
+
+            def call(compile: bool) -> torch.Tensor:
+                x = depth.clone().requires_grad_(backward)
+                with torch.set_grad_enabled(backward):
+                    vis = ssao(x, K, method=method, radius=radius, soft=soft, compile=compile)
+                    if backward:
+                        vis.sum().backward()
+                results[compile] = vis.detach()
+                return vis
+
+            start = time.perf_counter()
+            call(True)
+            first = time.perf_counter() - start
+            eager_s, fused_s[mode] = interleaved_medians([lambda: call(False), lambda: call(True)], cfg.repeats)
+            diff = float((results[True] - results[False]).abs().max())
+            table.rows.append([method, mode, _ms(eager_s), _ms(fused_s[mode]), f"{fused_s[mode] / eager_s:.2f}",
+                               f"{first:.1f}", f"{diff:.1e}"])
+            log(f"fused {method} {mode}: eager {eager_s:.3f} s, fused {fused_s[mode]:.3f} s, first {first:.1f} s")
+        ratios[method] = fused_s["soft forward + backward"] / fused_s["soft forward"]
+    for method, ratio in ratios.items():
+        table.bars.append((f"{method} fused soft forward + backward <= 3 x fused soft forward ({ratio:.2f})",
+                           ratio <= 3.0))
+    table.notes += [
+        f"At {w}x{h} on `{name}`, defaults; eager and fused run in turn, medians of {cfg.repeats} runs after the "
+        "first fused call, whose time includes compiling (inductor's on-disk cache makes a later process's first "
+        "call shorter). Every method has the fused path; this row times the two whose kernels are the "
+        "point-tap and the slice machinery, since each compiles three graphs for minutes on a CPU.",
+        "max diff: the largest |fused - eager| of the visibility (float rounding: the fused loops reorder sums; "
+        "in hard mode a tap within rounding of a threshold may flip). tests/test_compile.py and "
+        "tests/test_compile_points.py check values and depth gradients on small images.",
+    ]
+    return table
+
+
 # --------------------------------------------------------------------------- the run
 
 
 #: row number -> what it needs: "views" (scenes and references) and/or "scores"
 ROWS = {1: (), 2: ("views", "scores"), 3: ("views", "scores"), 4: ("views", "scores"), 5: ("views", "scores"),
-        6: ("views",), 7: (), 8: ()}
+        6: ("views",), 7: (), 8: (), 9: ("views",)}
 
 
 def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
@@ -653,6 +710,8 @@ def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
             tables.append(row_scaling(cfg, log))
         elif r == 8:
             tables.append(row_gtao_shader(cfg, log))
+        elif r == 9:
+            tables.append(row_fused(cfg, views, log))
         log(f"row {r}: {time.perf_counter() - start:.1f} s")
     return tables
 

@@ -85,13 +85,13 @@ def test_tutorial_plane_is_open_and_crease_is_darker():
 
 def test_probe_runs_in_a_fresh_process():
     point = probe("auerbach", 16, 24, {"angles": "even"}, repeats=1, warmup=False)
-    assert set(point) == {"seconds", "peak_rss", "import_rss"}, point
+    assert set(point) == {"seconds", "min_seconds", "first_seconds", "peak_rss", "import_rss"}, point
     assert point["peak_rss"] >= point["import_rss"] > 0 and point["seconds"] > 0
 
 
 def test_probe_measures_the_backward_pass():
     point = probe("gtao", 12, 16, {"slices": 2, "steps": 2}, repeats=1, warmup=False, backward=True)
-    assert set(point) == {"seconds", "peak_rss", "import_rss"}, point
+    assert set(point) == {"seconds", "min_seconds", "first_seconds", "peak_rss", "import_rss"}, point
     assert point["peak_rss"] >= point["import_rss"] > 0 and point["seconds"] > 0
     failed = probe("gtao", 12, 16, {"slices": 0}, repeats=1, warmup=False, backward=True)
     assert "slices must be an int in" in failed["error"]

@@ -73,7 +73,9 @@ class TestArgument:
 
 
 class TestFallback:
-    def test_failed_compile_warns_once_and_runs_eager(self, monkeypatch):
+    # a slice method and a point-tap method: the two kinds of fused kernel share the fallback
+    @pytest.mark.parametrize("method, settings", [("gtao", {"quality": "fast"}), ("crytek", {})])
+    def test_failed_compile_warns_once_and_runs_eager(self, monkeypatch, method, settings):
         def broken(fn):
             def raises(*args):
                 raise torch._inductor.exc.InvalidCxxCompiler()
@@ -82,14 +84,14 @@ class TestFallback:
         monkeypatch.setattr(sampling, "compiled", broken)
         monkeypatch.setattr(sampling, "_eager", set())
         monkeypatch.setattr(sampling, "_probe", [None])
-        expected = ssao(_depth(), K, method="gtao", radius=0.5, quality="fast")
+        expected = ssao(_depth(), K, method=method, radius=0.5, **settings)
         with pytest.warns(RuntimeWarning, match="No working C\\+\\+ compiler") as caught:
-            got = ssao(_depth(), K, method="gtao", radius=0.5, quality="fast", compile=True)
+            got = ssao(_depth(), K, method=method, radius=0.5, **settings, compile=True)
         assert len([w for w in caught if issubclass(w.category, RuntimeWarning)]) == 1
         assert torch.equal(got, expected)
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # once: the second call is silent
-            again = ssao(_depth(), K, method="gtao", radius=0.5, quality="fast", compile=True)
+            again = ssao(_depth(), K, method=method, radius=0.5, **settings, compile=True)
         assert torch.equal(again, expected)
 
     def test_failed_probe_falls_back_under_autograd(self, monkeypatch):

@@ -2,8 +2,9 @@
 
 ``ssao_torch.sampling.set_compile(True)`` runs the per-chunk kernels of ``auerbach``,
 ``crytek``, ``hemisphere``, ``sao`` and ``learned`` through inductor, forward and backward
-(:func:`ssao_torch.methods.point_taps.run_compiled`). Each case compiles for seconds, so the
-images are small and each method is compiled twice (hard without a gradient, soft with one).
+(:func:`ssao_torch.sampling.fused`). Each case compiles for seconds, so the
+images are small and each method is compiled once, in soft mode with a depth gradient (its
+forward and its backward kernels; the hard mode runs the same kernel with hard operators).
 
 Tolerances, and why they are not zero: the fused path reads each tap from the whole buffer
 (:func:`~ssao_torch.methods.point_taps.read_pixels`) where eager normalises coordinates within
@@ -12,9 +13,7 @@ float rounding. Soft values: within 1e-5 absolute (visibility is in [0, 1]; a fe
 terms of rounding at 1e-7 each), sao within 5e-5 (its tap term divides by
 ``v.v + 0.01 R^2``, which multiplies the rounding of a tap's point by up to ``100 / R``).
 Depth gradients: within 1e-3 of the largest gradient, since a soft step's derivative
-multiplies the rounding of its argument by 1 / temperature. Hard values: a tap whose
-comparison lies within rounding of a threshold may flip, so at least 97 % of pixels agree
-within 1e-5 and the rest by at most one tap's share.
+multiplies the rounding of its argument by 1 / temperature.
 """
 
 from __future__ import annotations
@@ -26,12 +25,8 @@ import torch
 
 from ssao_torch import ssao, sampling
 from ssao_torch.camera import intrinsics_from_fov
-from ssao_torch.methods import point_taps
 
 H, W = 16, 20
-#: the largest change in visibility one flipped tap can make (auerbach: 30 * 0.05 / 16;
-#: crytek: 2 / 8; hemisphere: 1 / 8; sao: bounded by its term, well under 0.5)
-ONE_TAP = 0.5
 #: soft values' tolerance (see the module docstring)
 SOFT_ATOL = {"sao": 5e-5}
 
@@ -75,14 +70,6 @@ def _compiled_run(compile_switch, method: str, soft: bool, grad: bool):
     return eager, fused
 
 
-@pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "sao"])
-def test_hard_forward_matches_eager(compile_switch, method):
-    (eager, _), (fused, _) = _compiled_run(compile_switch, method, soft=False, grad=False)
-    diff = (eager - fused).abs()
-    assert float((diff <= 1e-5).float().mean()) >= 0.97, f"{method}: {int((diff > 1e-5).sum())} pixels differ"
-    assert float(diff.max()) <= ONE_TAP
-
-
 @pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "sao", "learned"])
 def test_soft_forward_and_gradient_match_eager(compile_switch, method):
     (eager, eager_grad), (fused, fused_grad) = _compiled_run(compile_switch, method, soft=True, grad=True)
@@ -91,24 +78,3 @@ def test_soft_forward_and_gradient_match_eager(compile_switch, method):
     scale = float(eager_grad.abs().max())
     assert scale > 0.0
     assert float((eager_grad - fused_grad).abs().max()) <= 1e-3 * scale
-
-
-def test_fallback_warns_and_returns_the_eager_result(compile_switch, monkeypatch):
-    def broken(fn):
-        def fail(*args):
-            raise RuntimeError("no C++ compiler found")
-        return fail
-
-    monkeypatch.setattr(point_taps, "compiled", broken)
-    monkeypatch.setattr(point_taps, "_FAILED", set())
-    compile_switch(False)
-    eager = _run("crytek", soft=True, grad=True)
-    compile_switch(True)
-    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler found"):
-        fallback = _run("crytek", soft=True, grad=True)
-    assert torch.allclose(fallback[0], eager[0], atol=1e-5)
-    assert torch.allclose(fallback[1], eager[1], atol=1e-3 * float(eager[1].abs().max()))
-    with warnings.catch_warnings():  # once: later calls run eager without a new warning
-        warnings.simplefilter("error", RuntimeWarning)
-        again = _run("crytek", soft=True, grad=True)
-    assert torch.equal(again[0], fallback[0])

@@ -420,9 +420,11 @@ def sample_periodic(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | N
 def set_compile(enabled: bool) -> None:
     """Let methods run their fused ``torch.compile`` kernels (where they have one).
 
-    The seed kernel uses them for calls that need no gradient; the slice methods
-    (``"gtao"``, ``"hbao"``, ``"bitmask"``, :func:`ssao_torch.methods.bands.over_slice`)
-    forward and backward. The first call per shape, dtype, device and mode compiles
+    Every method has them, forward and backward: the slice methods (``"gtao"``, ``"hbao"``,
+    ``"bitmask"``) per slice (:func:`ssao_torch.methods.bands.over_slice`), the point-tap
+    methods (``"auerbach"``, ``"crytek"``, ``"hemisphere"``, ``"sao"``, ``"learned"``) per
+    chunk of rows, through :func:`fused`; ``auerbach_occlusion`` without a gradient has its
+    own phase-plane kernel. The first call per shape, dtype, device and mode compiles
     (seconds to minutes). Example: ``set_compile(True)`` before a loop of
     ``auerbach_occlusion`` calls; :func:`compiling` or ``ssao(..., compile=True)`` for one
     block or call.

@@ -38,7 +38,7 @@ read the taps faster than ``grid_sample`` gathers them (the two are tested to ag
 ``tests/test_sampling_fast.py``). Their times against the same kernel as a GLSL shader are
 in docs/BENCHMARKS.md (``python -m benchmarks``, row 1). With the switch on, the other
 cases (a gradient, or ``scale``) run :func:`_fused_kernel` per row chunk through
-:func:`~ssao_torch.methods.point_taps.run_compiled`, forward and backward: the taps are
+:func:`~ssao_torch.sampling.fused`, forward and backward: the taps are
 read from the whole buffer as the other point-tap methods read theirs
 (:func:`~ssao_torch.methods.point_taps.read_pixels`), one ``grid_sample`` whose backward
 AOTAutograd compiles with the rest; the phase kernel stays the no-gradient path.
@@ -56,10 +56,10 @@ from torch import Tensor
 from ..frame import Frame
 from ..ops import Ops
 from ..phases import PhaseLayout, bilinear, windows
-from ..sampling import compiled, fast_row_chunks, get_compile, row_chunks, sample_offsets, sample_periodic
+from ..sampling import compiled, fast_row_chunks, fused, get_compile, row_chunks, sample_offsets, sample_periodic
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
-from .point_taps import fused, read_pixels, run_compiled
+from .point_taps import read_pixels
 
 __all__ = ["AuerbachSettings", "depth_ratio_occlusion", "auerbach_visibility", "ANGLE_MODES"]
 
@@ -183,7 +183,7 @@ def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
 
 
 def _fused_kernel(buffer: Tensor, root: Tensor, unit: Tensor, jitter: Tensor, v: Tensor, ops: Ops) -> Tensor:
-    """The kernel over a band of ``h`` rows, for :func:`~.point_taps.run_compiled`: every tap
+    """The kernel over a band of ``h`` rows, for :func:`~ssao_torch.sampling.fused`: every tap
     read from the whole buffer by :func:`~.point_taps.read_pixels` (no host synchronisation).
 
     Args:
@@ -214,7 +214,7 @@ def _fused_occlusion(buffer: Tensor, root: Tensor, unit: Tensor, scale: Tensor |
         jitter = _jitter(v, u).view(1, 1, stop - start, w)
         if scale is not None:
             jitter = jitter * scale[:, :, start:stop]  # (B, 1, h, W)
-        occ.append(run_compiled(_fused_kernel, buffer, root[:, :, start:stop], unit, jitter, v, ops))
+        occ.append(fused(_fused_kernel, buffer, root[:, :, start:stop], unit, jitter, v, ops))
     return occ[0] if len(occ) == 1 else torch.cat(occ, dim=2)
 
 
@@ -247,7 +247,7 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
         return _phase_occlusion(buffer, ops, angles)
     unit = _unit(angles, dtype, device)  # (16, 2)
     root = torch.sqrt(buffer)  # (B, 1, H, W): p
-    if fused():
+    if get_compile():
         return _fused_occlusion(buffer, root, unit, scale, ops)
     if scale is None:
         tile = _tile(angles, dtype, device)  # (16, 8, 8, 2)

@@ -66,9 +66,10 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
+from ..sampling import fused, get_compile
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
-from .point_taps import KERNEL_SEED, depth_at, fused, pixel_rows, run_compiled, sample_chunks
+from .point_taps import KERNEL_SEED, depth_at, pixel_rows, sample_chunks
 
 __all__ = ["CrytekSettings", "crytek_visibility", "sphere_kernel"]
 
@@ -207,6 +208,6 @@ def crytek_visibility(frame: Frame, radius: Tensor, settings: CrytekSettings, op
     for start, stop in pixel_rows(frame, settings.samples):
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], mirror[:, :, start:stop].unsqueeze(1), r, kernel, settings.bias, ops)
-        parts.append(run_compiled(_access, *args, None) if fused() else _access(*args, (start, stop)))
+        parts.append(fused(_access, *args, None) if get_compile() else _access(*args, (start, stop)))
     occlusion = 1.0 - 2.0 * torch.cat(parts, dim=2) / settings.samples  # (B, 1, H, W), 0 on a plane
     return ops.clamp(1.0 - settings.strength * occlusion, 0.0, 1.0)

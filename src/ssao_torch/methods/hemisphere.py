@@ -60,9 +60,10 @@ from ..camera import orthonormal_basis
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
+from ..sampling import fused, get_compile
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
-from .point_taps import KERNEL_SEED, depth_at, fused, pixel_rows, run_compiled, sample_chunks
+from .point_taps import KERNEL_SEED, depth_at, pixel_rows, sample_chunks
 
 __all__ = ["HemisphereSettings", "hemisphere_visibility", "hemisphere_kernel", "KERNELS", "LENGTHS"]
 
@@ -228,7 +229,7 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
     for start, stop in pixel_rows(frame, settings.samples):
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel, settings.bias, ops)
-        parts.append(run_compiled(_occlusion, *args, None) if fused() else _occlusion(*args, (start, stop)))
+        parts.append(fused(_occlusion, *args, None) if get_compile() else _occlusion(*args, (start, stop)))
     mean = torch.cat(parts, dim=2) / settings.samples  # (B, 1, H, W)
     vis = ops.clamp(1.0 - settings.strength * mean, 0.0, 1.0)  # (B, 1, H, W)
     # pow needs a positive base: the guard only matters where the hard clamp reached 0

@@ -68,10 +68,11 @@ from ..camera import orthonormal_basis
 from ..denoise import depth_aware_blur
 from ..frame import Frame
 from ..ops import Ops
+from ..sampling import fused, get_compile
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
 from .gtao import GTAOSettings, gtao_visibility
-from .point_taps import depth_at, fused, pixel_rows, run_compiled, sample_chunks
+from .point_taps import depth_at, pixel_rows, sample_chunks
 
 __all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel", "prior_visibility",
            "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "PRIOR",
@@ -188,7 +189,7 @@ def learned_features(frame: Frame, radius: Tensor) -> Tensor:
     for start, stop in pixel_rows(frame, SAMPLES):
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel)
-        rows.append(run_compiled(_tap_features, *args, None) if fused() else _tap_features(*args, (start, stop)))
+        rows.append(fused(_tap_features, *args, None) if get_compile() else _tap_features(*args, (start, stop)))
     taps = torch.cat(rows, dim=2)  # (B, 3S, H, W)
     to_eye = -frame.points / frame.points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, H, W)
     facing = (frame.normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, H, W)

@@ -7,27 +7,25 @@ and compare. This module sizes their chunks (samples and rows) under the memory 
 reads the buffer.
 
 It also holds what the fused path of the point-tap methods (``auerbach``, ``crytek``,
-``hemisphere``, ``sao``, ``learned``) shares: :func:`run_compiled` runs a method's per-chunk
-kernel through :func:`ssao_torch.sampling.compiled` (``torch.compile``, forward and, through
-AOTAutograd, backward) when :func:`ssao_torch.sampling.get_compile` is on, and falls back to
-eager with one warning when compilation fails; :func:`read_pixels` and
-:func:`fused_depth_at` read the buffer without the host synchronisation of the eager band
-search, so that a kernel traces as one graph.
+``hemisphere``, ``sao``, ``learned``) shares. Each method runs its per-chunk kernel through
+:func:`ssao_torch.sampling.fused` (``torch.compile``, forward and, through AOTAutograd,
+backward; eager with one warning where compilation fails) when
+:func:`ssao_torch.sampling.get_compile` is on; :func:`read_pixels` and :func:`fused_depth_at`
+read the buffer without the host synchronisation of the eager band search, so that a kernel
+traces as one graph.
 """
 
 from __future__ import annotations
-
-import warnings
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 from ..frame import Frame
-from ..sampling import compiled, get_compile, row_chunks, sample_offsets
+from ..sampling import row_chunks, sample_offsets
 
 __all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "buffer_depth_at", "depth_at",
-           "fused_depth_at", "read_pixels", "run_compiled", "fused"]
+           "fused_depth_at", "read_pixels"]
 
 #: samples per chunk: the taps of one chunk are read in one grid_sample call per chunk of
 #: rows (:func:`pixel_rows`), and their votes summed before the next chunk
@@ -155,34 +153,3 @@ def fused_depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor,
     u = (K[:, :, 0, 0] * x + K[:, :, 0, 1] * y) * inv_z + K[:, :, 0, 2]  # (B, C, h, W) pixels
     v = K[:, :, 1, 1] * y * inv_z + K[:, :, 1, 2]
     return read_pixels(depth, u, v)[:, :, 0]
-
-
-def fused() -> bool:
-    """Whether the point-tap methods run their compiled kernels now
-    (:func:`ssao_torch.sampling.get_compile`)."""
-    return get_compile()
-
-
-_FAILED: set = set()
-
-
-def run_compiled(fn, *args):
-    """``compiled(fn)(*args)``; if compiling fails, warn once per ``fn`` and run ``fn(*args)`` eager.
-
-    Compilation needs a C++ compiler on the CPU (Triton on CUDA); without one inductor
-    raises at the first call. The fallback gives the eager result of the same kernel, and
-    later calls of the same ``fn`` go straight to eager. Errors of the kernel itself (a bad
-    shape) are raised again by the eager run, so nothing is hidden.
-
-    Args:
-        fn: a kernel of tensors and static values (ints, floats, bools, an ``Ops``).
-    """
-    if fn not in _FAILED:
-        try:
-            return compiled(fn)(*args)
-        except Exception as error:  # inductor raises many kinds (no compiler, a lowering gap)
-            _FAILED.add(fn)
-            warnings.warn(f"torch.compile of {fn.__qualname__} failed ({type(error).__name__}: "
-                          f"{str(error).splitlines()[0] if str(error) else ''}); running it eager",
-                          RuntimeWarning, stacklevel=2)
-    return fn(*args)

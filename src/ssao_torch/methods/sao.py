@@ -67,11 +67,11 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from ..sampling import sample_offsets
+from ..sampling import fused, get_compile, sample_offsets
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
-from .point_taps import fused, read_pixels, run_compiled
+from .point_taps import read_pixels
 from .shaping import safe_power
 
 __all__ = ["SAOSettings", "sao_visibility", "spiral_taps", "point_pyramid"]
@@ -240,7 +240,7 @@ def _tap_sum(c: Tensor, n: Tensor, source: Tensor | None, bias: Tensor, eps: Ten
 
 def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, radius_px: Tensor, alpha: Tensor,
                    direction: Tensor, ops: Ops) -> Tensor:
-    """:func:`_tap_sum` without the pyramid, for :func:`~.point_taps.run_compiled`: all taps
+    """:func:`_tap_sum` without the pyramid, for :func:`~ssao_torch.sampling.fused`: all taps
     read in one :func:`~.point_taps.read_pixels` call and summed over the tap dimension (a
     small graph that inductor fuses; equal to the tap loop within float rounding).
 
@@ -288,8 +288,8 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     bias = settings.bias * frame.depth  # (B, 1, H, W): beta z, scene units
     eps = settings.epsilon * r2
     source = point_pyramid(c, settings.mip_levels).flatten(1, 2) if settings.mip else None  # (B, 3 (L+1), H, W)
-    if fused() and source is None:
-        total = run_compiled(_fused_tap_sum, c, n, bias, eps, r, radius_px, alpha, direction, ops)
+    if get_compile() and source is None:
+        total = fused(_fused_tap_sum, c, n, bias, eps, r, radius_px, alpha, direction, ops)
     else:
         total = _tap_sum(c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset,
                          settings.mip_levels, ops)  # (B, 1, H, W)
