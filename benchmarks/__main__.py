@@ -53,7 +53,7 @@ def write_report(path: Path, tables, command: str, info: dict[str, str], seconds
         f"the whole run took {seconds:.0f} s",
         "- GPU: " + (f"see [BENCHMARKS_CUDA.md]({cuda.name})." if cuda.exists() else
                      "not run (no GPU was available); `python benchmarks/cuda_check.py` checks CUDA against "
-                     "the CPU for every method and times gtao at 1920x1080 when one is."),
+                     "the CPU for every method and times gtao at 1920x1080 when one is (`--compile`: the fused path on the GPU)."),
         "",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)

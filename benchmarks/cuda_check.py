@@ -1,6 +1,8 @@
 """CUDA against the CPU for every method, and ``gtao`` timed at 1920x1080 on the GPU.
 
-Run on a machine with a GPU: ``python benchmarks/cuda_check.py [--out docs/BENCHMARKS_CUDA.md]``.
+Run on a machine with a GPU: ``python benchmarks/cuda_check.py [--compile] [--out docs/BENCHMARKS_CUDA.md]``.
+With ``--compile`` the CUDA side runs the fused path (``ssao(..., compile=True)``, Triton
+kernels) against the CPU's eager path, in the same checks and timings.
 For every method of :data:`ssao_torch.METHODS`, hard and soft, it runs the same float32
 scene view on the CPU and on CUDA and reports the largest difference and the share of
 pixels differing by more than 1e-3 (a comparison near a threshold may flip between
@@ -28,6 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "BENCHMARKS_CUDA.md")
     parser.add_argument("--size", type=int, nargs=2, default=(96, 128), metavar=("H", "W"),
                         help="size of the agreement check")
+    parser.add_argument("--compile", action="store_true",
+                        help="the CUDA side runs ssao(..., compile=True) (the fused path)")
     args = parser.parse_args(argv)
 
     import torch
@@ -48,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
             x_cpu = depth.clone().requires_grad_(soft)
             x_gpu = depth.to(cuda, copy=True).requires_grad_(soft)
             cpu = ssao(x_cpu, K, method=method, radius=0.5, soft=soft)
-            gpu = ssao(x_gpu, K.to(cuda), method=method, radius=0.5, soft=soft)
+            gpu = ssao(x_gpu, K.to(cuda), method=method, radius=0.5, soft=soft, compile=args.compile)
             diff = (cpu.detach() - gpu.detach().cpu()).abs()
             flipped = float((diff > 1e-3).float().mean())
             grad = "-"
@@ -73,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(25):
                 torch.cuda.synchronize()
                 start = time.perf_counter()
-                ssao(depth_hd, K_hd, method="gtao", radius=0.5, **settings)
+                ssao(depth_hd, K_hd, method="gtao", radius=0.5, compile=args.compile, **settings)
                 torch.cuda.synchronize()
                 if i >= 5:
                     times.append(time.perf_counter() - start)
@@ -83,11 +87,13 @@ def main(argv: list[str] | None = None) -> int:
     report = "\n".join([
         "# CUDA check",
         "",
-        f"Written by `python benchmarks/cuda_check.py` on {torch.cuda.get_device_name()} "
+        f"Written by `python benchmarks/cuda_check.py{' --compile' if args.compile else ''}` on "
+        f"{torch.cuda.get_device_name()} "
         f"(torch {torch.__version__}, CUDA {torch.version.cuda}), "
         f"{datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}.",
         "",
-        f"## CPU against CUDA at {w}x{h} (float32, radius 0.5, synthetic depth)",
+        f"## CPU against CUDA{' (fused: compile=True)' if args.compile else ''} at {w}x{h} (float32, radius 0.5, "
+        "synthetic depth)",
         "",
         *lines,
         "",
