@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny images, one run each")
     parser.add_argument("--rows", default="1,2,3,4,5,6,7,8,9",
                         help="comma-separated rows to run (1 shader, 2 tutorial, 3 floor, 4 ray tracing, "
-                             "5 presets, 6 backward, 7 scaling, 8 gtao's shader, 9 fused path); default all")
+                             "5 presets, 6 backward, 7 scaling, 8 gtao's shader, 9 fused path, 10 training "
+                             "throughput); default 1 to 9 (row 10 goes to docs/THROUGHPUT.md)")
     parser.add_argument("--out", type=Path, default=None,
                         help="markdown report (default docs/BENCHMARKS.md; with --quick: not written)")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
@@ -32,9 +33,9 @@ def _rows(text: str) -> tuple[int, ...]:
     try:
         rows = tuple(int(r) for r in text.split(",") if r.strip())
     except ValueError:
-        raise SystemExit(f"--rows must be comma-separated integers 1 to 9, got {text!r}") from None
-    if not rows or any(r not in range(1, 10) for r in rows):
-        raise SystemExit(f"--rows must be comma-separated integers 1 to 9, got {text!r}")
+        raise SystemExit(f"--rows must be comma-separated integers 1 to 10, got {text!r}") from None
+    if not rows or any(r not in range(1, 11) for r in rows):
+        raise SystemExit(f"--rows must be comma-separated integers 1 to 10, got {text!r}")
     return rows
 
 

@@ -15,7 +15,10 @@ that one run), with ``torch.no_grad()`` except in the backward row. The rows:
    (:mod:`benchmarks.probe`);
 8. ``gtao`` at its defaults against its GLSL port on llvmpipe (:mod:`benchmarks.gtao_shader`),
    after checking that the two agree;
-9. the fused path (``compile=True``) against the eager one, forward and backward.
+9. the fused path (``compile=True``) against the eager one, forward and backward;
+10. training throughput, images per second of a soft forward + backward on a batch, in its
+    own report (``python -m benchmarks --rows 10 --out docs/THROUGHPUT.md``: minutes per slow
+    method).
 
 PSNR is against the harness's ray-traced reference (:mod:`ssao_torch.evaluation.harness`, cached on
 disk), averaged over the scenes; times are on one scene view.
@@ -677,12 +680,48 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
     return table
 
 
+# --------------------------------------------------------------------------- row 10
+
+
+#: row 10's batch: 8 frames of 256 x 256 (a training step's forward and backward)
+THROUGHPUT_BATCH, THROUGHPUT_SIZE = 8, (256, 256)
+
+
+def row_throughput(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
+    """Row 10: images per second of a training step, soft forward + backward of a batch."""
+    from .probe import synthetic_depth
+
+    b, (h, w) = (2, (24, 32)) if cfg.quick else (THROUGHPUT_BATCH, THROUGHPUT_SIZE)
+    depth, K = synthetic_depth(h, w)
+    # b different frames: the synthetic depth tilted differently per frame
+    tilt = torch.linspace(0.0, 0.5, b).view(b, 1, 1, 1) * torch.linspace(0.0, 1.0, w).view(1, 1, 1, w)
+    batch = depth.expand(b, 1, h, w) + tilt
+    table = Table("10. Training throughput", ["method", "batch", "forward + backward s", "images / s"])
+    for method in cfg.method_names:
+        if method == "tutorial":
+            continue
+        x = batch.clone().requires_grad_(True)
+
+        def step():
+            x.grad = None
+            ssao(x, K, method=method, radius=0.5, soft=True).sum().backward()
+
+        seconds = median_seconds(step, cfg.repeats)
+        table.rows.append([method, f"{b} x {w}x{h}", f"{seconds:.3g}", f"{b / seconds:.3g}"])
+        log(f"throughput {method}: {seconds:.2f} s per batch of {b}")
+    table.notes.append(f"Soft mode at defaults, eager, gradient with respect to depth: one training step on a batch "
+                       f"of {b} frames of {w}x{h} (row 7's synthetic depth, tilted differently per frame), median "
+                       f"of {cfg.repeats} steps after a warm-up (a step slower than 5 s: that one step); "
+                       f"{torch.get_num_threads()} threads.")
+    return table
+
+
 # --------------------------------------------------------------------------- the run
 
 
 #: row number -> what it needs: "views" (scenes and references) and/or "scores"
 ROWS = {1: (), 2: ("views", "scores"), 3: ("views", "scores"), 4: ("views", "scores"), 5: ("views", "scores"),
-        6: ("views",), 7: (), 8: (), 9: ("views",)}
+        6: ("views",), 7: (), 8: (), 9: ("views",), 10: ()}
 
 
 def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
@@ -712,6 +751,8 @@ def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
             tables.append(row_gtao_shader(cfg, log))
         elif r == 9:
             tables.append(row_fused(cfg, views, log))
+        elif r == 10:
+            tables.append(row_throughput(cfg, log))
         log(f"row {r}: {time.perf_counter() - start:.1f} s")
     return tables
 

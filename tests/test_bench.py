@@ -110,3 +110,13 @@ def test_missing_egl_skips_with_the_reason(monkeypatch):
 
     table = row_shader(config(quick=True), log=lambda line: None)
     assert not table.rows and any(reason in note for note in table.notes)
+
+
+def test_throughput_row_times_a_training_step_per_method():
+    cfg = dataclasses.replace(config(quick=True), methods=("crytek", "gtao", "tutorial"))
+    (table,) = run_suite(cfg, (10,), None)
+    assert table.title.startswith("10.")
+    assert [row[0] for row in table.rows] == ["crytek", "gtao"]  # the tutorial has no soft mode
+    for _, batch, seconds, rate in table.rows:
+        assert batch == "2 x 32x24" and float(seconds) > 0
+        assert float(rate) == pytest.approx(2 / float(seconds), rel=0.01)  # both to 3 significant digits
