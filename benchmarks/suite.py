@@ -730,29 +730,17 @@ def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
     need = {n for r in rows for n in ROWS[r]}
     views = load_views(cfg, log) if need else None
     scores = score_all(cfg, views, log) if "scores" in need else []
+    makers: dict[int, Callable[[], Table]] = {
+        1: lambda: row_shader(cfg, log), 2: lambda: row_tutorial(cfg, views, scores),
+        3: lambda: row_floor(cfg, scores), 4: lambda: row_ray_traced(cfg, views, scores),
+        5: lambda: row_pareto(cfg, scores, figure), 6: lambda: row_backward(cfg, views),
+        7: lambda: row_scaling(cfg, log), 8: lambda: row_gtao_shader(cfg, log),
+        9: lambda: row_fused(cfg, views, log), 10: lambda: row_throughput(cfg, log),
+    }
     tables = []
     for r in rows:
         start = time.perf_counter()
-        if r == 1:
-            tables.append(row_shader(cfg, log))
-        elif r == 2:
-            tables.append(row_tutorial(cfg, views, scores))
-        elif r == 3:
-            tables.append(row_floor(cfg, scores))
-        elif r == 4:
-            tables.append(row_ray_traced(cfg, views, scores))
-        elif r == 5:
-            tables.append(row_pareto(cfg, scores, figure))
-        elif r == 6:
-            tables.append(row_backward(cfg, views))
-        elif r == 7:
-            tables.append(row_scaling(cfg, log))
-        elif r == 8:
-            tables.append(row_gtao_shader(cfg, log))
-        elif r == 9:
-            tables.append(row_fused(cfg, views, log))
-        elif r == 10:
-            tables.append(row_throughput(cfg, log))
+        tables.append(makers[r]())
         log(f"row {r}: {time.perf_counter() - start:.1f} s")
     return tables
 
