@@ -113,14 +113,15 @@ GRAD_RTOL = 1e-4  # of the gradient's largest magnitude
 
 
 class TestCompiledEqualsEager:
-    def test_gtao_hard_forward(self):
+    def test_gtao_hard_forward(self, ran_fused):
         with torch.no_grad():
             eager = ssao(_depth(), K, method="gtao", radius=0.5)
             fused = ssao(_depth(), K, method="gtao", radius=0.5, compile=True)
         assert (eager < 1.0).any()  # the box occludes: a real comparison
+        assert ran_fused("gtao")
         torch.testing.assert_close(fused, eager, atol=VALUE_ATOL, rtol=0.0)
 
-    def test_gtao_soft_forward_and_depth_gradient(self):
+    def test_gtao_soft_forward_and_depth_gradient(self, ran_fused):
         grads, values = [], []
         for compile in (False, True):
             x = _depth().requires_grad_(True)
@@ -128,6 +129,7 @@ class TestCompiledEqualsEager:
             vis.sum().backward()
             values.append(vis.detach())
             grads.append(x.grad)
+        assert ran_fused("gtao")
         torch.testing.assert_close(values[1], values[0], atol=VALUE_ATOL, rtol=0.0)
         scale = grads[0].abs().max()
         assert scale > 0

@@ -71,8 +71,9 @@ def _compiled_run(compile_switch, method: str, soft: bool, grad: bool):
 
 
 @pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "sao", "learned"])
-def test_soft_forward_and_gradient_match_eager(compile_switch, method):
+def test_soft_forward_and_gradient_match_eager(compile_switch, ran_fused, method):
     (eager, eager_grad), (fused, fused_grad) = _compiled_run(compile_switch, method, soft=True, grad=True)
+    assert ran_fused(method)
     assert float((eager - fused).abs().max()) <= SOFT_ATOL.get(method, 1e-5)
     assert torch.isfinite(fused_grad).all()
     scale = float(eager_grad.abs().max())
