@@ -320,8 +320,7 @@ class SSAO(nn.Module):
                  albedo: float | Tensor | None = None, downsample: int = 1, compile: bool = False,
                  **settings: Any) -> None:
         super().__init__()
-        if not isinstance(compile, bool):
-            raise TypeError(f"compile must be a bool (True or False), got {compile!r} of type {type(compile).__name__}")
+        _check_compile(compile)
         self.fused = compile  # not ``self.compile``: that is nn.Module.compile
         make_settings(method, **settings)  # fail at construction, not at the first call
         check_max_depth(max_depth)

@@ -499,8 +499,9 @@ def fused(fn, *args):
     if fn in _eager:
         return fn(*args)
     try:
-        if torch.is_grad_enabled() and _probe_failure() is not None:
-            raise _probe_failure()
+        failure = _probe_failure() if torch.is_grad_enabled() else None
+        if failure is not None:
+            raise failure
         return compiled(fn)(*args)
     except _compile_errors() as error:
         _eager.add(fn)

@@ -102,16 +102,15 @@ def read_record(output: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and data.get("version") == _VERSION else None
 
 
-def write_record(output: Path, input_path: Path, job_record: dict[str, Any],
-                 digest: dict[str, Any] | None = None) -> None:
+def write_record(output: Path, input_path: Path, job_record: dict[str, Any], digest: dict[str, Any]) -> None:
     """Record ``output`` as made from ``input_path`` with these options.
 
     Args:
-        digest: the output's :func:`bytes_digest`, given when the record is written before
-            the output is renamed into place; None = digest the file on disk.
+        digest: the output's :func:`bytes_digest`: the record is written before the output
+            is renamed into place, so the digest is of the bytes about to be written.
     """
     data = {"version": _VERSION, "tool": "ssao-torch run", "output": output.name, "input": fingerprint(input_path),
-            "digest": file_digest(output) if digest is None else digest, "job": _canonical(job_record)}
+            "digest": digest, "job": _canonical(job_record)}
     path = record_path(output)
     path.parent.mkdir(exist_ok=True)
     text = json.dumps(data, indent=1, sort_keys=True)

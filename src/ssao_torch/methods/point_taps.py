@@ -10,7 +10,7 @@ It also holds what the fused path of the point-tap methods (``auerbach``, ``cryt
 ``hemisphere``, ``sao``, ``learned``) shares. Each method runs its per-chunk kernel through
 :func:`ssao_torch.sampling.fused` (``torch.compile``, forward and, through AOTAutograd,
 backward; eager with one warning where compilation fails) when
-:func:`ssao_torch.sampling.get_compile` is on; :func:`read_pixels` and :func:`fused_depth_at`
+:func:`ssao_torch.sampling.get_compile` is on; :func:`read_pixels` (through :func:`depth_at`)
 read the buffer without the host synchronisation of the eager band search, so that a kernel
 traces as one graph.
 """
@@ -24,8 +24,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..sampling import row_chunks, sample_offsets
 
-__all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "buffer_depth_at", "depth_at",
-           "fused_depth_at", "read_pixels"]
+__all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "depth_at", "read_pixels"]
 
 #: samples per chunk: the taps of one chunk are read in one grid_sample call per chunk of
 #: rows (:func:`pixel_rows`), and their votes summed before the next chunk
@@ -59,48 +58,35 @@ def pixel_rows(frame: Frame, samples: int) -> list[tuple[int, int]]:
     return row_chunks(h, b * taps * w * VALUES_PER_TAP * frame.depth.element_size())
 
 
-def buffer_depth_at(frame: Frame, points: Tensor, rows: tuple[int, int]) -> Tensor:
+def depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: Tensor,
+             rows: tuple[int, int] | None) -> Tensor:
     """Project view-space sample points with ``K`` and read the depth buffer there.
 
     Args:
-        frame: the views; points: ``(B, C, 3, h, W)`` sample points of the pixels of output
-            rows ``rows = (start, stop)``, ``h = stop - start``.
+        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; points: ``(B, C, 3, h, W)``
+            sample points of the pixels of some output rows; z_p: ``(B, 1, h, W)`` those
+            pixels' depth.
+        rows: ``(start, stop)``, those rows, for the eager path (it reads only the band of
+            input rows the taps reach); None for the fused path (:func:`read_pixels` of the
+            whole buffer, no host read-back; equal within float rounding).
 
     Returns:
         ``(B, C, h, W)`` buffer depth at each point's projection (bilinear, clamp-to-edge).
         A point with ``z <= 0`` is projected through a denominator guarded at 1e-3 of its
         pixel's depth (a finite offset; its own depth is in front of every surface anyway).
     """
-    start, stop = rows
-    return depth_at(frame.depth, frame.K, frame.orthographic, points, frame.depth[:, :, start:stop], rows)
-
-
-def depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: Tensor,
-             rows: tuple[int, int] | None) -> Tensor:
-    """:func:`buffer_depth_at` on plain tensors, as a method's row kernel calls it.
-
-    Args:
-        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; points: ``(B, C, 3, h, W)``;
-            z_p: ``(B, 1, h, W)`` the depth of the pixels of those rows.
-        rows: ``(start, stop)`` of the eager path (reads the band of input rows the taps
-            reach), or None for the fused path (:func:`fused_depth_at`, the whole buffer).
-
-    Returns:
-        ``(B, C, h, W)``.
-    """
-    if rows is None:
-        return fused_depth_at(depth, K, orthographic, points, z_p)
     b, c, _, h, w = points.shape
-    start, stop = rows
     K = K.view(b, 1, 3, 3, 1, 1)
     x, y, z = points[:, :, 0], points[:, :, 1], points[:, :, 2]  # (B, C, h, W)
     if orthographic:
         inv_z = torch.ones_like(z)
     else:
-        guard = 1e-3 * z_p.detach()  # (B, 1, h, W)
-        inv_z = 1.0 / torch.clamp_min(z, guard)  # numerical guard, not a model clamp
+        inv_z = 1.0 / torch.clamp_min(z, 1e-3 * z_p.detach())  # numerical guard, not a model clamp
     u = (K[:, :, 0, 0] * x + K[:, :, 0, 1] * y) * inv_z + K[:, :, 0, 2]  # (B, C, h, W) pixels
     v = K[:, :, 1, 1] * y * inv_z + K[:, :, 1, 2]
+    if rows is None:
+        return read_pixels(depth, u, v)[:, :, 0]
+    start, stop = rows
     grid_v, grid_u = torch.meshgrid(torch.arange(start, stop, dtype=z.dtype, device=z.device),
                                     torch.arange(w, dtype=z.dtype, device=z.device), indexing="ij")
     offsets = torch.stack((u - grid_u, v - grid_v), dim=-1)  # (B, C, h, W, 2)
@@ -129,27 +115,3 @@ def read_pixels(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     grid = torch.nan_to_num(grid, nan=2.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)
     out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
     return out.view(b, c, s, h, w).transpose(1, 2)
-
-
-def fused_depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: Tensor) -> Tensor:
-    """:func:`buffer_depth_at` for a compiled kernel: the same projection and guard, read by
-    :func:`read_pixels` (equal within float rounding: the eager path normalises the
-    coordinates within its band of rows).
-
-    Args:
-        depth: ``(B, 1, H, W)`` the buffer; K: ``(B, 3, 3)``; points: ``(B, C, 3, h, W)``
-            sample points of some output rows; z_p: ``(B, 1, h, W)`` those pixels' depth.
-
-    Returns:
-        ``(B, C, h, W)`` buffer depth at each point's projection.
-    """
-    b = points.shape[0]
-    K = K.view(b, 1, 3, 3, 1, 1)
-    x, y, z = points[:, :, 0], points[:, :, 1], points[:, :, 2]  # (B, C, h, W)
-    if orthographic:
-        inv_z = torch.ones_like(z)
-    else:
-        inv_z = 1.0 / torch.clamp_min(z, 1e-3 * z_p.detach())  # numerical guard, not a model clamp
-    u = (K[:, :, 0, 0] * x + K[:, :, 0, 1] * y) * inv_z + K[:, :, 0, 2]  # (B, C, h, W) pixels
-    v = K[:, :, 1, 1] * y * inv_z + K[:, :, 1, 2]
-    return read_pixels(depth, u, v)[:, :, 0]
