@@ -203,8 +203,8 @@ class Comparison:
         size: ``(H, W)``; shader_s: the three draws, ``glFinish`` included; eager_s: the
             torch call (default path); prepare_s: ``ssao_torch.api.prepare`` alone (checks,
             background fill, points, normal reconstruction: what the shader is given);
-        compiled_s, compile_s: ``ssao(..., compile=True)`` and its first call, None where
-            ``ssao`` has no ``compile`` argument;
+        compiled_s: ``ssao(..., compile=True)`` (None when not timed); compile_s: its first
+            call, compilation included;
         flipped: fraction of pixels where torch (the worse of eager and compiled) and the
             shader differ by more than 1e-3; max_diff: the largest difference anywhere.
     """
@@ -214,7 +214,7 @@ class Comparison:
     eager_s: float
     prepare_s: float
     compiled_s: float | None
-    compile_s: float | None
+    compile_s: float
     flipped: float
     max_diff: float
 
@@ -242,14 +242,11 @@ def compare(height: int, width: int, scene_name: str = "stairs", repeats: int = 
             if timed:
                 times = interleaved_medians([shader.draw, lambda: _torch_gtao(depth, K, radius, False),
                                       lambda: prepare(depth, K, method="gtao", radius=radius)], repeats)
-            compiled_s = compile_s = None
-            try:
-                start = time.perf_counter()
-                outs.append(_torch_gtao(depth, K, radius, True)[0, 0])
-                compile_s = time.perf_counter() - start
-            except TypeError:  # no compile argument on this version of ssao
-                pass
-            if compile_s is not None and timed:
+            compiled_s = None
+            start = time.perf_counter()
+            outs.append(_torch_gtao(depth, K, radius, True)[0, 0])
+            compile_s = time.perf_counter() - start
+            if timed:
                 compiled_s, _ = interleaved_medians([lambda: _torch_gtao(depth, K, radius, True), shader.draw], repeats)
     finally:
         shader.release()

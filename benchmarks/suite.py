@@ -373,26 +373,16 @@ def row_gtao_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
         return table
     h, w = cfg.eval_size
     check = compare(h, w, timed=False)
-    ratios: dict[tuple[int, int], float] = {}
-    eager_ratios: dict[tuple[int, int], float] = {}
+    ratios: dict[tuple[int, int], float] = {}  # compiled / shader
     for h, w in cfg.shader_sizes:
-        c = compare(h, w, repeats=cfg.repeats)
-        eager_ratios[(h, w)] = c.eager_s / c.shader_s
-        compiled = ["-", "-", "-"]
-        if c.compiled_s is not None:
-            ratios[(h, w)] = c.compiled_s / c.shader_s
-            compiled = [_ms(c.compiled_s), f"{ratios[(h, w)]:.2f}", f"{c.compile_s:.1f}"]
-        table.rows.append([f"{w}x{h}", _ms(c.shader_s), _ms(c.eager_s), f"{eager_ratios[(h, w)]:.2f}",
-                           _ms(c.prepare_s), *compiled, f"{c.flipped:.2e}", f"{c.max_diff:.1e}"])
+        c = compare(h, w, repeats=cfg.repeats)  # timed: compiled_s is set
+        ratios[(h, w)] = c.compiled_s / c.shader_s
+        table.rows.append([f"{w}x{h}", _ms(c.shader_s), _ms(c.eager_s), f"{c.eager_s / c.shader_s:.2f}",
+                           _ms(c.prepare_s), _ms(c.compiled_s), f"{ratios[(h, w)]:.2f}", f"{c.compile_s:.1f}",
+                           f"{c.flipped:.2e}", f"{c.max_diff:.1e}"])
         log(f"gtao shader row {w}x{h}: shader {1e3 * c.shader_s:.1f} ms, eager {1e3 * c.eager_s:.1f} ms, "
-            f"compiled {compiled[0]} ms")
-    if (1024, 1024) in ratios:
-        table.bars.append((bar, ratios[(1024, 1024)] <= 1.0))
-    else:
-        table.bars.append((bar, None))
-        if (1024, 1024) in eager_ratios:
-            table.notes.append("`ssao` has no `compile` argument in this version: the compiled columns are "
-                               f"empty; eager / shader at 1024x1024 is {eager_ratios[(1024, 1024)]:.2f}.")
+            f"compiled {1e3 * c.compiled_s:.1f} ms")
+    table.bars.append((bar, ratios[(1024, 1024)] <= 1.0 if (1024, 1024) in ratios else None))
     table.notes += [
         f"Shader: `benchmarks/gtao.frag` (slices and taps) then `benchmarks/gtao_denoise.frag` twice (the "
         f"depth-aware blur along rows, then columns, with the clamp and the background rule) on {renderer} "
