@@ -33,7 +33,7 @@ from ssao_torch import ssao
 from ssao_torch.api import prepare
 from ssao_torch.methods.gtao import GTAOSettings
 
-from .shader import VERTEX_SHADER, shader_available
+from .shader import FullScreen, shader_available
 from .suite import interleaved_medians
 
 __all__ = ["GTAOShader", "GTAOInputs", "gtao_inputs", "compare", "Comparison", "GTAO_SHADER", "DENOISE_SHADER"]
@@ -97,7 +97,7 @@ def _spatial(radius: int) -> list[float]:
     return torch.exp(-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()
 
 
-class GTAOShader:
+class GTAOShader(FullScreen):
     """``"gtao"``'s default on one ``H x W`` view: the method's pass and the blur's two.
 
     Args:
@@ -110,17 +110,11 @@ class GTAOShader:
     """
 
     def __init__(self, height: int, width: int) -> None:
-        import moderngl
-
-        self._gl = moderngl
-        self.ctx = moderngl.create_context(standalone=True, backend="egl", require=450)
-        self.renderer = self.ctx.info["GL_RENDERER"]
+        super().__init__(require=450)
+        moderngl = self._gl
         self.height, self.width = height, width
-        self.gtao = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=GTAO_SHADER.read_text())
-        self.blur = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=DENOISE_SHADER.read_text())
-        triangle = np.array([-1.0, -1.0, 3.0, -1.0, -1.0, 3.0], dtype="f4")  # covers the viewport
-        self.vbo = self.ctx.buffer(triangle.tobytes())
-        self.vaos = [self.ctx.vertex_array(p, [(self.vbo, "2f", "pos")]) for p in (self.gtao, self.blur)]
+        (self.gtao, gtao_vao), (self.blur, blur_vao) = self.program(GTAO_SHADER), self.program(DENOISE_SHADER)
+        self.vaos = [gtao_vao, blur_vao]
         size = (width, height)
         self.textures = {name: self.ctx.texture(size, n, dtype="f4") for name, n in (("taps", 2), ("points", 4),
                                                                                     ("normals", 3))}
@@ -184,15 +178,10 @@ class GTAOShader:
         self.draw()
         return self.read()
 
-    def release(self) -> None:
-        self.ctx.release()
-
 
 def _torch_gtao(depth: torch.Tensor, K: torch.Tensor, radius: float, compiled: bool) -> torch.Tensor:
-    """``ssao(depth, K, method="gtao", radius=radius)``, with ``compile=True`` when ``compiled``."""
-    if compiled:
-        return ssao(depth, K, method="gtao", radius=radius, compile=True)
-    return ssao(depth, K, method="gtao", radius=radius)
+    """``ssao(depth, K, method="gtao", radius=radius, compile=compiled)``."""
+    return ssao(depth, K, method="gtao", radius=radius, compile=compiled)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ShaderKernel", "shader_available", "FRAGMENT_SHADER", "VERTEX_SHADER"]
+__all__ = ["FullScreen", "ShaderKernel", "shader_available", "FRAGMENT_SHADER", "VERTEX_SHADER"]
 
 #: the GLSL source of the seed kernel
 FRAGMENT_SHADER = Path(__file__).with_name("auerbach.frag")
@@ -46,7 +46,35 @@ def shader_available() -> tuple[bool, str]:
     return True, renderer
 
 
-class ShaderKernel:
+class FullScreen:
+    """An EGL context without a display and the full-screen triangle every shader here draws.
+
+    Args:
+        require: the OpenGL version the shaders need (330 = 3.3, 450 = 4.5).
+
+    Attributes:
+        ctx: the ``moderngl`` context; renderer: its ``GL_RENDERER`` (llvmpipe on a CPU).
+    """
+
+    def __init__(self, require: int = 330) -> None:
+        import moderngl
+
+        self._gl = moderngl
+        self.ctx = moderngl.create_context(standalone=True, backend="egl", require=require)
+        self.renderer = self.ctx.info["GL_RENDERER"]
+        triangle = np.array([-1.0, -1.0, 3.0, -1.0, -1.0, 3.0], dtype="f4")  # covers the viewport
+        self._vbo = self.ctx.buffer(triangle.tobytes())
+
+    def program(self, fragment: Path):
+        """The program of ``fragment`` (a GLSL file) on the triangle, and its vertex array."""
+        program = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=fragment.read_text())
+        return program, self.ctx.vertex_array(program, [(self._vbo, "2f", "pos")])
+
+    def release(self) -> None:
+        self.ctx.release()
+
+
+class ShaderKernel(FullScreen):
     """The seed kernel on one ``H x W`` float32 buffer, drawn as one full-screen triangle.
 
     Args:
@@ -61,24 +89,17 @@ class ShaderKernel:
     """
 
     def __init__(self, height: int, width: int, angles: tuple[float, ...]) -> None:
-        import moderngl
-
-        self._gl = moderngl
-        self.ctx = moderngl.create_context(standalone=True, backend="egl")
-        self.renderer = self.ctx.info["GL_RENDERER"]
+        super().__init__()
         self.height, self.width = height, width
-        self.program = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER.read_text())
-        triangle = np.array([-1.0, -1.0, 3.0, -1.0, -1.0, 3.0], dtype="f4")  # covers the viewport
-        self.vbo = self.ctx.buffer(triangle.tobytes())
-        self.vao = self.ctx.vertex_array(self.program, [(self.vbo, "2f", "pos")])
+        self.kernel, self.vao = self.program(FRAGMENT_SHADER)
         self.texture = self.ctx.texture((width, height), 1, dtype="f4")
-        self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self.texture.filter = (self._gl.LINEAR, self._gl.LINEAR)
         self.texture.repeat_x = self.texture.repeat_y = False  # GL_CLAMP_TO_EDGE
         self.target = self.ctx.texture((width, height), 1, dtype="f4")
         self.fbo = self.ctx.framebuffer(color_attachments=[self.target])
-        self.program["depth_tex"] = 0
-        self.program["texel"] = (1.0 / width, 1.0 / height)
-        self.program["dirs"] = [(math.cos(a), math.sin(a)) for a in angles]
+        self.kernel["depth_tex"] = 0
+        self.kernel["texel"] = (1.0 / width, 1.0 / height)
+        self.kernel["dirs"] = [(math.cos(a), math.sin(a)) for a in angles]
 
     def upload(self, buffer: np.ndarray) -> None:
         """``(H, W)`` buffer -> the R32F texture (row 0 first)."""
@@ -101,6 +122,3 @@ class ShaderKernel:
         self.upload(buffer)
         self.draw()
         return self.read()
-
-    def release(self) -> None:
-        self.ctx.release()
