@@ -74,7 +74,7 @@ from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import Slice, slices
-from .taps import slice_taps, step_jitter, tap_image
+from .taps import slice_taps, step_jitter, tap_image, tap_source
 
 __all__ = ["BitmaskSettings", "bitmask_visibility"]
 
@@ -243,5 +243,6 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
         raise ValueError(f"bits=True needs hard mode, falloff 0 and sectors <= {_MAX_BITS}, got soft={ops.soft}, "
                          f"falloff={settings.falloff}, sectors={settings.sectors}")
     bits = usable if bits is None else bits
+    image = tap_source(image, radius, settings.sampling)  # or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
                       (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, bits), tensors=setting_tensors(settings))

@@ -36,8 +36,9 @@ Departures from the paper and from XeGTAO, with reasons:
   component of a tap's offset along ``v`` counts ``1 + c`` times in its falloff distance,
   so taps far in front of or behind the point fade sooner; off by default (the
   infinite-thickness model is what the screen-space reference computes);
-* no depth MIP pyramid (taps read full resolution); the slice and screen-edge departures
-  are those of :mod:`ssao_torch.methods.slices`.
+* by default no depth MIP pyramid (taps read full resolution); ``mip=True`` reads far taps
+  from XeGTAO's prefiltered depth levels (:mod:`ssao_torch.methods.depth_mip`). The slice
+  and screen-edge departures are those of :mod:`ssao_torch.methods.slices`.
 
 Bent normals (the cosine-weighted mean unoccluded direction, the paper's sec. 5) come from
 the closed-form first moments of the visible arcs, with the same control variate: the
@@ -62,7 +63,7 @@ from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slices import Slice, slices
-from .taps import recorded, slice_taps, step_jitter, tap_image
+from .taps import recorded, slice_taps, step_jitter, tap_image, tap_source
 
 __all__ = ["GTAOSettings", "gtao_visibility", "gtao_visibility_and_bent_normals"]
 
@@ -251,7 +252,7 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
 
 def _gtao_bands(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool) -> tuple[Tensor, ...]:
     """:func:`_gtao` over the whole image, in bands of rows (:func:`over_bands`)."""
-    image = tap_image(frame)  # (B, 2, H, W)
+    image = tap_source(tap_image(frame), radius, settings.sampling)  # (B, 2, H, W), or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _gtao, (frame, radius, settings, ops, bent, image),
                       tensors=setting_tensors(settings))
 

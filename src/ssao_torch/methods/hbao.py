@@ -70,12 +70,13 @@ from ..sampling import row_chunks, sample_offsets
 from ..vec3 import dot3
 from ..settings import setting, setting_tensors
 from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .depth_mip import MipSettings
 from .screen_taps import on_screen
 from .shaping import safe_power
 from .bands import over_bands, over_slice
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import Slice, SliceSampling, projections, slices
-from .taps import slice_taps, step_jitter, tap_image
+from .taps import slice_taps, step_jitter, tap_image, tap_source
 
 __all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS"]
 
@@ -89,8 +90,9 @@ _PER_SAMPLE_FLOATS = 24  # floats per tap of one row band of the per-sample form
 
 
 @dataclass(frozen=True)
-class HBAOSettings(CommonSettings):
-    """Settings of method ``"hbao"`` (plus :class:`CommonSettings`).
+class HBAOSettings(MipSettings):
+    """Settings of method ``"hbao"`` (plus :class:`~ssao_torch.methods.depth_mip.MipSettings`:
+    ``mip``, ``mip_levels``, ``mip_offset``, the horizon form only, and :class:`CommonSettings`).
 
     Attributes:
         form: ``"horizon"`` (the paper's horizon integral with per-sample attenuation) or
@@ -148,6 +150,11 @@ class HBAOSettings(CommonSettings):
     seed: int = setting(0, kind=int, range=SEED_RANGE, doc="noise seed")
 
     DEFAULT_TEMPERATURE: ClassVar[float] = 0.005
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.mip and self.form != "horizon":  # a rule across two fields: only the slices' taps read levels
+            raise ValueError(f"mip=True needs form='horizon' (the per-sample taps read full resolution), got form={self.form!r}")
 
 
 def _horizon_slice(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops, sampling: SliceSampling,
@@ -217,8 +224,9 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     # its nearest texel (HBAO+'s snapping), the screen radius capped at half the image.
     sampling = SliceSampling(slice_count=settings.directions, step_count=settings.steps,
                              search_scale=settings.search, max_radius_fraction=0.5, seed=settings.seed,
-                             sample_power=1.0, nearest_texel=True)
-    image = tap_image(frame)  # (B, 2, H, W)
+                             sample_power=1.0, nearest_texel=True, mip=settings.mip,
+                             mip_levels=settings.mip_levels, mip_offset=settings.mip_offset)
+    image = tap_source(tap_image(frame), radius, sampling)  # (B, 2, H, W), or its MIP atlas
     return over_bands(frame, radius, sampling, ops, _horizon_band, (frame, radius, settings, ops, sampling, image),
                       tensors=setting_tensors(settings))
 

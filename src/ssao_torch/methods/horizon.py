@@ -18,7 +18,8 @@ from typing import ClassVar
 from torch import Tensor
 
 from ..settings import setting
-from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE
+from .depth_mip import MipSettings
 from .slices import SliceSampling
 
 __all__ = ["QUALITY_PRESETS", "HorizonSettings"]
@@ -40,8 +41,10 @@ QUALITY_PRESETS: dict[str, tuple[int, int]] = {
 
 
 @dataclass(frozen=True)
-class HorizonSettings(CommonSettings):
-    """Sampling settings shared by ``"gtao"`` and ``"bitmask"`` (plus :class:`CommonSettings`).
+class HorizonSettings(MipSettings):
+    """Sampling settings shared by ``"gtao"`` and ``"bitmask"`` (plus
+    :class:`~ssao_torch.methods.depth_mip.MipSettings`: ``mip``, ``mip_levels``,
+    ``mip_offset``, and :class:`~ssao_torch.methods.common.CommonSettings`).
 
     Each method's class re-declares the fields whose tuned default differs. How each default
     was chosen, and the alternatives measured, are in docs/TUNING.md.
@@ -111,7 +114,8 @@ class HorizonSettings(CommonSettings):
         """The slice layout these settings ask for (:class:`~ssao_torch.methods.slices.SliceSampling`)."""
         return SliceSampling(slice_count=self.slice_count, step_count=self.step_count,
                              search_scale=self.search_scale, max_radius_fraction=self.max_radius_fraction,
-                             seed=self.seed, sample_power=self.sample_power, nearest_texel=self.nearest_texel)
+                             seed=self.seed, sample_power=self.sample_power, nearest_texel=self.nearest_texel,
+                             mip=self.mip, mip_levels=self.mip_levels, mip_offset=self.mip_offset)
 
     @property
     def slice_count(self) -> int:

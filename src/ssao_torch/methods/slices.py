@@ -77,6 +77,10 @@ class SliceSampling:
         seed: seed of the slice rotation and step jitter noise.
         sample_power: tap distribution exponent (float or ``(B, 1, 1, 1)`` / ``()`` tensor).
         nearest_texel: each tap also reads its nearest texel (two candidates per tap).
+        mip: far taps read coarser levels of the depth (:mod:`~ssao_torch.methods.depth_mip`);
+            the tap image is then its :func:`~ssao_torch.methods.depth_mip.depth_atlas`.
+        mip_levels: highest MIP level (>= 1); mip_offset: octaves subtracted from a tap's
+            ``log2`` distance in pixels to give its level (>= 0).
     """
 
     slice_count: int
@@ -86,6 +90,9 @@ class SliceSampling:
     seed: int = 0
     sample_power: float | Tensor = 1.0
     nearest_texel: bool = True
+    mip: bool = False
+    mip_levels: int = 4
+    mip_offset: float = 3.3
 
     @property
     def candidate_count(self) -> int:

@@ -21,10 +21,11 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import get_memory_budget, sample_lines, sample_offsets
 from ..settings import is_plain
+from .depth_mip import depth_atlas, read_levels, snap_weight
 from .slices import Slice, SliceSampling
 
 __all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded",
-           "squared_length"]
+           "squared_length", "tap_source"]
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
 #: floats per tap candidate inside slice_taps (screen offsets, reads, rays, view-space offsets, masks)
@@ -190,7 +191,10 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         frame: the views; sl: the slice (its ``rows`` are the band); s: its index;
         radius: ``(B,)`` world radius; sampling: the slice layout; ops: the operator set.
         image: ``(B, 2 + E, H, W)`` depth and foreground mask (:func:`tap_image`), then
-            ``E >= 0`` channels more that the taps carry as :attr:`SliceTaps.extra`.
+            ``E >= 0`` channels more that the taps carry as :attr:`SliceTaps.extra`; with
+            ``sampling.mip`` its :func:`~ssao_torch.methods.depth_mip.depth_atlas`
+            (:func:`tap_source`), ``(B, 2 + E, H', W')``, from which each tap reads the
+            level its distance picks.
         jitter: ``(1, h, W)`` per-pixel step jitter in [0, 1) of the band's rows
             (:func:`step_jitter` with the slice's ``rows``).
         per_pixel: how many tensors of a tap candidate's size the caller keeps per tap
@@ -212,12 +216,20 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     line = (sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1))  # (B, 1, h, W) each
     exits = torch.cat((exit_pos, exit_neg), dim=1).unsqueeze(2)  # (B, 2, 1, h, W): per side
     sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
+    full = image[:, :, :h, :w] if sampling.mip else image  # level 0 of an atlas
+    if sampling.mip:  # the band's pixel coordinates
+        u = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
+        v = torch.arange(r0, r1, dtype=image.dtype, device=image.device).view(1, 1, r1 - r0, 1)
     for start in range(0, count, chunk):
         steps = range(start, min(count, start + chunk))
         frac = _step_fractions(sampling, s, steps, jitter)  # (1, k, h, W)
         reach = (frac if is_plain(sampling.sample_power, 1.0) else frac ** sampling.sample_power) * sl.radius_px  # (B, k, h, W)
         dist = (sides * reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) signed pixels along the line
-        taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px)  # (B, T, 2, h, W)
+        if sampling.mip:  # each tap from the level its distance picks
+            taps = read_levels(image, (h, w), sampling.mip_levels, sampling.mip_offset, u + line[0] * dist,
+                               v + line[1] * dist, torch.cat((reach, reach), dim=1), ops)  # (B, T, 2, h, W)
+        else:
+            taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px)  # (B, T, 2, h, W)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
@@ -235,12 +247,8 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             # continuous at integers (and the read moves smoothly between texels).
             offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
             whole = torch.floor(offsets)
-            if ops.soft:
-                ends = ops.step(torch.tensor([-0.5, 0.5], dtype=offsets.dtype, device=offsets.device))
-                nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
-            else:  # the hard step's ends are exactly 0 and 1, and offsets - whole - 1/2 > 0 is exact
-                nearest = whole + (offsets - whole > 0.5)
-            snapped = sample_offsets(image, nearest, rows=(r0, r1))  # (B, T, 2, h, W)
+            nearest = whole + snap_weight(offsets - whole, ops)  # (B, T, h, W, 2)
+            snapped = sample_offsets(full, nearest, rows=(r0, r1))  # (B, T, 2, h, W): level 0
             zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
@@ -289,6 +297,18 @@ def squared_length(x: Tensor, y: Tensor, z: Tensor) -> Tensor:
 def tap_image(frame: Frame) -> Tensor:
     """``(B, 2, H, W)``: the depth and the foreground mask, sampled together."""
     return torch.cat((frame.depth, frame.valid.to(frame.depth.dtype)), dim=1)
+
+
+def tap_source(image: Tensor, radius: Tensor, sampling: SliceSampling) -> Tensor:
+    """What :func:`slice_taps` reads: ``image`` itself, or with ``sampling.mip`` its MIP
+    levels in one atlas (:func:`~ssao_torch.methods.depth_mip.depth_atlas`, built once per
+    call: the prefilter's depth range is a fraction of ``radius``).
+
+    Args:
+        image: ``(B, 2 + E, H, W)`` (:func:`tap_image`, then any channels more);
+        radius: ``(B,)`` world radius; sampling: the slice layout.
+    """
+    return depth_atlas(image, radius, sampling.mip_levels) if sampling.mip else image
 
 
 def step_jitter(frame: Frame, sampling: SliceSampling, rows: tuple[int, int] | None = None) -> Tensor:
