@@ -40,21 +40,34 @@ def _views(names, height: int, width: int, cache: str | None):
     return out
 
 
-def mean_psnr(method: str, s: int, views) -> float:
-    """Mean PSNR (dB) of ``method`` at its defaults with ``downsample=s`` over the views."""
+def inputs(args, time_size: tuple[int, int]) -> tuple[list, list, tuple]:
+    """The scored views of ``args.scenes`` and ``args.held_out`` at ``args.height x
+    args.width`` (:func:`_views`, references cached in ``args.cache``, '' = none) and the
+    timed view ``(radius, depth, K)`` of ``args.time_scene`` at ``time_size = (H, W)``."""
+    cache = args.cache or None
+    builtin = _views(args.scenes, args.height, args.width, cache)
+    held = _views(args.held_out, args.height, args.width, cache)
+    scene = load_scene(args.time_scene)
+    depth, K, _ = scene_views(scene, *time_size)
+    return builtin, held, (scene.radius, depth, K)
+
+
+def mean_psnr(method: str, s: int, views, **settings) -> float:
+    """Mean PSNR (dB) of ``method`` at its defaults (but ``settings``) with ``downsample=s``
+    over the views."""
     with torch.no_grad():
-        return statistics.fmean(psnr(ssao_torch.ssao(depth, K, method=method, radius=r, downsample=s), ref, valid)
-                                for r, depth, K, ref, valid in views)
+        return statistics.fmean(psnr(ssao_torch.ssao(depth, K, method=method, radius=r, downsample=s, **settings),
+                                     ref, valid) for r, depth, K, ref, valid in views)
 
 
-def best_ms(method: str, s: int, view, repeats: int) -> float:
-    """Minimum wall time (ms) of one call after a warm-up."""
+def best_ms(method: str, s: int, view, repeats: int, **settings) -> float:
+    """Minimum wall time (ms) of one call after a warm-up (``settings`` as :func:`mean_psnr`)."""
     r, depth, K = view
     times = []
     with torch.no_grad():
         for i in range(repeats + 1):
             t0 = time.perf_counter()
-            ssao_torch.ssao(depth, K, method=method, radius=r, downsample=s)
+            ssao_torch.ssao(depth, K, method=method, radius=r, downsample=s, **settings)
             if i:
                 times.append(1e3 * (time.perf_counter() - t0))
     return min(times)
@@ -87,19 +100,25 @@ def report(rows: list[tuple], command: str, args, seconds: float) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.resolution", description=__doc__.split("\n")[0])
-    parser.add_argument("--methods", nargs="+", default=list(ssao_torch.METHODS))
+def add_view_arguments(parser: argparse.ArgumentParser, repeats: int, out: str) -> None:
+    """The options :func:`inputs` reads (scenes, size, timed scene, cache), the timing's
+    ``--repeats`` and ``--threads``, and the report's ``--out``."""
     parser.add_argument("--scenes", nargs="+", default=list(SCENES))
     parser.add_argument("--held-out", nargs="+", default=list(HELD_OUT))
     parser.add_argument("--height", type=int, default=192)
     parser.add_argument("--width", type=int, default=256)
-    parser.add_argument("--size", type=int, default=512, help="square size of the timed view")
     parser.add_argument("--time-scene", default="contact")
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=repeats)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--cache", default=DEFAULT_CACHE, help="folder of cached references ('' = none)")
-    parser.add_argument("--out", default="docs/RESOLUTION.md")
+    parser.add_argument("--out", default=out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.resolution", description=__doc__.split("\n")[0])
+    parser.add_argument("--methods", nargs="+", default=list(ssao_torch.METHODS))
+    parser.add_argument("--size", type=int, default=512, help="square size of the timed view")
+    add_view_arguments(parser, repeats=2, out="docs/RESOLUTION.md")
     parser.add_argument("--quick", action="store_true", help="a tiny case: two methods, two scenes, 48 x 64")
     args = parser.parse_args(argv)
     if args.quick:
@@ -107,12 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         args.height, args.width, args.size, args.repeats = 48, 64, 64, 1
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
-    cache = args.cache or None
-    builtin = _views(args.scenes, args.height, args.width, cache)
-    held = _views(args.held_out, args.height, args.width, cache)
-    scene = load_scene(args.time_scene)
-    depth, K, _ = scene_views(scene, args.size, args.size)
-    view = (scene.radius, depth, K)
+    builtin, held, view = inputs(args, (args.size, args.size))
     rows = []
     for method in args.methods:
         scores = [(mean_psnr(method, s, builtin), mean_psnr(method, s, held)) for s in FACTORS]

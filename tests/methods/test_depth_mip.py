@@ -118,3 +118,14 @@ def test_hbao_per_sample_refuses_mip():
     depth, K = analytic.fronto_plane(8, 8)
     with pytest.raises(ValueError, match="mip=True needs form='horizon'"):
         ssao(depth, K, method="hbao", radius=0.5, form="per_sample", mip=True)
+
+
+def test_benchmark_writes_its_report(tmp_path):
+    pytest.importorskip("trimesh", reason="the benchmark scores against the ray-traced reference ([truth] extra)")
+    from benchmarks import mip
+
+    out = tmp_path / "MIP.md"
+    assert mip.main(["--quick", "--cache", "", "--out", str(out)]) == 0
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| `")]
+    assert [row.split("|")[1].strip() for row in rows] == ["`gtao`"]
+    assert all(len(row.strip("|").split("|")) == 7 for row in rows)

@@ -13,7 +13,7 @@ from ..frame import Frame
 from ..ops import Ops
 from ..sampling import fast_row_chunks, fused, get_compile, get_memory_budget, memory_budget, row_chunks
 from .slices import Slice, SliceSampling
-from .taps import TAP_FLOATS
+from .taps import tap_floats
 
 __all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands", "over_slice"]
 
@@ -33,7 +33,7 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
     """
     b, _, _, w = frame.shape
     candidates = sampling.candidate_count
-    floats = _SLICE_FLOATS + 2 * candidates * sampling.step_count * (TAP_FLOATS + per_pixel)
+    floats = _SLICE_FLOATS + 2 * candidates * sampling.step_count * (tap_floats(sampling) + per_pixel)
     if graph:
         floats *= sampling.slice_count
     return b * w * floats * frame.depth.element_size()

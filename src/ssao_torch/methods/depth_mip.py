@@ -153,7 +153,8 @@ def depth_atlas(image: Tensor, radius: Tensor, levels: int) -> Tensor:
 def snap_weight(frac: Tensor, ops: Ops) -> Tensor:
     """Weight of the upper of two neighbours at fraction ``frac`` in [0, 1) between them.
 
-    Hard mode: ``frac > 1/2`` (a bool tensor: rounding to the nearest); soft mode: a smooth
+    Hard mode: ``frac > 1/2`` (a bool tensor: rounding to the nearest; the hard step's ends
+    are exactly 0 and 1, and the comparison is exact); soft mode: a smooth
     step of ``frac - 1/2`` rescaled to go exactly from 0 at ``frac = 0`` to 1 at ``frac =
     1``, so that a blend of neighbours is continuous where the pair changes.
 

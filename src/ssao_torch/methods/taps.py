@@ -25,11 +25,14 @@ from .depth_mip import depth_atlas, read_levels, snap_weight
 from .slices import Slice, SliceSampling
 
 __all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded",
-           "squared_length", "tap_source"]
+           "squared_length", "tap_source", "tap_floats", "MIP_FLOATS"]
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
 #: floats per tap candidate inside slice_taps (screen offsets, reads, rays, view-space offsets, masks)
 TAP_FLOATS = 16
+#: floats more per tap candidate with ``mip`` (the taps' pixel coordinates, level, level
+#: geometry and texel coordinates, and the second level's read in soft mode)
+MIP_FLOATS = 12
 _EDGE_GAP = 0.5  # radii: candidates further apart straddle a depth edge (docs/TUNING.md)
 _ON_TEXEL = 1e-6  # pixels: a tap exactly on an outermost texel centre is on screen
 _MIN_REACH = 0.01  # pixels: a tap nearer to the pixel is ignored (its float32 offset is rounding noise)
@@ -208,7 +211,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     count = sampling.step_count
     candidates = sampling.candidate_count
     radius = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
-    per_step = 2 * candidates * b * (r1 - r0) * w * (TAP_FLOATS + per_pixel) * image.element_size()
+    per_step = 2 * candidates * b * (r1 - r0) * w * (tap_floats(sampling) + per_pixel) * image.element_size()
     chunk = max(1, get_memory_budget() // per_step)
     rx0, ry0 = sl.rays
     drx, dry, exit_pos, exit_neg, centre = line_geometry(frame, sl)
@@ -216,8 +219,9 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     line = (sl.screen[..., 0].unsqueeze(1), sl.screen[..., 1].unsqueeze(1))  # (B, 1, h, W) each
     exits = torch.cat((exit_pos, exit_neg), dim=1).unsqueeze(2)  # (B, 2, 1, h, W): per side
     sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
-    full = image[:, :, :h, :w] if sampling.mip else image  # level 0 of an atlas
-    if sampling.mip:  # the band's pixel coordinates
+    full = image
+    if sampling.mip:  # level 0 of the atlas, and the band's pixel coordinates
+        full = image[:, :, :h, :w]
         u = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
         v = torch.arange(r0, r1, dtype=image.dtype, device=image.device).view(1, 1, r1 - r0, 1)
     for start in range(0, count, chunk):
@@ -277,6 +281,12 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
         yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
                         rays=None if frame.orthographic else (rx, ry), extra=extra)
+
+
+def tap_floats(sampling: SliceSampling) -> int:
+    """Floats :func:`slice_taps` holds per tap candidate (chunk and band sizing):
+    :data:`TAP_FLOATS`, plus :data:`MIP_FLOATS` with ``sampling.mip``."""
+    return TAP_FLOATS + (MIP_FLOATS if sampling.mip else 0)
 
 
 def recorded(*tensors: Tensor | float) -> bool:
