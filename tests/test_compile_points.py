@@ -79,3 +79,39 @@ def test_soft_forward_and_gradient_match_eager(compile_switch, ran_fused, method
     scale = float(eager_grad.abs().max())
     assert scale > 0.0
     assert float((eager_grad - fused_grad).abs().max()) <= 1e-3 * scale
+
+
+@pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "learned"])
+def test_unequal_row_chunks_compile_once(monkeypatch, method):
+    """A frame that eager splits into chunks of unequal heights compiles one graph: the fused
+    path runs chunks of one height (:func:`ssao_torch.sampling.equal_row_chunks`).
+
+    17 rows (a prime) under a budget of 3 to 6 rows per chunk: eager's last chunk is shorter.
+    Dynamo's ``"eager"`` backend stands in for inductor (the same tracing and guards, so the
+    same graphs and recompiles, without code generation) and counts each kernel's graphs."""
+    h = 17
+    v = torch.linspace(0.0, 1.0, h).view(h, 1)
+    u = torch.linspace(0.0, 1.0, W).view(1, W)
+    depth = (3.0 + 2.0 * v + 0.2 * torch.sin(20.0 * u) * torch.cos(13.0 * v)).view(1, 1, h, W)
+    K = intrinsics_from_fov(60.0, h, W)
+    calls, graphs, made = [], {}, {}
+
+    def traced(fn):
+        def backend(gm, example_inputs):
+            graphs[fn] = graphs.get(fn, 0) + 1
+            return gm.forward
+
+        if fn not in made:
+            made[fn] = torch.compile(fn, backend=backend, dynamic=False)
+        return lambda *args: calls.append(fn) or made[fn](*args)
+
+    monkeypatch.setattr(sampling, "compiled", traced)
+    monkeypatch.setattr(sampling, "_eager", set())
+    budget = 60_000  # bytes: 3 (crytek, hemisphere, learned) to 6 (auerbach) rows of 20 pixels
+    with torch.no_grad(), sampling.memory_budget(budget):
+        eager = ssao(depth, K, method=method, radius=0.5, denoise=0)
+        got = ssao(depth, K, method=method, radius=0.5, denoise=0, compile=True)
+    chunked = [fn for fn in calls if fn.__module__ == f"ssao_torch.methods.{method}"]
+    assert len(chunked) > 1  # several chunks, so eager's (of 17 rows) were of unequal heights
+    assert graphs and all(count == 1 for count in graphs.values())  # learned's gtao prior too
+    assert float((got - eager).abs().max()) <= 1e-5  # every row joined once, in place

@@ -50,6 +50,8 @@ __all__ = [
     "set_memory_budget",
     "memory_budget",
     "row_chunks",
+    "equal_row_chunks",
+    "join_rows",
     "FAST_CHUNK_BYTES",
     "fast_row_chunks",
     "sample_offsets",
@@ -143,6 +145,56 @@ def row_chunks(height: int, bytes_per_row: int, max_bytes: int | None = None) ->
     budget = get_memory_budget() if max_bytes is None else max_bytes
     rows = max(1, budget // max(1, bytes_per_row))
     return [(start, min(height, start + rows)) for start in range(0, height, rows)]
+
+
+def equal_row_chunks(height: int, bytes_per_row: int, max_bytes: int | None = None) -> list[tuple[int, int]]:
+    """:func:`row_chunks`' number of chunks, all of one height, for a compiled kernel: with
+    static shapes a shorter last chunk would be a second shape, compiled a second time.
+
+    The height is ``ceil(height / n)`` for :func:`row_chunks`' ``n`` chunks, at most
+    :func:`row_chunks`' height, so within the same budget; the last chunk ends at
+    ``height`` and so may start inside the one before it (:func:`join_rows` keeps each row
+    once).
+
+    Args:
+        height, bytes_per_row, max_bytes: as :func:`row_chunks`.
+
+    Returns:
+        ``(start, stop)`` ranges of one height, in increasing order, covering ``range(height)``.
+
+    Example:
+        >>> row_chunks(10, 100, max_bytes=400)
+        [(0, 4), (4, 8), (8, 10)]
+        >>> equal_row_chunks(10, 100, max_bytes=400)
+        [(0, 4), (4, 8), (6, 10)]
+    """
+    rows = -(-height // len(row_chunks(height, bytes_per_row, max_bytes)))
+    starts = (min(start, height - rows) for start in range(0, height, rows))
+    return [(start, start + rows) for start in starts]
+
+
+def join_rows(parts: list[Tensor], chunks: list[tuple[int, int]], dim: int = 2) -> Tensor:
+    """Join the results of row chunks (:func:`row_chunks` or :func:`equal_row_chunks`) into
+    the whole image's, each row taken from the first chunk that holds it.
+
+    Args:
+        parts: one tensor per chunk, with ``stop - start`` rows along ``dim``;
+            chunks: their ``(start, stop)``, in increasing order, covering the image.
+
+    Returns:
+        The parts joined along ``dim`` (``H`` rows), each row once.
+
+    Example:
+        >>> rows = torch.arange(10.0)
+        >>> chunks = equal_row_chunks(10, 100, max_bytes=400)
+        >>> join_rows([rows[a:b] for a, b in chunks], chunks, dim=0).tolist() == rows.tolist()
+        True
+    """
+    kept, covered = [], 0
+    for part, (start, stop) in zip(parts, chunks):
+        kept.append(part.narrow(dim, covered - start, stop - covered))
+        covered = stop
+    return kept[0] if len(kept) == 1 else torch.cat(kept, dim=dim)
 
 
 def fast_row_chunks(height: int, bytes_per_row: int) -> list[tuple[int, int]]:

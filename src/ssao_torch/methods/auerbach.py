@@ -56,7 +56,8 @@ from torch import Tensor
 from ..frame import Frame
 from ..ops import Ops
 from ..phases import PhaseLayout, bilinear, windows
-from ..sampling import compiled, fast_row_chunks, fused, get_compile, row_chunks, sample_offsets, sample_periodic
+from ..sampling import (compiled, equal_row_chunks, fast_row_chunks, fused, get_compile, join_rows, row_chunks,
+                        sample_offsets, sample_periodic)
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
 from .point_taps import read_pixels
@@ -204,18 +205,21 @@ def _fused_kernel(buffer: Tensor, root: Tensor, unit: Tensor, jitter: Tensor, v:
 
 def _fused_occlusion(buffer: Tensor, root: Tensor, unit: Tensor, scale: Tensor | None, ops: Ops) -> Tensor:
     """The kernel in row chunks of :func:`_fused_kernel`, compiled (forward and backward):
-    ``(B, 1, H, W)`` occlusion, equal to the eager chunks within float rounding."""
+    ``(B, 1, H, W)`` occlusion, equal to the eager chunks within float rounding. The chunks
+    have one height (:func:`~ssao_torch.sampling.equal_row_chunks`), so one compile serves
+    an image."""
     b, _, h, w = buffer.shape
     dtype, device = buffer.dtype, buffer.device
     u = torch.arange(w, dtype=dtype, device=device).view(1, w)
     occ = []
-    for start, stop in row_chunks(h, b * 16 * w * 7 * buffer.element_size()):
+    chunks = equal_row_chunks(h, b * 16 * w * 7 * buffer.element_size())  # one shape: one compile
+    for start, stop in chunks:
         v = torch.arange(start, stop, dtype=dtype, device=device).view(-1, 1)
         jitter = _jitter(v, u).view(1, 1, stop - start, w)
         if scale is not None:
             jitter = jitter * scale[:, :, start:stop]  # (B, 1, h, W)
         occ.append(fused(_fused_kernel, buffer, root[:, :, start:stop], unit, jitter, v, ops))
-    return occ[0] if len(occ) == 1 else torch.cat(occ, dim=2)
+    return join_rows(occ, chunks)
 
 
 def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",

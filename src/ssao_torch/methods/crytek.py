@@ -66,7 +66,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from ..sampling import fused, get_compile
+from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .point_taps import KERNEL_SEED, depth_at, pixel_rows, sample_chunks
@@ -205,9 +205,10 @@ def crytek_visibility(frame: Frame, radius: Tensor, settings: CrytekSettings, op
     kernel = sphere_kernel(settings.samples, dtype=dtype, device=device)  # (S, 3)
     mirror = reflection_vectors(frame, settings.seed)  # (1, 3, H, W)
     parts = []
-    for start, stop in pixel_rows(frame, settings.samples):
+    chunks = pixel_rows(frame, settings.samples, equal=get_compile())
+    for start, stop in chunks:
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], mirror[:, :, start:stop].unsqueeze(1), r, kernel, settings.bias, ops)
         parts.append(fused(_access, *args, None) if get_compile() else _access(*args, (start, stop)))
-    occlusion = 1.0 - 2.0 * torch.cat(parts, dim=2) / settings.samples  # (B, 1, H, W), 0 on a plane
+    occlusion = 1.0 - 2.0 * join_rows(parts, chunks) / settings.samples  # (B, 1, H, W), 0 on a plane
     return ops.clamp(1.0 - settings.strength * occlusion, 0.0, 1.0)

@@ -60,7 +60,7 @@ from ..camera import orthonormal_basis
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from ..sampling import fused, get_compile
+from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .point_taps import KERNEL_SEED, depth_at, pixel_rows, sample_chunks
@@ -226,11 +226,12 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
     t, b = tangent_frames(frame.normals, angle)  # (B, 3, H, W) each
     basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
     parts = []
-    for start, stop in pixel_rows(frame, settings.samples):
+    chunks = pixel_rows(frame, settings.samples, equal=get_compile())
+    for start, stop in chunks:
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel, settings.bias, ops)
         parts.append(fused(_occlusion, *args, None) if get_compile() else _occlusion(*args, (start, stop)))
-    mean = torch.cat(parts, dim=2) / settings.samples  # (B, 1, H, W)
+    mean = join_rows(parts, chunks) / settings.samples  # (B, 1, H, W)
     vis = ops.clamp(1.0 - settings.strength * mean, 0.0, 1.0)  # (B, 1, H, W)
     # pow needs a positive base: the guard only matters where the hard clamp reached 0
     return torch.clamp_min(vis, 1e-12) ** settings.power

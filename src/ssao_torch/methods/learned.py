@@ -68,7 +68,7 @@ from ..camera import orthonormal_basis
 from ..denoise import depth_aware_blur
 from ..frame import Frame
 from ..ops import Ops
-from ..sampling import fused, get_compile
+from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
 from .gtao import GTAOSettings, gtao_visibility
@@ -186,11 +186,12 @@ def learned_features(frame: Frame, radius: Tensor) -> Tensor:
     t, b = orthonormal_basis(frame.normals)  # (B, 3, H, W) each
     basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
     rows = []
-    for start, stop in pixel_rows(frame, SAMPLES):
+    chunks = pixel_rows(frame, SAMPLES, equal=get_compile())
+    for start, stop in chunks:
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel)
         rows.append(fused(_tap_features, *args, None) if get_compile() else _tap_features(*args, (start, stop)))
-    taps = torch.cat(rows, dim=2)  # (B, 3S, H, W)
+    taps = join_rows(rows, chunks)  # (B, 3S, H, W)
     to_eye = -frame.points / frame.points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, H, W)
     facing = (frame.normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, H, W)
     return torch.cat((taps, frame.normals, facing, prior_visibility(frame, radius)), dim=1)

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ..frame import Frame
-from ..sampling import row_chunks, sample_offsets
+from ..sampling import equal_row_chunks, row_chunks, sample_offsets
 
 __all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "depth_at", "read_pixels"]
 
@@ -44,18 +44,26 @@ def sample_chunks(samples: int) -> list[slice]:
     return [slice(i, min(i + CHUNK, samples)) for i in range(0, samples, CHUNK)]
 
 
-def pixel_rows(frame: Frame, samples: int) -> list[tuple[int, int]]:
+def pixel_rows(frame: Frame, samples: int, equal: bool = False) -> list[tuple[int, int]]:
     """Chunks of output rows whose intermediates, for one chunk of samples, fit the budget.
 
     The budget is :func:`ssao_torch.sampling.get_memory_budget`; a tap of a pixel holds some
     :data:`VALUES_PER_TAP` values at once (forward and what autograd keeps).
+
+    Args:
+        frame: the views; samples: the kernel's sample count.
+        equal: chunks of one height (:func:`~ssao_torch.sampling.equal_row_chunks`, the last
+            overlapping the one before), for the fused path, whose static shapes would
+            compile a shorter last chunk a second time; join the chunks' results with
+            :func:`~ssao_torch.sampling.join_rows`.
 
     Returns:
         ``(start, stop)`` row ranges covering the image (see :func:`~ssao_torch.sampling.row_chunks`).
     """
     b, _, h, w = frame.shape
     taps = min(CHUNK, samples)
-    return row_chunks(h, b * taps * w * VALUES_PER_TAP * frame.depth.element_size())
+    chunks = equal_row_chunks if equal else row_chunks
+    return chunks(h, b * taps * w * VALUES_PER_TAP * frame.depth.element_size())
 
 
 def depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: Tensor,
