@@ -15,7 +15,7 @@ from ..sampling import fast_row_chunks, fused, get_compile, get_memory_budget, m
 from .slices import Slice, SliceSampling
 from .taps import TAP_FLOATS
 
-__all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands", "over_slice"]
+__all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands", "slice_indices", "over_slice"]
 
 #: An autograd graph up to this many times the memory budget is kept whole (the fastest
 #: backward); a larger one is cut into checkpointed bands (:func:`over_bands`).
@@ -96,24 +96,39 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     return tuple(torch.cat(p, dim=2) for p in zip(*parts))
 
 
-def over_slice(fn, args: tuple, s: int, sl: Slice):
-    """``fn(*args, s, sl)``: one slice's taps and their arithmetic, eager, or fused
-    (:func:`~ssao_torch.sampling.get_compile` on) through ``torch.compile``
-    (:func:`~ssao_torch.sampling.fused`), forward and, under autograd, backward.
+def slice_indices(count: int, like: Tensor) -> Tensor | None:
+    """The slice indices for :func:`over_slice`, made once per band: ``(count,)`` the values
+    ``0 .. count - 1`` in ``like``'s dtype and device on the fused path
+    (:func:`~ssao_torch.sampling.get_compile` on), None on the eager one (which takes the
+    Python int).
 
-    Compiled, the slice index goes in as a 0-d tensor, so that one compiled kernel serves
-    every slice of the image (a Python int would be compiled into it, once per slice).
-    Inductor fuses the taps' reads and arithmetic into loops over the pixels; for the
-    backward pass AOTAutograd's partitioner keeps few tensors and recomputes the cheap
-    fused chains (recomputation chosen per operation, as in Chen et al.) instead of
+    Example:
+        >>> slice_indices(3, torch.zeros(1)) is None
+        True
+    """
+    if not get_compile():
+        return None
+    return torch.arange(count, dtype=like.dtype, device=like.device)
+
+
+def over_slice(fn, args: tuple, s: int, sl: Slice, indices: Tensor | None):
+    """``fn(*args, s, sl)``: one slice's taps and their arithmetic, eager (``indices`` None),
+    or fused through ``torch.compile`` (:func:`~ssao_torch.sampling.fused`), forward and,
+    under autograd, backward.
+
+    Compiled, the slice index goes in as a 0-d tensor, ``indices[s]``, so that one compiled
+    kernel serves every slice of the image (a Python int would be compiled into it, once
+    per slice). Inductor fuses the taps' reads and arithmetic into loops over the pixels;
+    for the backward pass AOTAutograd's partitioner keeps few tensors and recomputes the
+    cheap fused chains (recomputation chosen per operation, as in Chen et al.) instead of
     storing every tap.
 
     Args:
         fn: a module-level function ``(*args, s, sl) -> ...`` (module-level, so that its
             compiled form is made once and kept); args: its leading arguments;
-            s: the slice's index; sl: the slice (:func:`~ssao_torch.methods.slices.slices`).
+            s: the slice's index; sl: the slice (:func:`~ssao_torch.methods.slices.slices`);
+            indices: :func:`slice_indices` of the band (None: eager).
     """
-    if not get_compile():
+    if indices is None:
         return fn(*args, s, sl)
-    index = torch.tensor(float(s), dtype=sl.normal_angle.dtype, device=sl.normal_angle.device)
-    return fused(fn, *args, index, sl)
+    return fused(fn, *args, indices[s], sl)

@@ -68,7 +68,7 @@ from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
 from ..settings import is_map, is_plain, setting_tensors
-from .bands import over_bands, over_slice
+from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
@@ -217,8 +217,10 @@ def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
     reference the bit path is tested against)."""
     jitter = step_jitter(frame, settings.sampling, rows)  # (1, h, W)
     occlusion = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
+    indices = slice_indices(settings.sampling.slice_count, frame.depth)
+    args = (frame, radius, settings, ops, image, bits, jitter)
     for s, sl in slices(frame, radius, settings.sampling, ops, rows):
-        occlusion = occlusion + over_slice(_slice_occlusion, (frame, radius, settings, ops, image, bits, jitter), s, sl)
+        occlusion = occlusion + over_slice(_slice_occlusion, args, s, sl, indices)
     return 1.0 - settings.intensity * occlusion / settings.slice_count
 
 

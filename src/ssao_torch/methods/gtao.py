@@ -57,7 +57,7 @@ from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE
 from ..settings import setting_tensors
-from .bands import over_bands, over_slice
+from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
@@ -234,8 +234,10 @@ def _gtao(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: 
     r0, r1 = rows
     occlusion = torch.zeros_like(frame.depth[:, :, r0:r1])  # (B, 1, h, W)
     moment = torch.zeros_like(frame.points[:, :, r0:r1]) if bent else None  # (B, 3, h, W)
+    indices = slice_indices(settings.slice_count, frame.depth)
+    args = (frame, radius, settings, ops, bent, image, jitter)
     for s, sl in slices(frame, radius, settings.sampling, ops, rows):
-        occluded, slice_moment = over_slice(_gtao_slice, (frame, radius, settings, ops, bent, image, jitter), s, sl)
+        occluded, slice_moment = over_slice(_gtao_slice, args, s, sl, indices)
         occlusion = occlusion + occluded
         if moment is not None:
             moment = moment + slice_moment

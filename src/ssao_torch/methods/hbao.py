@@ -72,7 +72,7 @@ from ..settings import setting, setting_tensors
 from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
 from .shaping import safe_power
-from .bands import over_bands, over_slice
+from .bands import over_bands, over_slice, slice_indices
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import Slice, SliceSampling, projections, slices
 from .taps import slice_taps, step_jitter, tap_image
@@ -194,8 +194,9 @@ def _horizon_band(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops
     ``image``: :func:`tap_image` of the frame."""
     jitter = step_jitter(frame, sampling, rows)  # (1, h, W)
     total = torch.zeros_like(frame.depth[:, :, rows[0]:rows[1]])  # (B, 1, h, W)
+    indices = slice_indices(sampling.slice_count, frame.depth)
     for s, sl in slices(frame, radius, sampling, ops, rows):
-        for side in over_slice(_horizon_slice, (frame, radius, settings, ops, sampling, image, jitter), s, sl):
+        for side in over_slice(_horizon_slice, (frame, radius, settings, ops, sampling, image, jitter), s, sl, indices):
             total = total + side
     return total / (2 * settings.directions)
 
