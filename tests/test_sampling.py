@@ -45,3 +45,27 @@ def test_gradients_flow_to_image_and_offsets():
     img = torch.rand(1, 1, 4, 4, dtype=torch.float64, requires_grad=True)
     off = torch.full((1, 2, 4, 4, 2), 0.3, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(sample_offsets, (img, off))
+
+
+def test_read_back_off_traces_as_one_graph_with_the_same_values():
+    """``read_back=False`` (the fused slices' samplers): no band search, so the samplers trace
+    into one graph (``fullgraph=True`` raises at a graph break, such as the band search's
+    read-back of the offsets), and the values are those of the band search within rounding."""
+    from ssao_torch.sampling import sample_lines
+
+    g = torch.Generator().manual_seed(1)
+    img = torch.rand(1, 2, 9, 7, generator=g)
+    rows = (3, 6)
+    off = (torch.rand(1, 4, 3, 7, 2, generator=g) - 0.5) * 6
+    line = (torch.full((1, 1, 3, 7), 0.6), torch.full((1, 1, 3, 7), 0.8))
+    dist = (torch.rand(1, 4, 3, 7, generator=g) - 0.5) * 6
+    reach = dist.abs().amax(dim=1, keepdim=True)
+
+    def whole(img, off, dist):
+        return (sample_offsets(img, off, rows=rows, read_back=False),
+                sample_lines(img, line, dist, rows=rows, reach=reach, read_back=False))
+
+    traced = torch.compile(whole, backend="eager", fullgraph=True, dynamic=False)
+    for got, band in zip(traced(img, off, dist), (sample_offsets(img, off, rows=rows),
+                                                  sample_lines(img, line, dist, rows=rows, reach=reach))):
+        torch.testing.assert_close(got, band, atol=1e-6, rtol=0.0)

@@ -240,13 +240,14 @@ def _rows(rows: tuple[int, int] | None, height: int) -> tuple[int, int]:
     return int(start), int(stop)
 
 
-def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int) -> tuple[int, int]:
+def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int,
+          read_back: bool = True) -> tuple[int, int]:
     """Input rows ``[lo, hi)`` that output rows ``[start, stop)`` read: all of them without
-    ``rows``; else those that row offsets in ``span() = (dv_min, dv_max)`` reach (``span``
-    is called only then: it reads the offsets back, a host sync). Outside the band every
-    read is clamped to the image edge anyway, so clamping to the band's edge gives the same
-    values."""
-    if rows is None or torch.compiler.is_compiling():  # a compiled graph reads no value back
+    ``rows`` or without ``read_back`` (a compiled graph reads no value back); else those
+    that row offsets in ``span() = (dv_min, dv_max)`` reach (``span`` is called only then:
+    it reads the offsets back, a host sync). Outside the band every read is clamped to the
+    image edge anyway, so clamping to the band's edge gives the same values."""
+    if rows is None or not read_back:
         return 0, height
     dv_min, dv_max = (float(x) for x in span())
     if not (math.isfinite(dv_min) and math.isfinite(dv_max)):
@@ -323,7 +324,8 @@ def _to_grid(du: Tensor, dv: Tensor, start: int, stop: int, width: int, lo: int,
     return _planar_grid(torch.add(base_u, du, alpha=unit_u), torch.add(base_v, dv, alpha=unit_v))
 
 
-def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:
+def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None,
+                   read_back: bool = True) -> Tensor:
     """Bilinear samples of ``image`` at per-pixel offsets, for a batch of taps.
 
     Args:
@@ -332,6 +334,9 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
             (``(1, S, h, W, 2)`` broadcasts over the batch); ``h = H`` unless ``rows``.
         rows: optional ``(start, stop)``: compute output rows ``start .. stop - 1`` only
             (``h = stop - start``), e.g. one chunk of :func:`row_chunks`.
+        read_back: whether the offsets may be read back to the host to find the band of
+            input rows they reach (eager); False inside a compiled graph (a fused kernel,
+            :func:`fused`): the whole image is read, equal within float rounding.
 
     Returns:
         ``(B, S, C, h, W)``: ``out[b, s, :, v, u] = image[b, :, v + dv, u + du]`` with
@@ -349,12 +354,13 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
     du, dv = offsets[..., 0], offsets[..., 1]
-    lo, hi = _band(rows, start, stop, lambda: torch.aminmax(dv.detach()), h)
+    lo, hi = _band(rows, start, stop, lambda: torch.aminmax(dv.detach()), h, read_back)
     return _grid_sample_taps(image, _to_grid(du, dv, start, stop, w, lo, hi), lo, hi)
 
 
 def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, *,
-                 rows: tuple[int, int] | None = None, reach: Tensor | None = None) -> Tensor:
+                 rows: tuple[int, int] | None = None, reach: Tensor | None = None,
+                 read_back: bool = True) -> Tensor:
     """Bilinear samples along one screen line per pixel: the offsets ``dist * direction``.
 
     :func:`sample_offsets` with ``offsets[..., 0] = dist * du`` and ``offsets[..., 1] =
@@ -371,6 +377,8 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
             input rows read is then found from it, without a pass over the taps. It must
             hold (``|dist| <= reach``): a tap beyond the band is read clamped to the band's
             edge, a wrong value, not an error.
+        read_back: as :func:`sample_offsets`; False also makes the grid safe without
+            checking it first.
 
     Returns:
         ``(B, S, C, h, W)``, as :func:`sample_offsets`.
@@ -400,7 +408,7 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         bound = (reach * sv.abs()).detach().amax()
         return -bound, bound
 
-    lo, hi = _band(rows, start, stop, span, h)
+    lo, hi = _band(rows, start, stop, span, h, read_back)
     base_u, base_v, unit_u, unit_v = _grid_base(start, stop, w, lo, hi, dist)
     su, sv = su * unit_u, sv * unit_v
     if torch.is_grad_enabled() and any(t.requires_grad for t in (dist, su, sv)):
@@ -409,7 +417,7 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         planes = dist.new_empty((2, *torch.broadcast_shapes(dist.shape, su.shape)))
         torch.addcmul(base_u, dist, su, out=planes[0])
         torch.addcmul(base_v, dist, sv, out=planes[1])
-        safe = reach is not None and _inside_grid_bounds(dist, reach, ((base_u, su), (base_v, sv)))
+        safe = read_back and reach is not None and _inside_grid_bounds(dist, reach, ((base_u, su), (base_v, sv)))
         return _grid_sample_taps(image, planes.movedim(0, -1), lo, hi, fresh=True, safe=safe)
     return _grid_sample_taps(image, grid, lo, hi)
 
@@ -426,7 +434,7 @@ def _inside_grid_bounds(dist: Tensor, reach: Tensor, planes) -> bool:
         dist: ``(B, S, h, W)``; reach: ``(B, 1, h, W)``; planes: ``(base, step)`` per grid
             coordinate, broadcastable to ``reach``.
     """
-    if torch.compiler.is_compiling() or not math.isfinite(float(dist.sum())):  # no read-back in a graph
+    if not math.isfinite(float(dist.sum())):
         return False
     limit = _OFF_IMAGE * (1.0 - 1e-3)
     bounds = (torch.addcmul(base.abs(), reach, step.abs()).amax() for base, step in planes)

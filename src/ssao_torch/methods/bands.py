@@ -6,6 +6,8 @@ Shared by ``"gtao"``, ``"bitmask"`` and ``"hbao"``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import Tensor
 
@@ -118,10 +120,11 @@ def over_slice(fn, args: tuple, s: int, sl: Slice, indices: Tensor | None):
 
     Compiled, the slice index goes in as a 0-d tensor, ``indices[s]``, so that one compiled
     kernel serves every slice of the image (a Python int would be compiled into it, once
-    per slice). Inductor fuses the taps' reads and arithmetic into loops over the pixels;
-    for the backward pass AOTAutograd's partitioner keeps few tensors and recomputes the
-    cheap fused chains (recomputation chosen per operation, as in Chen et al.) instead of
-    storing every tap.
+    per slice), and the slice's samplers read nothing back to the host
+    (:attr:`~ssao_torch.methods.slices.Slice.read_back` False). Inductor fuses the taps'
+    reads and arithmetic into loops over the pixels; for the backward pass AOTAutograd's
+    partitioner keeps few tensors and recomputes the cheap fused chains (recomputation
+    chosen per operation, as in Chen et al.) instead of storing every tap.
 
     Args:
         fn: a module-level function ``(*args, s, sl) -> ...`` (module-level, so that its
@@ -131,4 +134,4 @@ def over_slice(fn, args: tuple, s: int, sl: Slice, indices: Tensor | None):
     """
     if indices is None:
         return fn(*args, s, sl)
-    return fused(fn, *args, indices[s], sl)
+    return fused(fn, *args, indices[s], dataclasses.replace(sl, read_back=False))

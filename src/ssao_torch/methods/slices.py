@@ -109,6 +109,10 @@ class Slice:
         normal_length: ``(B, 1, H, W)`` length ``|pn|`` of the projected normal, in [0, 1].
         rays: ``(rx, ry)``, each ``(B, 1, H, W)``: the x and y components of the pixel's ray
             ``K^-1 (u, v, 1)`` (the same for every slice of the band).
+        read_back: whether the taps' samplers may read values back to the host (the band
+            of input rows, ``read_back`` of :func:`~ssao_torch.sampling.sample_lines`):
+            True eager, False for a slice run through a compiled graph
+            (:func:`~ssao_torch.methods.bands.over_slice`).
     """
 
     rows: tuple[int, int]
@@ -120,6 +124,7 @@ class Slice:
     normal_angle: Tensor
     normal_length: Tensor
     rays: tuple[Tensor, Tensor]
+    read_back: bool = True
 
 
 def view_vectors(rays: tuple[Tensor, Tensor], orthographic: bool) -> tuple[Tensor, Tensor, Tensor]:

@@ -217,7 +217,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         frac = _step_fractions(sampling, s, steps, jitter)  # (1, k, h, W)
         reach = (frac if is_plain(sampling.sample_power, 1.0) else frac ** sampling.sample_power) * sl.radius_px  # (B, k, h, W)
         dist = (sides * reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) signed pixels along the line
-        taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px)  # (B, T, 2, h, W)
+        taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px, read_back=sl.read_back)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
@@ -240,7 +240,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
                 nearest = whole + (ops.step(offsets - whole - 0.5) - ends[0]) / (ends[1] - ends[0])  # (B, T, h, W, 2)
             else:  # the hard step's ends are exactly 0 and 1, and offsets - whole - 1/2 > 0 is exact
                 nearest = whole + (offsets - whole > 0.5)
-            snapped = sample_offsets(image, nearest, rows=(r0, r1))  # (B, T, 2, h, W)
+            snapped = sample_offsets(image, nearest, rows=(r0, r1), read_back=sl.read_back)  # (B, T, 2, h, W)
             zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
