@@ -83,7 +83,7 @@ class TestFallback:
 
         monkeypatch.setattr(sampling, "compiled", broken)
         monkeypatch.setattr(sampling, "_eager", set())
-        monkeypatch.setattr(sampling, "_probe", [None])
+        monkeypatch.setattr(sampling, "_probe", {"cpu": None})
         expected = ssao(_depth(), K, method=method, radius=0.5, **settings)
         with pytest.warns(RuntimeWarning, match="No working C\\+\\+ compiler") as caught:
             got = ssao(_depth(), K, method=method, radius=0.5, **settings, compile=True)
@@ -96,13 +96,27 @@ class TestFallback:
 
     def test_failed_probe_falls_back_under_autograd(self, monkeypatch):
         monkeypatch.setattr(sampling, "_eager", set())
-        monkeypatch.setattr(sampling, "_probe", [torch._inductor.exc.InvalidCxxCompiler()])
+        monkeypatch.setattr(sampling, "_probe", {"cpu": torch._inductor.exc.InvalidCxxCompiler()})
         x = _depth().requires_grad_(True)
         with pytest.warns(RuntimeWarning, match="runs eager"):
             ssao(x, K, method="gtao", radius=0.5, soft=True, quality="fast", compile=True).sum().backward()
         y = _depth().requires_grad_(True)
         ssao(y, K, method="gtao", radius=0.5, soft=True, quality="fast").sum().backward()
         assert torch.equal(x.grad, y.grad)
+
+    def test_probe_runs_on_each_device_type_once(self, monkeypatch):
+        seen = []
+
+        def recording(fn, **options):  # the probe's compile, recording its input's device
+            return lambda x: seen.append(x.device.type) or fn(x)
+
+        monkeypatch.setattr(sampling, "_probe", {"cuda": torch._inductor.exc.InvalidCxxCompiler()})
+        monkeypatch.setattr(torch, "compile", recording)
+        assert sampling._probe_failure("cpu") is None  # CUDA's verdict does not stand for the CPU
+        assert sampling._probe_failure("cpu") is None
+        assert isinstance(sampling._probe_failure("cuda"), torch._inductor.exc.InvalidCxxCompiler)
+        assert seen == ["cpu"]  # probed once, on the CPU
+        assert sampling._device_type((object(), torch.zeros(1, device="meta"))) == "meta"
 
 
 # float32: the fused loops reorder sums and use vectorised sin/cos/acos, a few ulp apart from

@@ -548,9 +548,9 @@ def fused(fn, *args):
 
     A compilation that fails (no C++ compiler on the CPU, no Triton on CUDA, an inductor
     error) warns once per function, naming the error, and ``fn`` runs eager from then on,
-    with the same values. Under autograd a probe compiles one small CPU forward and
-    backward first, since AOTAutograd compiles the backward only when it first runs, too
-    late to fall back.
+    with the same values. Under autograd a probe compiles one small forward and backward
+    first, on the device type of ``args``' first tensor (once per device type), since
+    AOTAutograd compiles the backward only when it first runs, too late to fall back.
 
     Args:
         fn: a module-level function (its compiled form is kept, :func:`compiled`);
@@ -559,7 +559,7 @@ def fused(fn, *args):
     if fn in _eager:
         return fn(*args)
     try:
-        failure = _probe_failure() if torch.is_grad_enabled() else None
+        failure = _probe_failure(_device_type(args)) if torch.is_grad_enabled() else None
         if failure is not None:
             raise failure
         return compiled(fn)(*args)
@@ -572,19 +572,25 @@ def fused(fn, *args):
         return fn(*args)
 
 
-_probe: list = []  # [None] after a working probe, [error] after a failed one
+_probe: dict = {}  # device type -> None after a working probe, the error after a failed one
 
 
-def _probe_failure() -> BaseException | None:
-    """The error of compiling and differentiating ``x * x`` (once per process), or None."""
-    if not _probe:
+def _device_type(args: tuple) -> str:
+    """The device type (``"cpu"``, ``"cuda"``, ...) of the first tensor of ``args``; ``"cpu"`` if none."""
+    return next((a.device.type for a in args if isinstance(a, Tensor)), "cpu")
+
+
+def _probe_failure(device_type: str) -> BaseException | None:
+    """The error of compiling and differentiating ``x * x`` on ``device_type`` (once per
+    process and device type: the CPU's C++ compiler says nothing of CUDA's Triton), or None."""
+    if device_type not in _probe:
         def square(x: Tensor) -> Tensor:
             return x * x
 
         try:
-            x = torch.ones(2, requires_grad=True)
+            x = torch.ones(2, device=device_type, requires_grad=True)
             torch.compile(square, dynamic=False)(x).sum().backward()
-            _probe.append(None)
+            _probe[device_type] = None
         except _compile_errors() as error:
-            _probe.append(error)
-    return _probe[0]
+            _probe[device_type] = error
+    return _probe[device_type]
