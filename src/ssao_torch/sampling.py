@@ -50,6 +50,8 @@ __all__ = [
     "set_memory_budget",
     "memory_budget",
     "row_chunks",
+    "equal_row_chunks",
+    "join_rows",
     "FAST_CHUNK_BYTES",
     "fast_row_chunks",
     "sample_offsets",
@@ -145,6 +147,56 @@ def row_chunks(height: int, bytes_per_row: int, max_bytes: int | None = None) ->
     return [(start, min(height, start + rows)) for start in range(0, height, rows)]
 
 
+def equal_row_chunks(height: int, bytes_per_row: int, max_bytes: int | None = None) -> list[tuple[int, int]]:
+    """:func:`row_chunks`' number of chunks, all of one height, for a compiled kernel: with
+    static shapes a shorter last chunk would be a second shape, compiled a second time.
+
+    The height is ``ceil(height / n)`` for :func:`row_chunks`' ``n`` chunks, at most
+    :func:`row_chunks`' height, so within the same budget; the last chunk ends at
+    ``height`` and so may start inside the one before it (:func:`join_rows` keeps each row
+    once).
+
+    Args:
+        height, bytes_per_row, max_bytes: as :func:`row_chunks`.
+
+    Returns:
+        ``(start, stop)`` ranges of one height, in increasing order, covering ``range(height)``.
+
+    Example:
+        >>> row_chunks(10, 100, max_bytes=400)
+        [(0, 4), (4, 8), (8, 10)]
+        >>> equal_row_chunks(10, 100, max_bytes=400)
+        [(0, 4), (4, 8), (6, 10)]
+    """
+    rows = -(-height // len(row_chunks(height, bytes_per_row, max_bytes)))
+    starts = (min(start, height - rows) for start in range(0, height, rows))
+    return [(start, start + rows) for start in starts]
+
+
+def join_rows(parts: list[Tensor], chunks: list[tuple[int, int]], dim: int = 2) -> Tensor:
+    """Join the results of row chunks (:func:`row_chunks` or :func:`equal_row_chunks`) into
+    the whole image's, each row taken from the first chunk that holds it.
+
+    Args:
+        parts: one tensor per chunk, with ``stop - start`` rows along ``dim``;
+            chunks: their ``(start, stop)``, in increasing order, covering the image.
+
+    Returns:
+        The parts joined along ``dim`` (``H`` rows), each row once.
+
+    Example:
+        >>> rows = torch.arange(10.0)
+        >>> chunks = equal_row_chunks(10, 100, max_bytes=400)
+        >>> join_rows([rows[a:b] for a, b in chunks], chunks, dim=0).tolist() == rows.tolist()
+        True
+    """
+    kept, covered = [], 0
+    for part, (start, stop) in zip(parts, chunks):
+        kept.append(part.narrow(dim, covered - start, stop - covered))
+        covered = stop
+    return kept[0] if len(kept) == 1 else torch.cat(kept, dim=dim)
+
+
 def fast_row_chunks(height: int, bytes_per_row: int) -> list[tuple[int, int]]:
     """:func:`row_chunks` under the smaller of the memory budget and :data:`FAST_CHUNK_BYTES`,
     for computations that keep no autograd graph per chunk (the graph's size is the budget's
@@ -188,13 +240,14 @@ def _rows(rows: tuple[int, int] | None, height: int) -> tuple[int, int]:
     return int(start), int(stop)
 
 
-def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int) -> tuple[int, int]:
+def _band(rows: tuple[int, int] | None, start: int, stop: int, span, height: int,
+          read_back: bool = True) -> tuple[int, int]:
     """Input rows ``[lo, hi)`` that output rows ``[start, stop)`` read: all of them without
-    ``rows``; else those that row offsets in ``span() = (dv_min, dv_max)`` reach (``span``
-    is called only then: it reads the offsets back, a host sync). Outside the band every
-    read is clamped to the image edge anyway, so clamping to the band's edge gives the same
-    values."""
-    if rows is None or torch.compiler.is_compiling():  # a compiled graph reads no value back
+    ``rows`` or without ``read_back`` (a compiled graph reads no value back); else those
+    that row offsets in ``span() = (dv_min, dv_max)`` reach (``span`` is called only then:
+    it reads the offsets back, a host sync). Outside the band every read is clamped to the
+    image edge anyway, so clamping to the band's edge gives the same values."""
+    if rows is None or not read_back:
         return 0, height
     dv_min, dv_max = (float(x) for x in span())
     if not (math.isfinite(dv_min) and math.isfinite(dv_max)):
@@ -271,7 +324,8 @@ def _to_grid(du: Tensor, dv: Tensor, start: int, stop: int, width: int, lo: int,
     return _planar_grid(torch.add(base_u, du, alpha=unit_u), torch.add(base_v, dv, alpha=unit_v))
 
 
-def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None) -> Tensor:
+def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | None = None,
+                   read_back: bool = True) -> Tensor:
     """Bilinear samples of ``image`` at per-pixel offsets, for a batch of taps.
 
     Args:
@@ -280,6 +334,9 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
             (``(1, S, h, W, 2)`` broadcasts over the batch); ``h = H`` unless ``rows``.
         rows: optional ``(start, stop)``: compute output rows ``start .. stop - 1`` only
             (``h = stop - start``), e.g. one chunk of :func:`row_chunks`.
+        read_back: whether the offsets may be read back to the host to find the band of
+            input rows they reach (eager); False inside a compiled graph (a fused kernel,
+            :func:`fused`): the whole image is read, equal within float rounding.
 
     Returns:
         ``(B, S, C, h, W)``: ``out[b, s, :, v, u] = image[b, :, v + dv, u + du]`` with
@@ -297,12 +354,13 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
     du, dv = offsets[..., 0], offsets[..., 1]
-    lo, hi = _band(rows, start, stop, lambda: torch.aminmax(dv.detach()), h)
+    lo, hi = _band(rows, start, stop, lambda: torch.aminmax(dv.detach()), h, read_back)
     return _grid_sample_taps(image, _to_grid(du, dv, start, stop, w, lo, hi), lo, hi)
 
 
 def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, *,
-                 rows: tuple[int, int] | None = None, reach: Tensor | None = None) -> Tensor:
+                 rows: tuple[int, int] | None = None, reach: Tensor | None = None,
+                 read_back: bool = True) -> Tensor:
     """Bilinear samples along one screen line per pixel: the offsets ``dist * direction``.
 
     :func:`sample_offsets` with ``offsets[..., 0] = dist * du`` and ``offsets[..., 1] =
@@ -319,6 +377,8 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
             input rows read is then found from it, without a pass over the taps. It must
             hold (``|dist| <= reach``): a tap beyond the band is read clamped to the band's
             edge, a wrong value, not an error.
+        read_back: as :func:`sample_offsets`; False also makes the grid safe without
+            checking it first.
 
     Returns:
         ``(B, S, C, h, W)``, as :func:`sample_offsets`.
@@ -348,7 +408,7 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         bound = (reach * sv.abs()).detach().amax()
         return -bound, bound
 
-    lo, hi = _band(rows, start, stop, span, h)
+    lo, hi = _band(rows, start, stop, span, h, read_back)
     base_u, base_v, unit_u, unit_v = _grid_base(start, stop, w, lo, hi, dist)
     su, sv = su * unit_u, sv * unit_v
     if torch.is_grad_enabled() and any(t.requires_grad for t in (dist, su, sv)):
@@ -357,7 +417,7 @@ def sample_lines(image: Tensor, direction: tuple[Tensor, Tensor], dist: Tensor, 
         planes = dist.new_empty((2, *torch.broadcast_shapes(dist.shape, su.shape)))
         torch.addcmul(base_u, dist, su, out=planes[0])
         torch.addcmul(base_v, dist, sv, out=planes[1])
-        safe = reach is not None and _inside_grid_bounds(dist, reach, ((base_u, su), (base_v, sv)))
+        safe = read_back and reach is not None and _inside_grid_bounds(dist, reach, ((base_u, su), (base_v, sv)))
         return _grid_sample_taps(image, planes.movedim(0, -1), lo, hi, fresh=True, safe=safe)
     return _grid_sample_taps(image, grid, lo, hi)
 
@@ -374,7 +434,7 @@ def _inside_grid_bounds(dist: Tensor, reach: Tensor, planes) -> bool:
         dist: ``(B, S, h, W)``; reach: ``(B, 1, h, W)``; planes: ``(base, step)`` per grid
             coordinate, broadcastable to ``reach``.
     """
-    if torch.compiler.is_compiling() or not math.isfinite(float(dist.sum())):  # no read-back in a graph
+    if not math.isfinite(float(dist.sum())):
         return False
     limit = _OFF_IMAGE * (1.0 - 1e-3)
     bounds = (torch.addcmul(base.abs(), reach, step.abs()).amax() for base, step in planes)
@@ -488,9 +548,9 @@ def fused(fn, *args):
 
     A compilation that fails (no C++ compiler on the CPU, no Triton on CUDA, an inductor
     error) warns once per function, naming the error, and ``fn`` runs eager from then on,
-    with the same values. Under autograd a probe compiles one small CPU forward and
-    backward first, since AOTAutograd compiles the backward only when it first runs, too
-    late to fall back.
+    with the same values. Under autograd a probe compiles one small forward and backward
+    first, on the device type of ``args``' first tensor (once per device type), since
+    AOTAutograd compiles the backward only when it first runs, too late to fall back.
 
     Args:
         fn: a module-level function (its compiled form is kept, :func:`compiled`);
@@ -499,7 +559,7 @@ def fused(fn, *args):
     if fn in _eager:
         return fn(*args)
     try:
-        failure = _probe_failure() if torch.is_grad_enabled() else None
+        failure = _probe_failure(_device_type(args)) if torch.is_grad_enabled() else None
         if failure is not None:
             raise failure
         return compiled(fn)(*args)
@@ -512,19 +572,25 @@ def fused(fn, *args):
         return fn(*args)
 
 
-_probe: list = []  # [None] after a working probe, [error] after a failed one
+_probe: dict = {}  # device type -> None after a working probe, the error after a failed one
 
 
-def _probe_failure() -> BaseException | None:
-    """The error of compiling and differentiating ``x * x`` (once per process), or None."""
-    if not _probe:
+def _device_type(args: tuple) -> str:
+    """The device type (``"cpu"``, ``"cuda"``, ...) of the first tensor of ``args``; ``"cpu"`` if none."""
+    return next((a.device.type for a in args if isinstance(a, Tensor)), "cpu")
+
+
+def _probe_failure(device_type: str) -> BaseException | None:
+    """The error of compiling and differentiating ``x * x`` on ``device_type`` (once per
+    process and device type: the CPU's C++ compiler says nothing of CUDA's Triton), or None."""
+    if device_type not in _probe:
         def square(x: Tensor) -> Tensor:
             return x * x
 
         try:
-            x = torch.ones(2, requires_grad=True)
+            x = torch.ones(2, device=device_type, requires_grad=True)
             torch.compile(square, dynamic=False)(x).sum().backward()
-            _probe.append(None)
+            _probe[device_type] = None
         except _compile_errors() as error:
-            _probe.append(error)
-    return _probe[0]
+            _probe[device_type] = error
+    return _probe[device_type]

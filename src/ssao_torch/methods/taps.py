@@ -233,7 +233,8 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             taps = read_levels(image, (h, w), sampling.mip_levels, sampling.mip_offset, u + line[0] * dist,
                                v + line[1] * dist, torch.cat((reach, reach), dim=1), ops)  # (B, T, 2, h, W)
         else:
-            taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px)  # (B, T, 2, h, W)
+            taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px,
+                                read_back=sl.read_back)  # (B, T, 2, h, W)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
         z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
@@ -252,7 +253,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
             whole = torch.floor(offsets)
             nearest = whole + snap_weight(offsets - whole, ops)  # (B, T, h, W, 2)
-            snapped = sample_offsets(full, nearest, rows=(r0, r1))  # (B, T, 2, h, W): level 0
+            snapped = sample_offsets(full, nearest, rows=(r0, r1), read_back=sl.read_back)  # (B, T, 2, h, W): level 0
             zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
