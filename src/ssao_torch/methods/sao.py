@@ -216,7 +216,6 @@ def _tap_sum(c: Tensor, n: Tensor, source: Tensor | None, bias: Tensor, eps: Ten
         ``(B, 1, H, W)``, >= 0.
     """
     h, w = c.shape[-2:]
-    r2 = r * r
     total = torch.zeros_like(c[:, :1])  # (B, 1, H, W)
     for i in range(alpha.shape[0]):
         h_px = alpha[i] * radius_px  # (B, 1, H, W)
@@ -229,13 +228,19 @@ def _tap_sum(c: Tensor, n: Tensor, source: Tensor | None, bias: Tensor, eps: Ten
             q = (weight.permute(1, 0, 2, 3, 4) * taps).sum(dim=1)  # (B, 3, H, W)
         else:
             q = sample_offsets(c, offsets)[:, 0]  # (B, 3, H, W)
-        v = q - c  # (B, 3, H, W)
-        vv = (v * v).sum(dim=1, keepdim=True)  # (B, 1, H, W)
-        vn = (v * n).sum(dim=1, keepdim=True)
-        term = ops.relu(vn - bias, scale=r) * r / (vv + eps)  # (B, 1, H, W), unit-less
-        in_range = ops.step(r2 - vv, scale=r2)
-        total = total + term * in_range * inside.to(c.dtype)
+        total = total + _alchemy_term(q - c, n, bias, eps, r, ops, dim=1) * inside.to(c.dtype)
     return total
+
+
+def _alchemy_term(v: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, ops: Ops, dim: int) -> Tensor:
+    """One tap's range-checked Alchemy term ``max(0, v.n - beta z) R / (v.v + eps R^2)``, 0
+    beyond the radius (unit-less, >= 0); ``v``: the taps' offsets from the pixel's point,
+    with their 3 coordinates along ``dim`` (``(B, 3, H, W)`` or ``(B, S, 3, H, W)``), kept as
+    a size-1 dimension in the result."""
+    vv = (v * v).sum(dim=dim, keepdim=True)
+    vn = (v * n).sum(dim=dim, keepdim=True)
+    term = ops.relu(vn - bias, scale=r) * r / (vv + eps)
+    return term * ops.step(r * r - vv, scale=r * r)
 
 
 def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, radius_px: Tensor, alpha: Tensor,
@@ -248,7 +253,6 @@ def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, r
         ``(B, 1, H, W)``, >= 0.
     """
     h, w = c.shape[-2:]
-    r2 = r * r
     v, u = torch.meshgrid(torch.arange(h, dtype=c.dtype, device=c.device),
                           torch.arange(w, dtype=c.dtype, device=c.device), indexing="ij")
     h_px = alpha.unsqueeze(0) * radius_px  # (B, S, H, W)
@@ -256,12 +260,9 @@ def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, r
     tu, tv = u + du, v + dv  # (B, S, H, W) pixel coordinates
     inside = (tu > -0.5) & (tu < w - 0.5) & (tv > -0.5) & (tv < h - 0.5)  # :func:`on_screen`
     q = read_pixels(c, tu, tv)  # (B, S, 3, H, W)
-    vec = q - c.unsqueeze(1)
-    vv = (vec * vec).sum(dim=2)  # (B, S, H, W)
-    vn = (vec * n.unsqueeze(1)).sum(dim=2)
-    term = ops.relu(vn - bias, scale=r) * r / (vv + eps)
-    in_range = ops.step(r2 - vv, scale=r2)
-    return (term * in_range * inside.to(c.dtype)).sum(dim=1, keepdim=True)
+    term = _alchemy_term(q - c.unsqueeze(1), n.unsqueeze(1), bias.unsqueeze(1), eps.unsqueeze(1), r.unsqueeze(1), ops,
+                         dim=2)  # (B, S, 1, H, W)
+    return (term[:, :, 0] * inside.to(c.dtype)).sum(dim=1, keepdim=True)  # (B, S, H, W) summed over S
 
 
 def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops) -> Tensor:
