@@ -11,7 +11,11 @@ included) have no parameters, so they are computed once per sample (normals reco
 from depth, as the method sees them by default) and cached there in float16, under a name
 that hashes the feature code; only the network is trained: Adam on the mean squared error
 over valid pixels of a random ``CROP`` window per batch, a cosine learning-rate schedule,
-every random draw from ``--seed`` (two runs give the same weights).
+every random draw from ``--seed`` (two runs give the same weights). Half the batches are
+mirrored left to right: the mirror of a view is another valid view (:func:`mirrored`), whose
+features are computed from the mirrored depth and cached like the others, since the features
+are not mirror-symmetric (the kernel's taps and the prior's slices are not), and flipping the
+feature images would show the network inputs that no depth buffer gives.
 
 Writes ``src/ssao_torch/methods/learned_weights.pt``, docs/LEARNED.md and (with matplotlib)
 docs/figures/learned_curve.png; then scores the shipped weights (``--score-only`` does only
@@ -52,37 +56,84 @@ SIZE, RAYS, VAL_RAYS = (128, 160), 64, 128
 CROP = (64, 80)
 
 
-def _features_path(seed: int, rays: int) -> Path:
+def mirrored(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The same views seen in a mirror: the columns reversed and the camera's x axis negated.
+
+    Pixel centres lie at integer coordinates (docs/CONVENTIONS.md), so column ``u`` becomes
+    ``W - 1 - u``: the principal point ``cx`` becomes ``W - 1 - cx`` and the skew changes
+    sign. Every back-projected point is then the original's with ``x`` negated, so the
+    mirrored scene's ray-traced visibility is the original's, flipped (the reference of the
+    mirrored view needs no new tracing).
+
+    Args:
+        depth: ``(..., H, W)`` depth buffer; K: ``(..., 3, 3)`` intrinsics in pixels.
+
+    Returns:
+        ``(depth, K)`` of the mirrored views, the same shapes.
+    """
+    K = K.clone()
+    K[..., 0, 1] = -K[..., 0, 1]
+    K[..., 0, 2] = (depth.shape[-1] - 1) - K[..., 0, 2]
+    return depth.flip(-1), K
+
+
+def _features_path(seed: int, rays: int, mirror: bool) -> Path:
     """Cache file of one sample's features: its name hashes the sample's arguments and the feature code."""
-    code = "".join(inspect.getsource(f) for f in (learned.learned_features, learned.prior_visibility, learned.learned_kernel))
-    key = f"{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{code}".encode()
+    code = "".join(inspect.getsource(f) for f in (learned.learned_features, learned.prior_visibility, learned.learned_kernel,
+                                                   mirrored))
+    key = f"{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{code}".encode()
     return CACHE / f"features-{seed}-{hashlib.sha256(key).hexdigest()[:16]}.pt"
 
 
-def load_split(seeds: range, rays: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def sample_features(depth: torch.Tensor, K: torch.Tensor, radius: float) -> torch.Tensor:
+    """:func:`~ssao_torch.methods.learned.learned_features` of one view (normals reconstructed from depth).
+
+    Args:
+        depth: ``(1, 1, H, W)``; K: ``(3, 3)``; radius: in scene units.
+
+    Returns:
+        ``(1, FEATURES, H, W)`` float32.
+    """
+    with torch.no_grad():
+        return learned_features(build_frame(depth, K.unsqueeze(0)), torch.tensor([radius], dtype=torch.float32))
+
+
+def _cached_features(seed: int, rays: int, mirror: bool, depth: torch.Tensor, K: torch.Tensor, radius: float) -> torch.Tensor:
+    """:func:`sample_features` in float16 (they lie in [-1, 1]), read from or written to the cache."""
+    path = _features_path(seed, rays, mirror)
+    if path.is_file():
+        return torch.load(path, weights_only=True)
+    feats = sample_features(*(mirrored(depth, K) if mirror else (depth, K)), radius).half()
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")  # concurrent runs write their own
+    torch.save(feats, tmp)
+    tmp.replace(path)  # a killed run never leaves a truncated file
+    return feats
+
+
+def load_split(seeds: range, rays: int, mirror: bool = False) -> tuple[torch.Tensor, ...]:
     """Features, reference and valid mask of the samples of ``seeds`` (traced and computed on first use).
 
     Features are kept in float16 (they lie in [-1, 1]) and cached next to the samples.
 
+    Args:
+        seeds: the scenes; rays: reference rays per pixel; mirror: also return the
+            features of the :func:`mirrored` views.
+
     Returns:
-        ``(N, FEATURES, H, W)`` float16 features, ``(N, 1, H, W)`` visibility, ``(N, 1, H, W)`` bool.
+        ``(N, FEATURES, H, W)`` float16 features, ``(N, 1, H, W)`` visibility, ``(N, 1, H, W)``
+        bool; with ``mirror`` then the mirrored views' features (the same shape; their
+        visibility and mask are the first ones flipped left to right).
     """
-    feats, targets, masks = [], [], []
+    feats, mirror_feats, targets, masks = [], [], [], []
     for seed in seeds:
         s = generated_sample(seed, *SIZE, rays=rays, cache_dir=CACHE)
-        path = _features_path(seed, rays)
-        if path.is_file():
-            feats.append(torch.load(path, weights_only=True))
-        else:
-            frame = build_frame(s.depth, s.K.unsqueeze(0))
-            with torch.no_grad():
-                feats.append(learned_features(frame, torch.tensor([s.radius], dtype=torch.float32)).half())
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")  # concurrent runs write their own
-            torch.save(feats[-1], tmp)
-            tmp.replace(path)  # a killed run never leaves a truncated file
+        feats.append(_cached_features(seed, rays, False, s.depth, s.K, s.radius))
+        if mirror:
+            mirror_feats.append(_cached_features(seed, rays, True, s.depth, s.K, s.radius))
         targets.append(s.visibility)
         masks.append(valid_mask(s.depth))
-    return torch.cat(feats), torch.cat(targets), torch.cat(masks)
+    split = (torch.cat(feats), torch.cat(targets), torch.cat(masks))
+    return (*split, torch.cat(mirror_feats)) if mirror else split
 
 
 def psnr(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> float:
@@ -100,7 +151,7 @@ def evaluate(net: LearnedNet, feats, targets, masks) -> float:
 def train(args) -> dict:
     torch.manual_seed(args.seed)
     t0 = time.perf_counter()
-    train_x, train_y, train_m = load_split(TRAIN_SEEDS[:args.train], RAYS)
+    train_x, train_y, train_m, mirror_x = load_split(TRAIN_SEEDS[:args.train], RAYS, mirror=True)
     val_x, val_y, val_m = load_split(VAL_SEEDS, VAL_RAYS)
     data_s = time.perf_counter() - t0
     net = LearnedNet()
@@ -119,10 +170,10 @@ def train(args) -> dict:
             top = int(torch.randint(SIZE[0] - CROP[0] + 1, (), generator=g))
             left = int(torch.randint(SIZE[1] - CROP[1] + 1, (), generator=g))
             window = (slice(None), slice(None), slice(top, top + CROP[0]), slice(left, left + CROP[1]))
-            x, y, m = train_x[idx][window].float(), train_y[idx][window], train_m[idx][window]
-            # random flips keep the features' meaning (they are per-pixel, except the 3 x 3 layer's context)
-            if torch.rand((), generator=g) < 0.5:
-                x, y, m = x.flip(-1), y.flip(-1), m.flip(-1)
+            x, y, m = train_x[idx], train_y[idx], train_m[idx]
+            if torch.rand((), generator=g) < 0.5:  # the mirrored views (see the module docstring)
+                x, y, m = mirror_x[idx], y.flip(-1), m.flip(-1)
+            x, y, m = x[window].float(), y[window], m[window]
             loss = ((net(x) - y) ** 2 * m).sum() / m.sum().clamp_min(1)
             opt.zero_grad()
             loss.backward()
@@ -156,7 +207,8 @@ def write_report(args, result: dict) -> None:
         "",
         f"- training: {result['n_train']} generated scenes, seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.start + result['n_train'] - 1} "
         f"of `ssao_torch.truth.generator.generated_sample`, {SIZE[0]} x {SIZE[1]} pixels, {RAYS} rays per pixel; "
-        f"each batch is a random {CROP[0]} x {CROP[1]} window of its images;",
+        f"each batch is a random {CROP[0]} x {CROP[1]} window of its images, and half the batches are the mirrored "
+        "views (`mirrored`: columns reversed, features computed from the mirrored depth);",
         f"- validation (picks the epoch): {result['n_val']} generated scenes, seeds {VAL_SEEDS.start}..{VAL_SEEDS.stop - 1}, "
         f"same size, {VAL_RAYS} rays per pixel (whole images);",
         "- no built-in or held-out scene is used for training or model selection.",
@@ -276,8 +328,8 @@ def score() -> None:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=8)
-    parser.add_argument("--train", type=int, default=300, help="training scenes (from the first seed)")
+    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--train", type=int, default=400, help="training scenes (from the first seed)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
