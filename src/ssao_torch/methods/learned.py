@@ -82,9 +82,11 @@ __all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_featu
 SAMPLES = 16
 #: features per pixel: three per sample, the normal, the cosine to the eye, and the prior's visibility
 FEATURES = 3 * SAMPLES + 5
-#: the hand-made prior (:func:`prior_visibility`): ``gtao`` at this quality, soft at its default
-#: temperature (smooth in depth, K and radius), blurred as ``gtao``'s default denoise blurs it
-PRIOR = GTAOSettings(quality="balanced")
+#: the hand-made prior (:func:`prior_visibility`): ``gtao`` at this quality (its default, the
+#: most accurate preset; the method's time at 512 x 512 against ``gtao``'s is in docs/LEARNED.md),
+#: soft at its default temperature (smooth in depth, K and radius), blurred as ``gtao``'s
+#: default denoise blurs it
+PRIOR = GTAOSettings(quality="accurate")
 #: the prior's occlusion is clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]`` before its logit
 PRIOR_MARGIN = 0.01
 #: the sigmoid is stretched to ``(-STRETCH, 1 + STRETCH)`` before the clamp to [0, 1]
