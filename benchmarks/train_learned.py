@@ -21,7 +21,7 @@ Writes ``src/ssao_torch/methods/learned_weights.pt``, docs/LEARNED.md and (with 
 docs/figures/learned_curve.png; then scores the shipped weights (``--score-only`` does only
 this, rewriting the report's last section): the harness's PSNR against the ray tracer on the
 built-in and held-out scenes at 192 x 256, next to ``gtao``, and the time of one call at
-512 x 512 on one thread against ``gtao``'s default.
+512 x 512 on one thread (CPU time) against ``gtao``'s default.
 """
 
 from __future__ import annotations
@@ -255,8 +255,13 @@ SCORE_HEADING = "## Scores"
 COMPARED = ("gtao", "hemisphere")
 
 
-def _time_at_512(method: str, repeats: int = 3) -> float:
-    """Least wall time (ms) of :func:`ssao_torch.ssao` at 512 x 512 on the first built-in scene, one thread."""
+def _time_at_512(methods: tuple[str, ...], repeats: int = 3) -> dict[str, float]:
+    """Least CPU time (ms) of one :func:`ssao_torch.ssao` call at 512 x 512 on the first built-in scene, one thread.
+
+    The process's CPU time (:func:`time.process_time`), not wall time: on one thread it is the
+    call's compute time, which the other processes of a shared machine do not inflate; the
+    methods alternate, so a change of the machine's state reaches them alike.
+    """
     from ssao_torch import ssao
     from ssao_torch.truth.scenes import SCENES, load_scene, scene_views
 
@@ -264,16 +269,17 @@ def _time_at_512(method: str, repeats: int = 3) -> float:
     depth, K, _ = scene_views(scene, 512, 512)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    best = dict.fromkeys(methods, math.inf)
     try:
-        best = math.inf
         with torch.no_grad():
             for _ in range(repeats):
-                t0 = time.perf_counter()
-                ssao(depth, K, method=method, radius=scene.radius)
-                best = min(best, time.perf_counter() - t0)
+                for method in methods:
+                    t0 = time.process_time()
+                    ssao(depth, K, method=method, radius=scene.radius)
+                    best[method] = min(best[method], time.process_time() - t0)
     finally:
         torch.set_num_threads(threads)
-    return 1e3 * best
+    return {m: 1e3 * t for m, t in best.items()}
 
 
 def score() -> None:
@@ -314,9 +320,9 @@ def score() -> None:
         means = [sum(r.scores[(m, RAY_TRACED)].psnr for r in results.scenes) / len(results.scenes) for m in methods]
         lines.append(f"| {title} | " + " | ".join(f"{v:.2f}" for v in means) + " |")
     lines.append("")
-    times = {m: _time_at_512(m) for m in ("learned", "gtao")}
+    times = _time_at_512(("learned", "gtao"))
     lines += ["### Time", "",
-              "Least of 3 calls at 512 x 512 on one thread (the first built-in scene), in the same run: "
+              "Least CPU time of 3 calls at 512 x 512 on one thread (the first built-in scene), alternating, in the same run: "
               + ", ".join(f"`{m}` {t:.0f} ms" for m, t in times.items())
               + f" (ratio {times['learned'] / times['gtao']:.2f}).", ""]
     text = REPORT.read_text() if REPORT.is_file() else ""
@@ -328,7 +334,7 @@ def score() -> None:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--epochs", type=int, default=14)
     parser.add_argument("--train", type=int, default=400, help="training scenes (from the first seed)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=2e-3)
