@@ -163,10 +163,6 @@ KNOWN_MISS_GRAZING = pytest.mark.xfail(strict=True, reason=(
     "built-in 'grazing': gtao's default steps under-sample the ridged floor, the dense row "
     "closes the gap; more steps by default lose on the means (docs/ACCURACY.md, 'gtao against "
     "the height field'; docs/TUNING.md)"))
-KNOWN_MISS_TIME = pytest.mark.xfail(strict=True, reason=(
-    "bitmask, the most accurate on the built-in scenes, costs more than 5x gtao at their "
-    "defaults (docs/TUNING.md); its cheaper 4 x 4 point loses accuracy and its height-field "
-    "target"))
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=KNOWN_MISS_GRAZING) if n == "ACCURACY.md" else n
@@ -186,18 +182,34 @@ def _summary_ms(text: str) -> dict[str, float]:
     return {m: float(cells[7]) for m, cells in _table(text, "method").items()}
 
 
-@KNOWN_MISS_TIME
+def _time_ratio(method: str, ms: dict[str, float]) -> tuple[float, str]:
+    """``method``'s time at 512 x 512 over gtao's default and where it is read: docs/TUNING.md's
+    summary, or for ``learned`` (which the sweep does not cover) docs/LEARNED.md's own ratio."""
+    if method in ms:
+        return ms[method] / ms["gtao"], f"{ms[method]:.0f} ms against gtao {ms['gtao']:.0f} ms"
+    assert method == "learned", f"no time of {method} at 512 x 512 in docs/TUNING.md"
+    line = next(s for s in (DOCS / "LEARNED.md").read_text().splitlines() if "at 512 x 512" in s and "(ratio " in s)
+    return float(line.split("(ratio ")[1].split(")")[0]), line
+
+
+def test_learned_at_most_twice_gtao():
+    """``learned`` (gtao's default as its prior, plus its kernel and network) at most twice
+    gtao's default time at 512 x 512, in docs/LEARNED.md's run."""
+    ratio, where = _time_ratio("learned", {})
+    assert 0.0 < ratio <= 2.0, where
+
+
 def test_the_most_accurate_default_at_most_five_times_gtao():
     """The most accurate method (mean PSNR against the ray tracer, built-in and held-out
-    reports each) at its default, against gtao's default, at 512 x 512 (docs/TUNING.md)."""
+    reports each) at its default, against gtao's default, at 512 x 512 (docs/TUNING.md,
+    docs/LEARNED.md)."""
     ms = _summary_ms((DOCS / "TUNING.md").read_text())
     over = {}
     for name in TARGET_REPORTS:
         means = {m: float(cells[-1]) for m, cells in _table((DOCS / name).read_text(), "PSNR vs ray-traced").items()
                  if m in METHODS}
         best = max(means, key=means.get)
-        ratio = ms[best] / ms["gtao"]
+        ratio, where = _time_ratio(best, ms)
         if ratio > MAX_TIME_RATIO:
-            over[name] = (f"{best} ({means[best]} dB) {ms[best]:.0f} ms against gtao {ms['gtao']:.0f} ms: "
-                          f"{ratio:.2f}x")
+            over[name] = f"{best} ({means[best]} dB) {where}: {ratio:.2f}x"
     assert not over, f"the most accurate default over {MAX_TIME_RATIO:g}x gtao's time at 512 x 512: {over}"
