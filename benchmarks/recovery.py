@@ -12,13 +12,16 @@ ratio (start / end; >= 2 is the bar). Then the gradient quality
 (:mod:`benchmarks.recovery_gradients`) and a diagnosis: the same bump with one setting
 changed at a time (denoise, temperature, directions or slices, sample count).
 
-``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace, multi);
+``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace, multi,
+pinning);
 the committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
 (variants), docs/RECOVERY_OPTIMISER.md (optimiser), docs/RECOVERY_LINE.md (line) and
 docs/RECOVERY_NULLSPACE.md (nullspace: whether the loss pins the height at all,
 :mod:`benchmarks.recovery_nullspace`) and docs/RECOVERY_MULTI.md (multi: targets at several
 radii and an edge-preserving prior, :mod:`benchmarks.recovery_multi`; ``--sections multi``
-alone writes there by default), each headed by the command that wrote it.
+alone writes there by default) and docs/RECOVERY_PINNING.md (pinning: where the height
+information lives and whether a larger radius adds it, :mod:`benchmarks.recovery_pinning`;
+``--sections pinning`` alone writes there by default), each headed by the command that wrote it.
 
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
@@ -43,8 +46,9 @@ from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
-from .recovery_multi import CONFIGS, multi_md, multi_recover
+from .recovery_multi import CONFIGS, FIT_COLUMNS, fit_row, multi_md, multi_recover
 from .recovery_nullspace import descend, near_truth_loss
+from .recovery_pinning import BOUNDED, PINNING_CONFIGS, RADII, loss_shares, pinning_md, screen_radius
 
 __all__ = ["Plan", "full_plan", "quick_plan", "run", "main"]
 
@@ -68,7 +72,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
 NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
-SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace", "multi")
+SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace", "multi", "pinning")
 #: methods whose multi section runs every configuration (the rest: the first and the last)
 MULTI_FULL = ("auerbach", "crytek", "learned")
 LINE = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)  # fractions of the shape's height
@@ -93,6 +97,7 @@ class Plan:
     multi_shapes: tuple[str, ...] = ("bump", "box")
     multi_iterations: int = 30
     multi_slow_iterations: int = 10
+    pinning_methods: tuple[str, ...] = ("gtao",)  # the methods of the pinning section's recoveries
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -107,7 +112,7 @@ def quick_plan() -> Plan:
                 slow_shapes=("bump",), slow_iterations=3, blob_count=3,
                 variants={"gtao": ({"denoise": 0},)}, variant_iterations=4,
                 optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3, nullspace_iterations=3,
-                multi_shapes=("box",), multi_iterations=3, multi_slow_iterations=2)
+                multi_shapes=("box",), multi_iterations=3, multi_slow_iterations=2, pinning_methods=("auerbach",))
 
 
 def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
@@ -148,6 +153,7 @@ def run(plan: Plan) -> dict[str, list]:
     cases = {s: make_case(s, h, w) for s in SHAPES
              if s in plan.shapes or s in plan.slow_shapes or s in plan.multi_shapes}
     rows: dict[str, list] = {name: [] for name in SECTIONS}
+    rows["pinning_shares"] = []
     for method in plan.methods:
         slow = method in SLOW
         if "recovery" not in plan.sections:
@@ -231,7 +237,34 @@ def run(plan: Plan) -> dict[str, list]:
                     rows["multi"].append((method, shape, name, iters, r))
                     _log(f"{method:10s} {shape:5s} {name:28s} x{r['ratio']:.2f} sat {r['saturated']:.2f} "
                          f"[{time.perf_counter() - t:.0f} s]")
+    if "pinning" in plan.sections:
+        _pinning(plan, cases, rows)
     return rows
+
+
+def _pinning(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
+    """The pinning section's rows (:mod:`benchmarks.recovery_pinning`), appended to ``rows``."""
+    for method in plan.methods:
+        for shape in plan.multi_shapes:
+            for radius, fraction in RADII:
+                if fraction is not None and method not in BOUNDED:
+                    continue  # the setting does not exist for the method
+                settings = {} if fraction is None else {"max_radius_fraction": fraction}
+                r = loss_shares(cases[shape], method, radius, **settings)
+                px = f"{screen_radius(cases[shape], radius, fraction or 0.5):.0f}" if method in BOUNDED else "-"
+                label = f"{radius:g}" + (f", max_radius_fraction {fraction:g}" if fraction is not None else "")
+                rows["pinning_shares"].append((method, shape, label, px, r))
+                _log(f"{method:10s} {shape:5s} r={label} {r}")
+    for method in (m for m in plan.pinning_methods if m in plan.methods):
+        iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
+        for shape in plan.multi_shapes:
+            for name, radii, optimiser, settings, times in PINNING_CONFIGS:
+                if settings and method not in BOUNDED:
+                    continue
+                t = time.perf_counter()
+                r = multi_recover(cases[shape], method, radii, iters * times, optimiser, **settings)
+                rows["pinning"].append((method, shape, name, iters * times, r))
+                _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} [{time.perf_counter() - t:.0f} s]")
 
 
 def _section(title: str, intro: str | None, columns: list[str]) -> list[str]:
@@ -346,17 +379,15 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         out += ["", f"Plan: {plan.multi_iterations} iterations per run ({plan.multi_slow_iterations} for "
                 f"{', '.join(SLOW)}) on {', '.join(plan.multi_shapes)}; every configuration for "
                 f"{', '.join(m for m in plan.methods if m in MULTI_FULL)}, the first and the last for the others."]
+    if rows["pinning_shares"] or rows["pinning"]:
+        out += pinning_md(rows["pinning_shares"], rows["pinning"], _section)
     if rows["optimiser"]:
         out += _section("Optimiser choices",
                         "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
                         "arguments changed (`scale`: the unknown depth change lives on a grid that many times "
                         "coarser, bilinearly upsampled).",
-                        ["method", "shape", "recover_depth arguments", "iterations", "loss start", "loss end",
-                         "err start", "err end", "ratio"])
-        for method, shape, choice, iters, r in rows["optimiser"]:
-            mark = "**" if r["ratio"] >= 2 else ""
-            out.append(f"| {method} | {shape} | {choice} | {iters} | {r['loss0']:.2e} | {r['loss1']:.2e} | "
-                       f"{r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |")
+                        ["method", "shape", "recover_depth arguments", "iterations", *FIT_COLUMNS])
+        out += [fit_row(row[:4], row[4]) for row in rows["optimiser"]]
     return "\n".join(out) + "\n"
 
 
@@ -387,7 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(plan)
     command = "python -m benchmarks.recovery" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     text = markdown(rows, plan, command.strip(), time.perf_counter() - t)
-    default = _REPO / "docs" / ("RECOVERY_MULTI.md" if sections == ("multi",) else "RECOVERY.md")
+    own = {("multi",): "RECOVERY_MULTI.md", ("pinning",): "RECOVERY_PINNING.md"}
+    default = _REPO / "docs" / own.get(sections, "RECOVERY.md")
     out = args.out if args.out is not None else (None if args.quick else default)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from ssao_torch.inverse import recover_depth, visibility_loss
 
 from .recovery_cases import Case, footprint_error
 
-__all__ = ["SATURATED", "CONFIGS", "multi_recover", "multi_md"]
+__all__ = ["SATURATED", "CONFIGS", "multi_recover", "multi_md", "fit_row", "FIT_COLUMNS"]
 
 #: visibility at or above which a pixel counts as unoccluded (its target carries no height)
 SATURATED = 0.999
@@ -38,8 +38,11 @@ CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any]], ...] = (
 
 
 def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations: int,
-                  optimiser: dict[str, Any]) -> dict[str, float]:
+                  optimiser: dict[str, Any], **settings: Any) -> dict[str, float]:
     """One fit from ``case.half`` to the true shape's soft images at ``radii``.
+
+    ``optimiser`` holds :func:`recover_depth`'s own arguments, ``settings`` the method's
+    (the targets are rendered with them too).
 
     Returns:
         ``loss0``, ``loss1`` (the mean per-radius loss at the start and of the result),
@@ -47,17 +50,31 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
         and ``saturated`` (the fraction of the footprint unoccluded at every radius).
     """
     with torch.no_grad():
-        targets = [ssao(case.true, case.K, method=method, radius=r, soft=True) for r in radii]  # (1, 1, H, W) each
+        targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings)
+                   for r in radii]  # (1, 1, H, W) each
     out = recover_depth(targets, case.half, case.K, method=method, radius=radii, iterations=iterations,
-                        free=case.free, **optimiser)
+                        free=case.free, **optimiser, **settings)
     valid = valid_mask(case.half)
     with torch.no_grad():
-        end = sum(float(visibility_loss(ssao(out.depth, case.K, method=method, radius=r, soft=True), t, valid))
+        end = sum(float(visibility_loss(ssao(out.depth, case.K, method=method, radius=r, soft=True, **settings),
+                                        t, valid))
                   for r, t in zip(radii, targets)) / len(radii)
         bright = torch.stack([t >= SATURATED for t in targets]).all(dim=0)  # (1, 1, H, W)
     e0, e1 = footprint_error(case.half, case), footprint_error(out.depth, case)
     return {"loss0": float(out.data_losses[0]), "loss1": end, "err0": e0, "err1": e1,
             "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean())}
+
+
+#: the columns :func:`fit_row` writes after its leading cells
+FIT_COLUMNS = ("loss start", "loss end", "err start", "err end", "ratio")
+
+
+def fit_row(cells: tuple, r: dict[str, float], extra: str = "") -> str:
+    """A recovery table's row: the leading ``cells``, then loss start and end, footprint error
+    start and end and the ratio (bold where it reaches the bar of 2), then ``extra``."""
+    mark = "**" if r["ratio"] >= 2 else ""
+    return ("| " + " | ".join(str(c) for c in cells) + f" | {r['loss0']:.2e} | {r['loss1']:.2e} | "
+            f"{r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |" + extra)
 
 
 def multi_md(rows: list, section: Any) -> list[str]:
@@ -69,12 +86,9 @@ def multi_md(rows: list, section: Any) -> list[str]:
                   "footprint) and `scale=2, lr=0.01` where named. loss = the mean per-radius soft loss. "
                   f"saturated = the fraction of the footprint whose target is >= {SATURATED} at every radius "
                   "(there the image does not depend on the height).",
-                  ["method", "shape", "configuration", "iterations", "loss start", "loss end", "err start",
-                   "err end", "ratio", "saturated"])
+                  ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, "saturated"])
     for method, shape, name, iters, r in rows:
-        mark = "**" if r["ratio"] >= 2 else ""
-        out.append(f"| {method} | {shape} | {name} | {iters} | {r['loss0']:.2e} | {r['loss1']:.2e} | "
-                   f"{r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} | {r['saturated']:.2f} |")
+        out.append(fit_row((method, shape, name, iters), r, f" {r['saturated']:.2f} |"))
     best: dict[str, int] = {}
     for method, _, _, _, r in rows:
         best[method] = best.get(method, 0) + (r["ratio"] >= 2)
