@@ -97,7 +97,8 @@ class Plan:
     multi_shapes: tuple[str, ...] = ("bump", "box")
     multi_iterations: int = 30
     multi_slow_iterations: int = 10
-    pinning_methods: tuple[str, ...] = ("gtao",)  # the methods of the pinning section's recoveries
+    #: the methods of the pinning section's recoveries: those that read normals
+    pinning_methods: tuple[str, ...] = ("hemisphere", "hbao", "sao", "gtao", "bitmask", "learned")
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -258,8 +259,8 @@ def _pinning(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
     for method in (m for m in plan.pinning_methods if m in plan.methods):
         iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
         for shape in plan.multi_shapes:
-            for name, radii, optimiser, settings, times in PINNING_CONFIGS:
-                if settings and method not in BOUNDED:
+            for name, radii, optimiser, settings, times, only in PINNING_CONFIGS:
+                if only is not None and method not in only:
                     continue
                 t = time.perf_counter()
                 r = multi_recover(cases[shape], method, radii, iters * times, optimiser, **settings)

@@ -19,6 +19,7 @@ import torch
 from ssao_torch import ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, visibility_loss
+from ssao_torch.inverse.priors import pixel_footprint, prior_energy
 
 from .recovery_cases import Case, footprint_error
 
@@ -46,8 +47,14 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
 
     Returns:
         ``loss0``, ``loss1`` (the mean per-radius loss at the start and of the result),
-        ``err0``, ``err1``, ``ratio`` (footprint error at the start, the end, start / end)
-        and ``saturated`` (the fraction of the footprint unoccluded at every radius).
+        ``err0``, ``err1``, ``ratio`` (footprint error at the start, the end, start / end),
+        ``saturated`` (the fraction of the footprint unoccluded at every radius), ``height``
+        (the recovered offset from the plane summed over the footprint, over the true one's:
+        0.5 at the start, 1 at the truth) and ``behind`` (the largest ``depth - true`` over the
+        free pixels, scene units: how far the fit pushed a surface behind the truth),
+        ``objective`` and ``objective_true`` (data + smoothness * prior of the result and of
+        the true depth, whose data term is 0: where the first is the lower, the objective
+        ranks the result above the truth).
     """
     with torch.no_grad():
         targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings)
@@ -60,9 +67,16 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
                                         t, valid))
                   for r, t in zip(radii, targets)) / len(radii)
         bright = torch.stack([t >= SATURATED for t in targets]).all(dim=0)  # (1, 1, H, W)
+        weight, delta = float(optimiser.get("smoothness", 1.0)), pixel_footprint(case.half, valid, case.K)
+        prior = [weight * float(prior_energy(optimiser.get("prior", "thin_plate"), d, valid, delta))
+                 for d in (out.depth, case.true)]
     e0, e1 = footprint_error(case.half, case), footprint_error(out.depth, case)
+    offset, true_offset = (case.plane - out.depth)[case.footprint], (case.plane - case.true)[case.footprint]
     return {"loss0": float(out.data_losses[0]), "loss1": end, "err0": e0, "err1": e1,
-            "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean())}
+            "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean()),
+            "height": float(offset.sum() / true_offset.sum()),
+            "behind": float((out.depth - case.true)[case.free].max()),
+            "objective": end + prior[0], "objective_true": prior[1]}
 
 
 #: the columns :func:`fit_row` writes after its leading cells

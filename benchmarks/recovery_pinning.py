@@ -14,9 +14,14 @@ Two tables.
   read from the concave foot and the plane around it.
 * **A larger radius in the recovery.** :func:`~ssao_torch.inverse.recover_depth` from half
   the shape with the configurations of :data:`PINNING_CONFIGS`: the best multi-radius
-  configuration of docs/RECOVERY_MULTI.md with a radius of 2 added (the screen search
-  radius bound ``max_radius_fraction`` raised so that radius 2 is not cut), and that
-  configuration with twice the iterations.
+  configuration of docs/RECOVERY_MULTI.md, the same with a radius of 2 added (the screen
+  search radius bound ``max_radius_fraction`` raised so that radius 2 is not cut), with
+  twice the iterations, and with a lighter prior (``smoothness`` 0.3 and 0.1): at weight 1
+  the prior of a sharp box can outweigh the whole data term at the half start, so that the
+  objective ranks a rounded box below the true one. Besides the errors each row gives the
+  recovered height (the offset from the plane over the footprint, over the truth's) and how
+  far the fit pushed a surface behind the truth (a trench dug around the shape deepens its
+  foot's occlusion as raising the shape would).
 
 The screen search radius of ``"gtao"`` and ``"bitmask"`` is ``radius * fx / z`` pixels, at
 most ``max_radius_fraction`` (default 0.5) of the larger image side
@@ -46,12 +51,18 @@ RADII: tuple[tuple[float, float | None], ...] = ((0.25, None), (0.5, None), (1.0
 REGIONS = ("convex", "concave", "flat inside", "outside")
 
 _MULTI = {"prior": "huber", "scale": 2, "lr": 0.01}
-#: (name, radii, recover_depth arguments, method settings, iteration multiplier)
-#: (docs/RECOVERY_MULTI.md holds the same configuration at 1x iterations and without radius 2;
-#: radius 2 at the default bound is left out: its screen radius is cut to about radius 1's)
-PINNING_CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any], dict[str, Any], int], ...] = (
-    ("+ radius 2, max_radius_fraction 2", (0.25, 0.5, 1.0, 2.0), _MULTI, {"max_radius_fraction": 2.0}, 1),
-    ("three radii, huber, scale 2, 2x iterations", (0.25, 0.5, 1.0), _MULTI, {}, 2),
+#: (name, radii, recover_depth arguments, method settings, iteration multiplier, methods or
+#: None for all): docs/RECOVERY_MULTI.md holds the first configuration as it is there; radius 2
+#: at the default bound is left out (its screen radius is cut to about radius 1's)
+PINNING_CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any], dict[str, Any], int, tuple[str, ...] | None],
+                       ...] = (
+    ("three radii, huber, scale 2", (0.25, 0.5, 1.0), _MULTI, {}, 1, None),
+    ("+ radius 2, max_radius_fraction 2", (0.25, 0.5, 1.0, 2.0), _MULTI, {"max_radius_fraction": 2.0}, 1,
+     ("gtao",)),
+    ("three radii, huber, scale 2, 2x iterations", (0.25, 0.5, 1.0), _MULTI, {}, 2, ("gtao",)),
+    ("three radii, huber, scale 2, smoothness 0.3", (0.25, 0.5, 1.0), {**_MULTI, "smoothness": 0.3}, {}, 1,
+     ("gtao",)),
+    ("three radii, huber, scale 2, smoothness 0.1", (0.25, 0.5, 1.0), {**_MULTI, "smoothness": 0.1}, {}, 1, None),
 )
 
 #: methods whose settings have ``max_radius_fraction`` (the slice methods)
@@ -117,7 +128,14 @@ def pinning_md(shares: list, recoveries: list, section: Any) -> list[str]:
         out += section("A larger radius in the recovery",
                        "From half the shape, soft mode, `recover_depth` with the configuration named "
                        "(`prior='huber', scale=2, lr=0.01` throughout; the radii of each row). loss = the "
-                       "mean per-radius soft loss.",
-                       ["method", "shape", "configuration", "iterations", *FIT_COLUMNS])
-        out += [fit_row(row[:4], row[4]) for row in recoveries]
+                       "mean per-radius soft loss. height = the recovered offset from the plane summed over "
+                       "the footprint over the true one's (0.50 at the start, 1 at the truth); behind = the "
+                       "largest depth - true over the free pixels (scene units; a pixel is 2 / fx wide at z = 2): how "
+                       "far the fit pushed a surface behind the truth, e.g. a trench around the shape. objective = "
+                       "data + smoothness * prior, of the result and of the true depth (whose data term is 0): "
+                       "where the result's is the lower, the objective itself ranks it above the truth.",
+                       ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, "height",
+                        "behind", "objective end", "objective of the truth"])
+        out += [fit_row(row, r, f" {r['height']:.2f} | {r['behind']:.3f} | {r['objective']:.2e} | "
+                               f"{r['objective_true']:.2e} |") for *row, r in recoveries]
     return out

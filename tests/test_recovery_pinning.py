@@ -51,4 +51,5 @@ def test_pinning_section_writes_its_own_report(tmp_path):
     assert recovery.main(["--quick", "--methods", "auerbach", "--sections", "pinning", "--out", str(out)]) == 0
     text = out.read_text()
     assert "## Where the height information lives" in text and "## A larger radius in the recovery" in text
-    assert "| auerbach | box | 0.5 | - |" in text and "| auerbach | box | three radii, huber, scale 2, 2x iterations | 6 |" in text
+    assert "| auerbach | box | 0.5 | - |" in text
+    assert "| auerbach | box | three radii, huber, scale 2, smoothness 0.1 | 3 |" in text

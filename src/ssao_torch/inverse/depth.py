@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from ..api import ssao
 from ..camera import valid_mask
-from .priors import PRIORS, prior_energy
+from .priors import PRIORS, pixel_footprint, prior_energy
 from .targets import paired_targets
 
 __all__ = ["DepthRecovery", "recover_depth", "visibility_loss", "DepthRefiner"]
@@ -146,7 +146,7 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     free = free & valid
     base = init_depth.detach()
     b, _, h, w = base.shape
-    footprint = _pixel_footprint(base, valid, K)
+    footprint = pixel_footprint(base, valid, K)
     delta = base.new_zeros(b, 1, -(-h // scale), -(-w // scale)).requires_grad_(True)  # (B, 1, H/s, W/s)
     optimizer = torch.optim.Adam([delta], lr=float(lr))
     losses, data_losses = [], []
@@ -162,12 +162,6 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
         data_losses.append(data.detach())
     depth = torch.where(free, base + _upsample(delta.detach(), h, w), base)
     return DepthRecovery(depth=depth, losses=torch.stack(losses), data_losses=torch.stack(data_losses))
-
-
-def _pixel_footprint(depth: Tensor, valid: Tensor, K: Tensor) -> Tensor:
-    """``()`` the width of a pixel at the mean valid depth, mean depth / mean fx (scene units)."""
-    mean = torch.where(valid, depth, torch.zeros_like(depth)).sum() / valid.sum().clamp_min(1)
-    return mean / K[..., 0, 0].to(depth).mean()
 
 
 def _upsample(delta: Tensor, h: int, w: int) -> Tensor:

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["PRIORS", "laplacian", "smoothness_energy", "huber_energy", "prior_energy"]
+__all__ = ["PRIORS", "laplacian", "smoothness_energy", "huber_energy", "prior_energy", "pixel_footprint"]
 
 #: the names :func:`prior_energy` accepts
 PRIORS = ("thin_plate", "huber")
@@ -89,6 +89,25 @@ def huber_energy(depth: Tensor, valid: Tensor, delta: float | Tensor) -> Tensor:
     a = lap.abs()
     pen = torch.where(a <= delta, lap * lap, 2.0 * delta * a - delta * delta)  # (B, 1, H-2, W-2)
     return torch.where(inside, pen, torch.zeros_like(pen)).sum() / inside.sum().clamp_min(1)
+
+
+def pixel_footprint(depth: Tensor, valid: Tensor, K: Tensor) -> Tensor:
+    """The width of a pixel at the mean valid depth: mean valid depth / mean fx (Huber's ``delta``).
+
+    Args:
+        depth: ``(B, 1, H, W)`` depth; valid: ``(B, 1, H, W)`` bool; K: ``(B, 3, 3)`` or
+            ``(3, 3)`` intrinsics in pixels.
+
+    Returns:
+        ``()`` scene units.
+
+    Example:
+        >>> K = torch.tensor([[50.0, 0.0, 4.0], [0.0, 50.0, 4.0], [0.0, 0.0, 1.0]])
+        >>> round(float(pixel_footprint(torch.full((1, 1, 8, 8), 2.0), torch.ones(1, 1, 8, 8, dtype=torch.bool), K)), 6)
+        0.04
+    """
+    mean = torch.where(valid, depth, torch.zeros_like(depth)).sum() / valid.sum().clamp_min(1)
+    return mean / K[..., 0, 0].to(depth).mean()
 
 
 def prior_energy(name: str, depth: Tensor, valid: Tensor, footprint: float | Tensor) -> Tensor:
