@@ -50,8 +50,9 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
         ``err0``, ``err1``, ``ratio`` (footprint error at the start, the end, start / end),
         ``saturated`` (the fraction of the footprint unoccluded at every radius), ``height``
         (the recovered offset from the plane summed over the footprint, over the true one's:
-        0.5 at the start, 1 at the truth) and ``behind`` (the largest ``depth - true`` over the
-        free pixels, scene units: how far the fit pushed a surface behind the truth),
+        0.5 at the start, 1 at the truth), ``behind`` (the largest ``depth - max(true, plane)``
+        over the free pixels, scene units: how far the fit dug a surface behind both the truth
+        and the plane, a trench),
         ``objective`` and ``objective_true`` (data + smoothness * prior of the result and of
         the true depth, whose data term is 0: where the first is the lower, the objective
         ranks the result above the truth).
@@ -75,7 +76,7 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
     return {"loss0": float(out.data_losses[0]), "loss1": end, "err0": e0, "err1": e1,
             "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean()),
             "height": float(offset.sum() / true_offset.sum()),
-            "behind": float((out.depth - case.true)[case.free].max()),
+            "behind": float((out.depth - torch.maximum(case.true, case.plane))[case.free].max()),
             "objective": end + prior[0], "objective_true": prior[1]}
 
 

@@ -19,9 +19,13 @@ Two tables.
   twice the iterations, and with a lighter prior (``smoothness`` 0.3 and 0.1): at weight 1
   the prior of a sharp box can outweigh the whole data term at the half start, so that the
   objective ranks a rounded box below the true one. Besides the errors each row gives the
-  recovered height (the offset from the plane over the footprint, over the truth's) and how
-  far the fit pushed a surface behind the truth (a trench dug around the shape deepens its
-  foot's occlusion as raising the shape would).
+  recovered height (the offset from the plane over the footprint, over the truth's), how far
+  the fit dug a surface behind both the truth and the plane (a trench around the shape
+  deepens its foot's occlusion as raising the shape would), and the objective of the result
+  beside the truth's.
+
+``hbao`` and ``bitmask`` cost minutes per recovery here; the committed report leaves them
+out with ``--methods`` (their rows at smoothness 1 are in docs/RECOVERY_MULTI.md).
 
 The screen search radius of ``"gtao"`` and ``"bitmask"`` is ``radius * fx / z`` pixels, at
 most ``max_radius_fraction`` (default 0.5) of the larger image side
@@ -130,8 +134,9 @@ def pinning_md(shares: list, recoveries: list, section: Any) -> list[str]:
                        "(`prior='huber', scale=2, lr=0.01` throughout; the radii of each row). loss = the "
                        "mean per-radius soft loss. height = the recovered offset from the plane summed over "
                        "the footprint over the true one's (0.50 at the start, 1 at the truth); behind = the "
-                       "largest depth - true over the free pixels (scene units; a pixel is 2 / fx wide at z = 2): how "
-                       "far the fit pushed a surface behind the truth, e.g. a trench around the shape. objective = "
+                       "largest depth - max(true, plane) over the free pixels (scene units; a pixel is 2 / fx wide at "
+                       "z = 2): how far the fit dug a surface behind both the truth and the plane, a trench "
+                       "(0 at the start). objective = "
                        "data + smoothness * prior, of the result and of the true depth (whose data term is 0): "
                        "where the result's is the lower, the objective itself ranks it above the truth.",
                        ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, "height",

@@ -79,6 +79,11 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     so the target may be given at several radii: a large radius sees the height of a wide
     shape, a small one its creases, and the data term is the mean of the per-radius losses.
     ``python -m benchmarks.recovery --sections multi`` measures it (docs/RECOVERY_MULTI.md).
+    The prior's weight trades against the data term in squared scene units: for a sharp-edged
+    shape the prior of the truth can exceed the whole data term at the start, and then the
+    objective itself ranks a rounded shape above the truth. ``--sections pinning`` measures
+    lighter weights, and where each method's image carries a shape's height (its concave foot
+    and the plane around it, not a convex cap or a plateau; docs/RECOVERY_PINNING.md).
 
     With ``scale > 1`` the unknown ``delta`` lives on a grid ``scale`` times coarser and is
     bilinearly upsampled to the image (a multi-resolution parameterisation): each step then
