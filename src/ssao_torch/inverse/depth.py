@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from ..api import ssao
 from ..camera import valid_mask
-from .priors import PRIORS, prior_energy
+from .priors import PRIORS, pixel_footprint, prior_energy
 from .targets import paired_targets
 
 __all__ = ["DepthRecovery", "recover_depth", "visibility_loss", "DepthRefiner"]
@@ -79,6 +79,11 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     so the target may be given at several radii: a large radius sees the height of a wide
     shape, a small one its creases, and the data term is the mean of the per-radius losses.
     ``python -m benchmarks.recovery --sections multi`` measures it (docs/RECOVERY_MULTI.md).
+    The prior's weight trades against the data term in squared scene units: for a sharp-edged
+    shape the prior of the truth can exceed the whole data term at the start, and then the
+    objective itself ranks a rounded shape above the truth. ``--sections pinning`` measures
+    lighter weights, and where each method's image carries a shape's height (its concave foot
+    and the plane around it, not a convex cap or a plateau; docs/RECOVERY_PINNING.md).
 
     With ``scale > 1`` the unknown ``delta`` lives on a grid ``scale`` times coarser and is
     bilinearly upsampled to the image (a multi-resolution parameterisation): each step then
@@ -146,7 +151,7 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     free = free & valid
     base = init_depth.detach()
     b, _, h, w = base.shape
-    footprint = _pixel_footprint(base, valid, K)
+    footprint = pixel_footprint(base, valid, K)
     delta = base.new_zeros(b, 1, -(-h // scale), -(-w // scale)).requires_grad_(True)  # (B, 1, H/s, W/s)
     optimizer = torch.optim.Adam([delta], lr=float(lr))
     losses, data_losses = [], []
@@ -162,12 +167,6 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
         data_losses.append(data.detach())
     depth = torch.where(free, base + _upsample(delta.detach(), h, w), base)
     return DepthRecovery(depth=depth, losses=torch.stack(losses), data_losses=torch.stack(data_losses))
-
-
-def _pixel_footprint(depth: Tensor, valid: Tensor, K: Tensor) -> Tensor:
-    """``()`` the width of a pixel at the mean valid depth, mean depth / mean fx (scene units)."""
-    mean = torch.where(valid, depth, torch.zeros_like(depth)).sum() / valid.sum().clamp_min(1)
-    return mean / K[..., 0, 0].to(depth).mean()
 
 
 def _upsample(delta: Tensor, h: int, w: int) -> Tensor:
