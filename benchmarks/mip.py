@@ -23,8 +23,10 @@ from pathlib import Path
 
 import torch
 
-from .resolution import add_view_arguments, best_ms, inputs, mean_psnr
-from .suite import machine, probe
+from ssao_torch.methods.depth_mip import MipSettings
+
+from .resolution import add_view_arguments, best_ms, inputs, mean_psnr, report_head
+from .suite import probe
 
 METHODS = ("gtao", "hbao", "bitmask")
 VARIANTS = (False, True)
@@ -39,31 +41,24 @@ def _large_ms(method: str, h: int, w: int, mip: bool) -> float:
     return 1e3 * result["seconds"]
 
 
+MIP = MipSettings()  # the defaults the report's methods run at
+
+
 def report(rows: list[tuple], command: str, args, seconds: float) -> str:
-    info = machine()
     large = f"{args.large_width}x{args.large_height}"
     head = ["method", "mip=False built-in / held-out dB", "mip=True built-in / held-out dB", "loss dB",
             f"{args.width}x{args.height} ms False / True", f"{large} ms False / True", f"{large} gain"]
-    lines = [
-        "# Depth MIP levels for far taps: accuracy against time",
-        "",
-        f"Written by `{command}` ({seconds:.0f} s; {info['cpu']}, {info['threads']} thread(s), torch "
-        f"{info['torch']}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
-        "",
-        f"Each slice method at its defaults with `mip=False` (every tap at full resolution) and `mip=True` "
-        f"(taps read the prefiltered level `clamp(log2 distance - 3.3, 0, 4)`, "
-        f"`ssao_torch.methods.depth_mip`). PSNR (dB, peak 1) against the harness's ray-traced reference "
-        f"(256 rays/pixel, seed 0), mean over the built-in scenes ({', '.join(args.scenes)}) and the "
-        f"held-out ones ({', '.join(args.held_out)}) at {args.width} x {args.height}; loss: built-in "
-        f"dB without minus with. Time at {args.width} x {args.height}: minimum of {args.repeats} calls "
-        f"after a warm-up on the `{args.time_scene}` view, `torch.no_grad()`, CPU; at {large}: one call "
-        f"without warm-up in a fresh `python -m benchmarks.probe` process (its synthetic depth; "
-        f"{', '.join(args.large_methods) or 'no method'}); gain: time without over time with. The "
-        f"machine may be shared: compare times within a row.",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "---|" * len(head),
-    ]
+    lines = report_head("Depth MIP levels for far taps: accuracy against time", command, seconds, head,
+                        f"Each slice method at its defaults with `mip=False` (every tap at full resolution) and `mip=True` "
+                        f"(taps read the prefiltered level `clamp(log2 distance - {MIP.mip_offset}, 0, {MIP.mip_levels})`, "
+                        f"`ssao_torch.methods.depth_mip`). PSNR (dB, peak 1) against the harness's ray-traced reference "
+                        f"(256 rays/pixel, seed 0), mean over the built-in scenes ({', '.join(args.scenes)}) and the "
+                        f"held-out ones ({', '.join(args.held_out)}) at {args.width} x {args.height}; loss: built-in "
+                        f"dB without minus with. Time at {args.width} x {args.height}: minimum of {args.repeats} calls "
+                        f"after a warm-up on the `{args.time_scene}` view, `torch.no_grad()`, CPU; at {large}: one call "
+                        f"without warm-up in a fresh `python -m benchmarks.probe` process (its synthetic depth; "
+                        f"{', '.join(args.large_methods) or 'no method'}); gain: time without over time with. The "
+                        f"machine may be shared: compare times within a row.")
     for method, scores, small, big in rows:
         (a0, b0), (a1, b1) = scores
         big_cells = [f"{big[0]:.0f} / {big[1]:.0f}", f"{big[0] / big[1]:.2f}x"] if big else ["", ""]

@@ -73,25 +73,33 @@ def best_ms(method: str, s: int, view, repeats: int, **settings) -> float:
     return min(times)
 
 
-def report(rows: list[tuple], command: str, args, seconds: float) -> str:
+def report_head(title: str, command: str, seconds: float, head: list[str], setup: str) -> list[str]:
+    """The opening lines of a scored report: its title, how and where it was written
+    (``command``, ``seconds``, the machine), the ``setup`` paragraph, and the head of its
+    table (``head``: the column names)."""
     info = machine()
-    head = ["method"] + [f"s={s} built-in / held-out dB" for s in FACTORS] + [f"s={s} ms" for s in FACTORS]
-    lines = [
-        "# Reduced resolution: accuracy against time",
+    return [
+        f"# {title}",
         "",
         f"Written by `{command}` ({seconds:.0f} s; {info['cpu']}, {info['threads']} thread(s), torch "
         f"{info['torch']}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
         "",
-        f"Every method at its defaults with `downsample=s` (`s=1`: full resolution). PSNR (dB, peak 1) "
-        f"against the harness's ray-traced reference (256 rays/pixel, seed 0), mean over the built-in "
-        f"scenes ({', '.join(args.scenes)}) and the held-out ones ({', '.join(args.held_out)}) at "
-        f"{args.width} x {args.height}; time: minimum of {args.repeats} calls after a warm-up at "
-        f"{args.size} x {args.size} on the `{args.time_scene}` view, `torch.no_grad()`, CPU. The machine "
-        f"may be shared: compare times within a row.",
+        setup,
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
     ]
+
+
+def report(rows: list[tuple], command: str, args, seconds: float) -> str:
+    head = ["method"] + [f"s={s} built-in / held-out dB" for s in FACTORS] + [f"s={s} ms" for s in FACTORS]
+    lines = report_head("Reduced resolution: accuracy against time", command, seconds, head,
+                        f"Every method at its defaults with `downsample=s` (`s=1`: full resolution). PSNR (dB, peak 1) "
+                        f"against the harness's ray-traced reference (256 rays/pixel, seed 0), mean over the built-in "
+                        f"scenes ({', '.join(args.scenes)}) and the held-out ones ({', '.join(args.held_out)}) at "
+                        f"{args.width} x {args.height}; time: minimum of {args.repeats} calls after a warm-up at "
+                        f"{args.size} x {args.size} on the `{args.time_scene}` view, `torch.no_grad()`, CPU. The machine "
+                        f"may be shared: compare times within a row.")
     for method, scores, times in rows:
         cells = [f"`{method}`"] + [f"{a:.1f} / {b:.1f}" for a, b in scores] + [f"{t:.0f}" for t in times]
         lines.append("| " + " | ".join(cells) + " |")

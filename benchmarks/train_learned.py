@@ -27,15 +27,16 @@ built-in and held-out scenes at 192 x 256, next to ``gtao``, and the time of one
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import inspect
 import math
-import os
 import time
 from pathlib import Path
 
 import torch
 
+from ssao_torch.batch.io import atomic_write
 from ssao_torch.camera import valid_mask
 from ssao_torch.frame import build_frame
 from ssao_torch.methods import learned
@@ -77,11 +78,16 @@ def mirrored(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.
     return depth.flip(-1), K
 
 
+@functools.lru_cache(maxsize=1)
+def _feature_code() -> str:
+    """The source of the code that computes the features (part of every cache key), read once."""
+    return "".join(inspect.getsource(f) for f in (learned.learned_features, learned.prior_visibility,
+                                                  learned.learned_kernel, mirrored))
+
+
 def _features_path(seed: int, rays: int, mirror: bool) -> Path:
     """Cache file of one sample's features: its name hashes the sample's arguments and the feature code."""
-    code = "".join(inspect.getsource(f) for f in (learned.learned_features, learned.prior_visibility, learned.learned_kernel,
-                                                   mirrored))
-    key = f"{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{code}".encode()
+    key = f"{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{_feature_code()}".encode()
     return CACHE / f"features-{seed}-{hashlib.sha256(key).hexdigest()[:16]}.pt"
 
 
@@ -104,9 +110,7 @@ def _cached_features(seed: int, rays: int, mirror: bool, depth: torch.Tensor, K:
     if path.is_file():
         return torch.load(path, weights_only=True)
     feats = sample_features(*(mirrored(depth, K) if mirror else (depth, K)), radius).half()
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")  # concurrent runs write their own
-    torch.save(feats, tmp)
-    tmp.replace(path)  # a killed run never leaves a truncated file
+    atomic_write(path, lambda f: torch.save(feats, f))  # a killed run never leaves a truncated file
     return feats
 
 
