@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ssao_torch.phases import PhaseLayout, bilinear, windows
+from ssao_torch.phases import PhaseLayout, bilinear, whole_axes, windows
 from ssao_torch.sampling import sample_periodic
 
 
@@ -29,6 +29,28 @@ def test_taps_match_sample_periodic(h, w, p, reach):
     got = torch.stack([layout.merge(bilinear(win, corner, frac, k))[:, 0] for k in range(5)], dim=1)
     expected = sample_periodic(img, tile)[:, :, 0]  # (B, S, H, W)
     torch.testing.assert_close(got, expected, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_whole_axes_skip_only_exact_interpolation(dtype):
+    """Taps whose offsets are whole pixels in u, in v or in both (at every phase) are found by
+    whole_axes, and reading them without that axis's interpolation gives the very values of
+    the full bilinear read; a fraction at one phase only keeps the axis interpolated."""
+    h, w, p, reach = 13, 11, 4, 6.0
+    img = 1 + torch.rand(2, 1, h, w, generator=torch.Generator().manual_seed(3), dtype=dtype)
+    tile = _tile(5, p, reach, seed=5)
+    tile[0] = torch.round(tile[0])  # whole in both axes
+    tile[1, ..., 0] = torch.round(tile[1, ..., 0])  # whole in u
+    tile[2, ..., 1] = torch.round(tile[2, ..., 1])  # whole in v
+    tile[3] = torch.round(tile[3])
+    tile[3, 1, 2, 1] += 0.25  # whole in u, fractional in v at one phase
+    layout = PhaseLayout(h, w, p, reach)
+    corner, frac = layout.tables(tile, dtype)
+    whole = whole_axes(frac)
+    assert whole == ((True, True), (True, False), (False, True), (True, False), (False, False))
+    win = windows(layout.split(img), layout.hi, layout.wi, layout.row_stride)
+    for k in range(5):
+        assert torch.equal(bilinear(win, corner, frac, k, whole[k]), bilinear(win, corner, frac, k))
 
 
 def test_merge_inverts_split():

@@ -13,7 +13,9 @@ Used inside ``torch.compile`` kernels (:func:`ssao_torch.sampling.compiled`):
 1. ``layout = PhaseLayout(h, w, period, reach)``; ``flat = layout.split(image)``;
 2. ``corner, frac = layout.tables(tile)`` for the ``(S, P, P, 2)`` tile of pixel offsets;
 3. inside the kernel, ``win = windows(flat, layout.hi, layout.wi, layout.row_stride)`` and
-   ``bilinear(win, corner, frac, k)`` for tap ``k``: ``(B, P P, hi, wi)``;
+   ``bilinear(win, corner, frac, k, whole[k])`` for tap ``k``: ``(B, P P, hi, wi)``, where
+   ``whole = whole_axes(frac)`` (taken outside the kernel) lets a tap whose offsets are
+   whole pixels in an axis skip that axis's interpolation;
 4. ``layout.merge(out)`` back to ``(B, 1, H, W)``.
 
 The planes are cut from the image replicate-padded by at least ``floor(reach) + 1`` pixels,
@@ -31,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["PhaseLayout", "windows", "bilinear"]
+__all__ = ["PhaseLayout", "windows", "bilinear", "whole_axes"]
 
 
 @dataclass(frozen=True)
@@ -149,16 +151,47 @@ def windows(flat: Tensor, hi: int, wi: int, row_stride: int) -> Tensor:
     return flat.as_strided((b, length - (hi - 1) * row_stride - (wi - 1), hi, wi), (length, 1, row_stride, 1))
 
 
-def bilinear(win: Tensor, corner: Tensor, frac: Tensor, tap: int) -> Tensor:
+def whole_axes(frac: Tensor) -> tuple[tuple[bool, bool], ...]:
+    """For each tap, whether its fraction in u and in v is 0 at every phase.
+
+    Args:
+        frac: ``(P^2, S, 2)`` the fractions of :meth:`PhaseLayout.tables`.
+
+    Returns:
+        ``S`` pairs ``(u whole, v whole)`` of Python bools, for :func:`bilinear` (plain values,
+        so a compiled kernel specialises on them instead of branching on tensor data).
+
+    Example:
+        >>> whole_axes(torch.tensor([[[0.0, 0.5], [0.0, 0.0]]]))
+        ((True, False), (True, True))
+    """
+    zero = (frac == 0).all(dim=0)  # (S, 2)
+    return tuple((bool(u), bool(v)) for u, v in zero.tolist())
+
+
+def bilinear(win: Tensor, corner: Tensor, frac: Tensor, tap: int,
+             whole: tuple[bool, bool] = (False, False)) -> Tensor:
     """Tap ``tap`` of every phase, read bilinearly: ``(B, P^2, hi, wi)``.
 
     Args:
         win: :func:`windows` of the planes; ``corner``, ``frac``: :meth:`PhaseLayout.tables`.
+        whole: the tap's ``(u whole, v whole)`` of :func:`whole_axes`: an axis whose fraction
+            is 0 at every phase is not interpolated, which gives the same values
+            (``a + 0 (b - a) = a`` for finite texels) from fewer reads.
+
+    The result is a new tensor (never a view of ``win``): callers may change it in place.
     """
     n = corner.shape[0]
     wu, wv = frac[:, tap, 0].view(1, n, 1, 1), frac[:, tap, 1].view(1, n, 1, 1)
-    a, b = win[:, corner[:, tap, 0]], win[:, corner[:, tap, 1]]
-    c, d = win[:, corner[:, tap, 2]], win[:, corner[:, tap, 3]]
-    top = a + wu * (b - a)
-    bottom = c + wu * (d - c)
-    return top + wv * (bottom - top)
+    whole_u, whole_v = whole
+    a = win[:, corner[:, tap, 0]]
+    if whole_u and whole_v:
+        return a
+    if whole_u:
+        return (win[:, corner[:, tap, 2]] - a).mul_(wv).add_(a)
+    top = (win[:, corner[:, tap, 1]] - a).mul_(wu).add_(a)  # a + wu (b - a)
+    if whole_v:
+        return top
+    c = win[:, corner[:, tap, 2]]
+    bottom = (win[:, corner[:, tap, 3]] - c).mul_(wu).add_(c)
+    return bottom.sub_(top).mul_(wv).add_(top)  # top + wv (bottom - top)

@@ -55,7 +55,7 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
-from ..phases import PhaseLayout, bilinear, windows
+from ..phases import PhaseLayout, bilinear, whole_axes, windows
 from ..sampling import (compiled, equal_row_chunks, fast_row_chunks, fused, get_compile, join_rows, row_chunks,
                         sample_offsets, sample_periodic)
 from ..settings import setting
@@ -135,7 +135,7 @@ def _ratio_term(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Tens
 
 
 def _phase_kernel(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
-                     ops: Ops) -> Tensor:
+                  ops: Ops, whole: tuple[tuple[bool, bool], ...]) -> Tensor:
     """The raw kernel (``scale=None``) over the image's 8 x 8 phase planes.
 
     The jitter depends on ``(v mod 8, u mod 8)`` only, so every tap of one phase reads one
@@ -148,17 +148,29 @@ def _phase_kernel(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, 
             16 taps (q+ taps, then q- taps) and, last, the pixel itself; ``corner`` plus
             ``i row_stride`` starts at plane row ``i``.
         hi: plane rows to compute; wi, row_stride: the layout's.
+        whole: :func:`~ssao_torch.phases.whole_axes` of ``frac``: the taps that read whole
+            pixels in u or v (with the original angles, those at 0, whose offsets are
+            whole numbers of pixels), which skip that axis's interpolation.
 
     Returns:
         ``(B, 64, hi, wi)`` occlusion per phase (:meth:`PhaseLayout.merge` to an image).
+
+    The taps are changed in place (each is a fresh tensor), and the hard window adds
+    ``30 r`` times the boolean mask: the same values as :func:`_ratio_term` with fewer
+    tap-sized temporaries.
     """
     win = windows(flat, hi, wi, row_stride)
     root = torch.sqrt(win[:, corner[:, 16, 0]])  # (B, 64, hi, wi): p
     occ = torch.zeros_like(root)
     for k in range(8):
-        q_plus = torch.sqrt(bilinear(win, corner, frac, k))
-        q_minus = torch.sqrt(bilinear(win, corner, frac, k + 8))
-        occ = occ + _ratio_term(root, q_plus, q_minus, ops)
+        q_plus = bilinear(win, corner, frac, k, whole[k]).sqrt_()
+        q_minus = bilinear(win, corner, frac, k + 8, whole[k + 8]).sqrt_()
+        if ops.soft:
+            occ.add_(_ratio_term(root, q_plus, q_minus, ops))
+            continue
+        r = torch.div(root, q_plus, out=q_plus).sub_(q_minus.div_(root))  # p / q+ - q- / p
+        inside = (r > _WINDOW[0]).logical_and_(r < _WINDOW[1])
+        occ.add_(r.mul_(_GAIN).mul_(inside))
     return occ
 
 
@@ -173,12 +185,13 @@ def _phase_occlusion(buffer: Tensor, ops: Ops, angles: str) -> Tensor:
     layout = PhaseLayout(h, w, int(_PERIOD), _LARGEST_TAP_PIXELS)
     tile = torch.cat((_tile(angles, torch.float64, torch.device("cpu")), torch.zeros(1, 8, 8, 2, dtype=torch.float64)))
     corner, frac = layout.tables(tile, buffer.dtype)  # (64, 17, 4), (64, 17, 2): the 16 taps and the pixel
+    whole = whole_axes(frac)
     corner, frac = corner.to(buffer.device), frac.to(buffer.device)
     flat, wi, stride = layout.split(buffer), layout.wi, layout.row_stride
     if get_compile():
-        return layout.merge(compiled(_phase_kernel)(flat, corner, frac, layout.hi, wi, stride, ops))
+        return layout.merge(compiled(_phase_kernel)(flat, corner, frac, layout.hi, wi, stride, ops, whole))
     bands = fast_row_chunks(layout.hi, b * 64 * wi * 10 * buffer.element_size())
-    parts = [_phase_kernel(flat, corner + start * stride, frac, stop - start, wi, stride, ops)
+    parts = [_phase_kernel(flat, corner + start * stride, frac, stop - start, wi, stride, ops, whole)
              for start, stop in bands]
     return layout.merge(parts[0] if len(parts) == 1 else torch.cat(parts, dim=2))
 
