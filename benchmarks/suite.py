@@ -304,10 +304,11 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
                    "compile s", "pixels differing > 1e-3", "max diff elsewhere"])
     ok, renderer = shader_available()
     if not ok:
-        table.bars.append(("torch / shader <= 2 at 1024x1024", None))
+        table.bars += [("the default path (no flag) / shader <= 2 at 1024x1024", None),
+                       ("torch (compiled) / shader <= 2 at 1024x1024", None)]
         table.notes.append(f"The shader could not run here: {renderer}.")
         return table
-    ratios = {}
+    ratios, eager_ratios = {}, {}
     for h, w in cfg.shader_sizes:
         buffer = _auerbach_buffer(h, w)
         kernel = ShaderKernel(h, w, (0.0, 45.0, 90.0, 135.0))
@@ -328,6 +329,7 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
                 finally:
                     set_compile(False)
         kernel.release()
+        eager_ratios[(h, w)] = eager_s / shader_s
         if cfg.compiled:
             ratios[(h, w)] = compiled_s / shader_s
             compiled = [_ms(compiled_s), f"{compiled_s / shader_s:.2f}", f"{compile_s:.1f}"]
@@ -337,6 +339,9 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
                            f"{flipped:.2e}", f"{rest:.1e}"])
         log(f"shader row {w}x{h}: shader {1e3 * shader_s:.1f} ms, eager {1e3 * eager_s:.1f} ms, "
             f"compiled {compiled[0]} ms")
+    if (1024, 1024) in eager_ratios:
+        table.bars.append(("the default path (no flag) / shader <= 2 at 1024x1024",
+                           eager_ratios[(1024, 1024)] <= 2.0))
     if (1024, 1024) in ratios:
         table.bars.append(("torch (compiled) / shader <= 2 at 1024x1024", ratios[(1024, 1024)] <= 2.0))
     table.notes += [
