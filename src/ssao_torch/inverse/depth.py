@@ -10,7 +10,8 @@ edge-preserving Huber form), may match the target at several radii
 (:mod:`ssao_torch.inverse.targets`), and optimises only the pixels it is told are unknown.
 
 * :func:`recover_depth`: Adam (Kingma & Ba, 2015) on a depth map, loss
-  ``mean_r mean((ssao(depth, r) - target_r)^2) + smoothness * prior(laplacian(depth))``.
+  ``mean_r mean((ssao(depth, r) - target_r)^2) + smoothness * prior(laplacian(depth))``, and
+  optionally a one-sided penalty on depth behind the start.
 * :class:`DepthRefiner`: a few convolutions that refine a noisy depth map; trained with
   :func:`visibility_loss` so that the refined map's AO matches a target (notebook 03).
 """
@@ -27,7 +28,7 @@ from torch import Tensor, nn
 
 from ..api import ssao
 from ..camera import valid_mask
-from .priors import PRIORS, pixel_footprint, prior_energy
+from .priors import PRIORS, behind_energy, pixel_footprint, prior_energy
 from .targets import paired_targets
 
 __all__ = ["DepthRecovery", "recover_depth", "visibility_loss", "DepthRefiner"]
@@ -68,11 +69,11 @@ class DepthRecovery:
 def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tensor, *, method: str,
                   radius: float | Tensor | Sequence[float], iterations: int = 200, lr: float = 0.02,
                   smoothness: float = 1.0, prior: str = "thin_plate", free: Tensor | None = None, scale: int = 1,
-                  **settings: Any) -> DepthRecovery:
+                  behind: float = 0.0, **settings: Any) -> DepthRecovery:
     """Fit a depth map to a target visibility image by gradient descent (soft mode).
 
     Minimises ``mean_r visibility_loss(ssao(depth, radius=r), target_r) + smoothness * prior(depth)``
-    over ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
+    (``+ behind * behind_energy(depth, init_depth)`` where ``behind > 0``) over ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
 
     One radius's AO image leaves a shape's height loosely pinned (near the half height,
     depth maps that fit the target about as well as the truth exist; docs/RECOVERY_NULLSPACE.md),
@@ -94,6 +95,19 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     be no finer than ``scale`` pixels. ``python -m benchmarks.recovery`` measures both (see
     docs/RECOVERY.md).
 
+    ``behind > 0`` adds ``behind * mean over free of max(0, depth - init_depth)^2``
+    (:func:`~ssao_torch.inverse.priors.behind_energy`), a one-sided penalty on a surface
+    moving behind its start. For the methods that read normals, the image carries a shape's
+    height at its concave foot and the plane around it, and raising the foot's occlusion by
+    digging a shallow trench around the shape fits the image about as well as raising the
+    shape; from a flattened start the descent takes the trench and settles there although the
+    objective prefers the truth. Where the start is known to lie at or behind the truth (the
+    bare ground a shape stands on, or a flattened estimate of the shape), the penalty rules
+    the trench out and the shape rises instead; where the truth lies behind the start (a
+    hole) it pulls the fit away from the truth. ``python -m benchmarks.recovery --sections
+    behind`` measures it against continuation in scale, radius and temperature
+    (docs/RECOVERY_BEHIND.md).
+
     Args:
         target: the visibility to match, in [0, 1]: ``(B, 1, H, W)`` for one radius;
             ``(B, R, H, W)`` or a list of ``R`` ``(B, 1, H, W)`` tensors for ``R`` radii.
@@ -112,6 +126,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
             valid pixel); fixing a known border removes the offset ambiguity.
         scale: an int >= 1, the coarsening factor of the unknown depth change (1 = one
             unknown per pixel; 4 = one per 4 x 4 pixels, bilinearly upsampled).
+        behind: weight of the one-sided penalty on depth behind ``init_depth``, >= 0
+            (default 0: none); the penalty is in squared scene units, as the priors are.
 
     Returns:
         :class:`DepthRecovery` with the depth and the per-step loss histories.
@@ -138,6 +154,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
         raise ValueError(f"lr must be > 0, got {lr!r}")
     if not float(smoothness) >= 0:
         raise ValueError(f"smoothness must be >= 0, got {smoothness!r}")
+    if not float(behind) >= 0:
+        raise ValueError(f"behind must be >= 0, got {behind!r}")
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     valid = valid_mask(init_depth)
@@ -160,6 +178,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
         data = sum(visibility_loss(ssao(depth, K, method=method, radius=r, soft=True, **settings), t, valid)
                    for r, t in zip(radii, targets)) / len(radii)
         loss = data + smoothness * prior_energy(prior, depth, valid, footprint)
+        if behind:
+            loss = loss + behind * behind_energy(depth, base, free)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

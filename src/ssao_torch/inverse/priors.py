@@ -13,6 +13,10 @@ curvature, measured by the 5-point discrete Laplacian where all five taps are va
   ``delta`` is the pixel footprint, mean valid depth / fx (scene units): the Laplacian a
   crease of about 45 degrees leaves, so small ripples cost as under the thin plate and a
   box's edge costs in proportion to its height, not its square.
+
+Besides the curvature priors, :func:`behind_energy` is a one-sided penalty on a surface
+moving behind (away from the camera) its starting depth: a bound for a start known to lie at
+or behind the truth, such as the bare ground a shape stands on.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["PRIORS", "laplacian", "smoothness_energy", "huber_energy", "prior_energy", "pixel_footprint"]
+__all__ = ["PRIORS", "laplacian", "smoothness_energy", "huber_energy", "prior_energy", "pixel_footprint",
+           "behind_energy"]
 
 #: the names :func:`prior_energy` accepts
 PRIORS = ("thin_plate", "huber")
@@ -115,3 +120,28 @@ def prior_energy(name: str, depth: Tensor, valid: Tensor, footprint: float | Ten
     if name == "thin_plate":
         return smoothness_energy(depth, valid)
     return huber_energy(depth, valid, footprint)
+
+
+def behind_energy(depth: Tensor, start: Tensor, free: Tensor) -> Tensor:
+    """One-sided penalty on depth behind its start: mean over ``free`` of ``max(0, depth - start)^2``.
+
+    A barrier in the sense of a bound-constrained fit (a quadratic penalty on violating
+    ``depth <= start``; Nocedal & Wright, "Numerical Optimization", 2006, ch. 17): it costs
+    nothing where the surface stays at or in front of its start and grows with the square of
+    how far it moved behind it.
+
+    Args:
+        depth, start: ``(B, 1, H, W)`` finite depth (scene units); free: ``(B, 1, H, W)``
+            bool, the pixels that count.
+
+    Returns:
+        ``()`` the energy in squared scene units (0 when no pixel is free).
+
+    Example:
+        >>> start = torch.full((1, 1, 1, 3), 2.0)
+        >>> depth = torch.tensor([[[[1.5, 2.0, 2.5]]]])  # in front, on, behind the start
+        >>> float(behind_energy(depth, start, torch.ones(1, 1, 1, 3, dtype=torch.bool)))
+        0.0833333358168602
+    """
+    recede = torch.where(free, (depth - start).clamp_min(0.0), torch.zeros_like(depth))  # (B, 1, H, W)
+    return (recede * recede).sum() / free.sum().clamp_min(1)

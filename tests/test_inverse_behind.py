@@ -1,0 +1,48 @@
+"""recover_depth's one-sided penalty on depth behind the start (ssao_torch.inverse.priors.behind_energy)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from benchmarks.recovery_cases import footprint_error, make_case
+from ssao_torch import ssao
+from ssao_torch.inverse import behind_energy, recover_depth
+from single_thread import one_thread  # noqa: F401  (the fixture)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+RADII = (0.25, 0.5, 1.0)
+
+
+def test_behind_energy_counts_only_free_pixels_behind_the_start():
+    start = torch.full((1, 1, 2, 3), 2.0)
+    depth = torch.tensor([[[[1.0, 2.0, 2.5], [2.2, 3.0, 1.9]]]])  # in front, on, behind; behind, behind, in front
+    free = torch.tensor([[[[True, True, True], [True, False, True]]]])
+    assert float(behind_energy(depth, start, free)) == pytest.approx((0.5 ** 2 + 0.2 ** 2) / 5)
+    assert float(behind_energy(start - 0.3, start, free)) == 0.0
+    assert float(behind_energy(depth, start, torch.zeros_like(free))) == 0.0
+
+
+def test_recover_depth_rejects_a_negative_behind_weight():
+    case = make_case("bump", 12, 16)
+    target = ssao(case.true, case.K, method="crytek", radius=0.5, soft=True)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="behind must be >= 0"):
+            recover_depth(target, case.half, case.K, method="crytek", radius=0.5, behind=bad)
+
+
+def test_behind_penalty_stops_the_trench_and_the_bump_rises_2x():
+    # hemisphere reads normals: from half the bump the plain fit digs a trench around it and
+    # does not recover it (docs/RECOVERY_PINNING.md); with the penalty it does.
+    case = make_case("bump", 24, 32)
+    targets = [ssao(case.true, case.K, method="hemisphere", radius=r, soft=True) for r in RADII]
+    fits = {w: recover_depth(targets, case.half, case.K, method="hemisphere", radius=RADII, iterations=30,
+                             prior="huber", scale=2, lr=0.01, free=case.free, behind=w).depth for w in (0.0, 1.0)}
+    before = footprint_error(case.half, case)
+    dug = {w: float((d - case.half)[case.free].max()) for w, d in fits.items()}  # deepest move behind the start
+    plain, penalised = (footprint_error(fits[w], case) for w in (0.0, 1.0))
+    assert plain > before, f"without the penalty the error should grow: {before:.4f} -> {plain:.4f}"
+    assert penalised * 2 <= before, f"with it the error should halve: {before:.4f} -> {penalised:.4f}"
+    assert dug[1.0] < 0.5 * dug[0.0], f"the trench should be stopped: {dug}"
+    assert bool(torch.equal(fits[1.0][~case.free], case.half[~case.free])), "known pixels must not move"
