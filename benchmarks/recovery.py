@@ -13,7 +13,7 @@ ratio (start / end; >= 2 is the bar). Then the gradient quality
 changed at a time (denoise, temperature, directions or slices, sample count).
 
 ``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace, multi,
-pinning);
+pinning, behind);
 the committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
 (variants), docs/RECOVERY_OPTIMISER.md (optimiser), docs/RECOVERY_LINE.md (line) and
 docs/RECOVERY_NULLSPACE.md (nullspace: whether the loss pins the height at all,
@@ -21,7 +21,10 @@ docs/RECOVERY_NULLSPACE.md (nullspace: whether the loss pins the height at all,
 radii and an edge-preserving prior, :mod:`benchmarks.recovery_multi`; ``--sections multi``
 alone writes there by default) and docs/RECOVERY_PINNING.md (pinning: where the height
 information lives and whether a larger radius adds it, :mod:`benchmarks.recovery_pinning`;
-``--sections pinning`` alone writes there by default), each headed by the command that wrote it.
+``--sections pinning`` alone writes there by default) and docs/RECOVERY_BEHIND.md (behind: the
+trench the methods that read normals dig, continuation against it and the one-sided penalty
+``recover_depth(..., behind=w)``, :mod:`benchmarks.recovery_behind`; ``--sections behind`` alone
+writes there by default), each headed by the command that wrote it.
 
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
@@ -44,6 +47,7 @@ from ssao_torch import METHODS, ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 
+from .recovery_behind import BEHIND_CONFIGS, BEHIND_RADII, behind_md
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
 from .recovery_multi import CONFIGS, FIT_COLUMNS, fit_row, multi_md, multi_recover
@@ -72,7 +76,8 @@ VARIANTS: dict[str, tuple[dict[str, Any], ...]] = {
 OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005}, {"scale": 4, "lr": 0.01},
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
 NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
-SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace", "multi", "pinning")
+SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace", "multi", "pinning",
+            "behind")
 #: methods whose multi section runs every configuration (the rest: the first and the last)
 MULTI_FULL = ("auerbach", "crytek", "learned")
 LINE = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)  # fractions of the shape's height
@@ -240,6 +245,8 @@ def run(plan: Plan) -> dict[str, list]:
                          f"[{time.perf_counter() - t:.0f} s]")
     if "pinning" in plan.sections:
         _pinning(plan, cases, rows)
+    if "behind" in plan.sections:
+        _behind(plan, cases, rows)
     return rows
 
 
@@ -266,6 +273,21 @@ def _pinning(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
                 r = multi_recover(cases[shape], method, radii, iters * times, optimiser, **settings)
                 rows["pinning"].append((method, shape, name, iters * times, r))
                 _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} [{time.perf_counter() - t:.0f} s]")
+
+
+def _behind(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
+    """The behind section's rows (:mod:`benchmarks.recovery_behind`), appended to ``rows``."""
+    for method in (m for m in plan.pinning_methods if m in plan.methods):
+        iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
+        for name, optimiser, stages, only, shapes in BEHIND_CONFIGS:
+            if only is not None and method not in only:
+                continue
+            for shape in (s for s in shapes if s in cases):
+                t = time.perf_counter()
+                r = multi_recover(cases[shape], method, BEHIND_RADII, iters, optimiser, stages)
+                rows["behind"].append((method, shape, name, iters, r))
+                _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} behind {r['behind']:.3f} "
+                     f"[{time.perf_counter() - t:.0f} s]")
 
 
 def _section(title: str, intro: str | None, columns: list[str]) -> list[str]:
@@ -382,6 +404,8 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
                 f"{', '.join(m for m in plan.methods if m in MULTI_FULL)}, the first and the last for the others."]
     if rows["pinning_shares"] or rows["pinning"]:
         out += pinning_md(rows["pinning_shares"], rows["pinning"], _section)
+    if rows["behind"]:
+        out += behind_md(rows["behind"], _section)
     if rows["optimiser"]:
         out += _section("Optimiser choices",
                         "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
@@ -419,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(plan)
     command = "python -m benchmarks.recovery" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     text = markdown(rows, plan, command.strip(), time.perf_counter() - t)
-    own = {("multi",): "RECOVERY_MULTI.md", ("pinning",): "RECOVERY_PINNING.md"}
+    own = {("multi",): "RECOVERY_MULTI.md", ("pinning",): "RECOVERY_PINNING.md", ("behind",): "RECOVERY_BEHIND.md"}
     default = _REPO / "docs" / own.get(sections, "RECOVERY.md")
     out = args.out if args.out is not None else (None if args.quick else default)
     if out is not None:

@@ -19,11 +19,12 @@ import torch
 from ssao_torch import ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, visibility_loss
-from ssao_torch.inverse.priors import pixel_footprint, prior_energy
+from ssao_torch.inverse.priors import behind_energy, pixel_footprint, prior_energy
 
 from .recovery_cases import Case, footprint_error
 
-__all__ = ["SATURATED", "CONFIGS", "multi_recover", "multi_md", "fit_row", "FIT_COLUMNS"]
+__all__ = ["SATURATED", "CONFIGS", "multi_recover", "multi_md", "fit_row", "FIT_COLUMNS", "TRENCH_COLUMNS",
+           "TRENCH_TERMS", "trench_row"]
 
 #: visibility at or above which a pixel counts as unoccluded (its target carries no height)
 SATURATED = 0.999
@@ -39,11 +40,16 @@ CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any]], ...] = (
 
 
 def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations: int,
-                  optimiser: dict[str, Any], **settings: Any) -> dict[str, float]:
+                  optimiser: dict[str, Any], stages: tuple[tuple[float, dict[str, Any]], ...] | None = None,
+                  **settings: Any) -> dict[str, float]:
     """One fit from ``case.half`` to the true shape's soft images at ``radii``.
 
     ``optimiser`` holds :func:`recover_depth`'s own arguments, ``settings`` the method's
-    (the targets are rendered with them too).
+    (the targets are rendered with them too). ``stages`` (default: one stage) runs the fit
+    as a continuation, each stage starting from the last one's depth: ``(fraction of the
+    iterations, changes)``, where ``changes`` overrides ``optimiser`` or the method's settings
+    for that stage alone (the targets stay those of ``settings``), and ``"radii"`` among them
+    fits only those of ``radii``.
 
     Returns:
         ``loss0``, ``loss1`` (the mean per-radius loss at the start and of the result),
@@ -53,30 +59,43 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
         0.5 at the start, 1 at the truth), ``behind`` (the largest ``depth - max(true, plane)``
         over the free pixels, scene units: how far the fit dug a surface behind both the truth
         and the plane, a trench),
-        ``objective`` and ``objective_true`` (data + smoothness * prior of the result and of
-        the true depth, whose data term is 0: where the first is the lower, the objective
-        ranks the result above the truth).
+        ``objective`` and ``objective_true`` (data + smoothness * prior + behind * its penalty,
+        of the last stage's weights, of the result and of the true depth, whose data term is
+        0: where the first is the lower, the objective ranks the result above the truth).
     """
     with torch.no_grad():
         targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings)
                    for r in radii]  # (1, 1, H, W) each
-    out = recover_depth(targets, case.half, case.K, method=method, radius=radii, iterations=iterations,
-                        free=case.free, **optimiser, **settings)
     valid = valid_mask(case.half)
+
+    def data(depth: torch.Tensor) -> float:
+        with torch.no_grad():
+            return sum(float(visibility_loss(ssao(depth, case.K, method=method, radius=r, soft=True, **settings),
+                                             t, valid)) for r, t in zip(radii, targets)) / len(radii)
+
+    plan = stages or ((1.0, {}),)
+    depth, done, run = case.half, 0, dict(optimiser)
+    for i, (fraction, changes) in enumerate(plan):
+        run = {**optimiser, **changes}
+        chosen = run.pop("radii", radii)
+        steps = iterations - done if i == len(plan) - 1 else max(1, round(fraction * iterations))
+        pairs = [(r, t) for r, t in zip(radii, targets) if r in chosen]
+        depth = recover_depth([t for _, t in pairs], depth, case.K, method=method, radius=[r for r, _ in pairs],
+                              iterations=steps, free=case.free, **{**settings, **run}).depth
+        done += steps
+    end = data(depth)
     with torch.no_grad():
-        end = sum(float(visibility_loss(ssao(out.depth, case.K, method=method, radius=r, soft=True, **settings),
-                                        t, valid))
-                  for r, t in zip(radii, targets)) / len(radii)
         bright = torch.stack([t >= SATURATED for t in targets]).all(dim=0)  # (1, 1, H, W)
-        weight, delta = float(optimiser.get("smoothness", 1.0)), pixel_footprint(case.half, valid, case.K)
-        prior = [weight * float(prior_energy(optimiser.get("prior", "thin_plate"), d, valid, delta))
-                 for d in (out.depth, case.true)]
-    e0, e1 = footprint_error(case.half, case), footprint_error(out.depth, case)
-    offset, true_offset = (case.plane - out.depth)[case.footprint], (case.plane - case.true)[case.footprint]
-    return {"loss0": float(out.data_losses[0]), "loss1": end, "err0": e0, "err1": e1,
+        weight, delta = float(run.get("smoothness", 1.0)), pixel_footprint(case.half, valid, case.K)
+        prior = [weight * float(prior_energy(run.get("prior", "thin_plate"), d, valid, delta))
+                 + float(run.get("behind", 0.0)) * float(behind_energy(d, case.half, case.free))
+                 for d in (depth, case.true)]
+    e0, e1 = footprint_error(case.half, case), footprint_error(depth, case)
+    offset, true_offset = (case.plane - depth)[case.footprint], (case.plane - case.true)[case.footprint]
+    return {"loss0": data(case.half), "loss1": end, "err0": e0, "err1": e1,
             "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean()),
             "height": float(offset.sum() / true_offset.sum()),
-            "behind": float((out.depth - torch.maximum(case.true, case.plane))[case.free].max()),
+            "behind": float((depth - torch.maximum(case.true, case.plane))[case.free].max()),
             "objective": end + prior[0], "objective_true": prior[1]}
 
 
@@ -90,6 +109,21 @@ def fit_row(cells: tuple, r: dict[str, float], extra: str = "") -> str:
     mark = "**" if r["ratio"] >= 2 else ""
     return ("| " + " | ".join(str(c) for c in cells) + f" | {r['loss0']:.2e} | {r['loss1']:.2e} | "
             f"{r['err0']:.4f} | {r['err1']:.4f} | {mark}{r['ratio']:.2f}{mark} |" + extra)
+
+
+#: the columns :func:`trench_row` writes after :data:`FIT_COLUMNS`
+TRENCH_COLUMNS = ("height", "behind", "objective end", "objective of the truth")
+#: what :data:`TRENCH_COLUMNS`' height and behind mean, for a section's introduction
+TRENCH_TERMS = ("height = the recovered offset from the plane summed over the footprint over the true one's "
+                "(0.50 at the start, 1 at the truth); behind = the largest depth - max(true, plane) over the free "
+                "pixels (scene units; a pixel is 2 / fx wide at z = 2): how far the fit dug a surface behind both "
+                "the truth and the plane, a trench (0 at the start).")
+
+
+def trench_row(cells: tuple, r: dict[str, float]) -> str:
+    """:func:`fit_row` followed by the :data:`TRENCH_COLUMNS` of :func:`multi_recover`'s result ``r``."""
+    return fit_row(cells, r, f" {r['height']:.2f} | {r['behind']:.3f} | {r['objective']:.2e} | "
+                             f"{r['objective_true']:.2e} |")
 
 
 def multi_md(rows: list, section: Any) -> list[str]:

@@ -44,7 +44,7 @@ from ssao_torch.camera import valid_mask
 from ssao_torch.inverse.priors import laplacian
 
 from .recovery_cases import Case
-from .recovery_multi import FIT_COLUMNS, fit_row
+from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
 
 __all__ = ["RADII", "REGIONS", "PINNING_CONFIGS", "BOUNDED", "regions", "loss_shares", "screen_radius", "pinning_md"]
 
@@ -132,15 +132,9 @@ def pinning_md(shares: list, recoveries: list, section: Any) -> list[str]:
         out += section("A larger radius in the recovery",
                        "From half the shape, soft mode, `recover_depth` with the configuration named "
                        "(`prior='huber', scale=2, lr=0.01` throughout; the radii of each row). loss = the "
-                       "mean per-radius soft loss. height = the recovered offset from the plane summed over "
-                       "the footprint over the true one's (0.50 at the start, 1 at the truth); behind = the "
-                       "largest depth - max(true, plane) over the free pixels (scene units; a pixel is 2 / fx wide at "
-                       "z = 2): how far the fit dug a surface behind both the truth and the plane, a trench "
-                       "(0 at the start). objective = "
+                       f"mean per-radius soft loss. {TRENCH_TERMS} objective = "
                        "data + smoothness * prior, of the result and of the true depth (whose data term is 0): "
                        "where the result's is the lower, the objective itself ranks it above the truth.",
-                       ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, "height",
-                        "behind", "objective end", "objective of the truth"])
-        out += [fit_row(row, r, f" {r['height']:.2f} | {r['behind']:.3f} | {r['objective']:.2e} | "
-                               f"{r['objective_true']:.2e} |") for *row, r in recoveries]
+                       ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, *TRENCH_COLUMNS])
+        out += [trench_row(tuple(row), r) for *row, r in recoveries]
     return out

@@ -1,10 +1,13 @@
-"""recover_depth's one-sided penalty on depth behind the start (ssao_torch.inverse.priors.behind_energy)."""
+"""recover_depth's one-sided penalty on depth behind the start (ssao_torch.inverse.priors.behind_energy)
+and the benchmark's behind section."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
+from benchmarks import recovery
+from benchmarks.recovery_behind import behind_md
 from benchmarks.recovery_cases import footprint_error, make_case
 from ssao_torch import ssao
 from ssao_torch.inverse import behind_energy, recover_depth
@@ -46,3 +49,17 @@ def test_behind_penalty_stops_the_trench_and_the_bump_rises_2x():
     assert penalised * 2 <= before, f"with it the error should halve: {before:.4f} -> {penalised:.4f}"
     assert dug[1.0] < 0.5 * dug[0.0], f"the trench should be stopped: {dug}"
     assert bool(torch.equal(fits[1.0][~case.free], case.half[~case.free])), "known pixels must not move"
+
+
+def test_behind_section_runs_its_configurations_where_they_apply():
+    plan = recovery.quick_plan()
+    plan.sections = ("behind",)
+    rows = recovery.run(plan)["behind"]
+    # the quick plan fits auerbach on bump and box: the rows for every method, not gtao's own
+    assert [(m, s, n) for m, s, n, _, _ in rows] == [("auerbach", s, n) for n in ("three radii, huber, scale 2",
+                                                                              "behind 1") for s in ("bump", "box")]
+    # the truth lies in front of the half start: the penalty costs it nothing, the plain rows' objective
+    truth = {(s, n): r["objective_true"] for _, s, n, _, r in rows}
+    assert all(truth[(s, "behind 1")] == truth[(s, "three radii, huber, scale 2")] > 0 for s in ("bump", "box"))
+    text = "\n".join(behind_md(rows, recovery._section))
+    assert "## A trench and what stops it" in text and "| auerbach | bump | behind 1 | 3 |" in text

@@ -73,7 +73,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     """Fit a depth map to a target visibility image by gradient descent (soft mode).
 
     Minimises ``mean_r visibility_loss(ssao(depth, radius=r), target_r) + smoothness * prior(depth)``
-    (``+ behind * behind_energy(depth, init_depth)`` where ``behind > 0``) over ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
+    (``+ behind * behind_energy(depth, init_depth)`` where ``behind > 0``) over
+    ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
 
     One radius's AO image leaves a shape's height loosely pinned (near the half height,
     depth maps that fit the target about as well as the truth exist; docs/RECOVERY_NULLSPACE.md),

@@ -1,0 +1,71 @@
+"""The ``behind`` section of ``python -m benchmarks.recovery``: the trench the methods that
+read normals dig around a shape, continuation against it, and a one-sided prior that stops
+it (docs/RECOVERY_BEHIND.md).
+
+From half the shape, with the best multi-radius configuration of docs/RECOVERY_MULTI.md,
+the methods that read normals do not recover the bump (docs/RECOVERY_PINNING.md): the fit
+raises the cap but pushes the plane around the bump back behind its start, a shallow wide
+trench that deepens the foot's occlusion as a taller bump would, and the descent settles
+there although the objective prefers the truth. Two cures are measured against the same run
+without them (:data:`BEHIND_CONFIGS`):
+
+* **Continuation**, the standard cure for a descent that settles in a near-minimiser: the
+  fit in stages, each starting from the last one's depth, from coarse to fine in the
+  parameterisation (``scale`` 4, 2, 1), in the radius (the target at radius 1 alone first,
+  then all three) and in the soft temperature (4 times the method's default first, the target
+  staying the image at the default).
+* **A one-sided prior** (``recover_depth(..., behind=w)``,
+  :func:`ssao_torch.inverse.priors.behind_energy`): a penalty on moving a pixel behind its
+  start, at several weights. It only holds where the start lies at or behind the truth (a
+  shape standing on the start's surface); the hole, pushed back behind the plane, is the
+  case it gets wrong, and its rows say by how much.
+
+``hbao`` and ``bitmask`` cost minutes per recovery here; the committed report leaves them
+out with ``--methods``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
+
+__all__ = ["BEHIND_CONFIGS", "behind_md"]
+
+_MULTI = {"prior": "huber", "scale": 2, "lr": 0.01}
+_ONE = ((1.0, {}),)
+#: (name, recover_depth arguments, stages of :func:`benchmarks.recovery_multi.multi_recover`,
+#: methods or None for all, shapes); every row's radii are (0.25, 0.5, 1), the first row is
+#: docs/RECOVERY_PINNING.md's first configuration
+BEHIND_CONFIGS: tuple[tuple[str, dict[str, Any], tuple[tuple[float, dict[str, Any]], ...],
+                            tuple[str, ...] | None, tuple[str, ...]], ...] = (
+    ("three radii, huber, scale 2", _MULTI, _ONE, None, ("bump", "box")),
+    ("stages: scale 4, 2, 1", _MULTI, ((1 / 3, {"scale": 4}), (1 / 3, {}), (1 / 3, {"scale": 1})), ("gtao",),
+     ("bump", "box")),
+    ("stages: radius 1 alone, then three", _MULTI, ((0.5, {"radii": (1.0,)}), (0.5, {})), ("gtao",),
+     ("bump", "box")),
+    ("stages: temperature 0.08, then the default", _MULTI, ((0.5, {"temperature": 0.08}), (0.5, {})), ("gtao",),
+     ("bump", "box")),
+    ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, None, ("bump", "box")),
+    ("behind 10", {**_MULTI, "behind": 10.0}, _ONE, ("gtao",), ("bump", "box")),
+    ("three radii, huber, scale 2", _MULTI, _ONE, ("gtao",), ("hole",)),
+    ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, ("gtao",), ("hole",)),
+)
+#: the radii of every row
+BEHIND_RADII = (0.25, 0.5, 1.0)
+
+
+#: the section's introduction above its table
+INTRO = ("From half the shape, soft mode, `recover_depth` at radii (0.25, 0.5, 1) with `prior='huber', scale=2, "
+         "lr=0.01` and the changes named. stages: the iterations split between stages run in turn, each starting "
+         "from the last one's depth (the target stays the image at the method's defaults; gtao's default "
+         "temperature is 0.02). behind w: `behind=w`, the one-sided penalty on depth behind the start. "
+         f"{TRENCH_TERMS} objective = data + smoothness * prior + behind * penalty, of the result and of the "
+         "true depth.")
+
+
+def behind_md(rows: list, section: Any) -> list[str]:
+    """The section's markdown; ``section`` is :func:`benchmarks.recovery._section`."""
+    head = section("A trench and what stops it", INTRO,
+                   ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, *TRENCH_COLUMNS])
+    return head + [trench_row(tuple(row), r) for *row, r in rows]
