@@ -42,7 +42,7 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
 
 
 def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, args: tuple = (),
-               per_pixel: int = 3, tensors: tuple[Tensor, ...] = ()):
+               per_pixel: int = 3, tensors: tuple[Tensor, ...] = (), kept: int | None = None):
     """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
@@ -67,6 +67,9 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         band: a function ``(*args, rows) -> Tensor`` or a tuple of tensors, each ``(B, C,
             stop - start, W)``; args: its leading arguments.
         per_pixel: as :func:`~ssao_torch.methods.taps.slice_taps`'.
+        kept: tensors of a tap candidate's size that autograd keeps per tap candidate
+            besides the taps' own (the graph's size); None: ``per_pixel`` (a method whose
+            backward recomputes its per-tap work keeps fewer than it holds at once).
         tensors: every tensor of the method's settings (its learnable settings given as
             tensors), so that a graph recorded for them alone is checkpointed too.
 
@@ -78,7 +81,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         return band(*args, (0, h))
     inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
-    graph_rows = band_bytes(frame, sampling, per_pixel, graph=True)
+    graph_rows = band_bytes(frame, sampling, per_pixel if kept is None else kept, graph=True)
     budget = get_memory_budget()
     if recorded and graph_rows * h > GRAPH_FACTOR * budget:
         chunks = row_chunks(h, graph_rows, budget)

@@ -59,6 +59,7 @@ Departures from the paper, with reasons:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -66,12 +67,14 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
+from ..sampling import get_compile
 from ..settings import setting
 from ..settings import is_map, is_plain, setting_tensors
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
+from .sector_union import UNION_FLOATS, sector_union, sector_union_graph
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import Slice, slices
 from .taps import slice_taps, step_jitter, tap_image, tap_source
@@ -126,10 +129,16 @@ def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
 
 
 def _per_pixel(settings: BitmaskSettings, bits: bool) -> int:
-    """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage, or
-    with ``bits`` the int64 bounds and words, each two floats' size; a thickness map adds
-    its read and the tap's thickness): chunk sizing."""
-    return (28 if bits else 2 * settings.sectors + 16) + 2 * is_map(settings.thickness)
+    """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage as
+    :func:`~ssao_torch.methods.sector_union.sector_union`'s backward holds it, or with
+    ``bits`` the int64 bounds and words, each two floats' size; a thickness map adds its
+    read and the tap's thickness): chunk sizing."""
+    return (28 if bits else UNION_FLOATS * settings.sectors + 16) + 2 * is_map(settings.thickness)
+
+
+#: Tensors of a tap candidate's size that autograd keeps per tap candidate, eager: its
+#: ``(lo, hi, weight)`` (:func:`_slice_occlusion` checkpoints the rest).
+_KEPT_PER_PIXEL = 3
 
 
 def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
@@ -147,28 +156,15 @@ def _sector_bits(lo: Tensor, hi: Tensor, count: int) -> Tensor:
         return below_end.bitwise_and_(below_first.bitwise_not_())  # bits first .. end - 1 (none when end <= first)
 
 
-def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
-                     jitter: Tensor, s: int | Tensor, sl: Slice) -> Tensor:
-    """One slice's occluded sectors, weighted by ``|pn|`` and the sectors' cosine weights,
-    ``(B, 1, h, W)`` (:func:`_band_visibility`)."""
-    k_count = settings.sectors
-    dtype, device = frame.depth.dtype, frame.depth.device
+def _tap_ranges(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
+                jitter: Tensor, s: int | Tensor, sl: Slice) -> Iterator[tuple[Tensor, Tensor, Tensor]]:
+    """Per chunk of slice ``s``'s taps (:func:`~ssao_torch.methods.taps.slice_taps`), each tap
+    candidate's occluded range ``(lo, hi)`` in sector units (``[0, 1]`` is the hemisphere
+    from ``n - pi/2``) and its weight, ``(C, B, T, h, W)`` each."""
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     per_tap = is_map(settings.thickness)  # each tap reads its occluder's thickness
     thickness = None if per_tap else settings.thickness * r  # (B, 1, 1, 1) scene units of z
-    index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
-    if bits:
-        bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
-    else:
-        centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    n = sl.normal_angle  # (B, 1, h, W)
-    start = n - 0.5 * math.pi  # the hemisphere's edge on the negative side
-    edges = _signed_arc(start + index * (math.pi / k_count), n)  # (B, K+1, h, W)
-    sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
-    if bits:
-        hidden = torch.zeros(n.shape, dtype=torch.int64, device=device)  # (B, 1, h, W): the word
-    else:
-        unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
+    start = sl.normal_angle - 0.5 * math.pi  # (B, 1, h, W): the hemisphere's edge on the negative side
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
                            per_pixel=_per_pixel(settings, bits)):
         # The occluder's part inside the ball; the nearest point decides whether it
@@ -183,30 +179,59 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         # Positive side: the back point is further from v; negative side: mirrored.
         lo = torch.cat((x_front[:, :, :k], x_back[:, :, k:]), dim=2)  # (C, B, T, h, W)
         hi = torch.cat((x_back[:, :, :k], x_front[:, :, k:]), dim=2)
-        # A sector is hidden by a tap when all its candidates hide it (the one that
-        # occludes less decides, as in GTAO); the mask is the union over taps.
-        if bits:
+        yield lo, hi, weight
+
+
+def _kept_ranges(*args) -> tuple[Tensor, ...]:
+    """:func:`_tap_ranges` of every chunk, flattened ``(lo, hi, weight, lo, ...)``: the
+    function that :func:`_slice_occlusion` checkpoints."""
+    return tuple(x for chunk in _tap_ranges(*args) for x in chunk)
+
+
+def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
+                     jitter: Tensor, s: int | Tensor, sl: Slice) -> Tensor:
+    """One slice's occluded sectors, weighted by ``|pn|`` and the sectors' cosine weights,
+    ``(B, 1, h, W)`` (:func:`_band_visibility`).
+
+    Eager under autograd the taps' ranges are checkpointed (``torch.utils.checkpoint``,
+    Chen et al. 2016): the graph keeps their ``(lo, hi, weight)``, not the taps' reads and
+    angles, which the backward pass recomputes; the sectors' coverage is recomputed by
+    :func:`~ssao_torch.methods.sector_union.sector_union`. Compiled, autograd's graph of
+    both is what the fuser partitions.
+    """
+    k_count = settings.sectors
+    dtype, device = frame.depth.dtype, frame.depth.device
+    index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
+    n = sl.normal_angle  # (B, 1, h, W)
+    edges = _signed_arc(n - 0.5 * math.pi + index * (math.pi / k_count), n)  # (B, K+1, h, W)
+    sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
+    args = (frame, radius, settings, ops, image, bits, jitter, s, sl)
+    # A sector is hidden by a tap when all its candidates hide it (the one that occludes
+    # less decides, as in GTAO); the mask is the union over taps.
+    if bits:
+        hidden = torch.zeros(n.shape, dtype=torch.int64, device=device)  # (B, 1, h, W): the word
+        for lo, hi, weight in _tap_ranges(*args):
             # (lo < hi also keeps a NaN angle out of the integer cast, as the window does)
             word = torch.where((weight > 0.5) & (lo < hi), _sector_bits(lo, hi, k_count), 0)  # (C, B, T, h, W)
             for c in range(1, word.shape[0]):
                 word[0] &= word[c]
             for t in range(word.shape[2]):
                 hidden |= word[0, :, t:t + 1]
-        else:
-            cover = weight.unsqueeze(3) * ops.window(centres, lo.unsqueeze(3), hi.unsqueeze(3),
-                                                     scale=1.0 / math.pi)  # (C, B, T, K, h, W)
-            hidden_by_tap = cover[0]
-            for c in range(1, cover.shape[0]):
-                hidden_by_tap = hidden_by_tap * cover[c]  # (B, T, K, h, W)
-            # A loop of products, not torch.prod: prod's backward looks for zeros (which a
-            # saturated sigmoid gives) and then takes cumulative products both ways.
-            for t in range(hidden_by_tap.shape[1]):
-                unoccluded = unoccluded * (1.0 - hidden_by_tap[:, t])
-    if bits:
+        bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
         occluded = ((hidden >> bit_index) & 1).to(dtype)  # (B, K, h, W)
+        return sl.normal_length * (sector_weight * occluded).sum(dim=1, keepdim=True)
+    centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
+    if get_compile():
+        union, chunks = sector_union_graph, _tap_ranges(*args)
     else:
-        occluded = 1.0 - unoccluded
-    return sl.normal_length * (sector_weight * occluded).sum(dim=1, keepdim=True)
+        union, chunks = sector_union, _tap_ranges(*args)
+        if torch.is_grad_enabled():
+            flat = torch.utils.checkpoint.checkpoint(_kept_ranges, *args, use_reentrant=False)
+            chunks = zip(flat[0::3], flat[1::3], flat[2::3])
+    unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
+    for lo, hi, weight in chunks:
+        unoccluded = union(unoccluded, lo, hi, weight, centres, ops, 1.0 / math.pi)
+    return sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
 
 
 def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
@@ -247,4 +272,5 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     bits = usable if bits is None else bits
     image = tap_source(image, radius, settings.sampling)  # or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
-                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, bits), tensors=setting_tensors(settings))
+                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, bits),
+                      tensors=setting_tensors(settings), kept=None if get_compile() else _KEPT_PER_PIXEL)

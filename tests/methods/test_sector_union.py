@@ -1,0 +1,93 @@
+"""sector_union (the recomputing backward of bitmask's float mask) against its autograd form."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ssao_torch.methods.sector_union import sector_union, sector_union_graph
+from ssao_torch.ops import Ops
+
+SCALE = 1.0 / math.pi
+
+
+def _case(dtype=torch.float64, c=2, b=2, t=3, k=8, h=2, w=3, seed=0):
+    """Random ranges in sector units (some reaching past the hemisphere), weights with
+    exact 0s and 1s, and an incoming mask."""
+    g = torch.Generator().manual_seed(seed)
+    lo = torch.rand(c, b, t, h, w, generator=g, dtype=dtype) * 1.2 - 0.2
+    hi = lo + torch.rand(c, b, t, h, w, generator=g, dtype=dtype) * 0.8
+    weight = torch.rand(c, b, t, h, w, generator=g, dtype=dtype)
+    weight[0, 0, 0] = 1.0
+    weight[-1, -1, -1] = 0.0
+    unoccluded = torch.rand(b, k, h, w, generator=g, dtype=dtype)
+    centres = ((torch.arange(k, dtype=dtype) + 0.5) / k).view(1, 1, k, 1, 1)
+    return unoccluded, lo, hi, weight, centres
+
+
+def _grads(fn, inputs, ops, centres):
+    leaves = [x.clone().requires_grad_() for x in inputs]
+    out = fn(*leaves, centres, ops, SCALE)
+    g = torch.Generator().manual_seed(1)
+    out.backward(torch.rand(out.shape, generator=g, dtype=out.dtype))
+    return out.detach(), [x.grad for x in leaves]
+
+
+@pytest.mark.parametrize("ops", [Ops(soft=True, temperature=0.05), Ops(soft=True, temperature=0.05, straight_through=True),
+                                 Ops(soft=False)], ids=["soft", "straight_through", "hard"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_values_bit_identical_and_gradients_match_autograd(ops, dtype):
+    unoccluded, lo, hi, weight, centres = _case(dtype)
+    inputs = (unoccluded, lo, hi, weight)
+    want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
+    got, got_grads = _grads(sector_union, inputs, ops, centres)
+    assert torch.equal(got, want)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    for name, g, w in zip(("unoccluded", "lo", "hi", "weight"), got_grads, want_grads):
+        if not ops.soft and name in ("lo", "hi"):  # a hard window has no gradient
+            assert g is None and w is None, name
+            continue
+        assert float(w.abs().max()) > 0, name
+        torch.testing.assert_close(g, w, rtol=tol, atol=tol, msg=name)
+
+
+def test_saturated_windows_give_exact_gradients():
+    """A window of 1 with weight 1 makes a factor ``1 - cover`` exactly 0: the other taps'
+    gradients vanish and this tap's is the product of the others, with no NaN."""
+    unoccluded, lo, hi, weight, centres = _case(t=4)
+    lo[:, :, 1], hi[:, :, 1], weight[:, :, 1] = -10.0, 10.0, 1.0  # tap 1 covers every sector
+    ops = Ops(soft=True, temperature=1e-3)  # sigmoid((x - lo) / tau) rounds to 1
+    inputs = (unoccluded, lo, hi, weight)
+    want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
+    got, got_grads = _grads(sector_union, inputs, ops, centres)
+    assert torch.equal(got, want) and float(got.abs().max()) == 0.0
+    for g, w in zip(got_grads, want_grads):
+        assert torch.isfinite(g).all()
+        torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+    assert float(got_grads[3][:, :, 1].abs().max()) > 0  # the covering tap's weight still matters
+
+
+def test_gradcheck_with_temperature():
+    unoccluded, lo, hi, weight, centres = _case(c=2, b=1, t=2, k=4, h=1, w=2)
+    tau = torch.tensor(0.1, dtype=torch.float64, requires_grad=True)
+
+    def fn(u, a, z, wt, temperature):
+        return sector_union(u, a, z, wt, centres, Ops(soft=True, temperature=temperature), SCALE)
+
+    inputs = tuple(x.clone().requires_grad_() for x in (unoccluded, lo, hi, weight)) + (tau,)
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-8, rtol=1e-6)
+
+
+def test_single_candidate_and_broadcast_weight():
+    unoccluded, lo, hi, _, centres = _case(c=1)
+    weight = torch.full((1, 1, 1, 1, 1), 0.7, dtype=torch.float64)  # broadcast over taps and pixels
+    ops = Ops(soft=True, temperature=0.05)
+    inputs = (unoccluded, lo, hi, weight)
+    want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
+    got, got_grads = _grads(sector_union, inputs, ops, centres)
+    assert torch.equal(got, want)
+    for g, w in zip(got_grads, want_grads):
+        assert g.shape == w.shape
+        torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
