@@ -14,7 +14,7 @@ import analytic
 import ssao_torch
 from ssao_torch.api import gtao_bent_normals
 from ssao_torch.frame import build_frame
-from ssao_torch.methods import bands, horizon
+from ssao_torch.methods import bands, bitmask, horizon
 from ssao_torch.sampling import memory_budget
 
 #: method -> settings that keep each test fast
@@ -81,10 +81,11 @@ def test_checkpointed_bands_give_the_same_gradient(method, monkeypatch):
         want = grads()
     calls = []
     real = torch.utils.checkpoint.checkpoint
-    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
     with memory_budget(1):
         got = grads()
-    assert len(calls) == depth.shape[2]  # one checkpointed band per row
+    # one checkpointed band per row (bitmask also checkpoints each slice's taps, inside them)
+    assert sum(fn is not bitmask._kept_ranges for fn in calls) == depth.shape[2]
     assert float(want[0].abs().sum()) > 0 and float(want[2].abs().sum()) > 0
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12)

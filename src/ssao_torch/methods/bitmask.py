@@ -41,6 +41,12 @@ Departures from the paper, with reasons:
   0`` a tap's weight is a fraction and the product is kept. The two agree exactly but
   where a tap's angle lies within rounding of a sector's centre (in float32 they run in
   bands of different sizes, whose vectorised kernels may round an angle an ulp apart);
+* the soft mask's backward pass (an implementation choice, not the paper's): the union is
+  :func:`~ssao_torch.methods.sector_union.sector_union`, whose backward recomputes the
+  sectors' windows from each tap's ``(lo, hi, weight)`` instead of keeping the ``K``-wide
+  coverage of every tap, and the taps' reads and angles behind those ranges are
+  checkpointed per slice (:func:`_slice_occlusion`): the same values, gradients equal to
+  autograd's up to rounding, a graph of three floats per tap candidate;
 * ``thickness`` is in units of ``radius`` so that scaling the scene and the radius together
   changes nothing;
 * ``thickness`` may be a per-pixel map (learnable, as a fitted or predicted image): each
@@ -67,14 +73,14 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
-from ..sampling import get_compile
+from ..sampling import get_compile, get_memory_budget, memory_budget
 from ..settings import setting
 from ..settings import is_map, is_plain, setting_tensors
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
-from .sector_union import UNION_FLOATS, sector_union, sector_union_graph
+from .sector_union import sector_union, sector_union_graph
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import Slice, slices
 from .taps import slice_taps, step_jitter, tap_image, tap_source
@@ -129,11 +135,13 @@ def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
 
 
 def _per_pixel(settings: BitmaskSettings, bits: bool) -> int:
-    """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage as
-    :func:`~ssao_torch.methods.sector_union.sector_union`'s backward holds it, or with
-    ``bits`` the int64 bounds and words, each two floats' size; a thickness map adds its
-    read and the tap's thickness): chunk sizing."""
-    return (28 if bits else UNION_FLOATS * settings.sectors + 16) + 2 * is_map(settings.thickness)
+    """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage, or
+    with ``bits`` the int64 bounds and words, each two floats' size; a thickness map adds
+    its read and the tap's thickness): chunk sizing, and so the bands' and chunks' sizes
+    on which float32 rounding depends. The backward of
+    :func:`~ssao_torch.methods.sector_union.sector_union` holds about three times the
+    coverage of one chunk (see that module)."""
+    return (28 if bits else 2 * settings.sectors + 16) + 2 * is_map(settings.thickness)
 
 
 #: Tensors of a tap candidate's size that autograd keeps per tap candidate, eager: its
@@ -182,10 +190,13 @@ def _tap_ranges(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Op
         yield lo, hi, weight
 
 
-def _kept_ranges(*args) -> tuple[Tensor, ...]:
+def _kept_ranges(budget: int, *args) -> tuple[Tensor, ...]:
     """:func:`_tap_ranges` of every chunk, flattened ``(lo, hi, weight, lo, ...)``: the
-    function that :func:`_slice_occlusion` checkpoints."""
-    return tuple(x for chunk in _tap_ranges(*args) for x in chunk)
+    function that :func:`_slice_occlusion` checkpoints. The recomputation runs during the
+    backward pass, perhaps outside the caller's memory budget block: it chunks its taps
+    under the forward's ``budget`` (bytes), so that it saves the same tensors."""
+    with memory_budget(budget):
+        return tuple(x for chunk in _tap_ranges(*args) for x in chunk)
 
 
 def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
@@ -226,7 +237,7 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
     else:
         union, chunks = sector_union, _tap_ranges(*args)
         if torch.is_grad_enabled():
-            flat = torch.utils.checkpoint.checkpoint(_kept_ranges, *args, use_reentrant=False)
+            flat = torch.utils.checkpoint.checkpoint(_kept_ranges, get_memory_budget(), *args, use_reentrant=False)
             chunks = zip(flat[0::3], flat[1::3], flat[2::3])
     unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
     for lo, hi, weight in chunks:

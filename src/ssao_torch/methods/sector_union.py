@@ -23,6 +23,10 @@ Derivatives of the soft window ``w = s1 s2``, ``s1 = sigmoid((x - lo) / tau)``,
 s2) / tau`` and ``dw/dtau = -(z1 s1 (1 - s1) s2 + z2 s1 s2 (1 - s2)) / tau`` with ``z1, z2``
 the sigmoids' arguments. Straight-through mode has the hard values and these gradients;
 hard mode has no gradient through the window (only through ``weight``).
+
+Memory: the forward holds one chunk's coverage at a time, as the autograd form does; the
+backward holds about three times that (the two sigmoids, the coverage and its gradient)
+for one chunk at a time, and nothing per sector outlives the call.
 """
 
 from __future__ import annotations
@@ -32,12 +36,7 @@ from torch import Tensor
 
 from ..ops import Ops
 
-__all__ = ["UNION_FLOATS", "sector_union", "sector_union_graph"]
-
-#: Tensors of the coverage's size ``(C, B, T, K, h, W)`` that :func:`sector_union`'s
-#: backward holds at once (window values, the two derivative factors, the coverage and its
-#: gradient, the candidates' prefix products), per sector of a tap candidate: chunk sizing.
-UNION_FLOATS = 6
+__all__ = ["sector_union", "sector_union_graph"]
 
 
 def sector_union_graph(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor, ops: Ops,
