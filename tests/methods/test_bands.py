@@ -138,3 +138,23 @@ def test_a_learnable_setting_alone_gets_checkpointed_bands(monkeypatch, method, 
     vis.sum().backward()  # outside the block: the recomputation chunks its taps as the forward did
     assert calls, "no band was checkpointed"
     assert t.grad is not None and torch.isfinite(t.grad) and float(t.grad.abs()) > 0
+
+
+@pytest.mark.parametrize("budget", [HUGE, 1])
+def test_recorded_bands_release_the_heap_forward_and_backward(monkeypatch, budget):
+    """Each recorded band, kept whole or checkpointed, offers the heap's free memory back
+    after its forward and when the backward pass reaches it; an unrecorded call never."""
+    depth, K = scene(batch=1)
+    calls = []
+    monkeypatch.setattr(bands, "release_free_heap", lambda threshold: calls.append(threshold) or False)
+    with memory_budget(budget):
+        with torch.no_grad():
+            ssao_torch.ssao(depth, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+        assert not calls
+        x = depth.clone().requires_grad_(True)
+        vis = ssao_torch.ssao(x, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+        forward = len(calls)
+        vis.sum().backward()
+    assert forward >= (depth.shape[2] if budget == 1 else 1)  # one band per row under the tiny budget
+    assert len(calls) == 2 * forward and set(calls) == {budget}
+    assert float(x.grad.abs().sum()) > 0

@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from ..frame import Frame
+from ..heap import release_free_heap
 from ..ops import Ops
 from ..sampling import fast_row_chunks, fused, get_compile, get_memory_budget, memory_budget, row_chunks
 from .slices import Slice, SliceSampling
@@ -56,6 +57,11 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     kept whole, the faster backward. ``python -m benchmarks.probe --backward
     --memory-budget MIB`` measures both (docs/BENCHMARKS.md).
 
+    Recorded, each band ends, and its backward pass begins, by giving the C heap's free
+    memory back to the system once more than the budget of it is free
+    (:func:`~ssao_torch.heap.release_free_heap`): the small tensors a graph keeps, scattered
+    among the freed temporaries, otherwise hold on to pages that no later tensor reuses.
+
     Fused (:func:`~ssao_torch.sampling.get_compile` on): one band of every row, whose
     slices the method runs through :func:`over_slice`: one band compiles once per image
     shape, where bands of varying heights would each compile, and the fused slices hold
@@ -92,13 +98,32 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             with memory_budget(budget):
                 return band(*args, rows)
 
-        parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
+        parts = [_trimmed(torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False), budget)
+                 for rows in chunks]
     else:
         chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
-        parts = [band(*args, rows) for rows in chunks]
+        parts = [_trimmed(band(*args, rows), budget) if recorded else band(*args, rows) for rows in chunks]
     if isinstance(parts[0], Tensor):
         return torch.cat(parts, dim=2)
     return tuple(torch.cat(p, dim=2) for p in zip(*parts))
+
+
+def _trimmed(result, budget: int):
+    """A recorded band's ``result`` (a tensor or a tuple of them), after giving the C heap's
+    free memory back to the system where more than ``budget`` bytes of it are free
+    (:func:`~ssao_torch.heap.release_free_heap`), now and again when the backward pass
+    reaches the band (a hook on its first tensor that requires grad)."""
+    release_free_heap(budget)
+    first = next((t for t in ((result,) if isinstance(result, Tensor) else result) if t.requires_grad), None)
+    if first is not None:
+        first.register_hook(lambda grad: _released(grad, budget))
+    return result
+
+
+def _released(grad: Tensor, budget: int) -> Tensor:
+    """``grad`` unchanged, after :func:`~ssao_torch.heap.release_free_heap` (a gradient hook)."""
+    release_free_heap(budget)
+    return grad
 
 
 def slice_indices(count: int, like: Tensor) -> Tensor | None:

@@ -92,6 +92,28 @@ def _chain_grads(start: Tensor, factors: list[Tensor], grad: Tensor) -> tuple[Te
     return grad, grads
 
 
+def _union_in_place(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor, ops: Ops,
+                    scale: float) -> Tensor:
+    """:func:`sector_union_graph` without autograd: the same operations in the same order
+    (so bit-identical values), written in place into two ``(C, B, T, K, h, W)`` temporaries
+    where the autograd form makes about ten. Besides time, this spares the C heap: a
+    chunk's coverage is a few MiB, a size glibc's malloc serves from its heap once its
+    dynamic ``mmap`` threshold has risen, and ten such temporaries per chunk, freed between
+    the small tensors that the backward pass keeps, leave holes that the process's resident
+    memory keeps too. Soft mode only (the other modes take :func:`sector_union_graph`)."""
+    lo_k, hi_k, weight_k = lo.unsqueeze(3), hi.unsqueeze(3), weight.unsqueeze(3)  # (C, B, T, 1, h, W)
+    tau = ops.temperature * scale
+    cover = torch.sub(centres, lo_k).div_(tau).sigmoid_()  # (C, B, T, K, h, W): the window's rising side
+    cover.mul_(torch.sub(hi_k, centres).div_(tau).sigmoid_()).mul_(weight_k)  # times the falling side and weight
+    hidden_by_tap = cover[0]
+    for c in range(1, cover.shape[0]):
+        hidden_by_tap.mul_(cover[c])  # (B, T, K, h, W)
+    kept = hidden_by_tap.neg_().add_(1.0)  # 1 - hidden, per tap
+    for t in range(kept.shape[1]):
+        unoccluded = unoccluded * kept[:, t] if t == 0 else unoccluded.mul_(kept[:, t])
+    return unoccluded
+
+
 class _SectorUnion(torch.autograd.Function):
     """:func:`sector_union`: forward as :func:`sector_union_graph` without a graph, backward
     by recomputation (see the module)."""
@@ -100,6 +122,8 @@ class _SectorUnion(torch.autograd.Function):
     def forward(ctx, unoccluded, lo, hi, weight, temperature, centres, ops, scale):
         ctx.save_for_backward(unoccluded, lo, hi, weight, temperature)
         ctx.centres, ctx.ops, ctx.scale = centres, ops, scale
+        if ops.soft and not ops.straight_through and lo.shape[2] > 0:
+            return _union_in_place(unoccluded, lo, hi, weight, centres, ops, scale)
         return sector_union_graph(unoccluded, lo, hi, weight, centres, ops, scale)
 
     @staticmethod
