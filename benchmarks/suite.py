@@ -554,7 +554,10 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
                        "default memory budget (256 MiB): the slice methods checkpoint bands of rows when the "
-                       "autograd graph would exceed 16 x the budget (`bitmask` here).")
+                       "autograd graph would exceed 16 x the budget (none here: `bitmask` checkpoints each slice's "
+                       "tap ranges and recomputes its sectors' coverage in the backward pass), and their recorded "
+                       "bands give the C heap's free memory back to the system once more than the budget of it is "
+                       "free (`ssao_torch.heap`, glibc's `malloc_trim`).")
     return table
 
 

@@ -239,7 +239,9 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         if torch.is_grad_enabled():
             flat = torch.utils.checkpoint.checkpoint(_kept_ranges, get_memory_budget(), *args, use_reentrant=False)
             chunks = zip(flat[0::3], flat[1::3], flat[2::3])
-    unoccluded = torch.ones_like(sector_weight)  # (B, K, h, W)
+    # (B, K, h, W) all ones, one stored element: the first chunk's union keeps its
+    # incoming mask for the backward pass, which then holds no sector-sized tensor of ones
+    unoccluded = sector_weight.new_ones(()).expand_as(sector_weight)
     for lo, hi, weight in chunks:
         unoccluded = union(unoccluded, lo, hi, weight, centres, ops, 1.0 / math.pi)
     return sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
