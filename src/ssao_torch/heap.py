@@ -13,8 +13,8 @@ also releases whole free pages inside the heap, not only at its top).
 it runs once per that much growth (a trim costs the page faults of reusing the pages it
 gave back). It changes no value; it does nothing where the C library is not glibc (another
 ``malloc`` has its own policy) and sets no allocator option: the process's allocator
-behaves as before between calls. ``python -m benchmarks.probe --backward`` measures the
-peak with and without it (docs/BENCHMARKS.md, row 6).
+behaves as before between calls. The peak resident memory it gives is row 6 of
+docs/BENCHMARKS.md (``python -m benchmarks.probe --backward``).
 """
 
 from __future__ import annotations
