@@ -14,7 +14,7 @@ import analytic
 import ssao_torch
 from ssao_torch.api import gtao_bent_normals
 from ssao_torch.frame import build_frame
-from ssao_torch.methods import bands, horizon
+from ssao_torch.methods import bands, bitmask, horizon
 from ssao_torch.sampling import memory_budget
 
 #: method -> settings that keep each test fast
@@ -81,10 +81,11 @@ def test_checkpointed_bands_give_the_same_gradient(method, monkeypatch):
         want = grads()
     calls = []
     real = torch.utils.checkpoint.checkpoint
-    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
     with memory_budget(1):
         got = grads()
-    assert len(calls) == depth.shape[2]  # one checkpointed band per row
+    # one checkpointed band per row (bitmask also checkpoints each slice's taps, inside them)
+    assert sum(fn is not bitmask._kept_ranges for fn in calls) == depth.shape[2]
     assert float(want[0].abs().sum()) > 0 and float(want[2].abs().sum()) > 0
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12)
@@ -137,3 +138,23 @@ def test_a_learnable_setting_alone_gets_checkpointed_bands(monkeypatch, method, 
     vis.sum().backward()  # outside the block: the recomputation chunks its taps as the forward did
     assert calls, "no band was checkpointed"
     assert t.grad is not None and torch.isfinite(t.grad) and float(t.grad.abs()) > 0
+
+
+@pytest.mark.parametrize("budget", [HUGE, 1])
+def test_recorded_bands_release_the_heap_forward_and_backward(monkeypatch, budget):
+    """Each recorded band, kept whole or checkpointed, offers the heap's free memory back
+    after its forward and when the backward pass reaches it; an unrecorded call never."""
+    depth, K = scene(batch=1)
+    calls = []
+    monkeypatch.setattr(bands, "release_free_heap", lambda threshold: calls.append(threshold) or False)
+    with memory_budget(budget):
+        with torch.no_grad():
+            ssao_torch.ssao(depth, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+        assert not calls
+        x = depth.clone().requires_grad_(True)
+        vis = ssao_torch.ssao(x, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+        forward = len(calls)
+        vis.sum().backward()
+    assert forward >= (depth.shape[2] if budget == 1 else 1)  # one band per row under the tiny budget
+    assert len(calls) == 2 * forward and set(calls) == {budget}
+    assert float(x.grad.abs().sum()) > 0

@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from ..frame import Frame
+from ..heap import release_free_heap
 from ..ops import Ops
 from ..sampling import fast_row_chunks, fused, get_compile, get_memory_budget, memory_budget, row_chunks
 from .slices import Slice, SliceSampling
@@ -42,7 +43,7 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
 
 
 def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, args: tuple = (),
-               per_pixel: int = 3, tensors: tuple[Tensor, ...] = ()):
+               per_pixel: int = 3, tensors: tuple[Tensor, ...] = (), kept: int | None = None):
     """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
@@ -56,6 +57,11 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     kept whole, the faster backward. ``python -m benchmarks.probe --backward
     --memory-budget MIB`` measures both (docs/BENCHMARKS.md).
 
+    Recorded, each band ends, and its backward pass begins, by giving the C heap's free
+    memory back to the system once more than the budget of it is free
+    (:func:`~ssao_torch.heap.release_free_heap`): the small tensors a graph keeps, scattered
+    among the freed temporaries, otherwise hold on to pages that no later tensor reuses.
+
     Fused (:func:`~ssao_torch.sampling.get_compile` on): one band of every row, whose
     slices the method runs through :func:`over_slice`: one band compiles once per image
     shape, where bands of varying heights would each compile, and the fused slices hold
@@ -67,6 +73,9 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         band: a function ``(*args, rows) -> Tensor`` or a tuple of tensors, each ``(B, C,
             stop - start, W)``; args: its leading arguments.
         per_pixel: as :func:`~ssao_torch.methods.taps.slice_taps`'.
+        kept: tensors of a tap candidate's size that autograd keeps per tap candidate
+            besides the taps' own (the graph's size); None: ``per_pixel`` (a method whose
+            backward recomputes its per-tap work keeps fewer than it holds at once).
         tensors: every tensor of the method's settings (its learnable settings given as
             tensors), so that a graph recorded for them alone is checkpointed too.
 
@@ -78,7 +87,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         return band(*args, (0, h))
     inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
-    graph_rows = band_bytes(frame, sampling, per_pixel, graph=True)
+    graph_rows = band_bytes(frame, sampling, per_pixel if kept is None else kept, graph=True)
     budget = get_memory_budget()
     if recorded and graph_rows * h > GRAPH_FACTOR * budget:
         chunks = row_chunks(h, graph_rows, budget)
@@ -89,13 +98,32 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             with memory_budget(budget):
                 return band(*args, rows)
 
-        parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
+        parts = [_trimmed(torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False), budget)
+                 for rows in chunks]
     else:
         chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
-        parts = [band(*args, rows) for rows in chunks]
+        parts = [_trimmed(band(*args, rows), budget) if recorded else band(*args, rows) for rows in chunks]
     if isinstance(parts[0], Tensor):
         return torch.cat(parts, dim=2)
     return tuple(torch.cat(p, dim=2) for p in zip(*parts))
+
+
+def _trimmed(result, budget: int):
+    """A recorded band's ``result`` (a tensor or a tuple of them), after giving the C heap's
+    free memory back to the system where more than ``budget`` bytes of it are free
+    (:func:`~ssao_torch.heap.release_free_heap`), now and again when the backward pass
+    reaches the band (a hook on its first tensor that requires grad)."""
+    release_free_heap(budget)
+    first = next((t for t in ((result,) if isinstance(result, Tensor) else result) if t.requires_grad), None)
+    if first is not None:
+        first.register_hook(lambda grad: _released(grad, budget))
+    return result
+
+
+def _released(grad: Tensor, budget: int) -> Tensor:
+    """``grad`` unchanged, after :func:`~ssao_torch.heap.release_free_heap` (a gradient hook)."""
+    release_free_heap(budget)
+    return grad
 
 
 def slice_indices(count: int, like: Tensor) -> Tensor | None:
