@@ -50,12 +50,14 @@ class Ops:
     temperature: float = 1.0
     straight_through: bool = False
 
-    def _pick(self, hard: Tensor, soft_fn) -> Tensor:
+    def _pick(self, hard_fn, soft_fn) -> Tensor:
+        """The value of the mode from the hard and soft forms' thunks: the soft mode (without
+        straight-through) never computes the hard form, a pass over the operand saved."""
         if not self.soft:
-            return hard
+            return hard_fn()
         smooth = soft_fn()
         if self.straight_through:
-            return hard.detach() + smooth - smooth.detach()
+            return hard_fn().detach() + smooth - smooth.detach()
         return smooth
 
     def _tau(self, scale) -> float | Tensor:
@@ -63,7 +65,7 @@ class Ops:
 
     def step(self, x: Tensor, scale: float | Tensor = 1.0) -> Tensor:
         """``[x > 0]`` or ``sigmoid(x / tau)``; same shape as ``x``."""
-        return self._pick((x > 0).to(x.dtype), lambda: torch.sigmoid(x / self._tau(scale)))
+        return self._pick(lambda: (x > 0).to(x.dtype), lambda: torch.sigmoid(x / self._tau(scale)))
 
     def steps(self, *terms: tuple[Tensor | float, Tensor | float, float | Tensor]) -> Tensor:
         """The product of ``step(a - b, scale)`` over ``(a, b, scale)`` terms (broadcast together).
@@ -90,28 +92,28 @@ class Ops:
 
     def window(self, x: Tensor, lo, hi, scale: float | Tensor = 1.0) -> Tensor:
         """``[lo < x < hi]`` or the product of two sigmoids; same shape as ``x``."""
-        hard = ((x > lo) & (x < hi)).to(x.dtype)
         tau = self._tau(scale)
-        return self._pick(hard, lambda: torch.sigmoid((x - lo) / tau) * torch.sigmoid((hi - x) / tau))
+        return self._pick(lambda: ((x > lo) & (x < hi)).to(x.dtype),
+                          lambda: torch.sigmoid((x - lo) / tau) * torch.sigmoid((hi - x) / tau))
 
     def relu(self, x: Tensor, scale: float | Tensor = 1.0) -> Tensor:
         """``max(x, 0)`` or ``tau * softplus(x / tau)``."""
         tau = self._tau(scale)
-        return self._pick(torch.relu(x), lambda: tau * F.softplus(x / tau))
+        return self._pick(lambda: torch.relu(x), lambda: tau * F.softplus(x / tau))
 
     def clamp(self, x: Tensor, lo, hi, scale: float | Tensor = 1.0) -> Tensor:
         """``min(max(x, lo), hi)`` or its softplus form (see the module table)."""
         tau = self._tau(scale)
-        hard = torch.minimum(torch.maximum(x, torch.as_tensor(lo, dtype=x.dtype, device=x.device)),
-                             torch.as_tensor(hi, dtype=x.dtype, device=x.device))
         return self._pick(
-            hard, lambda: lo + tau * F.softplus((x - lo) / tau) - tau * F.softplus((x - hi) / tau)
+            lambda: torch.minimum(torch.maximum(x, torch.as_tensor(lo, dtype=x.dtype, device=x.device)),
+                                  torch.as_tensor(hi, dtype=x.dtype, device=x.device)),
+            lambda: lo + tau * F.softplus((x - lo) / tau) - tau * F.softplus((x - hi) / tau),
         )
 
     def maximum(self, x: Tensor, dim: int, scale: float | Tensor = 1.0) -> Tensor:
         """Maximum over ``dim`` (removed) or ``tau * logsumexp(x / tau, dim)``."""
         tau = self._tau(scale)
-        return self._pick(x.amax(dim=dim), lambda: tau * torch.logsumexp(x / tau, dim=dim))
+        return self._pick(lambda: x.amax(dim=dim), lambda: tau * torch.logsumexp(x / tau, dim=dim))
 
     def minimum(self, x: Tensor, dim: int, scale: float | Tensor = 1.0) -> Tensor:
         """Minimum over ``dim`` (removed) or ``-tau * logsumexp(-x / tau, dim)``."""
@@ -134,7 +136,7 @@ class Ops:
                 out.append(pair(out[-1], x.select(dim, i)))
             return torch.stack(out, dim=dim)
 
-        return self._pick(running(torch.minimum),
+        return self._pick(lambda: running(torch.minimum),
                           lambda: running(lambda a, b: -tau * torch.logaddexp(-a / tau, -b / tau)))
 
 
