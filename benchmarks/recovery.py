@@ -104,6 +104,9 @@ class Plan:
     multi_slow_iterations: int = 10
     #: the methods of the pinning section's recoveries: those that read normals
     pinning_methods: tuple[str, ...] = ("hemisphere", "hbao", "sao", "gtao", "bitmask", "learned")
+    #: the methods of the behind section's recoveries (a configuration may name fewer)
+    behind_methods: tuple[str, ...] = ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask",
+                                       "learned")
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -118,7 +121,8 @@ def quick_plan() -> Plan:
                 slow_shapes=("bump",), slow_iterations=3, blob_count=3,
                 variants={"gtao": ({"denoise": 0},)}, variant_iterations=4,
                 optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3, nullspace_iterations=3,
-                multi_shapes=("box",), multi_iterations=3, multi_slow_iterations=2, pinning_methods=("auerbach",))
+                multi_shapes=("box",), multi_iterations=3, multi_slow_iterations=2, pinning_methods=("auerbach",),
+                behind_methods=("auerbach",))
 
 
 def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
@@ -277,15 +281,15 @@ def _pinning(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
 
 def _behind(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
     """The behind section's rows (:mod:`benchmarks.recovery_behind`), appended to ``rows``."""
-    for method in (m for m in plan.pinning_methods if m in plan.methods):
+    for method in (m for m in plan.behind_methods if m in plan.methods):
         iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
-        for name, optimiser, stages, only, shapes in BEHIND_CONFIGS:
+        for name, optimiser, stages, times, only, shapes in BEHIND_CONFIGS:
             if only is not None and method not in only:
                 continue
             for shape in (s for s in shapes if s in cases):
                 t = time.perf_counter()
-                r = multi_recover(cases[shape], method, BEHIND_RADII, iters, optimiser, stages)
-                rows["behind"].append((method, shape, name, iters, r))
+                r = multi_recover(cases[shape], method, BEHIND_RADII, iters * times, optimiser, stages)
+                rows["behind"].append((method, shape, name, iters * times, r))
                 _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} behind {r['behind']:.3f} "
                      f"[{time.perf_counter() - t:.0f} s]")
 

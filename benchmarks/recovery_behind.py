@@ -18,7 +18,10 @@ without them (:data:`BEHIND_CONFIGS`):
   :func:`ssao_torch.inverse.priors.behind_energy`): a penalty on moving a pixel behind its
   start, at several weights. It only holds where the start lies at or behind the truth (a
   shape standing on the start's surface); the hole, pushed back behind the plane, is the
-  case it gets wrong, and its rows say by how much.
+  case it gets wrong, and its rows say by how much. Combined with a lighter prior
+  (``smoothness`` 0.1, which lets the box keep its sharp edges) and twice the iterations, the
+  heavier weight 3 (:data:`CHOSEN`) is run on every shape that stands on the plane, for every
+  method the run names (those that do not read normals too).
 
 ``hbao`` and ``bitmask`` cost minutes per recovery here; the committed report leaves them
 out with ``--methods``.
@@ -30,26 +33,38 @@ from typing import Any
 
 from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
 
-__all__ = ["BEHIND_CONFIGS", "behind_md"]
+__all__ = ["BEHIND_CONFIGS", "CHOSEN", "behind_md"]
+
+#: the configuration that passes the bar on the most methods and shapes of the rows before it
+#: (twice the plan's iterations)
+CHOSEN = "behind 3, smoothness 0.1, twice the iterations"
 
 _MULTI = {"prior": "huber", "scale": 2, "lr": 0.01}
 _ONE = ((1.0, {}),)
+_LIGHT = {**_MULTI, "smoothness": 0.1}
+#: the methods that read normals (those of the pinning section)
+_NORMALS = ("hemisphere", "hbao", "sao", "gtao", "bitmask", "learned")
 #: (name, recover_depth arguments, stages of :func:`benchmarks.recovery_multi.multi_recover`,
-#: methods or None for all, shapes); every row's radii are (0.25, 0.5, 1), the first row is
-#: docs/RECOVERY_PINNING.md's first configuration
-BEHIND_CONFIGS: tuple[tuple[str, dict[str, Any], tuple[tuple[float, dict[str, Any]], ...],
+#: iteration multiplier, methods or None for all, shapes); every row's radii are (0.25, 0.5, 1),
+#: the first row is docs/RECOVERY_PINNING.md's first configuration; the last ones are the
+#: configuration chosen from the rows above them, on every shape whose truth lies at or in
+#: front of the half start, and on the hole, where it does not
+BEHIND_CONFIGS: tuple[tuple[str, dict[str, Any], tuple[tuple[float, dict[str, Any]], ...], int,
                             tuple[str, ...] | None, tuple[str, ...]], ...] = (
-    ("three radii, huber, scale 2", _MULTI, _ONE, None, ("bump", "box")),
-    ("stages: scale 4, 2, 1", _MULTI, ((1 / 3, {"scale": 4}), (1 / 3, {}), (1 / 3, {"scale": 1})), ("gtao",),
+    ("three radii, huber, scale 2", _MULTI, _ONE, 1, None, ("bump", "box")),
+    ("stages: scale 4, 2, 1", _MULTI, ((1 / 3, {"scale": 4}), (1 / 3, {}), (1 / 3, {"scale": 1})), 1, ("gtao",),
      ("bump", "box")),
-    ("stages: radius 1 alone, then three", _MULTI, ((0.5, {"radii": (1.0,)}), (0.5, {})), ("gtao",),
+    ("stages: radius 1 alone, then three", _MULTI, ((0.5, {"radii": (1.0,)}), (0.5, {})), 1, ("gtao",),
      ("bump", "box")),
-    ("stages: temperature 0.08, then the default", _MULTI, ((0.5, {"temperature": 0.08}), (0.5, {})), ("gtao",),
-     ("bump", "box")),
-    ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, None, ("bump", "box")),
-    ("behind 10", {**_MULTI, "behind": 10.0}, _ONE, ("gtao",), ("bump", "box")),
-    ("three radii, huber, scale 2", _MULTI, _ONE, ("gtao",), ("hole",)),
-    ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, ("gtao",), ("hole",)),
+    ("stages: temperature 0.08, then the default", _MULTI, ((0.5, {"temperature": 0.08}), (0.5, {})), 1,
+     ("gtao",), ("bump", "box")),
+    ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, 1, None, ("bump", "box")),
+    ("behind 10", {**_MULTI, "behind": 10.0}, _ONE, 1, ("gtao",), ("bump", "box")),
+    ("three radii, huber, scale 2", _MULTI, _ONE, 1, ("gtao",), ("hole",)),
+    ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, 1, ("gtao",), ("hole",)),
+    ("behind 3, smoothness 0.1", {**_LIGHT, "behind": 3.0}, _ONE, 1, _NORMALS, ("bump", "box")),
+    (CHOSEN, {**_LIGHT, "behind": 3.0}, _ONE, 2, None, ("bump", "box", "ridge", "step", "contact")),
+    (CHOSEN, {**_LIGHT, "behind": 3.0}, _ONE, 2, ("gtao",), ("hole",)),
 )
 #: the radii of every row
 BEHIND_RADII = (0.25, 0.5, 1.0)
@@ -59,7 +74,8 @@ BEHIND_RADII = (0.25, 0.5, 1.0)
 INTRO = ("From half the shape, soft mode, `recover_depth` at radii (0.25, 0.5, 1) with `prior='huber', scale=2, "
          "lr=0.01` and the changes named. stages: the iterations split between stages run in turn, each starting "
          "from the last one's depth (the target stays the image at the method's defaults; gtao's default "
-         "temperature is 0.02). behind w: `behind=w`, the one-sided penalty on depth behind the start. "
+         "temperature is 0.02). behind w: `behind=w`, the one-sided penalty on depth behind the start; smoothness s: "
+         "`smoothness=s` (default 1); twice the iterations: 60 where the other rows run 30. "
          f"{TRENCH_TERMS} objective = data + smoothness * prior + behind * penalty, of the result and of the "
          "true depth.")
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from benchmarks import recovery
-from benchmarks.recovery_behind import behind_md
+from benchmarks.recovery_behind import CHOSEN, behind_md
 from benchmarks.recovery_cases import footprint_error, make_case
 from ssao_torch import ssao
 from ssao_torch.inverse import behind_energy, recover_depth
@@ -51,13 +51,32 @@ def test_behind_penalty_stops_the_trench_and_the_bump_rises_2x():
     assert bool(torch.equal(fits[1.0][~case.free], case.half[~case.free])), "known pixels must not move"
 
 
+# (method, shape, iterations) that the chosen configuration of the behind section (behind 3,
+# smoothness 0.1) recovers at 24 x 32 and the same fit with behind=0 does not (the plain fit
+# digs the trench and the error grows); fewer iterations than the benchmark where they suffice
+CHOSEN_CASES = (("gtao", "bump", 30), ("sao", "bump", 60), ("learned", "bump", 30))
+
+
+@pytest.mark.parametrize(("method", "shape", "iterations"), CHOSEN_CASES)
+def test_chosen_configuration_recovers_the_shape_2x(method, shape, iterations):
+    case = make_case(shape, 24, 32)
+    targets = [ssao(case.true, case.K, method=method, radius=r, soft=True) for r in RADII]
+    fit = recover_depth(targets, case.half, case.K, method=method, radius=RADII, iterations=iterations,
+                        prior="huber", scale=2, lr=0.01, smoothness=0.1, free=case.free, behind=3.0).depth
+    before, after = footprint_error(case.half, case), footprint_error(fit, case)
+    assert after * 2 <= before, f"{method} {shape}: the error should halve: {before:.4f} -> {after:.4f}"
+    assert float((fit - case.half)[case.free].max()) < 0.005, "the fit should not dig behind its start"
+
+
 def test_behind_section_runs_its_configurations_where_they_apply():
     plan = recovery.quick_plan()
     plan.sections = ("behind",)
     rows = recovery.run(plan)["behind"]
-    # the quick plan fits auerbach on bump and box: the rows for every method, not gtao's own
-    assert [(m, s, n) for m, s, n, _, _ in rows] == [("auerbach", s, n) for n in ("three radii, huber, scale 2",
-                                                                              "behind 1") for s in ("bump", "box")]
+    # the quick plan fits auerbach on bump and box: the rows for every method, not those of gtao
+    # or of the methods that read normals; the chosen configuration at twice the iterations
+    names = ("three radii, huber, scale 2", "behind 1", CHOSEN)
+    assert [(m, s, n) for m, s, n, _, _ in rows] == [("auerbach", s, n) for n in names for s in ("bump", "box")]
+    assert [i for _, _, n, i, _ in rows if n == CHOSEN] == [2 * recovery.quick_plan().multi_iterations] * 2
     # the truth lies in front of the half start: the penalty costs it nothing, the plain rows' objective
     truth = {(s, n): r["objective_true"] for _, s, n, _, r in rows}
     assert all(truth[(s, "behind 1")] == truth[(s, "three radii, huber, scale 2")] > 0 for s in ("bump", "box"))
