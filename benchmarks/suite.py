@@ -539,7 +539,7 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     table = Table("6. Backward", ["method", "soft forward ms", "soft forward + backward ms", "ratio",
                                   "forward + backward peak RSS MiB"])
     repeats = cfg.repeats
-    ratios = {}
+    ratios, peaks = {}, {}
     for method in cfg.method_names:
         with torch.no_grad():
             fwd = median_seconds(lambda: ssao(depth, K, method=method, radius=radius, soft=True), repeats)
@@ -552,17 +552,22 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
         ratios[method] = both / fwd
         peak = probe(method, h, w, {}, 1, warmup=False, backward=True)
         memory = peak.get("error", "")[:60] or f"{peak['peak_rss'] / 2**20:.0f}"
+        if "peak_rss" in peak:
+            peaks[method] = peak["peak_rss"] / 2**20
         table.rows.append([method, _ms(fwd), _ms(both), f"{both / fwd:.2f}", memory])
-    table.bars.append(("gtao soft forward + backward <= 4 x forward",
-                       None if "gtao" not in ratios else ratios["gtao"] <= 4.0))
+    table.bars.append(("every method's soft forward + backward <= 3 x its soft forward",
+                       None if not ratios else max(ratios.values()) <= 3.0))
+    table.bars.append(("bitmask's forward + backward peak under 1 GiB",
+                       None if "bitmask" not in peaks else peaks["bitmask"] < 1024))
     table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; median of {repeats} runs. "
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
                        "default memory budget (256 MiB): the slice methods checkpoint bands of rows when the "
                        "autograd graph would exceed 16 x the budget (none here: `bitmask` checkpoints each slice's "
-                       "tap ranges and recomputes its sectors' coverage in the backward pass), and their recorded "
-                       "bands give the C heap's free memory back to the system once more than the budget of it is "
-                       "free (`ssao_torch.heap`, glibc's `malloc_trim`).")
+                       "tap ranges and recomputes its sectors' coverage in the backward pass), and bitmask's "
+                       "recorded bands give the C heap's free memory back to the system once more than the budget "
+                       "of it is free (`ssao_torch.heap`, glibc's `malloc_trim`; without it its peak here is about "
+                       "3x, at about half the time: a larger `memory_budget` trims less often).")
     return table
 
 

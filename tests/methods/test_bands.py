@@ -142,17 +142,21 @@ def test_a_learnable_setting_alone_gets_checkpointed_bands(monkeypatch, method, 
 
 @pytest.mark.parametrize("budget", [HUGE, 1])
 def test_recorded_bands_release_the_heap_forward_and_backward(monkeypatch, budget):
-    """Each recorded band, kept whole or checkpointed, offers the heap's free memory back
-    after its forward and when the backward pass reaches it; an unrecorded call never."""
+    """Each recorded band of bitmask (the method that asks for it), kept whole or
+    checkpointed, offers the heap's free memory back after its forward and when the backward
+    pass reaches it; an unrecorded call never, and gtao (which does not ask) never."""
     depth, K = scene(batch=1)
     calls = []
     monkeypatch.setattr(bands, "release_free_heap", lambda threshold: calls.append(threshold) or False)
     with memory_budget(budget):
+        x = depth.clone().requires_grad_(True)
+        ssao_torch.ssao(x, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"]).sum().backward()
+        assert not calls
         with torch.no_grad():
-            ssao_torch.ssao(depth, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+            ssao_torch.ssao(depth, K, method="bitmask", radius=0.8, soft=True, **FAST["bitmask"])
         assert not calls
         x = depth.clone().requires_grad_(True)
-        vis = ssao_torch.ssao(x, K, method="gtao", radius=0.8, soft=True, **FAST["gtao"])
+        vis = ssao_torch.ssao(x, K, method="bitmask", radius=0.8, soft=True, **FAST["bitmask"])
         forward = len(calls)
         vis.sum().backward()
     assert forward >= (depth.shape[2] if budget == 1 else 1)  # one band per row under the tiny budget

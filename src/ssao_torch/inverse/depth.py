@@ -106,8 +106,10 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     bare ground a shape stands on, or a flattened estimate of the shape), the penalty rules
     the trench out and the shape rises instead; where the truth lies behind the start (a
     hole) it pulls the fit away from the truth. ``python -m benchmarks.recovery --sections
-    behind`` measures it against continuation in scale, radius and temperature
-    (docs/RECOVERY_BEHIND.md).
+    behind`` measures it against continuation in scale, radius and temperature, and the
+    configuration that recovers the most shapes with the most methods there (``behind=3``
+    with ``smoothness=0.1``, targets at three radii, ``prior="huber"``, ``scale=2``; which
+    methods and shapes reach the bar, and which do not, are in docs/RECOVERY_BEHIND.md).
 
     Args:
         target: the visibility to match, in [0, 1]: ``(B, 1, H, W)`` for one radius;

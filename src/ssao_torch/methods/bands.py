@@ -43,7 +43,8 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
 
 
 def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, args: tuple = (),
-               per_pixel: int = 3, tensors: tuple[Tensor, ...] = (), kept: int | None = None):
+               per_pixel: int = 3, tensors: tuple[Tensor, ...] = (), kept: int | None = None,
+               release_heap: bool = False):
     """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
@@ -57,10 +58,13 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     kept whole, the faster backward. ``python -m benchmarks.probe --backward
     --memory-budget MIB`` measures both (docs/BENCHMARKS.md).
 
-    Recorded, each band ends, and its backward pass begins, by giving the C heap's free
-    memory back to the system once more than the budget of it is free
+    With ``release_heap``, each recorded band ends, and its backward pass begins, by giving
+    the C heap's free memory back to the system once more than the budget of it is free
     (:func:`~ssao_torch.heap.release_free_heap`): the small tensors a graph keeps, scattered
-    among the freed temporaries, otherwise hold on to pages that no later tensor reuses.
+    among the freed temporaries, otherwise hold on to pages that no later tensor reuses. It
+    costs time (the pages given back are faulted in again when reused), so only a method
+    whose bands fragment the heap by far more than their graph asks for it (``bitmask``:
+    row 6 of docs/BENCHMARKS.md; a larger memory budget trims less often).
 
     Fused (:func:`~ssao_torch.sampling.get_compile` on): one band of every row, whose
     slices the method runs through :func:`over_slice`: one band compiles once per image
@@ -78,6 +82,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             backward recomputes its per-tap work keeps fewer than it holds at once).
         tensors: every tensor of the method's settings (its learnable settings given as
             tensors), so that a graph recorded for them alone is checkpointed too.
+        release_heap: give the C heap's free memory back after each recorded band (above).
 
     Returns:
         ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
@@ -87,6 +92,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         return band(*args, (0, h))
     inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
+    release = recorded and release_heap
     graph_rows = band_bytes(frame, sampling, per_pixel if kept is None else kept, graph=True)
     budget = get_memory_budget()
     if recorded and graph_rows * h > GRAPH_FACTOR * budget:
@@ -98,11 +104,11 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             with memory_budget(budget):
                 return band(*args, rows)
 
-        parts = [_trimmed(torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False), budget)
-                 for rows in chunks]
+        parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
+        parts = [_trimmed(part, budget) for part in parts] if release else parts
     else:
         chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
-        parts = [_trimmed(band(*args, rows), budget) if recorded else band(*args, rows) for rows in chunks]
+        parts = [_trimmed(band(*args, rows), budget) if release else band(*args, rows) for rows in chunks]
     if isinstance(parts[0], Tensor):
         return torch.cat(parts, dim=2)
     return tuple(torch.cat(p, dim=2) for p in zip(*parts))

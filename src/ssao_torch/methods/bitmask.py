@@ -286,4 +286,5 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     image = tap_source(image, radius, settings.sampling)  # or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
                       (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, bits),
-                      tensors=setting_tensors(settings), kept=None if get_compile() else _KEPT_PER_PIXEL)
+                      tensors=setting_tensors(settings), kept=None if get_compile() else _KEPT_PER_PIXEL,
+                      release_heap=True)
