@@ -566,8 +566,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
                        "autograd graph would exceed 16 x the budget (none here: `bitmask` checkpoints each slice's "
                        "tap ranges and recomputes its sectors' coverage in the backward pass), and bitmask's "
                        "recorded bands give the C heap's free memory back to the system once more than the budget "
-                       "of it is free (`ssao_torch.heap`, glibc's `malloc_trim`; without it its peak here is about "
-                       "3x, at about half the time: a larger `memory_budget` trims less often).")
+                       "of it is free (`ssao_torch.heap`, glibc's `malloc_trim`: it trades time for memory; a larger "
+                       "`memory_budget` trims less often).")
     return table
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import ctypes
 import sys
+from functools import lru_cache
 
 __all__ = ["free_heap_bytes", "release_free_heap"]
 
@@ -47,13 +48,7 @@ def _glibc():
     return libc
 
 
-_LIBC = [None, False]  # the library, and whether it was looked up
-
-
-def _libc():
-    if not _LIBC[1]:
-        _LIBC[0], _LIBC[1] = _glibc(), True
-    return _LIBC[0]
+_libc = lru_cache(maxsize=1)(_glibc)  # looked up once per process
 
 
 def free_heap_bytes() -> int | None:

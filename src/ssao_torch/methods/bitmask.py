@@ -232,13 +232,10 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         occluded = ((hidden >> bit_index) & 1).to(dtype)  # (B, K, h, W)
         return sl.normal_length * (sector_weight * occluded).sum(dim=1, keepdim=True)
     centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    if get_compile():
-        union, chunks = sector_union_graph, _tap_ranges(*args)
-    else:
-        union, chunks = sector_union, _tap_ranges(*args)
-        if torch.is_grad_enabled():
-            flat = torch.utils.checkpoint.checkpoint(_kept_ranges, get_memory_budget(), *args, use_reentrant=False)
-            chunks = zip(flat[0::3], flat[1::3], flat[2::3])
+    union, chunks = (sector_union_graph if get_compile() else sector_union), _tap_ranges(*args)
+    if not get_compile() and torch.is_grad_enabled():
+        flat = torch.utils.checkpoint.checkpoint(_kept_ranges, get_memory_budget(), *args, use_reentrant=False)
+        chunks = zip(flat[0::3], flat[1::3], flat[2::3])
     # (B, K, h, W) all ones, one stored element: the first chunk's union keeps its
     # incoming mask for the backward pass, which then holds no sector-sized tensor of ones
     unoccluded = sector_weight.new_ones(()).expand_as(sector_weight)
