@@ -25,7 +25,8 @@ device compiles for seconds and needs a C++ compiler (CPU) or Triton (CUDA).
 
 Three samplers, one convention:
 
-* :func:`sample_offsets`: any per-pixel offsets ``(B, S, H, W, 2)`` (the reference path);
+* :func:`sample_offsets`: any per-pixel offsets ``(B, S, H, W, 2)`` (the reference path),
+  or their two planes (:func:`sample_planes`);
 * :func:`sample_lines`: offsets ``dist * direction`` along one screen line per pixel (the
   slice methods), without the interleaved offsets; tested against :func:`sample_offsets`;
 * :func:`sample_periodic`: offsets that depend on ``(v mod P, u mod Q)`` only, given as one
@@ -55,6 +56,7 @@ __all__ = [
     "FAST_CHUNK_BYTES",
     "fast_row_chunks",
     "sample_offsets",
+    "sample_planes",
     "sample_periodic",
     "sample_lines",
     "pixel_to_grid",
@@ -274,9 +276,35 @@ def _safe_grid(grid: Tensor, fresh: bool = False) -> Tensor:
     """
     if fresh:
         safe = grid.nan_to_num_(nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
+    elif torch.is_grad_enabled() and grid.requires_grad and not torch.compiler.is_compiling():
+        return _SafeGrid.apply(grid)
     else:
         safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
     return safe.clamp_(-_OFF_IMAGE, _OFF_IMAGE)  # in place on the fresh copy only
+
+
+class _SafeGrid(torch.autograd.Function):
+    """:func:`_safe_grid` of a grid that requires grad, as one autograd node.
+
+    The values of ``nan_to_num`` then ``clamp``; the backward pass passes the gradient
+    where the safe grid lies strictly inside ``(-2, 2)`` and gives 0 elsewhere: one
+    ``where`` over the grid and a boolean mask kept, where recording the two ops keeps a
+    copy of the grid and runs two backward passes over it. The gradients are those of the
+    two ops wherever ``grid_sample``'s are not 0 anyway: a coordinate that the two change,
+    or that lies at ``+-2``, is off the image, where border padding has no gradient in the
+    coordinate.
+    """
+
+    @staticmethod
+    def forward(ctx, grid: Tensor) -> Tensor:
+        safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE).clamp_(-_OFF_IMAGE, _OFF_IMAGE)
+        ctx.save_for_backward(safe.abs() < _OFF_IMAGE)
+        return safe
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (inside,) = ctx.saved_tensors
+        return torch.where(inside, grad, torch.zeros((), dtype=grad.dtype, device=grad.device))
 
 
 def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, fresh: bool = False,
@@ -353,7 +381,35 @@ def sample_offsets(image: Tensor, offsets: Tensor, *, rows: tuple[int, int] | No
     if offsets.dim() != 5 or offsets.shape[0] not in (1, b) or offsets.shape[-1] != 2:
         raise ValueError(f"offsets must have shape ({b} or 1, S, {stop - start}, {w}, 2), got {tuple(offsets.shape)}")
     offsets = offsets.expand(offsets.shape[0], offsets.shape[1], stop - start, w, 2)
-    du, dv = offsets[..., 0], offsets[..., 1]
+    return sample_planes(image, offsets[..., 0], offsets[..., 1], rows=rows, read_back=read_back)
+
+
+def sample_planes(image: Tensor, du: Tensor, dv: Tensor, *, rows: tuple[int, int] | None = None,
+                  read_back: bool = True) -> Tensor:
+    """:func:`sample_offsets` with the offsets given as two planes, ``du`` and ``dv``.
+
+    The same values (``sample_offsets`` reads its offsets' two planes through this
+    function); a caller that computes the planes directly builds no interleaved
+    ``(B, S, h, W, 2)`` offsets, and its backward pass scatters no gradient into one.
+
+    Args:
+        image: ``(B, C, H, W)`` any floating dtype.
+        du, dv: ``(B or 1, S, h, W)`` offsets in pixels, columns and rows, of one shape.
+        rows, read_back: as :func:`sample_offsets`.
+
+    Returns:
+        ``(B, S, C, h, W)``, as :func:`sample_offsets`.
+
+    Example:
+        >>> img = torch.arange(4.0).view(1, 1, 1, 4)
+        >>> sample_planes(img, torch.full((1, 1, 1, 4), 0.5), torch.zeros(1, 1, 1, 4)).flatten().tolist()
+        [0.5, 1.5, 2.5, 3.0]
+    """
+    b, c, h, w = image.shape
+    start, stop = _rows(rows, h)
+    for name, t in (("du", du), ("dv", dv)):
+        if t.dim() != 4 or t.shape[0] not in (1, b) or t.shape[2:] != (stop - start, w) or t.shape != du.shape:
+            raise ValueError(f"{name} must have shape ({b} or 1, S, {stop - start}, {w}) like du, got {tuple(t.shape)}")
     lo, hi = _band(rows, start, stop, lambda: torch.aminmax(dv.detach()), h, read_back)
     return _grid_sample_taps(image, _to_grid(du, dv, start, stop, w, lo, hi), lo, hi)
 

@@ -57,7 +57,7 @@ from ..frame import Frame
 from ..ops import Ops
 from ..phases import PhaseLayout, bilinear, whole_axes, windows
 from ..sampling import (compiled, equal_row_chunks, fast_row_chunks, fused, get_compile, join_rows, row_chunks,
-                        sample_offsets, sample_periodic)
+                        sample_periodic, sample_planes)
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
 from .point_taps import read_pixels
@@ -246,7 +246,7 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
     the kernel reads the buffer's phase planes (:func:`_phase_occlusion`; with
     :func:`ssao_torch.sampling.set_compile` on, one fused compiled kernel, after its first,
     compiling, call). With ``scale`` the per-pixel offsets of each chunk go through
-    :func:`~ssao_torch.sampling.sample_offsets`. With the switch on, a gradient or ``scale``
+    :func:`~ssao_torch.sampling.sample_planes`. With the switch on, a gradient or ``scale``
     runs the compiled :func:`_fused_kernel` per chunk instead (equal within float rounding).
 
     Args:
@@ -278,9 +278,13 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
             taps = sample_periodic(buffer, tile, rows=(start, stop))[:, :, 0]  # (B, 16, h, W)
         else:
             v = torch.arange(start, stop, dtype=dtype, device=device).view(-1, 1)
-            jitter = (_jitter(v, u) * scale[:, 0, start:stop]).view(b, 1, stop - start, w, 1)  # (B, 1, h, W, 1)
-            offsets = unit.view(1, 16, 1, 1, 2) * jitter  # (B, 16, h, W, 2) pixels
-            taps = sample_offsets(buffer, offsets, rows=(start, stop))[:, :, 0]  # (B, 16, h, W)
+            jitter = (_jitter(v, u) * scale[:, 0, start:stop]).view(b, 1, stop - start, w)  # (B, 1, h, W)
+            du = unit[:, 0].view(1, 16, 1, 1) * jitter  # (B, 16, h, W) pixels
+            dv = unit[:, 1].view(1, 16, 1, 1) * jitter
+            # one chunk of the whole image reads all of it (the taps come in opposite pairs,
+            # so their rows reach both ways): no band to search
+            band = None if len(chunks) == 1 else (start, stop)
+            taps = sample_planes(buffer, du, dv, rows=band)[:, :, 0]  # (B, 16, h, W)
         # q = sqrt(D(t +- o)): interpolate the buffer, then take the root (not the reverse).
         q = torch.sqrt(taps)  # (B, 16, h, W)
         occ.append(_ratio_term(root[:, :, start:stop], q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True))  # (B, 1, h, W)
