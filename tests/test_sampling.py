@@ -69,3 +69,28 @@ def test_read_back_off_traces_as_one_graph_with_the_same_values():
     for got, band in zip(traced(img, off, dist), (sample_offsets(img, off, rows=rows),
                                                   sample_lines(img, line, dist, rows=rows, reach=reach))):
         torch.testing.assert_close(got, band, atol=1e-6, rtol=0.0)
+
+
+def test_safe_grid_node_has_the_gradient_of_nan_to_num_and_clamp():
+    """A grid that requires grad is made safe by one autograd node; its values and the
+    gradients through ``grid_sample`` equal those of ``nan_to_num`` and ``clamp`` recorded
+    as two ops, on a grid with NaN, infinite, far-off, edge and inside coordinates."""
+    import torch.nn.functional as F
+
+    from ssao_torch.sampling import _safe_grid
+
+    g = torch.Generator().manual_seed(0)
+    image = torch.rand(3, 1, 5, 6, dtype=torch.float64, generator=g)
+    raw = torch.rand(3, 4, 6, 2, dtype=torch.float64, generator=g) * 2.4 - 1.2
+    raw[0, 0, :, 0] = torch.tensor([float("nan"), float("inf"), -float("inf"), 1e30, -2.0, 2.0], dtype=torch.float64)
+    weight = torch.rand(3, 1, 4, 6, dtype=torch.float64, generator=g)
+    results = []
+    for make_safe in (_safe_grid, lambda t: torch.nan_to_num(t, nan=2.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)):
+        grid = raw.clone().requires_grad_(True)
+        out = F.grid_sample(image, make_safe(grid), mode="bilinear", padding_mode="border", align_corners=False)
+        (out * weight).sum().backward()
+        results.append((out.detach(), grid.grad))
+    (value, grad), (expected_value, expected_grad) = results
+    assert torch.equal(value, expected_value)
+    assert torch.isfinite(grad).all() and float(grad.abs().max()) > 0.0
+    assert torch.equal(grad, expected_grad)
