@@ -104,10 +104,45 @@ def depth_at(depth: Tensor, K: Tensor, orthographic: bool, points: Tensor, z_p: 
 def read_pixels(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     """Bilinear reads of the whole image at absolute pixel coordinates (clamp-to-edge).
 
-    The convention of :func:`ssao_torch.sampling.sample_offsets` (centres at integers) in one
-    ``grid_sample`` call over the full image: no band of input rows is searched, so there is
-    no host synchronisation and the read traces into a compiled graph. Coordinates that are
-    NaN or far off the image read the edge texel, as the samplers' safe grid does.
+    The convention of :func:`ssao_torch.sampling.sample_offsets` (centres at integers) over
+    the full image: no band of input rows is searched, so there is no host synchronisation
+    and the read traces into a compiled graph. Coordinates that are NaN or far off the image
+    read the edge texel, as the samplers' safe grid does.
+
+    Eager, it is one ``grid_sample`` call. Inside a compiled graph without autograd (the
+    fused forward of :func:`ssao_torch.sampling.fused` under ``torch.no_grad()``) it is the
+    same bilinear read written as four gathers (:func:`_gather_bilinear`): inductor fuses
+    those with the arithmetic around them, where its ``grid_sample`` stores the normalised
+    grid interleaved first and then reads it in a loop that does not vectorise. A graph with
+    a backward pass keeps ``grid_sample`` (inductor's code for the gathers' backward, a
+    scatter, failed to compile in this torch). The two agree within float rounding
+    (tests/test_point_taps.py, tests/test_compile_points.py).
+
+    Args:
+        image: ``(B, C, H, W)``; u, v: ``(B, S, h, W)`` pixel coordinates (column, row).
+
+    Returns:
+        ``(B, S, C, h, W)``.
+    """
+    if torch.compiler.is_compiling() and not torch.is_grad_enabled():
+        return _gather_bilinear(image, u, v)
+    b, c, height, width = image.shape
+    s, h, w = u.shape[1:]
+    gu = (2.0 * u + 1.0) / width - 1.0
+    gv = (2.0 * v + 1.0) / height - 1.0
+    grid = torch.stack((gu, gv), dim=-1).reshape(b, s * h, w, 2)
+    grid = torch.nan_to_num(grid, nan=2.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)
+    out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return out.view(b, c, s, h, w).transpose(1, 2)
+
+
+def _gather_bilinear(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
+    """:func:`read_pixels` as ``grid_sample(padding_mode="border")`` computes it, in gathers.
+
+    Each coordinate is clamped to the outermost texel centres (border padding: no gradient
+    in the coordinate beyond them; NaN reads the last texel, as :func:`read_pixels`' grid
+    maps it off the image), then the four texels around it are weighted as ``grid_sample``
+    weighs them (north-west, north-east, south-west, south-east).
 
     Args:
         image: ``(B, C, H, W)``; u, v: ``(B, S, h, W)`` pixel coordinates (column, row).
@@ -117,9 +152,19 @@ def read_pixels(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     """
     b, c, height, width = image.shape
     s, h, w = u.shape[1:]
-    gu = (2.0 * u + 1.0) / width - 1.0
-    gv = (2.0 * v + 1.0) / height - 1.0
-    grid = torch.stack((gu, gv), dim=-1).reshape(b, s * h, w, 2)
-    grid = torch.nan_to_num(grid, nan=2.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)
-    out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    x = torch.nan_to_num(u, nan=float(width)).clamp(0.0, width - 1.0)  # (B, S, h, W)
+    y = torch.nan_to_num(v, nan=float(height)).clamp(0.0, height - 1.0)
+    x0, y0 = torch.floor(x).detach(), torch.floor(y).detach()
+    wx0, wy0 = (x0 + 1.0) - x, (y0 + 1.0) - y  # weights of column x0 and of row y0
+    wx1, wy1 = x - x0, y - y0  # of column x0 + 1 and of row y0 + 1 (0 at the last texel)
+    ix0, iy0 = x0.long(), y0.long()
+    ix1, iy1 = (ix0 + 1).clamp_max(width - 1), (iy0 + 1).clamp_max(height - 1)
+    flat = image.reshape(b, c, height * width)
+
+    def texel(iy: Tensor, ix: Tensor, weight: Tensor) -> Tensor:  # (B, C, S h W)
+        index = (iy * width + ix).reshape(b, 1, s * h * w).expand(b, c, s * h * w)
+        return torch.gather(flat, 2, index) * weight.reshape(b, 1, s * h * w)
+
+    out = (texel(iy0, ix0, wx0 * wy0) + texel(iy0, ix1, wx1 * wy0)
+           + texel(iy1, ix0, wx0 * wy1) + texel(iy1, ix1, wx1 * wy1))
     return out.view(b, c, s, h, w).transpose(1, 2)
