@@ -5,7 +5,8 @@ repository root; prints one JSON line ``{"seconds", "min_seconds", "first_second
 "import_rss"}`` (seconds; bytes). ``--compile`` runs ``ssao(..., compile=True)``: then
 ``first_seconds``, the untimed first call, includes the compilation.
 The depth is synthetic (a tilted plane with bumps and a step, 3 to 6 scene units away) so
-that no mesh is loaded or rendered in the measured process. ``peak_rss`` is
+that no mesh is loaded or rendered in the measured process; ``--scene NAME`` renders a
+built-in scene's view instead (before ``import_rss`` is read; its radius unless ``--radius``). ``peak_rss`` is
 the process's own high-water mark (``VmHWM``; ``ru_maxrss`` elsewhere), torch included.
 """
 
@@ -57,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settings", default="{}", help="JSON object of the method's settings")
     parser.add_argument("--repeats", type=int, default=1, help="timed runs (the median is printed)")
     parser.add_argument("--no-warmup", action="store_true", help="no untimed first run (large frames)")
-    parser.add_argument("--radius", type=float, default=0.5)
+    parser.add_argument("--radius", type=float, default=None,
+                        help="scene units (default 0.5, or the scene's own radius with --scene)")
+    parser.add_argument("--scene", default=None, help="a built-in scene's view instead of the synthetic depth")
     parser.add_argument("--memory-budget", type=int, default=None, metavar="MIB",
                         help="ssao_torch.sampling.set_memory_budget in MiB (default: the library's)")
     parser.add_argument("--backward", action="store_true",
@@ -73,7 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.memory_budget is not None:
         set_memory_budget(args.memory_budget * 2**20)
 
-    depth, K = synthetic_depth(args.height, args.width)
+    if args.scene is None:
+        (depth, K), radius = synthetic_depth(args.height, args.width), 0.5
+    else:
+        from ssao_torch.truth.scenes import load_scene, scene_views
+
+        scene = load_scene(args.scene)
+        (depth, K, _), radius = scene_views(scene, args.height, args.width), scene.radius
+    radius = radius if args.radius is None else args.radius
     import_rss = _rss()
     settings = json.loads(args.settings)
     times = []
@@ -81,10 +91,10 @@ def main(argv: list[str] | None = None) -> int:
     def call():
         if not args.backward:
             with torch.no_grad():
-                ssao(depth, K, method=args.method, radius=args.radius, compile=args.compile, **settings)
+                ssao(depth, K, method=args.method, radius=radius, compile=args.compile, **settings)
             return
         x = depth.clone().requires_grad_(True)
-        ssao(x, K, method=args.method, radius=args.radius, soft=True, compile=args.compile, **settings).sum().backward()
+        ssao(x, K, method=args.method, radius=radius, soft=True, compile=args.compile, **settings).sum().backward()
 
     first = None
     if not args.no_warmup:

@@ -7,7 +7,8 @@ that one run), with ``torch.no_grad()`` except in the backward row. The rows:
    Mesa's llvmpipe (:mod:`benchmarks.shader`), after checking that the two agree;
 2. ``gtao`` at its defaults against the tutorial hemisphere SSAO (:mod:`benchmarks.tutorial`);
 3. each method against the sampling floor: one batched ``grid_sample`` of as many 1-channel
-   taps per pixel as the method reads;
+   taps per pixel as the method reads, eager and fused (``compile=True``, compiled from
+   scratch in a fresh process, the first call's time beside it);
 4. each method against the ray-traced reference (time and PSNR side by side);
 5. PSNR against time for every method at two or three quality presets (a Pareto chart);
 6. soft forward + backward over soft forward;
@@ -69,8 +70,8 @@ class BenchConfig:
         taps_size: ``(H, W)`` of the taps sweep.
         cache_dir: the harness's reference cache, or None.
         methods: the methods of rows 2 to 7, None = every name in ``ssao_torch.METHODS``.
-        compiled: time row 1's opt-in ``torch.compile`` kernel too (it compiles for seconds
-            to a minute per size, so the quick run leaves it out).
+        compiled: time row 1's opt-in ``torch.compile`` kernel and row 3's fused path too
+            (they compile for seconds to minutes each, so the quick run leaves them out).
     """
 
     quick: bool
@@ -452,18 +453,60 @@ def sampling_floor_seconds(taps: int, h: int, w: int, repeats: int) -> float:
     return median_seconds(lambda: F.grid_sample(src, grid, padding_mode="border", align_corners=False), repeats)
 
 
-def row_floor(cfg: BenchConfig, scores: list[Score]) -> Table:
+#: the longest first fused call (compilation from an empty cache included) row 3 waits for,
+#: in seconds: a method whose compile takes longer is listed without fused times
+COMPILE_LIMIT_S = 300.0
+
+
+def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable[[str], None]) -> Table:
+    """Row 3: each method's eager and fused (``compile=True``) hard forward at its defaults
+    against the sampling floor of as many taps, with the fused path's first-call time."""
     h, w = cfg.eval_size
-    table = Table("3. Against the sampling floor", ["method", "taps / pixel", "ms", "floor ms", "x floor"])
+    name = views.names[0]
+    table = Table("3. Against the sampling floor",
+                  ["method", "taps / pixel", "eager ms", "floor ms", "eager x floor", "fused ms", "fused x floor",
+                   "first fused call s"])
+    fused_ratios: dict[str, float] = {}
+    slow: list[str] = []
     for s in _defaults(scores):
         if s.taps is None:
             continue
         floor = sampling_floor_seconds(s.taps, h, w, cfg.repeats)
-        table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}"])
-    table.notes.append(f"At {w}x{h}, defaults; floor = one batched `grid_sample` (bilinear, border, 1 channel) "
-                       "of the same number of taps per pixel, so 'x floor' is the arithmetic overhead around "
-                       "the reads (methods that read more channels per tap pay more than the floor: the slice methods "
-                       "read depth and mask, 2 channels, and with nearest_texel a second, nearest read).")
+        fused = ["-", "-", "-"]
+        if cfg.compiled and s.method in ssao_torch.METHODS:
+            result = probe(s.method, h, w, {}, cfg.repeats, warmup=True, compile=True, scene=name,
+                           timeout=COMPILE_LIMIT_S)
+            if "seconds" in result:
+                fused_ratios[s.method] = result["seconds"] / floor
+                fused = [_ms(result["seconds"]), f"{fused_ratios[s.method]:.1f}", f"{result['first_seconds']:.1f}"]
+            elif result.get("timed_out"):
+                fused[2] = f"> {COMPILE_LIMIT_S:.0f}"
+                slow.append(s.method)
+            else:
+                fused[2] = "failed: " + result["error"][:60]
+            log(f"floor {s.method}: eager {s.seconds:.3f} s, fused {fused[0]} ms, first call {fused[2]} s")
+        table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}", *fused])
+    worst = max(fused_ratios, key=fused_ratios.get) if fused_ratios else None
+    met = None if worst is None else (False if fused_ratios[worst] > 5.0 else (None if slow else True))
+    table.bars.append(("every method's fused hard forward within 5 x its sampling floor at its defaults"
+                       + ("" if worst is None else f" (worst: {worst}, {fused_ratios[worst]:.1f})"), met))
+    table.notes.append(f"At {w}x{h} on `{name}`, defaults, hard forward; floor = one batched `grid_sample` "
+                       "(bilinear, border, 1 channel) of the same number of taps per pixel, so 'x floor' is the "
+                       "arithmetic overhead around the reads (methods that read more channels per tap pay more than "
+                       "the floor: the slice methods read depth and mask, 2 channels, and with nearest_texel a "
+                       "second, nearest read). Every time includes the whole `ssao` call (the frame, the noise, "
+                       "the denoise blur), not only the taps.")
+    if cfg.compiled:
+        table.notes.append(f"Fused: `ssao(..., compile=True)` in a fresh `python -m benchmarks.probe --compile` "
+                           f"process with an empty inductor cache of its own, median of {cfg.repeats} runs after "
+                           "the first call; 'first fused call s' is that first call, compiling every kernel from "
+                           "scratch (a later process finds them in inductor's on-disk cache).")
+    else:
+        table.notes.append("Fused: not run in this configuration (the quick run compiles nothing).")
+    if slow:
+        table.notes.append(f"Not timed fused: {', '.join(slow)}, whose probe (the first call, compiling, then "
+                           f"the timed runs) had not finished after {COMPILE_LIMIT_S:.0f} s, the row's limit; "
+                           "the bar is then met only if measured for every method.")
     return table
 
 
@@ -577,17 +620,27 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
 _PROBE_TIMEOUT_S = 900  # one scaling point; keeps the full run bounded if a method is very slow
 
 
-def probe(method: str, h: int, w: int, settings: dict, repeats: int, warmup: bool, backward: bool = False) -> dict:
-    """One point of row 7 (or row 6's memory) in a fresh Python process (:mod:`benchmarks.probe`)."""
+def probe(method: str, h: int, w: int, settings: dict, repeats: int, warmup: bool, backward: bool = False,
+          compile: bool = False, scene: str | None = None, timeout: float = _PROBE_TIMEOUT_S) -> dict:
+    """One point of row 7 (or row 6's memory, row 3's fused path) in a fresh Python process
+    (:mod:`benchmarks.probe`). ``compile``: the fused path, compiled from scratch (an empty
+    inductor cache of its own, so the first call's time is the whole compilation whatever
+    earlier runs cached); ``scene``: that scene's view instead of the synthetic depth."""
+    import tempfile
+
     cmd = [sys.executable, "-m", "benchmarks.probe", "--method", method, "--height", str(h), "--width", str(w),
            "--settings", json.dumps(settings), "--repeats", str(repeats)] + ([] if warmup else ["--no-warmup"])
-    cmd += ["--backward"] if backward else []
+    cmd += (["--backward"] if backward else []) + (["--compile"] if compile else [])
+    cmd += [] if scene is None else ["--scene", scene]
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    try:
-        out = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, check=False,
-                             timeout=_PROBE_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return {"error": f"timed out after {_PROBE_TIMEOUT_S} s"}
+    with tempfile.TemporaryDirectory(prefix="inductor-") as cache:
+        if compile:
+            env["TORCHINDUCTOR_CACHE_DIR"] = cache
+        try:
+            out = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, check=False,
+                                 timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return {"error": f"timed out after {timeout:.0f} s", "timed_out": True}
     if out.returncode != 0:
         return {"error": (out.stderr.strip().splitlines() or ["exit status %d" % out.returncode])[-1]}
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -735,7 +788,7 @@ def run_suite(cfg: BenchConfig, rows: tuple[int, ...], figure: Path | None,
     scores = score_all(cfg, views, log) if "scores" in need else []
     makers: dict[int, Callable[[], Table]] = {
         1: lambda: row_shader(cfg, log), 2: lambda: row_tutorial(cfg, views, scores),
-        3: lambda: row_floor(cfg, scores), 4: lambda: row_ray_traced(cfg, views, scores),
+        3: lambda: row_floor(cfg, views, scores, log), 4: lambda: row_ray_traced(cfg, views, scores),
         5: lambda: row_pareto(cfg, scores, figure), 6: lambda: row_backward(cfg, views),
         7: lambda: row_scaling(cfg, log), 8: lambda: row_gtao_shader(cfg, log),
         9: lambda: row_fused(cfg, views, log), 10: lambda: row_throughput(cfg, log),
