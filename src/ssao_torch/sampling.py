@@ -322,7 +322,8 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, fresh: bool
     outs = []
     for i in range(b):
         src = band[i : i + 1].expand(s, c, hi - lo, w)  # (S, C, hb, W)
-        g = grid[min(i, grid.shape[0] - 1)]  # (S, h, W, 2)
+        # one grid for the batch: a view (indexing would scatter its gradient into zeros)
+        g = grid.squeeze(0) if grid.shape[0] == 1 else grid[i]  # (S, h, W, 2)
         outs.append(F.grid_sample(src, g, mode="bilinear", padding_mode="border", align_corners=False))
     return outs[0].unsqueeze(0) if b == 1 else torch.stack(outs)  # (B, S, C, h, W)
 

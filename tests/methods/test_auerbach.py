@@ -166,3 +166,36 @@ class TestAuerbachMethod:
         near_crease = vis[0, 0, row + 1 : row + 3, 20:44].mean()
         far_floor = vis[0, 0, -3:, 20:44].mean()
         assert float(near_crease) < float(far_floor) - 0.05
+
+
+class TestSoftTapSum:
+    """The soft taps' sum under autograd runs a hand-written backward pass
+    (``auerbach._SoftTapSum``); a tensor temperature takes the op-by-op autograd graph, the
+    reference here. Same values; gradients within float64 rounding."""
+
+    def _taps(self):
+        g = torch.Generator().manual_seed(4)
+        # stored depths around 4 units with a spread that puts ratios inside, below and above the window
+        taps = 4.0 + 0.4 * torch.rand(2, 16, 5, 7, generator=g, dtype=torch.float64)
+        root = torch.sqrt(4.0 + 0.4 * torch.rand(2, 1, 5, 7, generator=g, dtype=torch.float64))
+        weight = torch.rand(2, 1, 5, 7, generator=g, dtype=torch.float64)
+        return taps, root, weight
+
+    def test_values_and_gradients_equal_autograd(self):
+        from ssao_torch.methods.auerbach import _tap_sum
+        from ssao_torch.ops import Ops
+
+        taps, root, weight = self._taps()
+        tau = 0.02  # wide enough that most taps have a non-zero window derivative
+        results = []
+        for temperature in (tau, torch.tensor(tau, dtype=torch.float64)):
+            t, p = taps.clone().requires_grad_(True), root.clone().requires_grad_(True)
+            occ = _tap_sum(t, p, Ops(soft=True, temperature=temperature))
+            (occ * weight).sum().backward()
+            results.append((occ.detach(), t.grad, p.grad, type(occ.grad_fn).__name__))
+        (occ, g_taps, g_root, node), (ref, ref_taps, ref_root, ref_node) = results
+        assert node == "_SoftTapSumBackward" and ref_node != node
+        assert torch.equal(occ, ref)
+        assert float(ref_taps.abs().max()) > 1.0 and float(ref_root.abs().max()) > 1.0
+        torch.testing.assert_close(g_taps, ref_taps, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(g_root, ref_root, rtol=1e-10, atol=1e-10)

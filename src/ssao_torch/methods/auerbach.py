@@ -134,6 +134,62 @@ def _ratio_term(root: Tensor, q_plus: Tensor, q_minus: Tensor, ops: Ops) -> Tens
     return _GAIN * r * ops.window(r, *_WINDOW)
 
 
+def _tap_sum(taps: Tensor, root: Tensor, ops: Ops) -> Tensor:
+    """``(B, 16, h, W)`` stored depth at the taps (q+ taps, then q- taps) and ``(B, 1, h, W)``
+    p -> ``(B, 1, h, W)`` the sum of the 8 pairs' :func:`_ratio_term`.
+
+    q = sqrt(D(t +- o)): the buffer is interpolated, then the root taken (not the reverse).
+    Under autograd in soft mode (a float temperature, not straight-through) it runs as
+    :class:`_SoftTapSum`, the same values with a hand-written backward pass.
+    """
+    if (torch.is_grad_enabled() and (taps.requires_grad or root.requires_grad) and ops.soft
+            and not ops.straight_through and isinstance(ops.temperature, (int, float))):
+        return _SoftTapSum.apply(taps, root, ops)
+    q = torch.sqrt(taps)  # (B, 16, h, W)
+    return _ratio_term(root, q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True)
+
+
+class _SoftTapSum(torch.autograd.Function):
+    """:func:`_tap_sum` in soft mode: the forward pass is the same code (the same values),
+    the backward pass the chain rule written out, recomputed from the taps and p.
+
+    With ``q = sqrt(taps)``, ``r = p / q+ - q- / p`` and the soft window
+    ``w = s1 s2``, ``s1 = sigmoid((r - lo) / tau)``, ``s2 = sigmoid((hi - r) / tau)``, each
+    pair's term ``30 r w`` has ``d/dr = 30 w (1 + r (s2 - s1) / tau)``, and
+    ``dr/dq+ = -p / q+^2``, ``dr/dq- = -1 / p``, ``dr/dp = 1 / q+ + q- / p^2``,
+    ``dq/dtaps = 1 / (2 q)``. Recorded op by op, autograd keeps a dozen tap-sized tensors
+    (the roots, their slices, both sigmoids, the quotients) and runs a backward node per
+    op; this keeps the taps alone and makes one pass of a few element-wise ops. Gradients
+    equal autograd's within float rounding (tests/methods/test_auerbach.py).
+    """
+
+    @staticmethod
+    def forward(ctx, taps: Tensor, root: Tensor, ops: Ops) -> Tensor:
+        ctx.save_for_backward(taps, root)
+        ctx.tau = ops._tau(1.0)
+        q = torch.sqrt(taps)  # (B, 16, h, W)
+        return _ratio_term(root, q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True)  # (B, 1, h, W)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        taps, root = ctx.saved_tensors
+        tau = ctx.tau
+        q = torch.sqrt(taps)
+        q_minus = q[:, 8:]  # (B, 8, h, W)
+        a = root / q[:, :8]  # p / q+
+        r = a - q_minus / root
+        s1 = (r - _WINDOW[0]).div_(tau).sigmoid_()
+        s2 = (_WINDOW[1] - r).div_(tau).sigmoid_()
+        g_r = (s2 - s1).mul_(r).div_(tau).add_(1.0).mul_(s1).mul_(s2).mul_(grad * _GAIN)  # d occ / d r
+        g_taps = torch.empty_like(taps)  # (B, 16, h, W)
+        # q+ taps: g_r (-p / q+^2) / (2 q+) = -g_r (p / q+) / (2 taps+); q- taps: -g_r / (2 p q-)
+        torch.mul(g_r, a, out=g_taps[:, :8]).div_(taps[:, :8]).mul_(-0.5)
+        torch.div(g_r, q_minus, out=g_taps[:, 8:]).mul_(-0.5 / root)
+        # dr/dp = 1 / q+ + q- / p^2 = (2 p / q+ - r) / p
+        g_root = (g_r * a.mul_(2.0).sub_(r)).sum(dim=1, keepdim=True).div_(root)
+        return g_taps, g_root, None
+
+
 def _phase_kernel(flat: Tensor, corner: Tensor, frac: Tensor, hi: int, wi: int, row_stride: int,
                   ops: Ops, whole: tuple[tuple[bool, bool], ...]) -> Tensor:
     """The raw kernel (``scale=None``) over the image's 8 x 8 phase planes.
@@ -284,10 +340,8 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
             # one chunk of the whole image reads all of it (the taps come in opposite pairs,
             # so their rows reach both ways): no band to search
             band = None if len(chunks) == 1 else (start, stop)
-            taps = sample_planes(buffer, du, dv, rows=band)[:, :, 0]  # (B, 16, h, W)
-        # q = sqrt(D(t +- o)): interpolate the buffer, then take the root (not the reverse).
-        q = torch.sqrt(taps)  # (B, 16, h, W)
-        occ.append(_ratio_term(root[:, :, start:stop], q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True))  # (B, 1, h, W)
+            taps = sample_planes(buffer, du, dv, rows=band).squeeze(2)  # (B, 16, h, W): C = 1, a view
+        occ.append(_tap_sum(taps, root[:, :, start:stop], ops))  # (B, 1, h, W)
     return occ[0] if len(occ) == 1 else torch.cat(occ, dim=2)
 
 
