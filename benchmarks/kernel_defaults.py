@@ -5,8 +5,9 @@ defaults and cache) for one method and one set of settings: PSNR (dB) against th
 ray-traced reference per built-in scene, and the mean over scenes.
 
 * ``hemisphere``: kernel directions x lengths at 64 samples (noise no longer matters, so
-  the rows compare the estimators' bias), then the bias at the default 16 samples;
-* ``crytek``: the bias at 16 samples, and 8 against 16 samples.
+  the rows compare the estimators' bias), then the bias at the default sample count;
+* ``crytek``: the bias at the default sample count, and the default against 16 samples
+  (the sample count itself is chosen by ``benchmarks/tuning.py``, docs/TUNING.md).
 
 Run: ``python benchmarks/kernel_defaults.py`` (some minutes on a CPU).
 """
@@ -27,7 +28,7 @@ ROWS = [
     ("hemisphere", {"bias": 0.05}),
     ("crytek", {"bias": 0.0}),
     ("crytek", {"bias": 0.02}),
-    ("crytek", {"samples": 8}),
+    ("crytek", {"samples": 16}),
 ]
 
 

@@ -48,7 +48,7 @@ from ssao_torch.camera import fill_background, valid_mask
 
 from .tutorial import tutorial_ssao
 
-__all__ = ["BenchConfig", "Table", "config", "run_suite", "taps_per_pixel", "PRESETS", "ROWS"]
+__all__ = ["BenchConfig", "Table", "config", "run_suite", "taps_per_pixel", "PRESETS", "ROWS", "preset_label"]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -178,17 +178,38 @@ def _db(x: float) -> str:
     return "inf" if math.isinf(x) else f"{x:.2f}"
 
 
-#: method -> quality presets of row 5: ``(label, settings)``; the defaults come first.
-PRESETS: dict[str, list[tuple[str, dict]]] = {
-    "auerbach": [("seed angles", {}), ("even angles", {"angles": "even"})],
-    "crytek": [("16 samples", {}), ("8 samples", {"samples": 8}), ("32 samples", {"samples": 32})],
-    "hemisphere": [("16 samples", {}), ("8 samples", {"samples": 8}), ("32 samples", {"samples": 32})],
-    "hbao": [("8 x 6", {}), ("4 x 4", {"directions": 4, "steps": 4}), ("16 x 8", {"directions": 16, "steps": 8})],
-    "sao": [("11 samples", {}), ("6 samples", {"samples": 6}), ("22 samples", {"samples": 22})],
-    "gtao": [("fast", {}), ("low", {"quality": "low"}), ("high", {"quality": "high"}),
-             ("accurate", {"quality": "accurate", "nearest_texel": True})],
-    "bitmask": [("accurate", {}), ("low", {"quality": "low"}), ("high", {"quality": "high"})],
+#: method -> the settings of row 5's quality presets; the defaults come first. Each row's label
+#: is written from the resolved settings (:func:`preset_label`), so it names what ran.
+PRESETS: dict[str, list[dict]] = {
+    "auerbach": [{}, {"angles": "even"}],
+    "crytek": [{}, {"samples": 16}, {"samples": 32}],
+    "hemisphere": [{}, {"samples": 16}, {"samples": 32}],
+    "hbao": [{}, {"directions": 4, "steps": 4}, {"directions": 16, "steps": 8}],
+    "sao": [{}, {"samples": 6}, {"samples": 22}],
+    "gtao": [{}, {"quality": "low"}, {"quality": "fast"}, {"quality": "high"}, {"nearest_texel": True}],
+    "bitmask": [{}, {"quality": "low"}, {"quality": "high"}],
 }
+
+
+def preset_label(method: str, settings: dict) -> str:
+    """Row 5's label of ``method`` at ``settings``, from the resolved settings (``(defaults)``
+    marks the default), e.g. ``"8 samples (defaults)"``, ``"4 x 8"``, ``"quality high"``."""
+    from ssao_torch.api import make_settings
+
+    s = make_settings(method, **settings)
+    if method == "auerbach":
+        label = {"original": "seed angles"}.get(s.angles, f"{s.angles} angles")
+    elif method in ("crytek", "hemisphere", "sao"):
+        label = f"{s.samples} samples"
+    elif method == "hbao":
+        label = f"{s.directions} x {s.steps}"
+    elif method in ("gtao", "bitmask"):
+        label = f"quality {s.quality}" + (", nearest texel" if getattr(s, "nearest_texel", False) else "")
+    else:
+        label = ""
+    if settings:
+        return label
+    return f"{label} (defaults)" if label else "defaults"
 
 
 def taps_per_pixel(method: str, settings: dict) -> int | None:
@@ -208,8 +229,8 @@ def taps_per_pixel(method: str, settings: dict) -> int | None:
 
 
 def _presets(method: str, quick: bool) -> list[tuple[str, dict]]:
-    presets = PRESETS.get(method, [("defaults", {})])
-    return presets[:1] if quick else presets
+    presets = PRESETS.get(method, [{}])
+    return [(preset_label(method, s), s) for s in (presets[:1] if quick else presets)]
 
 
 @dataclasses.dataclass

@@ -14,7 +14,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from benchmarks.shader import ShaderKernel, shader_available  # noqa: E402
-from benchmarks.suite import config, machine, probe, run_suite  # noqa: E402
+from benchmarks.suite import PRESETS, config, machine, preset_label, probe, run_suite, taps_per_pixel  # noqa: E402
 from benchmarks.tutorial import tutorial_ssao  # noqa: E402
 from ssao_torch import auerbach_occlusion  # noqa: E402
 from benchmarks.__main__ import write_report  # noqa: E402
@@ -120,3 +120,18 @@ def test_throughput_row_times_a_training_step_per_method():
     for _, batch, seconds, rate in table.rows:
         assert batch == "2 x 32x24" and float(seconds) > 0
         assert float(rate) == pytest.approx(2 / float(seconds), rel=0.01)  # both to 3 significant digits
+
+
+def test_preset_labels_name_what_runs():
+    """Row 5's labels come from the resolved settings: the default's names its own values, and no
+    two presets of a method share a label or a configuration."""
+    assert preset_label("crytek", {}) == "8 samples (defaults)"
+    assert preset_label("hbao", {}) == "4 x 8 (defaults)"
+    assert preset_label("gtao", {}) == "quality accurate (defaults)"
+    assert preset_label("gtao", {"quality": "fast"}) == "quality fast"
+    assert preset_label("learned", {}) == "defaults"
+    for method, presets in PRESETS.items():
+        labels = [preset_label(method, s) for s in presets]
+        assert len(set(labels)) == len(labels), (method, labels)
+        assert labels[0].endswith("(defaults)") and not any(lab.endswith("(defaults)") for lab in labels[1:])
+    assert taps_per_pixel("gtao", {"quality": "fast"}) < taps_per_pixel("gtao", {})
