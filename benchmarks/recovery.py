@@ -47,7 +47,7 @@ from ssao_torch import METHODS, ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 
-from .recovery_behind import BEHIND_CONFIGS, BEHIND_RADII, behind_md
+from .recovery_behind import BEHIND_CONFIGS, BEHIND_RADII, RECIPE, RECIPE_SHAPES, behind_md, recipe_run
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
 from .recovery_multi import CONFIGS, FIT_COLUMNS, fit_row, multi_md, multi_recover
@@ -283,12 +283,16 @@ def _behind(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
     """The behind section's rows (:mod:`benchmarks.recovery_behind`), appended to ``rows``."""
     for method in (m for m in plan.behind_methods if m in plan.methods):
         iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
-        for name, optimiser, stages, times, only, shapes in BEHIND_CONFIGS:
-            if only is not None and method not in only:
-                continue
+        runs = [(name, optimiser, stages, times, shapes, {})
+                for name, optimiser, stages, times, only, shapes in BEHIND_CONFIGS if only is None or method in only]
+        own = recipe_run(method)
+        if own is not None:
+            label = ", ".join(f"{k} {v:g}" for k, v in own[1].items())
+            runs.append((f"{RECIPE} ({label})", own[0], None, 2, RECIPE_SHAPES, own[1]))
+        for name, optimiser, stages, times, shapes, settings in runs:
             for shape in (s for s in shapes if s in cases):
                 t = time.perf_counter()
-                r = multi_recover(cases[shape], method, BEHIND_RADII, iters * times, optimiser, stages)
+                r = multi_recover(cases[shape], method, BEHIND_RADII, iters * times, optimiser, stages, **settings)
                 rows["behind"].append((method, shape, name, iters * times, r))
                 _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} behind {r['behind']:.3f} "
                      f"[{time.perf_counter() - t:.0f} s]")

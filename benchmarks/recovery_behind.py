@@ -23,6 +23,12 @@ without them (:data:`BEHIND_CONFIGS`):
   heavier weight 3 (:data:`CHOSEN`) is run on every shape that stands on the plane, for every
   method the run names (those that do not read normals too).
 
+The chosen configuration without the penalty (:data:`PLAIN`) runs beside it on the ridge,
+the step and the contact, so that every shape shows the penalty's effect. Last, for the
+methods whose entry of :data:`ssao_torch.inverse.recipes.RECIPES` sets a soft temperature of
+its own (:func:`recipe_run`), the recipe on every shape that stands on the plane (the target
+rendered at the recipe's temperature too).
+
 ``hbao`` and ``bitmask`` cost minutes per recovery here; the committed report leaves them
 out with ``--methods``.
 """
@@ -31,13 +37,21 @@ from __future__ import annotations
 
 from typing import Any
 
+from ssao_torch.inverse.recipes import recipe
+
 from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
 
-__all__ = ["BEHIND_CONFIGS", "CHOSEN", "behind_md"]
+__all__ = ["BEHIND_CONFIGS", "CHOSEN", "PLAIN", "RECIPE", "RECIPE_SHAPES", "recipe_run", "behind_md"]
 
 #: the configuration that passes the bar on the most methods and shapes of the rows before it
 #: (twice the plan's iterations)
 CHOSEN = "behind 3, smoothness 0.1, twice the iterations"
+#: the chosen configuration without the penalty, beside it on the shapes the earlier rows lack
+PLAIN = "smoothness 0.1, twice the iterations"
+#: the name of the rows that run a method's :data:`ssao_torch.inverse.recipes.RECIPES` entry
+RECIPE = "the method's recipe"
+#: the shapes of the recipe rows: those that stand on the plane
+RECIPE_SHAPES = ("bump", "box", "ridge", "step", "contact")
 
 _MULTI = {"prior": "huber", "scale": 2, "lr": 0.01}
 _ONE = ((1.0, {}),)
@@ -65,9 +79,22 @@ BEHIND_CONFIGS: tuple[tuple[str, dict[str, Any], tuple[tuple[float, dict[str, An
     ("behind 3, smoothness 0.1", {**_LIGHT, "behind": 3.0}, _ONE, 1, _NORMALS, ("bump", "box")),
     (CHOSEN, {**_LIGHT, "behind": 3.0}, _ONE, 2, None, ("bump", "box", "ridge", "step", "contact")),
     (CHOSEN, {**_LIGHT, "behind": 3.0}, _ONE, 2, ("gtao",), ("hole",)),
+    (PLAIN, _LIGHT, _ONE, 2, None, ("ridge", "step", "contact")),
 )
 #: the radii of every row
 BEHIND_RADII = (0.25, 0.5, 1.0)
+
+
+def recipe_run(method: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The recipe rows' ``multi_recover`` optimiser and method settings for ``method``, or
+    None where its recipe has no settings of its own (its rows would repeat the chosen ones)."""
+    chosen = recipe(method)
+    if not chosen.settings:
+        return None
+    run = chosen.arguments()
+    for key in ("iterations", *chosen.settings):
+        run.pop(key)
+    return run, dict(chosen.settings)
 
 
 #: the section's introduction above its table
@@ -75,7 +102,9 @@ INTRO = ("From half the shape, soft mode, `recover_depth` at radii (0.25, 0.5, 1
          "lr=0.01` and the changes named. stages: the iterations split between stages run in turn, each starting "
          "from the last one's depth (the target stays the image at the method's defaults; gtao's default "
          "temperature is 0.02). behind w: `behind=w`, the one-sided penalty on depth behind the start; smoothness s: "
-         "`smoothness=s` (default 1); twice the iterations: 60 where the other rows run 30. "
+         "`smoothness=s` (default 1); twice the iterations: 60 where the other rows run 30; the method's recipe: "
+         "`ssao_torch.inverse.recipes.recipe(method)` (the chosen configuration and 60 iterations, at the soft "
+         "temperature named, the target rendered at it too). "
          f"{TRENCH_TERMS} objective = data + smoothness * prior + behind * penalty, of the result and of the "
          "true depth.")
 

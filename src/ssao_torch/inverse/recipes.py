@@ -1,0 +1,109 @@
+"""Recommended :func:`~ssao_torch.inverse.recover_depth` settings per AO method.
+
+One configuration of :func:`~ssao_torch.inverse.recover_depth` recovers the most shapes with
+the most methods on the depth-recovery benchmark (``python -m benchmarks.recovery --sections
+behind``, docs/RECOVERY_BEHIND.md): targets at several radii, the Huber prior at a light
+weight, the unknown on a grid twice as coarse, and the one-sided penalty on depth behind the
+start. :class:`Recipe` holds it, and :data:`RECIPES` adds what one method needs beyond it.
+
+What a method needs is its soft-mode temperature. The soft operators of ``sao`` at its
+default temperature (0.002, a fraction of the radius) switch a tap's term and its range
+check over a sliver of depth about a thousandth of the radius wide, while one step of the
+descent moves depth by up to ``lr`` (0.01 scene units): the gradient is exact for the loss
+in a neighbourhood far smaller than a step, and a step lands where it no longer holds. A
+wider temperature smooths the loss on the scale of a step. The temperatures of
+:data:`RECIPES` were chosen on that benchmark, each the value tried that recovered every
+shape standing on the plane there (docs/RECOVERY_BEHIND.md, the recipe rows). They are a
+property of the fit, not of the image, so the target must be rendered at the same
+temperature for the truth to be an exact minimum of the data term (as the benchmark renders
+it); a soft image at a wider temperature departs further from the hard one, so a target
+that is a hard image, or another renderer's, does not match it, and with such a target the
+benchmark's numbers do not apply.
+
+The penalty on depth behind the start assumes the start lies at or behind the truth (the
+bare ground a shape stands on, a flattened estimate of it); where the truth lies behind the
+start (a hole) set ``behind=0`` (docs/RECOVERY_BEHIND.md, the hole rows).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from .priors import PRIORS
+
+__all__ = ["Recipe", "RECIPES", "recipe"]
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Arguments of :func:`~ssao_torch.inverse.recover_depth` recommended for one method.
+
+    The defaults are the configuration chosen on the benchmark for every method
+    (docs/RECOVERY_BEHIND.md, "behind 3, smoothness 0.1, twice the iterations"); the radii
+    are the user's (the benchmark's are 1/8, 1/4 and 1/2 of the plane's depth).
+
+    Attributes:
+        iterations: Adam steps, an int >= 1. Default 60.
+        lr: Adam's learning rate in scene units, > 0. Default 0.01 (the benchmark's plane
+            lies at z = 2; scale it with the scene).
+        smoothness: weight of the prior, >= 0. Default 0.1 (a box's sharp edges stay
+            affordable; at 1 the objective ranks a rounded box above the true one).
+        prior: one of :data:`~ssao_torch.inverse.priors.PRIORS`. Default ``"huber"``.
+        scale: coarsening factor of the unknown depth change, an int >= 1. Default 2.
+        behind: weight of the one-sided penalty on depth behind the start, >= 0. Default 3.
+        settings: the method's soft-mode settings for the fit and the target (e.g.
+            ``{"temperature": 0.03}``); default none (the method's defaults).
+
+    Example:
+        >>> r = recipe("sao")
+        >>> r.settings, r.arguments()["behind"]
+        ({'temperature': 0.03}, 3.0)
+    """
+
+    iterations: int = 60
+    lr: float = 0.01
+    smoothness: float = 0.1
+    prior: str = "huber"
+    scale: int = 2
+    behind: float = 3.0
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {self.prior!r}")
+
+    def arguments(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`~ssao_torch.inverse.recover_depth`, settings included."""
+        return {"iterations": self.iterations, "lr": self.lr, "smoothness": self.smoothness, "prior": self.prior,
+                "scale": self.scale, "behind": self.behind, **self.settings}
+
+
+_SHARED = Recipe()
+#: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
+#: configuration, and for ``sao`` and ``gtao`` a wider soft temperature (their defaults:
+#: 0.002 and 0.02), the value tried that recovered all five shapes standing on the plane
+#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` and ``bitmask`` were measured on the
+#: bump and the box alone, at fewer iterations
+RECIPES: dict[str, Recipe] = {
+    "auerbach": _SHARED,
+    "crytek": _SHARED,
+    "hemisphere": _SHARED,
+    "hbao": _SHARED,
+    "sao": replace(_SHARED, settings={"temperature": 0.03}),
+    "gtao": replace(_SHARED, settings={"temperature": 0.05}),
+    "bitmask": _SHARED,
+    "learned": _SHARED,
+}
+
+
+def recipe(method: str) -> Recipe:
+    """The :class:`Recipe` of ``method``, one of :data:`ssao_torch.METHODS`.
+
+    Example:
+        >>> recipe("gtao").settings
+        {'temperature': 0.05}
+    """
+    if method not in RECIPES:
+        raise ValueError(f"method must be one of {tuple(RECIPES)}, got {method!r}")
+    return RECIPES[method]

@@ -1,0 +1,67 @@
+"""The per-method recommended settings of recover_depth (ssao_torch.inverse.recipes)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import ssao_torch
+from benchmarks import recovery
+from benchmarks.recovery_behind import BEHIND_CONFIGS, CHOSEN, recipe_run
+from benchmarks.recovery_cases import footprint_error, make_case
+from ssao_torch import ssao
+from ssao_torch.inverse import RECIPES, Recipe, recipe, recover_depth
+from single_thread import one_thread  # noqa: F401  (the fixture)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+RADII = (0.25, 0.5, 1.0)
+
+
+def test_every_method_has_a_recipe_and_unknown_ones_are_rejected():
+    assert tuple(RECIPES) == ssao_torch.METHODS
+    assert all(recipe(m) is RECIPES[m] for m in ssao_torch.METHODS)
+    with pytest.raises(ValueError, match="method must be one of"):
+        recipe("nope")
+    with pytest.raises(ValueError, match="prior must be one of"):
+        Recipe(prior="nope")
+
+
+def test_the_shared_recipe_is_the_benchmarks_chosen_configuration():
+    chosen = {(name, times): optimiser for name, optimiser, _, times, only, _ in BEHIND_CONFIGS
+              if name == CHOSEN and only is None}
+    (_, times), optimiser = next(iter(chosen.items()))
+    run = Recipe().arguments()
+    assert run.pop("iterations") == times * recovery.full_plan().multi_iterations
+    assert run == optimiser
+
+
+def test_recipe_settings_are_accepted_by_their_method():
+    # every recipe's arguments go through recover_depth and its settings through ssao
+    case = make_case("bump", 12, 16)
+    for method in ("sao", "gtao", "crytek"):
+        mine = recipe(method)
+        target = ssao(case.true, case.K, method=method, radius=0.5, soft=True, **mine.settings)
+        out = recover_depth(target, case.half, case.K, method=method, radius=0.5, free=case.free,
+                            **{**mine.arguments(), "iterations": 1})
+        assert tuple(out.depth.shape) == (1, 1, 12, 16)
+        assert (recipe_run(method) is None) == (not mine.settings)
+
+
+def test_sao_recipe_recovers_the_contact_2x_where_its_default_temperature_does_not():
+    # sao's soft operators at the default temperature switch over a sliver of depth far
+    # narrower than a step of the descent; the recipe's wider temperature recovers the two
+    # boxes in contact (docs/RECOVERY_BEHIND.md, the recipe rows)
+    case = make_case("contact")
+    mine = recipe("sao")
+    shared = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
+    errors = {}
+    for name, settings in (("default", {}), ("recipe", mine.settings)):
+        targets = [ssao(case.true, case.K, method="sao", radius=r, soft=True, **settings) for r in RADII]
+        fit = recover_depth(targets, case.half, case.K, method="sao", radius=RADII, free=case.free,
+                            **shared, **settings).depth
+        errors[name] = footprint_error(fit, case)
+        assert bool(torch.equal(fit[~case.free], case.half[~case.free])), "known pixels must not move"
+    before = footprint_error(case.half, case)
+    assert errors["recipe"] * 2 <= before, f"the recipe should halve the error: {before:.4f} -> {errors}"
+    assert errors["default"] * 2 > before, f"at the default temperature it does not: {before:.4f} -> {errors}"
