@@ -83,8 +83,8 @@ _SHARED = Recipe()
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
 #: configuration, and for ``sao`` and ``gtao`` a wider soft temperature (their defaults:
 #: 0.002 and 0.02), the value tried that recovered all five shapes standing on the plane
-#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` and ``bitmask`` were measured on the
-#: bump and the box alone, at fewer iterations
+#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` and ``bitmask`` take the shared
+#: configuration untested there (each of their recoveries costs minutes; the report leaves them out)
 RECIPES: dict[str, Recipe] = {
     "auerbach": _SHARED,
     "crytek": _SHARED,
