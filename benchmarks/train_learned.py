@@ -85,10 +85,11 @@ def _feature_code() -> str:
                                                   learned.learned_kernel, mirrored))
 
 
-def _features_path(seed: int, rays: int, mirror: bool) -> Path:
+def _features_path(seed: int, rays: int, mirror: bool, draw: str = "base") -> Path:
     """Cache file of one sample's features: its name hashes the sample's arguments and the feature code."""
-    key = f"{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{_feature_code()}".encode()
-    return CACHE / f"features-{seed}-{hashlib.sha256(key).hexdigest()[:16]}.pt"
+    tag = "" if draw == "base" else f"{draw}-"  # the base draw's files keep their names
+    key = f"{tag}{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{_feature_code()}".encode()
+    return CACHE / f"features-{tag}{seed}-{hashlib.sha256(key).hexdigest()[:16]}.pt"
 
 
 def sample_features(depth: torch.Tensor, K: torch.Tensor, radius: float) -> torch.Tensor:
@@ -104,9 +105,10 @@ def sample_features(depth: torch.Tensor, K: torch.Tensor, radius: float) -> torc
         return learned_features(build_frame(depth, K.unsqueeze(0)), torch.tensor([radius], dtype=torch.float32))
 
 
-def _cached_features(seed: int, rays: int, mirror: bool, depth: torch.Tensor, K: torch.Tensor, radius: float) -> torch.Tensor:
+def _cached_features(seed: int, rays: int, mirror: bool, depth: torch.Tensor, K: torch.Tensor, radius: float,
+                     draw: str = "base") -> torch.Tensor:
     """:func:`sample_features` in float16 (they lie in [-1, 1]), read from or written to the cache."""
-    path = _features_path(seed, rays, mirror)
+    path = _features_path(seed, rays, mirror, draw)
     if path.is_file():
         return torch.load(path, weights_only=True)
     feats = sample_features(*(mirrored(depth, K) if mirror else (depth, K)), radius).half()
@@ -114,14 +116,15 @@ def _cached_features(seed: int, rays: int, mirror: bool, depth: torch.Tensor, K:
     return feats
 
 
-def load_split(seeds: range, rays: int, mirror: bool = False) -> tuple[torch.Tensor, ...]:
+def load_split(seeds: range, rays: int, mirror: bool = False, draw: str = "base") -> tuple[torch.Tensor, ...]:
     """Features, reference and valid mask of the samples of ``seeds`` (traced and computed on first use).
 
     Features are kept in float16 (they lie in [-1, 1]) and cached next to the samples.
 
     Args:
         seeds: the scenes; rays: reference rays per pixel; mirror: also return the
-            features of the :func:`mirrored` views.
+            features of the :func:`mirrored` views; draw: the generator's scene distribution
+            (``generated_sample``'s ``draw``).
 
     Returns:
         ``(N, FEATURES, H, W)`` float16 features, ``(N, 1, H, W)`` visibility, ``(N, 1, H, W)``
@@ -130,10 +133,10 @@ def load_split(seeds: range, rays: int, mirror: bool = False) -> tuple[torch.Ten
     """
     feats, mirror_feats, targets, masks = [], [], [], []
     for seed in seeds:
-        s = generated_sample(seed, *SIZE, rays=rays, cache_dir=CACHE)
-        feats.append(_cached_features(seed, rays, False, s.depth, s.K, s.radius))
+        s = generated_sample(seed, *SIZE, rays=rays, cache_dir=CACHE, draw=draw)
+        feats.append(_cached_features(seed, rays, False, s.depth, s.K, s.radius, draw))
         if mirror:
-            mirror_feats.append(_cached_features(seed, rays, True, s.depth, s.K, s.radius))
+            mirror_feats.append(_cached_features(seed, rays, True, s.depth, s.K, s.radius, draw))
         targets.append(s.visibility)
         masks.append(valid_mask(s.depth))
     split = (torch.cat(feats), torch.cat(targets), torch.cat(masks))
@@ -146,6 +149,33 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> float
     return float((-10.0 * torch.log10(err.clamp_min(1e-10))).mean())
 
 
+#: training losses (``--loss``): ``mse`` is the mean squared error over the batch's valid pixels;
+#: ``log`` is the mean over its images of ``10 log10`` of each image's mean squared error (the
+#: negated PSNR that :func:`psnr` averages), floored at :data:`LOG_FLOOR`
+LOSSES = ("mse", "log")
+#: per-image mean squared error added inside the ``log`` loss's logarithm (a 50 dB floor), so a
+#: crop that the network already fits, or one without valid pixels, gives no huge weight
+LOG_FLOOR = 1e-5
+
+
+def batch_loss(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, loss: str) -> torch.Tensor:
+    """The training loss of one batch (see :data:`LOSSES`).
+
+    Args:
+        pred, target: ``(B, 1, H, W)`` visibility; valid: ``(B, 1, H, W)`` bool; loss: one of :data:`LOSSES`.
+
+    Returns:
+        a scalar tensor.
+    """
+    err = (pred - target) ** 2 * valid
+    if loss == "mse":
+        return err.sum() / valid.sum().clamp_min(1)
+    if loss == "log":
+        per_image = err.flatten(1).sum(1) / valid.flatten(1).sum(1).clamp_min(1)
+        return (10.0 * torch.log10(per_image + LOG_FLOOR)).mean()
+    raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+
+
 def evaluate(net: LearnedNet, feats, targets, masks) -> float:
     with torch.no_grad():
         pred = torch.cat([net(feats[i:i + 16].float()) for i in range(0, len(feats), 16)])
@@ -156,6 +186,9 @@ def train(args) -> dict:
     torch.manual_seed(args.seed)
     t0 = time.perf_counter()
     train_x, train_y, train_m, mirror_x = load_split(TRAIN_SEEDS[:args.train], RAYS, mirror=True)
+    if args.wide:  # the wide draw's scenes after the base ones (the same seeds, another stream)
+        wide = load_split(range(TRAIN_SEEDS.start, TRAIN_SEEDS.start + args.wide), RAYS, mirror=True, draw="wide")
+        train_x, train_y, train_m, mirror_x = (torch.cat(pair) for pair in zip((train_x, train_y, train_m, mirror_x), wide))
     val_x, val_y, val_m = load_split(VAL_SEEDS, VAL_RAYS)
     data_s = time.perf_counter() - t0
     net = LearnedNet()
@@ -178,12 +211,13 @@ def train(args) -> dict:
             if torch.rand((), generator=g) < 0.5:  # the mirrored views (see the module docstring)
                 x, y, m = mirror_x[idx], y.flip(-1), m.flip(-1)
             x, y, m = x[window].float(), y[window], m[window]
-            loss = ((net(x) - y) ** 2 * m).sum() / m.sum().clamp_min(1)
+            pred = net(x)
+            loss = batch_loss(pred, y, m, args.loss)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss.detach()) * len(idx)
+            total += float(batch_loss(pred.detach(), y, m, "mse")) * len(idx)  # the curve's train PSNR
         val = evaluate(net, val_x, val_y, val_m)
         train_psnr = -10.0 * math.log10(max(total / len(train_x), 1e-10))
         curve.append((epoch, train_psnr, val, time.perf_counter() - t1))
@@ -342,6 +376,9 @@ def main(argv=None) -> None:
     parser.add_argument("--train", type=int, default=400, help="training scenes (from the first seed)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--wide", type=int, default=0,
+                        help="training scenes of the generator's wide draw, added to --train (from the first seed)")
+    parser.add_argument("--loss", choices=LOSSES, default="log", help="training loss (LOSSES)")
     parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")
     parser.add_argument("--score-only", action="store_true", help="only score the shipped weights")

@@ -117,3 +117,39 @@ class TestGeneratedSample:
         cached = generated_sample(1, H, W, rays=RAYS, cache_dir=tmp_path)
         fresh = generated_sample(1, H, W, rays=RAYS)
         assert torch.equal(cached.visibility, fresh.visibility) and torch.equal(cached.depth, fresh.depth)
+
+
+class TestWideDraw:
+    """The training-only ``"wide"`` draw: another stream, height fields, concave kinds and grazing to far cameras."""
+
+    def test_same_seed_same_scene_and_another_stream_than_base(self):
+        a, b = random_scene(7, "wide"), random_scene(7, "wide")
+        assert _same_scene(a, b) and a.name == "generated-wide-7"
+        base = random_scene(7)
+        assert base.name == "generated-7" and not np.array_equal(base.pose, a.pose)
+
+    def test_height_fields_concave_kinds_and_camera_heights(self):
+        drawn = [random_scene(seed, "wide") for seed in range(12)]
+        kinds = {kind for scene in drawn for kind in ("pit", "room") if kind in scene.description}
+        assert kinds == {"pit", "room"}
+        # the ground: the flat floor (0.2 thick) or a height field (its base 1.5 below), in layout units
+        lowest = [scene.mesh.bounds[0, 2] / float(scene.description.rsplit("scale ", 1)[1]) for scene in drawn]
+        assert min(lowest) < -1.0 and max(lowest) > -0.3
+        # eye heights relative to the distance to what it looks at: grazing and steep views
+        pitches = [float(np.degrees(np.arcsin(-scene.pose[2, 2]))) for scene in drawn]  # camera z axis's drop
+        assert min(pitches) < 5 and max(pitches) > 30
+
+    def test_sample_cached_under_its_own_name(self, tmp_path):
+        wide = generated_sample(2, H, W, rays=RAYS, cache_dir=tmp_path, draw="wide")
+        base = generated_sample(2, H, W, rays=RAYS, cache_dir=tmp_path)
+        assert wide.name == "generated-wide-2" and base.name == "generated-2"
+        assert len(list(tmp_path.glob("generated-wide-2-*.npz"))) == 1 and len(list(tmp_path.glob("generated-2-*.npz"))) == 1
+        assert not torch.equal(wide.depth, base.depth)
+        assert float((wide.depth > 0).float().mean()) >= generator.MIN_VALID * 0.8
+
+    @pytest.mark.parametrize("draw", ["", "Wide", None])
+    def test_rejects_bad_draws(self, draw):
+        with pytest.raises(ValueError, match="draw must be one of"):
+            random_scene(1, draw)
+        with pytest.raises(ValueError, match="draw must be one of"):
+            generated_sample(1, H, W, rays=RAYS, draw=draw)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from benchmarks import train_learned
@@ -52,3 +53,19 @@ def test_training_mirrors_views_not_feature_images(monkeypatch, tmp_path):
     again = load_split(range(5000, 5002), 4, mirror=True)
     torch.testing.assert_close(again[3], mirror_feats, atol=0, rtol=0)
     assert len(list(tmp_path.glob("features-*.pt"))) == 4
+
+
+def test_log_loss_is_the_negated_mean_psnr_and_mse_pools_pixels():
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(3, 1, 8, 10, generator=g)
+    pred = (target + 0.05 * torch.randn(3, 1, 8, 10, generator=g)).requires_grad_()
+    valid = torch.rand(3, 1, 8, 10, generator=g) < 0.7
+    valid[2, :, :4] = False  # images with different valid counts: the two losses weigh them differently
+    log = train_learned.batch_loss(pred, target, valid, "log")
+    torch.testing.assert_close(-float(log.detach()), train_learned.psnr(pred.detach(), target, valid), atol=0.02, rtol=0)
+    mse = train_learned.batch_loss(pred, target, valid, "mse")
+    torch.testing.assert_close(mse, ((pred - target) ** 2)[valid].mean())
+    log.backward()
+    assert torch.isfinite(pred.grad).all() and bool((pred.grad[~valid] == 0).all())
+    with pytest.raises(ValueError, match="loss must be one of"):
+        train_learned.batch_loss(pred, target, valid, "l1")

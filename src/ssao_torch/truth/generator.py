@@ -23,7 +23,15 @@ those surfaces face the camera (the eye is not inside a part) and some of them a
 occluded (:func:`view_is_usable`); otherwise the camera, then the arrangement, is drawn
 again from the same random stream, so the scene is still a function of the seed.
 
-Everything comes from one ``numpy.random.Generator`` seeded with ``(SALT, seed)``: the same
+A second draw, ``draw="wide"`` (:data:`DRAWS`), widens this for training only (the
+validation split keeps the ``"base"`` draw, so its scenes never change): a long floor, or
+with probability a rolling height field of random mounds and hollows (:func:`_ground`); two
+concave kinds more, ``pit`` (an open box) and ``room`` (three walls, sometimes half roofed);
+and cameras from grazing (a few centimetres above the ground) to high, from near to far
+(:func:`_wide_camera`), so that long floors, large depth ranges and steep slopes are seen.
+
+Everything comes from one ``numpy.random.Generator`` seeded with ``(SALT, seed)`` (the
+``"wide"`` draw: ``(SALT, seed, 1)``, another stream): the same
 seed gives the same mesh, camera and radius (trimesh's primitives and
 :func:`~ssao_torch.truth.scenes.look_at` are deterministic, and so is the usability check
 for one build of Embree; a view whose coarse check falls right on a threshold could be
@@ -55,9 +63,10 @@ import torch
 import trimesh
 from torch import Tensor
 
-from .scenes import RayCaster, Scene, box_mesh, floor_slab, merge_parts, placed_on, rotated, look_at, scene_views
+from .scenes import (RayCaster, Scene, _height_field_solid, _open_box, box_mesh, floor_slab, look_at, merge_parts,
+                     placed_on, rotated, scene_views)
 
-__all__ = ["KINDS", "GENERATOR_VERSION", "Sample", "random_scene", "view_is_usable", "generated_sample"]
+__all__ = ["KINDS", "WIDE_KINDS", "DRAWS", "GENERATOR_VERSION", "Sample", "random_scene", "view_is_usable", "generated_sample"]
 
 #: bumped whenever the scene drawn for a seed changes (cache keys use it)
 GENERATOR_VERSION = 1
@@ -65,6 +74,10 @@ GENERATOR_VERSION = 1
 SALT = 0x5CE9E5
 #: the kinds of part a scene is made of
 KINDS = ("box", "sphere", "cylinder", "torus", "pole", "clutter", "slab", "stairs")
+#: the kinds of the ``"wide"`` draw: :data:`KINDS` and two concave ones
+WIDE_KINDS = KINDS + ("pit", "room")
+#: the scene distributions (module docstring): ``"base"`` (training and validation) and ``"wide"`` (training only)
+DRAWS = ("base", "wide")
 #: parts per scene (inclusive range)
 PARTS = (4, 12)
 #: a usable view: at least this fraction of pixels see a surface ...
@@ -80,6 +93,7 @@ CAMERA_TRIES, ARRANGEMENT_TRIES = 40, 20
 
 _LAYOUT = 2.0  # parts lie in [-_LAYOUT, _LAYOUT]^2 (unit scale)
 _WALL = 2.6  # the walls' inner faces: y = _WALL (back), x = -_WALL (side)
+_FAR = 20.0  # the "wide" draw's floor and height field reach [-_FAR, _FAR]^2
 
 
 # --------------------------------------------------------------------------- parts
@@ -125,6 +139,11 @@ def _part(kind: str, rng: np.random.Generator) -> list[trimesh.Trimesh]:
         pieces = _slab(rng)
     elif kind == "stairs":
         pieces = _stairs(rng)
+    elif kind == "pit":
+        extents = (*rng.uniform(0.3, 1.4, 2), rng.uniform(0.15, 0.8))
+        pieces = [_open_box(extents, rng.uniform(0.03, 0.12), (0, 0))]
+    elif kind == "room":
+        pieces = _room(rng)
     else:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     turn = trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * math.pi), (0, 0, 1))
@@ -157,24 +176,69 @@ def _stairs(rng: np.random.Generator) -> list[trimesh.Trimesh]:
     return [box_mesh((width, tread, riser * (i + 1)), (0, tread * i, riser * (i + 1) / 2)) for i in range(steps)]
 
 
-def _arrangement(rng: np.random.Generator) -> tuple[list, tuple[str, ...], tuple[bool, bool]]:
-    """The floor, the walls drawn and the parts: ``(meshes, kinds of the parts, (back, side))``."""
-    parts = [floor_slab(-8, 8, -8, 8)]
+def _room(rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """Three walls about a floor (a concave corner on either side), half the time with a roof over the back half."""
+    w, d, h, t = rng.uniform(0.6, 2.0), rng.uniform(0.6, 2.0), rng.uniform(0.3, 1.2), rng.uniform(0.04, 0.15)
+    pieces = [box_mesh((w, t, h), (0, d / 2, h / 2))]
+    pieces += [box_mesh((t, d, h), (s * (w - t) / 2, 0, h / 2)) for s in (-1, 1)]
+    if rng.random() < 0.5:
+        pieces.append(box_mesh((w, d / 2, t), (0, d / 4, h + t / 2)))
+    return pieces
+
+
+def _ground(rng: np.random.Generator):
+    """The ``"wide"`` draw's ground: ``(mesh, height)``, ``height(x, y)`` its top at world ``(x, y)`` (unit scale).
+
+    Flat (a floor over ``[-_FAR, _FAR]^2``) or, with probability 0.4, a height field of 6 to 20
+    random Gaussian mounds and hollows (0.25 to 1.5 wide, up to 0.8 high or deep) and a
+    rolling wave, on a grid of 0.2-unit cells near the parts and 1 beyond.
+    """
+    if rng.random() >= 0.4:
+        return floor_slab(-_FAR, _FAR, -_FAR, _FAR), lambda x, y: np.zeros_like(np.asarray(x, dtype=np.float64))
+    n = int(rng.integers(6, 21))
+    centres = rng.uniform(-1.5 * _LAYOUT, 1.5 * _LAYOUT, (n, 2))
+    widths, heights = rng.uniform(0.25, 1.5, n), rng.uniform(-0.8, 0.8, n)
+    wave, freq, phase = rng.uniform(0.0, 0.15), rng.uniform(0.5, 3.0, 2), rng.uniform(0, 2 * math.pi, 2)
+
+    def height(x, y):
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        z = wave * np.sin(freq[0] * x + phase[0]) * np.sin(freq[1] * y + phase[1])
+        for (cx, cy), w, h in zip(centres, widths, heights):
+            z = z + h * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * w * w))
+        return z
+
+    near = 1.8 * _LAYOUT
+    grid = np.concatenate((np.arange(-_FAR, -near, 1.0), np.arange(-near, near, 0.2), np.arange(near, _FAR + 1e-9, 1.0)))
+    return _height_field_solid(grid, grid, height(*np.meshgrid(grid, grid)), bottom=-1.5), height
+
+
+def _arrangement(rng: np.random.Generator, wide: bool = False) -> tuple[list, tuple[str, ...], tuple[bool, bool], object]:
+    """The ground, the walls drawn and the parts: ``(meshes, kinds of the parts, (back, side), height)``.
+
+    ``height(x, y)`` is the ground's top (0 but in the ``"wide"`` draw's height fields).
+    """
+    if wide:
+        ground, height = _ground(rng)
+    else:
+        ground, height = floor_slab(-8, 8, -8, 8), lambda x, y: np.zeros_like(np.asarray(x, dtype=np.float64))
+    parts = [ground]
     walls = (bool(rng.random() < 0.4), bool(rng.random() < 0.3))
     if walls[0]:
         parts.append(box_mesh((16, 0.3, 3), (0, _WALL + 0.15, 1.5)))
     if walls[1]:
         parts.append(box_mesh((0.3, 16, 3), (-_WALL - 0.15, 0, 1.5)))
-    kinds = tuple(str(k) for k in rng.choice(KINDS, size=int(rng.integers(PARTS[0], PARTS[1] + 1))))
+    kinds = tuple(str(k) for k in rng.choice(WIDE_KINDS if wide else KINDS, size=int(rng.integers(PARTS[0], PARTS[1] + 1))))
     placed = []  # the parts' pieces, that later parts may stand on
     for kind in kinds:
         pieces = _part(kind, rng)
         x, y, z = _spot(rng, placed)
+        if z == 0.0 and wide:  # on the ground: sunk 0.05 into it at its centre
+            z = float(height(x, y)) - 0.05
         centre = np.mean([p.bounds.mean(axis=0) for p in pieces], axis=0)
         for piece in pieces:
             piece.apply_translation((x - centre[0], y - centre[1], z))
         placed += pieces
-    return parts + placed, kinds, walls
+    return parts + placed, kinds, walls, height
 
 
 def _camera(rng: np.random.Generator, walls: tuple[bool, bool]) -> tuple[np.ndarray, float] | None:
@@ -184,6 +248,21 @@ def _camera(rng: np.random.Generator, walls: tuple[bool, bool]) -> tuple[np.ndar
     eye = target + np.array([distance * math.cos(azimuth), distance * math.sin(azimuth), 0.0])
     eye[2] = height
     fov = float(rng.uniform(40.0, 90.0))
+    if (walls[0] and eye[1] > _WALL - 0.2) or (walls[1] and eye[0] < -_WALL + 0.2):
+        return None
+    return look_at(eye, target), fov
+
+
+def _wide_camera(rng: np.random.Generator, walls: tuple[bool, bool], height) -> tuple[np.ndarray, float] | None:
+    """:func:`_camera` of the ``"wide"`` draw: distance 1 to 12 and height 0.03 to 5 above the
+    ground (both log-uniform), field of view 30 to 100 degrees."""
+    target = np.array([*rng.uniform(-0.8 * _LAYOUT, 0.8 * _LAYOUT, 2), rng.uniform(0.0, 0.6)])
+    target[2] += float(height(target[0], target[1]))
+    azimuth = rng.uniform(0, 2 * math.pi)
+    distance, above = (float(math.exp(rng.uniform(math.log(a), math.log(b)))) for a, b in ((1.0, 12.0), (0.03, 5.0)))
+    eye = target + np.array([distance * math.cos(azimuth), distance * math.sin(azimuth), 0.0])
+    eye[2] = float(height(eye[0], eye[1])) + above
+    fov = float(rng.uniform(30.0, 100.0))
     if (walls[0] and eye[1] > _WALL - 0.2) or (walls[1] and eye[0] < -_WALL + 0.2):
         return None
     return look_at(eye, target), fov
@@ -218,38 +297,52 @@ def view_is_usable(scene: Scene) -> bool:
     return float(vis.flatten()[torch.from_numpy(hit)].mean()) < MAX_MEAN_VISIBILITY
 
 
-def random_scene(seed: int) -> Scene:
+def _scene_name(seed: int, draw: str) -> str:
+    return f"generated-{seed}" if draw == "base" else f"generated-{draw}-{seed}"
+
+
+def _check_draw(draw: str) -> None:
+    if draw not in DRAWS:
+        raise ValueError(f"draw must be one of {DRAWS}, got {draw!r}")
+
+
+def random_scene(seed: int, draw: str = "base") -> Scene:
     """The training scene of ``seed``: random parts, camera, scale and radius (module docstring).
 
     Args:
         seed: an int >= 0; the same seed gives the same scene.
+        draw: one of :data:`DRAWS`; ``"base"`` (the default) gives the scenes this function
+            has always given for a seed, ``"wide"`` the wider distribution (module docstring).
 
     Returns:
-        a :class:`~ssao_torch.truth.scenes.Scene` named ``"generated-<seed>"``, its mesh in
-        world space (z up, the floor at ``z = 0``), a usable view (:func:`view_is_usable`).
+        a :class:`~ssao_torch.truth.scenes.Scene` named ``"generated-<seed>"`` (the ``"wide"``
+        draw: ``"generated-wide-<seed>"``), its mesh in world space (z up, the floor at
+        ``z = 0`` or a height field about it), a usable view (:func:`view_is_usable`).
 
     Raises:
-        ValueError: ``seed`` is not an int >= 0.
+        ValueError: ``seed`` is not an int >= 0, or ``draw`` is not one of :data:`DRAWS`.
         RuntimeError: no usable view after :data:`ARRANGEMENT_TRIES` arrangements of
             :data:`CAMERA_TRIES` cameras each.
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
-    rng = np.random.default_rng([SALT, seed])
+    _check_draw(draw)
+    wide = draw == "wide"
+    rng = np.random.default_rng([SALT, seed, 1] if wide else [SALT, seed])
     for _ in range(ARRANGEMENT_TRIES):
-        parts, kinds, walls = _arrangement(rng)
+        parts, kinds, walls, height = _arrangement(rng, wide)
         mesh = merge_parts(parts)
         scale = float(math.exp(rng.uniform(math.log(0.25), math.log(4.0))))  # scene units per layout unit
         radius = float(math.exp(rng.uniform(math.log(0.15), math.log(1.0))))  # layout units
         mesh.apply_scale(scale)
         description = f"{len(kinds)} parts ({', '.join(sorted(set(kinds)))}), walls {walls}, scale {scale:.3g}"
         for _ in range(CAMERA_TRIES):
-            camera = _camera(rng, walls)
+            camera = _wide_camera(rng, walls, height) if wide else _camera(rng, walls)
             if camera is None:
                 continue
             pose, fov = camera
             pose[:3, 3] *= scale
-            scene = Scene(name=f"generated-{seed}", mesh=mesh, pose=pose, fov_degrees=fov, radius=radius * scale,
+            scene = Scene(name=_scene_name(seed, draw), mesh=mesh, pose=pose, fov_degrees=fov, radius=radius * scale,
                           description=description)
             if view_is_usable(scene):
                 return scene
@@ -280,17 +373,17 @@ class Sample:
     radius: float
 
 
-def _render(seed: int, height: int, width: int, rays: int, ray_seed: int) -> Sample:
+def _render(seed: int, height: int, width: int, rays: int, ray_seed: int, draw: str = "base") -> Sample:
     from .reference import ray_traced_ao
 
-    scene = random_scene(seed)
+    scene = random_scene(seed, draw)
     depth, K, normals = scene_views(scene, height, width)
     visibility = ray_traced_ao(scene.mesh, K, height, width, scene.radius, rays=rays, pose=scene.pose, seed=ray_seed)
     return Sample(scene.name, depth, K, normals, visibility, scene.radius)
 
 
 def generated_sample(seed: int, height: int, width: int, *, rays: int = 256, ray_seed: int = 0,
-                     cache_dir: str | Path | None = None) -> Sample:
+                     cache_dir: str | Path | None = None, draw: str = "base") -> Sample:
     """The rendered view of :func:`random_scene` ``(seed)`` and its ray-traced reference.
 
     Args:
@@ -299,24 +392,27 @@ def generated_sample(seed: int, height: int, width: int, *, rays: int = 256, ray
         rays, ray_seed: rays per pixel and seed of :func:`~ssao_torch.truth.reference.ray_traced_ao`.
         cache_dir: a folder of ``.npz`` files (created if missing), or None: no cache. A
             file's name holds the seed and a hash of every argument and of
-            :data:`GENERATOR_VERSION` and ``REFERENCE_VERSION``; it is written atomically.
+            :data:`GENERATOR_VERSION` and ``REFERENCE_VERSION`` (and of ``draw`` but for
+            ``"base"``, whose files keep their names); it is written atomically.
+        draw: the scene distribution of :func:`random_scene`.
 
     Returns:
         a :class:`Sample`; read from the cache when it holds it (then the same arrays).
     """
     from .reference import REFERENCE_VERSION
 
+    _check_draw(draw)
     if cache_dir is None:
-        return _render(seed, height, width, rays, ray_seed)
+        return _render(seed, height, width, rays, ray_seed, draw)
     key = {"seed": seed, "height": height, "width": width, "rays": rays, "ray_seed": ray_seed,
-           "generator": GENERATOR_VERSION, "reference": REFERENCE_VERSION}
+           "generator": GENERATOR_VERSION, "reference": REFERENCE_VERSION, **({} if draw == "base" else {"draw": draw})}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
-    path = Path(cache_dir) / f"generated-{seed}-{digest}.npz"
+    path = Path(cache_dir) / f"{_scene_name(seed, draw)}-{digest}.npz"
     if path.is_file():
         with np.load(path) as data:
             arrays = {name: torch.from_numpy(data[name]) for name in ("depth", "K", "normals", "visibility")}
             return Sample(str(data["name"]), radius=float(data["radius"]), **arrays)
-    sample = _render(seed, height, width, rays, ray_seed)
+    sample = _render(seed, height, width, rays, ray_seed, draw)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, name=sample.name, radius=sample.radius, depth=sample.depth.numpy(), K=sample.K.numpy(),
