@@ -3,14 +3,16 @@
     OMP_NUM_THREADS=1 python -m benchmarks.train_learned
 
 Data: generated scenes only (:func:`ssao_torch.truth.generator.generated_sample`), training
-seeds ``TRAIN_SEEDS`` and a disjoint validation split ``VAL_SEEDS`` that picks the epoch
+seeds ``TRAIN_SEEDS`` (``--wide N`` adds N scenes of the generator's training-only ``"wide"``
+draw) and a disjoint validation split ``VAL_SEEDS`` of the base draw that picks the epoch
 whose weights ship; the built-in and held-out scenes are used for neither (they score the
 method, ``ssao-torch eval``). Samples are traced once and cached under ``.cache/learned``.
 The features of :func:`ssao_torch.methods.learned.learned_features` (its ``gtao`` prior
 included) have no parameters, so they are computed once per sample (normals reconstructed
 from depth, as the method sees them by default) and cached there in float16, under a name
-that hashes the feature code; only the network is trained: Adam on the mean squared error
-over valid pixels of a random ``CROP`` window per batch, a cosine learning-rate schedule,
+that hashes the feature code; only the network is trained: Adam on a loss (``--loss``, :data:`LOSSES`: the mean squared
+error over valid pixels, or the mean over images of its logarithm) of a random ``CROP``
+window per batch, a cosine learning-rate schedule,
 every random draw from ``--seed`` (two runs give the same weights). Half the batches are
 mirrored left to right: the mirror of a view is another valid view (:func:`mirrored`), whose
 features are computed from the mirrored depth and cached like the others, since the features
@@ -237,14 +239,18 @@ def write_report(args, result: dict) -> None:
         "# Method \"learned\": training",
         "",
         "Written by `OMP_NUM_THREADS=1 python -m benchmarks.train_learned` "
-        f"(`--seed {args.seed} --epochs {args.epochs} --train {args.train} --batch {args.batch} --lr {args.lr}`).",
+        f"(`--seed {args.seed} --epochs {args.epochs} --train {args.train} --wide {args.wide} --batch {args.batch} "
+        f"--lr {args.lr} --loss {args.loss}`).",
         "The method is described in `src/ssao_torch/methods/learned.py`; its scores against the ray tracer "
         "on the built-in and held-out scenes are in the harness's reports.",
         "",
         "## Data",
         "",
-        f"- training: {result['n_train']} generated scenes, seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.start + result['n_train'] - 1} "
-        f"of `ssao_torch.truth.generator.generated_sample`, {SIZE[0]} x {SIZE[1]} pixels, {RAYS} rays per pixel; "
+        f"- training: {args.train} generated scenes, seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.start + args.train - 1} "
+        f"of `ssao_torch.truth.generator.generated_sample`"
+        + (f", and {args.wide} of its `draw=\"wide\"`, seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.start + args.wide - 1}"
+           if args.wide else "")
+        + f", {SIZE[0]} x {SIZE[1]} pixels, {RAYS} rays per pixel; "
         f"each batch is a random {CROP[0]} x {CROP[1]} window of its images, and half the batches are the mirrored "
         "views (`mirrored`: columns reversed, features computed from the mirrored depth);",
         f"- validation (picks the epoch): {result['n_val']} generated scenes, seeds {VAL_SEEDS.start}..{VAL_SEEDS.stop - 1}, "
@@ -255,7 +261,9 @@ def write_report(args, result: dict) -> None:
         "",
         f"- `LearnedNet()`: {result['params']} parameters; weights file "
         f"`src/ssao_torch/methods/{WEIGHTS_FILE.name}` ({WEIGHTS_FILE.stat().st_size} bytes).",
-        f"- Adam, learning rate {args.lr} with a cosine schedule, batches of {args.batch} images, mean squared error over valid pixels.",
+        f"- Adam, learning rate {args.lr} with a cosine schedule, batches of {args.batch} images, loss `{args.loss}` "
+        + ("(mean squared error over the batch's valid pixels)." if args.loss == "mse" else
+           "(mean over the batch's images of 10 log10 of each image's mean squared error over its valid pixels)."),
         "",
         "## Training curve",
         "",
@@ -378,7 +386,7 @@ def main(argv=None) -> None:
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--wide", type=int, default=0,
                         help="training scenes of the generator's wide draw, added to --train (from the first seed)")
-    parser.add_argument("--loss", choices=LOSSES, default="log", help="training loss (LOSSES)")
+    parser.add_argument("--loss", choices=LOSSES, default="mse", help="training loss (LOSSES)")
     parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")
     parser.add_argument("--score-only", action="store_true", help="only score the shipped weights")
