@@ -384,9 +384,9 @@ def main(argv=None) -> None:
     parser.add_argument("--train", type=int, default=400, help="training scenes (from the first seed)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=2e-3)
-    parser.add_argument("--wide", type=int, default=0,
+    parser.add_argument("--wide", type=int, default=400,
                         help="training scenes of the generator's wide draw, added to --train (from the first seed)")
-    parser.add_argument("--loss", choices=LOSSES, default="mse", help="training loss (LOSSES)")
+    parser.add_argument("--loss", choices=LOSSES, default="log", help="training loss (LOSSES)")
     parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")
     parser.add_argument("--score-only", action="store_true", help="only score the shipped weights")
