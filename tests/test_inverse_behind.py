@@ -30,9 +30,14 @@ def test_behind_energy_counts_only_free_pixels_behind_the_start():
 def test_recover_depth_rejects_a_negative_behind_weight():
     case = make_case("bump", 12, 16)
     target = ssao(case.true, case.K, method="crytek", radius=0.5, soft=True)
-    for bad in (-1.0, float("nan")):
-        with pytest.raises(ValueError, match="behind must be >= 0"):
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="behind must be a finite number >= 0"):
             recover_depth(target, case.half, case.K, method="crytek", radius=0.5, behind=bad)
+    for name, bad in (("behind", "x"), ("smoothness", None), ("lr", True), ("lr", torch.ones(2))):
+        with pytest.raises(TypeError, match=f"{name} must be a real number"):
+            recover_depth(target, case.half, case.K, method="crytek", radius=0.5, **{name: bad})
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
+        recover_depth(target, case.half, case.K, method="crytek", radius=0.5, lr=0.0)
 
 
 def test_behind_penalty_stops_the_trench_and_the_bump_rises_2x():

@@ -66,6 +66,21 @@ class DepthRecovery:
     data_losses: Tensor
 
 
+def _check_weight(name: str, value: Any, positive: bool = False) -> None:
+    """``value`` is a real number (a Python number or a one-element tensor), finite, and
+    ``> 0`` (``positive``) or ``>= 0``; else TypeError / ValueError naming ``name``."""
+    bound = "> 0" if positive else ">= 0"
+    if isinstance(value, Tensor) and value.numel() == 1 and not value.is_complex():
+        number = float(value)
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        number = float(value)
+    else:
+        shown = f"tensor of shape {tuple(value.shape)}" if isinstance(value, Tensor) else f"{type(value).__name__} {value!r}"
+        raise TypeError(f"{name} must be a real number {bound}, got {shown}")
+    if not (number > 0 if positive else number >= 0) or number == float("inf"):
+        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
+
+
 def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tensor, *, method: str,
                   radius: float | Tensor | Sequence[float], iterations: int = 200, lr: float = 0.02,
                   smoothness: float = 1.0, prior: str = "thin_plate", free: Tensor | None = None, scale: int = 1,
@@ -155,12 +170,9 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     radii, targets = paired_targets(target, radius, tuple(init_depth.shape))
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
-    if not float(lr) > 0:
-        raise ValueError(f"lr must be > 0, got {lr!r}")
-    if not float(smoothness) >= 0:
-        raise ValueError(f"smoothness must be >= 0, got {smoothness!r}")
-    if not float(behind) >= 0:
-        raise ValueError(f"behind must be >= 0, got {behind!r}")
+    _check_weight("lr", lr, positive=True)
+    _check_weight("smoothness", smoothness)
+    _check_weight("behind", behind)
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     valid = valid_mask(init_depth)
