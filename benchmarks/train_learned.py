@@ -267,7 +267,10 @@ def write_report(args, result: dict) -> None:
         "",
         "## Training curve",
         "",
-        f"PSNR in dB (peak 1) over valid pixels; the shipped weights are epoch {epoch} (best validation, {val:.2f} dB).",
+        f"PSNR in dB (peak 1) over valid pixels; the shipped weights are epoch {epoch} (best validation, {val:.2f} dB). "
+        "train: the PSNR of the mean squared error pooled over the epoch's training windows, which the worst "
+        "windows dominate (with the wide draw, its far and grazing views); validation: the mean over its scenes "
+        "of each scene's PSNR, the harness's measure.",
         "",
         "| epoch | train | validation | seconds |",
         "|---:|---:|---:|---:|",
