@@ -63,7 +63,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from .scenes import (RayCaster, Scene, _height_field_solid, _open_box, box_mesh, floor_slab, look_at, merge_parts,
+from .scenes import (RayCaster, Scene, height_field_solid, open_box, box_mesh, floor_slab, look_at, merge_parts,
                      placed_on, rotated, scene_views)
 
 __all__ = ["KINDS", "WIDE_KINDS", "DRAWS", "GENERATOR_VERSION", "Sample", "random_scene", "view_is_usable", "generated_sample"]
@@ -141,7 +141,7 @@ def _part(kind: str, rng: np.random.Generator) -> list[trimesh.Trimesh]:
         pieces = _stairs(rng)
     elif kind == "pit":
         extents = (*rng.uniform(0.3, 1.4, 2), rng.uniform(0.15, 0.8))
-        pieces = [_open_box(extents, rng.uniform(0.03, 0.12), (0, 0))]
+        pieces = [open_box(extents, rng.uniform(0.03, 0.12), (0, 0))]
     elif kind == "room":
         pieces = _room(rng)
     else:
@@ -209,7 +209,7 @@ def _ground(rng: np.random.Generator):
 
     near = 1.8 * _LAYOUT
     grid = np.concatenate((np.arange(-_FAR, -near, 1.0), np.arange(-near, near, 0.2), np.arange(near, _FAR + 1e-9, 1.0)))
-    return _height_field_solid(grid, grid, height(*np.meshgrid(grid, grid)), bottom=-1.5), height
+    return height_field_solid(grid, grid, height(*np.meshgrid(grid, grid)), bottom=-1.5), height
 
 
 def _arrangement(rng: np.random.Generator, wide: bool = False) -> tuple[list, tuple[str, ...], tuple[bool, bool], object]:

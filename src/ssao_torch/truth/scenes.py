@@ -43,6 +43,8 @@ from torch import Tensor
 from ..camera import intrinsics_from_fov
 
 __all__ = [
+    "height_field_solid",
+    "open_box",
     "SCENES",
     "HELD_OUT",
     "Scene",
@@ -568,9 +570,9 @@ def _arc(radius: float, centre_z: float, degrees: tuple[float, float], count: in
     return np.stack((radius * np.sin(a), centre_z - radius * np.cos(a)), axis=1)
 
 
-def _height_field_solid(x: np.ndarray, y: np.ndarray, z: np.ndarray, bottom: float) -> trimesh.Trimesh:
+def height_field_solid(x: np.ndarray, y: np.ndarray, z: np.ndarray, bottom: float) -> trimesh.Trimesh:
     """A closed solid whose top is the grid ``z[i, j]`` over ``(x[j], y[i])`` and whose sides and
-    base drop to ``z = bottom``."""
+    base drop to ``z = bottom`` (scene units); ``x`` ``(nx,)``, ``y`` ``(ny,)``, ``z`` ``(ny, nx)``."""
     ny, nx = z.shape
     gx, gy = np.meshgrid(x, y)  # (ny, nx)
     top = np.stack((gx, gy, z), axis=-1).reshape(-1, 3)
@@ -587,7 +589,7 @@ def _height_field_solid(x: np.ndarray, y: np.ndarray, z: np.ndarray, bottom: flo
     return trimesh.Trimesh(np.concatenate((top, base)), np.concatenate(faces), process=True)
 
 
-def _open_box(extents, wall: float, centre_xy) -> trimesh.Trimesh:
+def open_box(extents, wall: float, centre_xy) -> trimesh.Trimesh:
     """An open-topped box (a pit) of outer ``extents`` with walls ``wall`` thick, standing on z = 0."""
     ex, ey, ez = extents
     x, y = centre_xy
@@ -651,7 +653,7 @@ def _terrain_height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def _terrain() -> tuple[list, np.ndarray, float]:
     x, y = np.linspace(-4.5, 4.5, 109), np.linspace(-3.5, 7.5, 133)  # 0.083-unit cells
-    parts = [_height_field_solid(x, y, _terrain_height(*np.meshgrid(x, y)), bottom=-0.5)]
+    parts = [height_field_solid(x, y, _terrain_height(*np.meshgrid(x, y)), bottom=-0.5)]
     for bx, by, r in ((-0.3, 0.1, 0.28), (1.3, -0.4, 0.2), (0.9, 0.6, 0.12)):  # boulders half sunk
         ground = float(_terrain_height(np.array(bx), np.array(by)))
         parts.append(placed_on(trimesh.creation.icosphere(subdivisions=2, radius=r), bx, by, ground - 0.5 * r))
@@ -689,7 +691,7 @@ def _cavity() -> tuple[list, np.ndarray, float]:
         placed_on(trimesh.creation.icosphere(subdivisions=3, radius=0.3), -0.7, 0.3, 0.08),  # touching its inside
         placed_on(cup, 0.65, 0.9),
         placed_on(trimesh.creation.icosphere(subdivisions=2, radius=0.1), 0.65, 0.9, 0.04),
-        _open_box((0.8, 0.8, 0.5), 0.06, (0.8, -0.3)),  # a square pit
+        open_box((0.8, 0.8, 0.5), 0.06, (0.8, -0.3)),  # a square pit
     ]
     for s in (-1, 1):  # a gutter: two rails with a cylinder lying between them
         parts.append(box_mesh((1.6, 0.08, 0.25), (-0.3, -1.05 + s * 0.2, 0.125)))
