@@ -84,8 +84,9 @@ def test_checkpointed_bands_give_the_same_gradient(method, monkeypatch):
     monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
     with memory_budget(1):
         got = grads()
-    # one checkpointed band per row (bitmask also checkpoints each slice's taps, inside them)
-    assert sum(fn is not bitmask._kept_ranges for fn in calls) == depth.shape[2]
+    # one checkpointed band per row (bitmask also checkpoints each slice's taps and sector
+    # weights, inside them)
+    assert sum(fn not in (bitmask._kept_ranges, bitmask._weighted_occlusion) for fn in calls) == depth.shape[2]
     assert float(want[0].abs().sum()) > 0 and float(want[2].abs().sum()) > 0
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12)
@@ -162,3 +163,19 @@ def test_recorded_bands_release_the_heap_forward_and_backward(monkeypatch, budge
     assert forward >= (depth.shape[2] if budget == 1 else 1)  # one band per row under the tiny budget
     assert len(calls) == 2 * forward and set(calls) == {budget}
     assert float(x.grad.abs().sum()) > 0
+
+
+@pytest.mark.parametrize("method", ["bitmask", "gtao"])
+def test_grad_mode_without_an_input_that_requires_grad_records_nothing(monkeypatch, method):
+    """Under ``enable_grad`` with nothing that requires grad, the bands run as under
+    ``no_grad``: the same values, no checkpoint, no heap release, no graph."""
+    depth, K = scene(batch=1)
+    with torch.no_grad():
+        want = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=True, **FAST[method])
+    monkeypatch.setattr(torch.utils.checkpoint, "checkpoint", lambda *a, **k: pytest.fail("checkpointed"))
+    monkeypatch.setattr(bands, "release_free_heap", lambda threshold: pytest.fail("released the heap"))
+    with torch.enable_grad():
+        got = ssao_torch.ssao(depth, K, method=method, radius=0.8, soft=True, **FAST[method])
+    assert got.grad_fn is None and not got.requires_grad
+    assert float(want.min()) < 0.9  # occluded: not a comparison of constants
+    torch.testing.assert_close(got, want, rtol=0, atol=0)

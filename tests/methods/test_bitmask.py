@@ -55,6 +55,31 @@ def test_gradcheck_depth_radius_thickness():
     assert torch.autograd.gradcheck(f, (depth, radius, thickness), eps=1e-6, atol=1e-5)
 
 
+def _saved_bytes(depth, K, **settings) -> int:
+    """Bytes of the distinct storages that autograd keeps for the backward pass of a soft call."""
+    storages = {}
+
+    def pack(t):
+        storages[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+        return t
+
+    x = depth.clone().requires_grad_(True)
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        bitmask(x, K, radius=1.5, soft=True, **settings)
+    return sum(storages.values())
+
+
+def test_soft_graph_keeps_one_sector_mask_per_slice():
+    """Per slice the graph keeps the taps' ``(lo, hi, weight)`` and one ``K``-wide mask
+    (the union's result): ``K`` more sectors add ``K`` floats per pixel per slice, not the
+    several ``K + 1``-wide terms of the sectors' weights (recomputed in the backward pass)."""
+    depth, K, _ = analytic.crease(16, 20)
+    settings = dict(slices=2, steps=3, denoise=0)
+    grown = _saved_bytes(depth, K, sectors=32, **settings) - _saved_bytes(depth, K, sectors=16, **settings)
+    per_pixel = grown / (depth.numel() * depth.element_size() * settings["slices"])  # floats per pixel per slice
+    assert 12 <= per_pixel < 24  # the mask, give or take a few small tensors; the weights' terms would add about 100
+
+
 @pytest.mark.parametrize("field, value, error", [
     ("thickness", 0.0, ValueError), ("sectors", 1, ValueError), ("sectors", 3.0, TypeError),
     ("falloff", -0.1, ValueError),

@@ -48,7 +48,8 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
-    this changes memory, not values. When autograd records the call (the frame, the radius,
+    this changes memory, not values. Where autograd records nothing (grad mode off, or no
+    input that requires grad) the bands run with grad mode off. When autograd records the call (the frame, the radius,
     the temperature or any of ``tensors`` requires grad) and the whole image's graph would
     exceed :data:`GRAPH_FACTOR` times the budget
     (:func:`~ssao_torch.sampling.get_memory_budget`), bands whose graph fits the budget are
@@ -108,7 +109,10 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         parts = [_trimmed(part, budget) for part in parts] if release else parts
     else:
         chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
-        parts = [_trimmed(band(*args, rows), budget) if release else band(*args, rows) for rows in chunks]
+        # Nothing recorded (no input requires grad): grad mode off inside, so that a band
+        # takes its no-grad path (no checkpoint, in-place chains) even under enable_grad.
+        with torch.set_grad_enabled(recorded):
+            parts = [_trimmed(band(*args, rows), budget) if release else band(*args, rows) for rows in chunks]
     if isinstance(parts[0], Tensor):
         return torch.cat(parts, dim=2)
     return tuple(torch.cat(p, dim=2) for p in zip(*parts))

@@ -199,6 +199,20 @@ def _kept_ranges(budget: int, *args) -> tuple[Tensor, ...]:
         return tuple(x for chunk in _tap_ranges(*args) for x in chunk)
 
 
+def _sector_weights(n: Tensor, k_count: int) -> Tensor:
+    """``(B, K, h, W)`` the cosine-weighted measure of each of the ``K`` sectors of the
+    hemisphere around the projected normal angle ``n`` (``(B, 1, h, W)``, radians)."""
+    index = torch.arange(k_count + 1, dtype=n.dtype, device=n.device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
+    edges = _signed_arc(n - 0.5 * math.pi + index * (math.pi / k_count), n)  # (B, K+1, h, W)
+    return edges[:, 1:] - edges[:, :-1]
+
+
+def _weighted_occlusion(n: Tensor, normal_length: Tensor, occluded: Tensor, k_count: int) -> Tensor:
+    """``(B, 1, h, W)``: ``|pn|`` (``normal_length``, ``(B, 1, h, W)``) times the
+    cosine-weighted measure of the ``occluded`` sectors (``(B, K, h, W)`` in [0, 1])."""
+    return normal_length * (_sector_weights(n, k_count) * occluded).sum(dim=1, keepdim=True)
+
+
 def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
                      jitter: Tensor, s: int | Tensor, sl: Slice) -> Tensor:
     """One slice's occluded sectors, weighted by ``|pn|`` and the sectors' cosine weights,
@@ -207,16 +221,17 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
     Eager under autograd the taps' ranges are checkpointed (``torch.utils.checkpoint``,
     Chen et al. 2016): the graph keeps their ``(lo, hi, weight)``, not the taps' reads and
     angles, which the backward pass recomputes; the sectors' coverage is recomputed by
-    :func:`~ssao_torch.methods.sector_union.sector_union`. Compiled, autograd's graph of
-    both is what the fuser partitions.
+    :func:`~ssao_torch.methods.sector_union.sector_union`, and the sectors' weights (a few
+    trigonometric terms per sector, whose graph would keep ``K + 1`` floats per pixel
+    several times over) by a checkpoint of :func:`_weighted_occlusion`: the graph keeps
+    the mask's ``K`` floats per pixel instead. Compiled, autograd's graph of all three is
+    what the fuser partitions.
     """
     k_count = settings.sectors
     dtype, device = frame.depth.dtype, frame.depth.device
-    index = torch.arange(k_count + 1, dtype=dtype, device=device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
     n = sl.normal_angle  # (B, 1, h, W)
-    edges = _signed_arc(n - 0.5 * math.pi + index * (math.pi / k_count), n)  # (B, K+1, h, W)
-    sector_weight = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
     args = (frame, radius, settings, ops, image, bits, jitter, s, sl)
+    checkpointed = not get_compile() and torch.is_grad_enabled()
     # A sector is hidden by a tap when all its candidates hide it (the one that occludes
     # less decides, as in GTAO); the mask is the union over taps.
     if bits:
@@ -230,18 +245,23 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
                 hidden |= word[0, :, t:t + 1]
         bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
         occluded = ((hidden >> bit_index) & 1).to(dtype)  # (B, K, h, W)
-        return sl.normal_length * (sector_weight * occluded).sum(dim=1, keepdim=True)
-    centres = ((index[:, :-1] + 0.5) / k_count).unsqueeze(1)  # (1, 1, K, 1, 1) in sector units
-    union, chunks = (sector_union_graph if get_compile() else sector_union), _tap_ranges(*args)
-    if not get_compile() and torch.is_grad_enabled():
-        flat = torch.utils.checkpoint.checkpoint(_kept_ranges, get_memory_budget(), *args, use_reentrant=False)
-        chunks = zip(flat[0::3], flat[1::3], flat[2::3])
-    # (B, K, h, W) all ones, one stored element: the first chunk's union keeps its
-    # incoming mask for the backward pass, which then holds no sector-sized tensor of ones
-    unoccluded = sector_weight.new_ones(()).expand_as(sector_weight)
-    for lo, hi, weight in chunks:
-        unoccluded = union(unoccluded, lo, hi, weight, centres, ops, 1.0 / math.pi)
-    return sl.normal_length * (sector_weight * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
+    else:
+        index = torch.arange(k_count, dtype=dtype, device=device)  # (K,)
+        centres = ((index + 0.5) / k_count).view(1, 1, -1, 1, 1)  # (1, 1, K, 1, 1) in sector units
+        union, chunks = (sector_union_graph if get_compile() else sector_union), _tap_ranges(*args)
+        if checkpointed:
+            flat = torch.utils.checkpoint.checkpoint(_kept_ranges, get_memory_budget(), *args, use_reentrant=False)
+            chunks = zip(flat[0::3], flat[1::3], flat[2::3])
+        # (B, K, h, W) all ones, one stored element: the first chunk's union keeps its
+        # incoming mask for the backward pass, which then holds no sector-sized tensor of ones
+        unoccluded = n.new_ones(()).expand(n.shape[0], k_count, *n.shape[2:])
+        for lo, hi, weight in chunks:
+            unoccluded = union(unoccluded, lo, hi, weight, centres, ops, 1.0 / math.pi)
+        occluded = 1.0 - unoccluded
+    if checkpointed:
+        return torch.utils.checkpoint.checkpoint(_weighted_occlusion, n, sl.normal_length, occluded, k_count,
+                                                 use_reentrant=False)
+    return _weighted_occlusion(n, sl.normal_length, occluded, k_count)
 
 
 def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,
