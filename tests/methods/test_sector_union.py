@@ -91,3 +91,36 @@ def test_single_candidate_and_broadcast_weight():
     for g, w in zip(got_grads, want_grads):
         assert g.shape == w.shape
         torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("c", [1, 2, 3])
+def test_gradcheck_soft(c):
+    """The soft backward (:func:`_soft_backward`: float temperature, no straight-through)
+    against finite differences, for one, two and three candidates."""
+    unoccluded, lo, hi, weight, centres = _case(c=c, b=1, t=3, k=4, h=1, w=2)
+    ops = Ops(soft=True, temperature=0.1)
+
+    def fn(u, a, z, wt):
+        return sector_union(u, a, z, wt, centres, ops, SCALE)
+
+    inputs = tuple(x.clone().requires_grad_() for x in (unoccluded, lo, hi, weight))
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-8, rtol=1e-6)
+
+
+@pytest.mark.parametrize("wanted", [(1,), (2, 3), (0,), (3,)])
+def test_soft_gradients_of_some_inputs(wanted):
+    """Only the inputs that require grad get one, equal to autograd's (an incoming mask of
+    ones that needs none, as bitmask's first chunk passes)."""
+    unoccluded, lo, hi, weight, centres = _case(dtype=torch.float32)
+    ops = Ops(soft=True, temperature=0.05)
+    results = []
+    for fn in (sector_union_graph, sector_union):
+        leaves = [x.clone().requires_grad_(i in wanted) for i, x in enumerate((unoccluded, lo, hi, weight))]
+        out = fn(*leaves, centres, ops, SCALE)
+        g = torch.rand(out.shape, generator=torch.Generator().manual_seed(1))
+        results.append((out.detach(), torch.autograd.grad(out, [leaves[i] for i in wanted], g)))
+    (want, want_grads), (got, got_grads) = results
+    assert torch.equal(got, want)
+    for g, w in zip(got_grads, want_grads):
+        assert float(w.abs().max()) > 0
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)

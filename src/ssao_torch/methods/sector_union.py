@@ -16,7 +16,10 @@ that saves only the taps' ``(lo, hi, weight)`` and the incoming mask: its backwa
 recomputes the windows (one evaluation of the sigmoids) and differentiates them by hand.
 The products' gradients come from prefix products taken in the order of the forward
 loops, as autograd's multiplication chain takes them, never by dividing the product by a
-factor (a saturated window makes ``1 - cover`` exactly 0).
+factor (a saturated window makes ``1 - cover`` exactly 0). In soft mode (no
+straight-through, no temperature gradient) the backward gathers each tap's product of its
+candidates' windows first and takes the weights out of the sums over sectors
+(:func:`_soft_backward`): about half the sector-sized passes of the general form.
 
 Derivatives of the soft window ``w = s1 s2``, ``s1 = sigmoid((x - lo) / tau)``,
 ``s2 = sigmoid((hi - x) / tau)``: ``dw/dlo = -s1 (1 - s1) s2 / tau``, ``dw/dhi = s1 s2 (1 -
@@ -25,8 +28,9 @@ the sigmoids' arguments. Straight-through mode has the hard values and these gra
 hard mode has no gradient through the window (only through ``weight``).
 
 Memory: the forward holds one chunk's coverage at a time, as the autograd form does; the
-backward holds about three times that (the two sigmoids, the coverage and its gradient)
-for one chunk at a time, and nothing per sector outlives the call.
+backward holds about three times that (the two sigmoids, the coverage and its gradient;
+in soft mode the two sigmoids and the product of the windows) for one chunk at a time,
+and nothing per sector outlives the call.
 """
 
 from __future__ import annotations
@@ -114,6 +118,75 @@ def _union_in_place(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, 
     return unoccluded
 
 
+def _soft_backward(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor,
+                   tau: Tensor | float, grad: Tensor, want: tuple[bool, ...]) -> tuple[Tensor | None, ...]:
+    """The soft window's backward pass (no straight-through, no temperature gradient) in
+    about half the sector-sized passes of the general one, the products' derivatives
+    gathered per tap before the sums over sectors.
+
+    With ``W = prod_c window_c`` and ``w = prod_c weight_c`` a tap hides ``H = w W``; for
+    ``D = dL/dH * W``: ``dL/dweight_c = (prod_{c' != c} weight_c') sum_k D``, ``dL/dlo_c =
+    -(w / tau) sum_k D (1 - s1_c)`` and ``dL/dhi_c = (w / tau) sum_k D (1 - s2_c)`` (the
+    window's derivatives of the module). No factor is divided out, so a saturated window
+    or a weight 0 gives exact gradients.
+
+    Args:
+        unoccluded, lo, hi, weight, centres: :func:`sector_union`'s (shapes there);
+        tau: the window's temperature times its scale; grad: ``(B, K, h, W)`` the
+        result's gradient; want: which of ``(unoccluded, lo, hi, weight)`` need one.
+
+    Returns:
+        The gradients of ``(unoccluded, lo, hi, weight)``, each of its input's shape or None.
+    """
+    lo_k, hi_k, weight_k = lo.unsqueeze(3), hi.unsqueeze(3), weight.unsqueeze(3)  # (C, B, T, 1, h, W)
+    # (C, B, T, K, h, W): the window's rising and falling sides, rounded as the forward's
+    s1 = torch.sub(centres, lo_k).div_(tau).sigmoid_()
+    s2 = torch.sub(hi_k, centres).div_(tau).sigmoid_()
+    windows = s1 * s2
+    hidden = windows[0]  # (B, T, K, h, W): W, the product of the candidates' windows
+    for c in range(1, windows.shape[0]):
+        hidden = hidden * windows[c]
+    del windows
+    weights = list(weight_k.unbind(0))  # (B, T, 1, h, W) each
+    weight_all = _product(weights, like=weights[0])  # (B, T, 1, h, W)
+    kept = torch.addcmul(hidden.new_ones(()), hidden, weight_all, value=-1.0).unbind(1)  # (B, K, h, W) per tap: 1 - H
+    prefixes = [unoccluded]  # the mask before each tap, as the forward multiplied it
+    for factor in kept[:-1]:
+        prefixes.append(prefixes[-1] * factor)
+    # -D per tap, in the windows' product: (grad times the later taps' factors) times the
+    # mask before the tap times W
+    later = grad
+    for t in range(len(kept) - 1, -1, -1):
+        hidden[:, t].mul_(prefixes[t]).mul_(later)
+        prefixes[t] = None
+        later = later * kept[t]
+    neg_d = hidden.unsqueeze(0)  # (1, B, T, K, h, W)
+    del kept, prefixes
+    grad_lo = grad_hi = grad_weight = None
+    if want[3]:
+        total = neg_d.sum(dim=3)  # (1, B, T, h, W): -sum_k D
+        # each candidate's weight times the others' (1 for a single candidate)
+        others = [_product(weights[:c] + weights[c + 1:], like=weights[0]) for c in range(len(weights))]
+        grad_weight = -torch.stack(others).squeeze(3) * total  # (C, B, T, h, W)
+    slope = weight_all.squeeze(2) / tau if want[1] or want[2] else None  # (B, T, h, W): w / tau
+    if want[1]:  # (1 - s1) in place of s1
+        grad_lo = torch.sub(s1.new_ones(()), s1, out=s1).mul_(neg_d).sum(dim=3).mul_(slope)
+    del s1
+    if want[2]:
+        grad_hi = torch.sub(s2.new_ones(()), s2, out=s2).mul_(neg_d).sum(dim=3).mul_(slope).neg_()
+    return (later if want[0] else None, _fit(grad_lo, lo), _fit(grad_hi, hi), _fit(grad_weight, weight))
+
+
+def _product(factors: list[Tensor], like: Tensor) -> Tensor:
+    """``factors[0] * factors[1] * ...`` (left to right); ones of ``like``'s shape for none."""
+    if not factors:
+        return torch.ones_like(like)
+    out = factors[0]
+    for f in factors[1:]:
+        out = out * f
+    return out
+
+
 class _SectorUnion(torch.autograd.Function):
     """:func:`sector_union`: forward as :func:`sector_union_graph` without a graph, backward
     by recomputation (see the module)."""
@@ -131,6 +204,9 @@ class _SectorUnion(torch.autograd.Function):
         unoccluded, lo, hi, weight, temperature = ctx.saved_tensors
         ops, x, scale = ctx.ops, ctx.centres, ctx.scale
         want = ctx.needs_input_grad
+        if ops.soft and not ops.straight_through and not want[4] and lo.shape[2] > 0:
+            grads = _soft_backward(unoccluded, lo, hi, weight, x, ops.temperature * scale, grad, want[:4])
+            return (*grads, None, None, None, None)
         soft_grad = ops.soft and (want[1] or want[2] or want[4])
         lo_k, hi_k = lo.unsqueeze(3), hi.unsqueeze(3)  # (C, B, T, 1, h, W)
         tau = ops.temperature * scale
