@@ -44,9 +44,10 @@ Departures from the paper, with reasons:
 * the soft mask's backward pass (an implementation choice, not the paper's): the union is
   :func:`~ssao_torch.methods.sector_union.sector_union`, whose backward recomputes the
   sectors' windows from each tap's ``(lo, hi, weight)`` instead of keeping the ``K``-wide
-  coverage of every tap, and the taps' reads and angles behind those ranges are
-  checkpointed per slice (:func:`_slice_occlusion`): the same values, gradients equal to
-  autograd's up to rounding, a graph of three floats per tap candidate;
+  coverage of every tap, and the taps' reads and angles behind those ranges and the
+  sectors' weights are checkpointed per slice (:func:`_slice_occlusion`): the same values,
+  gradients equal to autograd's up to rounding, a graph of three floats per tap candidate
+  and the ``K`` of the slice's mask per pixel;
 * ``thickness`` is in units of ``radius`` so that scaling the scene and the radius together
   changes nothing;
 * ``thickness`` may be a per-pixel map (learnable, as a fitted or predicted image): each
