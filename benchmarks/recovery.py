@@ -280,9 +280,12 @@ def _pinning(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
 
 
 def _behind(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
-    """The behind section's rows (:mod:`benchmarks.recovery_behind`), appended to ``rows``."""
+    """The behind section's rows (:mod:`benchmarks.recovery_behind`), appended to ``rows``.
+
+    Every method runs the full iterations here, the slow ones too: the section measures the
+    recipe users get (60 iterations), which fewer iterations would understate."""
     for method in (m for m in plan.behind_methods if m in plan.methods):
-        iters = plan.multi_slow_iterations if method in SLOW else plan.multi_iterations
+        iters = plan.multi_iterations
         runs = [(name, optimiser, stages, times, shapes, {})
                 for name, optimiser, stages, times, only, shapes in BEHIND_CONFIGS if only is None or method in only]
         own = recipe_run(method)

@@ -29,8 +29,8 @@ methods whose entry of :data:`ssao_torch.inverse.recipes.RECIPES` sets a soft te
 its own (:func:`recipe_run`), the recipe on every shape that stands on the plane (the target
 rendered at the recipe's temperature too).
 
-``hbao`` and ``bitmask`` cost minutes per recovery here; the committed report leaves them
-out with ``--methods``.
+``bitmask`` costs minutes per recovery here; the committed report leaves it out with
+``--methods``.
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ def test_the_shared_recipe_is_the_benchmarks_chosen_configuration():
 def test_recipe_settings_are_accepted_by_their_method():
     # every recipe's arguments go through recover_depth and its settings through ssao
     case = make_case("bump", 12, 16)
-    for method in ("sao", "gtao", "crytek"):
+    for method in ("sao", "gtao", "hbao", "crytek"):
         mine = recipe(method)
         target = ssao(case.true, case.K, method=method, radius=0.5, soft=True, **mine.settings)
         out = recover_depth(target, case.half, case.K, method=method, radius=0.5, free=case.free,
@@ -48,17 +48,18 @@ def test_recipe_settings_are_accepted_by_their_method():
         assert (recipe_run(method) is None) == (not mine.settings)
 
 
-def test_sao_recipe_recovers_the_contact_2x_where_its_default_temperature_does_not():
-    # sao's soft operators at the default temperature switch over a sliver of depth far
-    # narrower than a step of the descent; the recipe's wider temperature recovers the two
+@pytest.mark.parametrize("method, shape", [("sao", "contact")])
+def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape):
+    # the soft operators at the default temperature switch over a sliver of depth far
+    # narrower than a step of the descent; the recipe's wider temperature recovers sao's two
     # boxes in contact (docs/RECOVERY_BEHIND.md, the recipe rows)
-    case = make_case("contact")
-    mine = recipe("sao")
+    case = make_case(shape)
+    mine = recipe(method)
     shared = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
     errors = {}
     for name, settings in (("default", {}), ("recipe", mine.settings)):
-        targets = [ssao(case.true, case.K, method="sao", radius=r, soft=True, **settings) for r in RADII]
-        fit = recover_depth(targets, case.half, case.K, method="sao", radius=RADII, free=case.free,
+        targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings) for r in RADII]
+        fit = recover_depth(targets, case.half, case.K, method=method, radius=RADII, free=case.free,
                             **shared, **settings).depth
         errors[name] = footprint_error(fit, case)
         assert bool(torch.equal(fit[~case.free], case.half[~case.free])), "known pixels must not move"

@@ -83,8 +83,10 @@ _SHARED = Recipe()
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
 #: configuration, and for ``sao`` and ``gtao`` a wider soft temperature (their defaults:
 #: 0.002 and 0.02), the value tried that recovered all five shapes standing on the plane
-#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` and ``bitmask`` take the shared
-#: configuration untested there (each of their recoveries costs minutes; the report leaves them out)
+#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` takes the shared configuration (a
+#: wider temperature moved its contact by less than the spread between neighbouring
+#: temperatures), ``bitmask`` too, untested there (each of its recoveries costs minutes; the
+#: report leaves it out)
 RECIPES: dict[str, Recipe] = {
     "auerbach": _SHARED,
     "crytek": _SHARED,
