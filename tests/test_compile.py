@@ -3,8 +3,9 @@
 Compiled equals eager within float rounding, values and depth gradients; the switch is
 restored after the call; a bad ``compile`` is a TypeError; a failed compilation warns once
 and gives the eager result. Each real compilation costs seconds to minutes on the CPU, so
-only ``"gtao"`` is compiled here, on a 16 x 20 image, hard forward and soft backward; the
-plumbing tests replace the compiled call instead of compiling.
+only ``"gtao"`` (hard forward and soft backward) and ``"bitmask"`` (soft backward, float64)
+are compiled here, on a 16 x 20 image; the plumbing tests replace the compiled call instead
+of compiling.
 """
 
 from __future__ import annotations
@@ -149,3 +150,22 @@ class TestCompiledEqualsEager:
         assert scale > 0
         torch.testing.assert_close(grads[1], grads[0], atol=GRAD_RTOL * float(scale), rtol=0.0)
         assert torch.isfinite(grads[1]).all() and (grads[1][..., :2, :3] == 0).all()  # background
+
+
+def test_bitmask_soft_forward_and_depth_gradient_in_float64(ran_fused):
+    # bitmask's fused slice (sector weights without a checkpoint, the sector union's own
+    # backward) against eager; float64, so rounding is far below any real difference
+    grads, values = [], []
+    k = K.double()
+    for compile in (False, True):
+        x = _depth().double().requires_grad_(True)
+        vis = ssao(x, k, method="bitmask", radius=0.5, soft=True, compile=compile)
+        vis.sum().backward()
+        values.append(vis.detach())
+        grads.append(x.grad)
+    assert ran_fused("bitmask")
+    assert (values[0] < 1.0).any()
+    torch.testing.assert_close(values[1], values[0], atol=1e-10, rtol=0.0)
+    scale = float(grads[0].abs().max())
+    assert scale > 0
+    torch.testing.assert_close(grads[1], grads[0], atol=1e-9 * scale, rtol=0.0)
