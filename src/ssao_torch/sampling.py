@@ -274,13 +274,17 @@ def _safe_grid(grid: Tensor, fresh: bool = False) -> Tensor:
     taken at an enormous pixel footprint) out of ``grid_sample``, whose backward is not safe
     on them.
     """
-    if fresh:
-        safe = grid.nan_to_num_(nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
-    elif torch.is_grad_enabled() and grid.requires_grad and not torch.compiler.is_compiling():
+    if not fresh and torch.is_grad_enabled() and grid.requires_grad and not torch.compiler.is_compiling():
         return _SafeGrid.apply(grid)
-    else:
-        safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
-    return safe.clamp_(-_OFF_IMAGE, _OFF_IMAGE)  # in place on the fresh copy only
+    return _clamped_grid(grid, in_place=fresh)
+
+
+def _clamped_grid(grid: Tensor, in_place: bool) -> Tensor:
+    """:func:`_safe_grid`'s values: NaN and +-inf to +-2, then clamped to ``[-2, 2]``, in
+    place on ``grid`` or (``in_place=False``) on one copy of it."""
+    nan_to_num = torch.Tensor.nan_to_num_ if in_place else torch.nan_to_num
+    safe = nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE)
+    return safe.clamp_(-_OFF_IMAGE, _OFF_IMAGE)  # in place on the copy (or on grid)
 
 
 class _SafeGrid(torch.autograd.Function):
@@ -297,7 +301,7 @@ class _SafeGrid(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, grid: Tensor) -> Tensor:
-        safe = torch.nan_to_num(grid, nan=_OFF_IMAGE, posinf=_OFF_IMAGE, neginf=-_OFF_IMAGE).clamp_(-_OFF_IMAGE, _OFF_IMAGE)
+        safe = _clamped_grid(grid, in_place=False)
         ctx.save_for_backward(safe.abs() < _OFF_IMAGE)
         return safe
 

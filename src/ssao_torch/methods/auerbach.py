@@ -166,7 +166,7 @@ class _SoftTapSum(torch.autograd.Function):
     @staticmethod
     def forward(ctx, taps: Tensor, root: Tensor, ops: Ops) -> Tensor:
         ctx.save_for_backward(taps, root)
-        ctx.tau = ops._tau(1.0)
+        ctx.tau = ops.temperature  # the window's tau (scale 1)
         q = torch.sqrt(taps)  # (B, 16, h, W)
         return _ratio_term(root, q[:, :8], q[:, 8:], ops).sum(dim=1, keepdim=True)  # (B, 1, h, W)
 

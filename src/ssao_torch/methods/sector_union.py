@@ -142,11 +142,7 @@ def _soft_backward(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, c
     # (C, B, T, K, h, W): the window's rising and falling sides, rounded as the forward's
     s1 = torch.sub(centres, lo_k).div_(tau).sigmoid_()
     s2 = torch.sub(hi_k, centres).div_(tau).sigmoid_()
-    windows = s1 * s2
-    hidden = windows[0]  # (B, T, K, h, W): W, the product of the candidates' windows
-    for c in range(1, windows.shape[0]):
-        hidden = hidden * windows[c]
-    del windows
+    hidden = _product(list((s1 * s2).unbind(0)), like=s1[0])  # (B, T, K, h, W): W, the candidates' windows' product
     weights = list(weight_k.unbind(0))  # (B, T, 1, h, W) each
     weight_all = _product(weights, like=weights[0])  # (B, T, 1, h, W)
     kept = torch.addcmul(hidden.new_ones(()), hidden, weight_all, value=-1.0).unbind(1)  # (B, K, h, W) per tap: 1 - H
@@ -222,9 +218,7 @@ class _SectorUnion(torch.autograd.Function):
         weight_k = weight.unsqueeze(3)
         cover = weight_k * window  # (C, B, T, K, h, W)
         candidates = list(cover.unbind(0))
-        hidden = candidates[0]
-        for c in candidates[1:]:
-            hidden = hidden * c  # (B, T, K, h, W)
+        hidden = _product(candidates, like=candidates[0])  # (B, T, K, h, W)
         kept = [1.0 - h for h in hidden.unbind(1)]  # (B, K, h, W) per tap
         del hidden
         grad_unoccluded, kept_grads = _chain_grads(unoccluded, kept, grad)

@@ -186,6 +186,11 @@ def _room(rng: np.random.Generator) -> list[trimesh.Trimesh]:
     return pieces
 
 
+def _flat(x, y) -> np.ndarray:
+    """The height of a flat ground (0) at world ``(x, y)``, arrays of one shape."""
+    return np.zeros_like(np.asarray(x, dtype=np.float64))
+
+
 def _ground(rng: np.random.Generator):
     """The ``"wide"`` draw's ground: ``(mesh, height)``, ``height(x, y)`` its top at world ``(x, y)`` (unit scale).
 
@@ -194,7 +199,7 @@ def _ground(rng: np.random.Generator):
     rolling wave, on a grid of 0.2-unit cells near the parts and 1 beyond.
     """
     if rng.random() >= 0.4:
-        return floor_slab(-_FAR, _FAR, -_FAR, _FAR), lambda x, y: np.zeros_like(np.asarray(x, dtype=np.float64))
+        return floor_slab(-_FAR, _FAR, -_FAR, _FAR), _flat
     n = int(rng.integers(6, 21))
     centres = rng.uniform(-1.5 * _LAYOUT, 1.5 * _LAYOUT, (n, 2))
     widths, heights = rng.uniform(0.25, 1.5, n), rng.uniform(-0.8, 0.8, n)
@@ -220,7 +225,7 @@ def _arrangement(rng: np.random.Generator, wide: bool = False) -> tuple[list, tu
     if wide:
         ground, height = _ground(rng)
     else:
-        ground, height = floor_slab(-8, 8, -8, 8), lambda x, y: np.zeros_like(np.asarray(x, dtype=np.float64))
+        ground, height = floor_slab(-8, 8, -8, 8), _flat
     parts = [ground]
     walls = (bool(rng.random() < 0.4), bool(rng.random() < 0.3))
     if walls[0]:
