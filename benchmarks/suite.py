@@ -508,7 +508,7 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
             log(f"floor {s.method}: eager {s.seconds:.3f} s, fused {fused[0]} ms, first call {fused[2]} s")
         table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}", *fused])
     worst = max(fused_ratios, key=fused_ratios.get) if fused_ratios else None
-    met = None if worst is None else (False if fused_ratios[worst] > 5.0 else (None if slow else True))
+    met = _all_within(fused_ratios, 5.0, untimed=slow)
     table.bars.append(("every method's fused hard forward within 5 x its sampling floor at its defaults"
                        + ("" if worst is None else f" (worst: {worst}, {fused_ratios[worst]:.1f})"), met))
     table.notes.append(f"At {w}x{h} on `{name}`, defaults, hard forward; floor = one batched `grid_sample` "
@@ -529,6 +529,14 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
                            f"the timed runs) had not finished after {COMPILE_LIMIT_S:.0f} s, the row's limit; "
                            "the bar is then met only if measured for every method.")
     return table
+
+
+def _all_within(ratios: dict[str, float], limit: float, untimed: list[str]) -> bool | None:
+    """A bar's verdict: False if any ratio exceeds ``limit``; else None (not measured) if no ratio was
+    measured or some method went untimed; else True."""
+    if ratios and max(ratios.values()) > limit:
+        return False
+    return True if ratios and not untimed else None
 
 
 def row_ray_traced(cfg: BenchConfig, views: Views, scores: list[Score]) -> Table:
