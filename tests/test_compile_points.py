@@ -31,12 +31,12 @@ H, W = 16, 20
 SOFT_ATOL = {"sao": 5e-5}
 
 
-def _depth() -> tuple[torch.Tensor, torch.Tensor]:
+def _depth(h: int = H, w: int = W) -> tuple[torch.Tensor, torch.Tensor]:
     """A tilted floor with bumps and a step (benchmarks/probe.py's synthetic depth, smaller)."""
-    v = torch.linspace(0.0, 1.0, H).view(H, 1)
-    u = torch.linspace(0.0, 1.0, W).view(1, W)
+    v = torch.linspace(0.0, 1.0, h).view(h, 1)
+    u = torch.linspace(0.0, 1.0, w).view(1, w)
     depth = 3.0 + 2.0 * v + 0.2 * torch.sin(20.0 * u) * torch.cos(13.0 * v) + 0.5 * (u > 0.6)
-    return depth.view(1, 1, H, W).float(), intrinsics_from_fov(60.0, H, W)
+    return depth.view(1, 1, h, w).float(), intrinsics_from_fov(60.0, h, w)
 
 
 @pytest.fixture
@@ -79,6 +79,23 @@ def test_soft_forward_and_gradient_match_eager(compile_switch, ran_fused, method
     scale = float(eager_grad.abs().max())
     assert scale > 0.0
     assert float((eager_grad - fused_grad).abs().max()) <= 1e-3 * scale
+
+
+def test_sao_hard_forward_without_grad_matches_eager(compile_switch, ran_fused):
+    """Without autograd sao runs its own kernel, the taps read per coordinate
+    (:func:`~ssao_torch.methods.point_taps.read_interleaved`); its values are eager's."""
+    from ssao_torch.methods import sao
+
+    depth, K = _depth(12, 16)
+    with torch.no_grad():
+        compile_switch(False)
+        eager = ssao(depth, K, method="sao", radius=0.5, denoise=0)
+        compile_switch(True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            fused = ssao(depth, K, method="sao", radius=0.5, denoise=0)
+    assert ran_fused("sao") and sao._fused_tap_sum_reads in sampling._compiled
+    assert float((eager - fused).abs().max()) <= SOFT_ATOL["sao"]
 
 
 @pytest.mark.parametrize("method", ["auerbach", "crytek", "hemisphere", "learned"])

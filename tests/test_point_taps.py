@@ -1,7 +1,8 @@
 """The two forms of :func:`ssao_torch.methods.point_taps.read_pixels` agree.
 
 Eager, ``read_pixels`` is one ``grid_sample``; inside a compiled graph it is
-``_gather_bilinear``, four gathers that inductor fuses. Both are called eagerly here (no
+``_gather_bilinear``, four gathers that inductor fuses, or ``read_interleaved``, the same
+read per channel of an image stored with its channels interleaved. Both are called eagerly here (no
 compilation), in float64 so that only rounding separates them, on coordinates that cover
 the cases of clamp-to-edge addressing: inside, on texel centres, off every edge, far off
 and NaN.
@@ -12,7 +13,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ssao_torch.methods.point_taps import _gather_bilinear, read_pixels
+from ssao_torch.methods.point_taps import _gather_bilinear, read_interleaved, read_pixels
 
 
 def _coordinates(h: int, w: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -38,6 +39,20 @@ def test_gathers_equal_grid_sample(channels):
     assert got.shape == expected.shape == (2, 3, channels, 5, 4)
     assert torch.isfinite(got).all()
     torch.testing.assert_close(got, expected, rtol=0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_interleaved_reads_equal_grid_sample(channels):
+    h, w = 7, 9
+    image = torch.rand(2, channels, h, w, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
+    u, v = _coordinates(h, w, 5)
+    expected = read_pixels(image, u, v)  # (2, 3, C, 5, 4)
+    got = read_interleaved(image.permute(0, 2, 3, 1).contiguous(), u, v)
+    assert len(got) == channels
+    for k, plane in enumerate(got):
+        assert plane.shape == u.shape
+        assert torch.isfinite(plane).all()
+        torch.testing.assert_close(plane, expected[:, :, k], rtol=0.0, atol=1e-12)
 
 
 def test_gathers_equal_grid_sample_in_gradient():

@@ -24,7 +24,8 @@ from torch import Tensor
 from ..frame import Frame
 from ..sampling import equal_row_chunks, row_chunks, sample_offsets
 
-__all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "depth_at", "read_pixels"]
+__all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "depth_at", "read_pixels",
+           "read_interleaved"]
 
 #: samples per chunk: the taps of one chunk are read in one grid_sample call per chunk of
 #: rows (:func:`pixel_rows`), and their votes summed before the next chunk
@@ -168,3 +169,43 @@ def _gather_bilinear(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     out = (texel(iy0, ix0, wx0 * wy0) + texel(iy0, ix1, wx1 * wy0)
            + texel(iy1, ix0, wx0 * wy1) + texel(iy1, ix1, wx1 * wy1))
     return out.view(b, c, s, h, w).transpose(1, 2)
+
+
+def read_interleaved(texels: Tensor, u: Tensor, v: Tensor) -> tuple[Tensor, ...]:
+    """:func:`read_pixels` of a multi-channel image stored with its channels interleaved, one
+    tensor per channel: the form of the read that inductor fuses into one loop over the taps.
+
+    For a compiled graph without autograd (a gather's backward does not compile, see
+    :func:`read_pixels`). A tap's ``C`` channels are neighbours in memory, so one index per
+    texel serves them all; the index is computed inside the loop (no tap-sized index tensor
+    is stored) and every result is ``(B, S, h, W)``, the taps' own shape, so the arithmetic
+    that follows fuses with the reads. Where :func:`_gather_bilinear` gathers a channel
+    dimension and inductor then stores the indices and weights of every texel between loops,
+    this stores none of them. Clamp-to-edge as :func:`read_pixels` (coordinates clamped to
+    the outermost texel centres, NaN read as the last texel), and the bilinear blend as two
+    linear interpolations along ``u`` and one along ``v``: equal to :func:`read_pixels`
+    within float rounding (tests/test_point_taps.py).
+
+    Args:
+        texels: ``(B, H, W, C)`` contiguous (``image.permute(0, 2, 3, 1).contiguous()``);
+            u, v: ``(B, S, h, W)`` pixel coordinates (column, row).
+
+    Returns:
+        ``C`` tensors ``(B, S, h, W)``, the channels in order.
+    """
+    b, height, width, c = texels.shape
+    flat = texels.reshape(b, height * width * c)
+    x = torch.nan_to_num(u, nan=float(width)).clamp(0.0, width - 1.0)  # (B, S, h, W)
+    y = torch.nan_to_num(v, nan=float(height)).clamp(0.0, height - 1.0)
+    x0, y0 = torch.floor(x).detach(), torch.floor(y).detach()
+    fx, fy = x - x0, y - y0  # in [0, 1): the weights of column x0 + 1 and of row y0 + 1
+    ix0, iy0 = x0.long(), y0.long()
+    ix1, iy1 = (ix0 + 1).clamp_max(width - 1), (iy0 + 1).clamp_max(height - 1)
+    row0, row1 = iy0 * width, iy1 * width
+    corners = [((row + ix) * c).reshape(b, -1) for row, ix in ((row0, ix0), (row0, ix1), (row1, ix0), (row1, ix1))]
+    out = []
+    for k in range(c):
+        nw, ne, sw, se = (torch.gather(flat, 1, corner + k).view(u.shape) for corner in corners)
+        north, south = nw * (1.0 - fx) + ne * fx, sw * (1.0 - fx) + se * fx
+        out.append(north * (1.0 - fy) + south * fy)
+    return tuple(out)

@@ -71,7 +71,7 @@ from ..sampling import fused, get_compile, sample_offsets
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
 from .screen_taps import on_screen
-from .point_taps import read_pixels
+from .point_taps import read_interleaved, read_pixels
 from .shaping import safe_power
 
 __all__ = ["SAOSettings", "sao_visibility", "spiral_taps", "point_pyramid"]
@@ -237,8 +237,11 @@ def _alchemy_term(v: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, op
     beyond the radius (unit-less, >= 0); ``v``: the taps' offsets from the pixel's point,
     with their 3 coordinates along ``dim`` (``(B, 3, H, W)`` or ``(B, S, 3, H, W)``), kept as
     a size-1 dimension in the result."""
-    vv = (v * v).sum(dim=dim, keepdim=True)
-    vn = (v * n).sum(dim=dim, keepdim=True)
+    return _alchemy_of((v * v).sum(dim=dim, keepdim=True), (v * n).sum(dim=dim, keepdim=True), bias, eps, r, ops)
+
+
+def _alchemy_of(vv: Tensor, vn: Tensor, bias: Tensor, eps: Tensor, r: Tensor, ops: Ops) -> Tensor:
+    """:func:`_alchemy_term` from ``vv = v.v`` and ``vn = v.n``."""
     term = ops.relu(vn - bias, scale=r) * r / (vv + eps)
     return term * ops.step(r * r - vv, scale=r * r)
 
@@ -252,6 +255,34 @@ def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, r
     Returns:
         ``(B, 1, H, W)``, >= 0.
     """
+    tu, tv, inside = _spiral_pixels(c, radius_px, alpha, direction)
+    q = read_pixels(c, tu, tv)  # (B, S, 3, H, W)
+    term = _alchemy_term(q - c.unsqueeze(1), n.unsqueeze(1), bias.unsqueeze(1), eps.unsqueeze(1), r.unsqueeze(1), ops,
+                         dim=2)  # (B, S, 1, H, W)
+    return (term[:, :, 0] * inside.to(c.dtype)).sum(dim=1, keepdim=True)  # (B, S, H, W) summed over S
+
+
+def _fused_tap_sum_reads(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, radius_px: Tensor,
+                         alpha: Tensor, direction: Tensor, ops: Ops, texels: Tensor) -> Tensor:
+    """:func:`_fused_tap_sum` for a graph without autograd: the taps read per coordinate from
+    ``texels``, ``(B, H, W, 3)`` the points with their coordinates interleaved
+    (:func:`~.point_taps.read_interleaved`), and the dot products written out per coordinate,
+    so that every tensor is ``(B, S, H, W)`` and inductor fuses the reads with the tap term
+    (no tap-sized index tensor stored). Equal to :func:`_fused_tap_sum` within float rounding.
+
+    Returns:
+        ``(B, 1, H, W)``, >= 0.
+    """
+    tu, tv, inside = _spiral_pixels(c, radius_px, alpha, direction)
+    vx, vy, vz = (q - c[:, k : k + 1] for k, q in enumerate(read_interleaved(texels, tu, tv)))  # (B, S, H, W)
+    vv = vx * vx + vy * vy + vz * vz
+    vn = vx * n[:, 0:1] + vy * n[:, 1:2] + vz * n[:, 2:3]
+    return (_alchemy_of(vv, vn, bias, eps, r, ops) * inside.to(c.dtype)).sum(dim=1, keepdim=True)
+
+
+def _spiral_pixels(c: Tensor, radius_px: Tensor, alpha: Tensor, direction: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The spiral taps' pixel coordinates ``tu, tv`` and whether each is on screen
+    (:func:`~.screen_taps.on_screen`), ``(B, S, H, W)`` each, for ``c``'s ``H x W`` pixels."""
     h, w = c.shape[-2:]
     v, u = torch.meshgrid(torch.arange(h, dtype=c.dtype, device=c.device),
                           torch.arange(w, dtype=c.dtype, device=c.device), indexing="ij")
@@ -259,10 +290,7 @@ def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, r
     du, dv = h_px * direction[..., 0], h_px * direction[..., 1]
     tu, tv = u + du, v + dv  # (B, S, H, W) pixel coordinates
     inside = (tu > -0.5) & (tu < w - 0.5) & (tv > -0.5) & (tv < h - 0.5)  # :func:`on_screen`
-    q = read_pixels(c, tu, tv)  # (B, S, 3, H, W)
-    term = _alchemy_term(q - c.unsqueeze(1), n.unsqueeze(1), bias.unsqueeze(1), eps.unsqueeze(1), r.unsqueeze(1), ops,
-                         dim=2)  # (B, S, 1, H, W)
-    return (term[:, :, 0] * inside.to(c.dtype)).sum(dim=1, keepdim=True)  # (B, S, H, W) summed over S
+    return tu, tv, inside
 
 
 def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops) -> Tensor:
@@ -289,7 +317,10 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     bias = settings.bias * frame.depth  # (B, 1, H, W): beta z, scene units
     eps = settings.epsilon * r2
     source = point_pyramid(c, settings.mip_levels).flatten(1, 2) if settings.mip else None  # (B, 3 (L+1), H, W)
-    if get_compile() and source is None:
+    if get_compile() and source is None and not torch.is_grad_enabled():
+        texels = c.permute(0, 2, 3, 1).contiguous()  # (B, H, W, 3): no copy if stored interleaved
+        total = fused(_fused_tap_sum_reads, c, n, bias, eps, r, radius_px, alpha, direction, ops, texels)
+    elif get_compile() and source is None:
         total = fused(_fused_tap_sum, c, n, bias, eps, r, radius_px, alpha, direction, ops)
     else:
         total = _tap_sum(c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset,
