@@ -128,12 +128,15 @@ GRAD_RTOL = 1e-4  # of the gradient's largest magnitude
 
 
 class TestCompiledEqualsEager:
-    def test_gtao_hard_forward(self, ran_fused):
+    @pytest.mark.parametrize("method", ["gtao", "hbao"])
+    def test_hard_forward(self, ran_fused, method):
+        # without autograd the slices read their taps per channel (read_interleaved), hbao's
+        # nearest-texel taps too
         with torch.no_grad():
-            eager = ssao(_depth(), K, method="gtao", radius=0.5)
-            fused = ssao(_depth(), K, method="gtao", radius=0.5, compile=True)
+            eager = ssao(_depth(), K, method=method, radius=0.5)
+            fused = ssao(_depth(), K, method=method, radius=0.5, compile=True)
         assert (eager < 1.0).any()  # the box occludes: a real comparison
-        assert ran_fused("gtao")
+        assert ran_fused(method)
         torch.testing.assert_close(fused, eager, atol=VALUE_ATOL, rtol=0.0)
 
     def test_gtao_soft_forward_and_depth_gradient(self, ran_fused):
