@@ -152,15 +152,6 @@ def _exits(u: Tensor, su: Tensor, size: int) -> tuple[Tensor, Tensor]:
     return torch.where(forward, up, down), torch.where(forward, down, up)
 
 
-def _channels(taps: Tensor | tuple[Tensor, ...]) -> tuple[Tensor, Tensor, Tensor | None]:
-    """The depth, the mask and the extra channels (None without) of the taps' reads: a
-    sampler's ``(B, T, 2 + E, h, W)`` or :func:`~.point_taps.read_interleaved`'s ``2 + E``
-    tensors ``(B, T, h, W)`` (kept apart, so that inductor fuses each read with its use)."""
-    if isinstance(taps, Tensor):
-        return taps[:, :, 0], taps[:, :, 1], taps[:, :, 2:] if taps.shape[2] > 2 else None
-    return taps[0], taps[1], torch.stack(taps[2:], dim=2) if len(taps) > 2 else None
-
-
 def line_geometry(frame: Frame, sl: Slice) -> tuple[Tensor, ...]:
     """Per pixel of a slice's band, what every tap along its screen line shares.
 
@@ -249,13 +240,14 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             taps = read_levels(image, (h, w), sampling.mip_levels, sampling.mip_offset, u + line[0] * dist,
                                v + line[1] * dist, torch.cat((reach, reach), dim=1), ops)  # (B, T, 2, h, W)
         elif texels is not None:
-            taps = read_interleaved(texels, u + line[0] * dist, v + line[1] * dist)  # 2 + E x (B, T, h, W)
+            taps = torch.stack(read_interleaved(texels, u + line[0] * dist, v + line[1] * dist), dim=2)
         else:
             taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px,
                                 read_back=sl.read_back)  # (B, T, 2, h, W)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
-        z, fg, extra = _channels(taps)  # (B, T, h, W) twice, (B, T, E, h, W) or None
+        z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
+        extra = taps[:, :, 2:] if image.shape[1] > 2 else None  # (B, T, E, h, W)
         # A tap (almost) on the pixel itself tells nothing, and its offset is rounding noise
         # (about 1e-7 |p| in float32, the pixel's point and the tap's ray being computed
         # differently), or 0, where norms and angles have no derivative: its surface point is
@@ -271,10 +263,10 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             whole = torch.floor(offsets)
             nearest = whole + snap_weight(offsets - whole, ops)  # (B, T, h, W, 2)
             if texels is not None:
-                snapped = read_interleaved(texels, u + nearest[..., 0], v + nearest[..., 1])
+                snapped = torch.stack(read_interleaved(texels, u + nearest[..., 0], v + nearest[..., 1]), dim=2)
             else:
                 snapped = sample_offsets(full, nearest, rows=(r0, r1), read_back=sl.read_back)  # (B, T, 2, h, W): level 0
-            zn, fgn, extra_n = _channels(snapped)
+            zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
             # bilinear one (both on the tap's ray).
@@ -286,7 +278,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             z = torch.stack((z, z + use * (zn - z)))  # (2, B, T, h, W)
             fg = torch.stack((fg, fg + use * (fgn - fg)))
             if extra is not None:
-                extra = torch.stack((extra, extra + use.unsqueeze(2) * (extra_n - extra)))
+                extra = torch.stack((extra, extra + use.unsqueeze(2) * (snapped[:, :, 2:] - extra)))
         else:
             z, fg = z.unsqueeze(0), fg.unsqueeze(0)  # (1, B, T, h, W)
             extra = None if extra is None else extra.unsqueeze(0)  # (1, B, T, E, h, W)
