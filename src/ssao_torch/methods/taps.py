@@ -22,7 +22,6 @@ from ..ops import Ops
 from ..sampling import get_memory_budget, sample_lines, sample_offsets
 from ..settings import is_plain
 from .depth_mip import depth_atlas, read_levels, snap_weight
-from .point_taps import read_interleaved
 from .slices import Slice, SliceSampling
 
 __all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded",
@@ -221,13 +220,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     exits = torch.cat((exit_pos, exit_neg), dim=1).unsqueeze(2)  # (B, 2, 1, h, W): per side
     sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
     full = image
-    # A compiled graph without autograd reads the taps per channel of the image with its
-    # channels interleaved (:func:`~.point_taps.read_interleaved`, which inductor fuses with
-    # the arithmetic around it), at the taps' pixel coordinates; the others sample.
-    texels = None
-    if not sampling.mip and torch.compiler.is_compiling() and not torch.is_grad_enabled():
-        texels = image.permute(0, 2, 3, 1).contiguous()  # (B, H, W, 2 + E)
-    if sampling.mip or texels is not None:  # (mip: level 0 of the atlas) the band's pixel coordinates
+    if sampling.mip:  # level 0 of the atlas, and the band's pixel coordinates
         full = image[:, :, :h, :w]
         u = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
         v = torch.arange(r0, r1, dtype=image.dtype, device=image.device).view(1, 1, r1 - r0, 1)
@@ -239,8 +232,6 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         if sampling.mip:  # each tap from the level its distance picks
             taps = read_levels(image, (h, w), sampling.mip_levels, sampling.mip_offset, u + line[0] * dist,
                                v + line[1] * dist, torch.cat((reach, reach), dim=1), ops)  # (B, T, 2, h, W)
-        elif texels is not None:
-            taps = torch.stack(read_interleaved(texels, u + line[0] * dist, v + line[1] * dist), dim=2)
         else:
             taps = sample_lines(image, line, dist, rows=(r0, r1), reach=sl.radius_px,
                                 read_back=sl.read_back)  # (B, T, 2, h, W)
@@ -262,10 +253,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             offsets = dist.unsqueeze(-1) * sl.screen.unsqueeze(1)  # (B, T, h, W, 2)
             whole = torch.floor(offsets)
             nearest = whole + snap_weight(offsets - whole, ops)  # (B, T, h, W, 2)
-            if texels is not None:
-                snapped = torch.stack(read_interleaved(texels, u + nearest[..., 0], v + nearest[..., 1]), dim=2)
-            else:
-                snapped = sample_offsets(full, nearest, rows=(r0, r1), read_back=sl.read_back)  # (B, T, 2, h, W): level 0
+            snapped = sample_offsets(full, nearest, rows=(r0, r1), read_back=sl.read_back)  # (B, T, 2, h, W): level 0
             zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
