@@ -130,8 +130,7 @@ GRAD_RTOL = 1e-4  # of the gradient's largest magnitude
 class TestCompiledEqualsEager:
     @pytest.mark.parametrize("method", ["gtao", "hbao"])
     def test_hard_forward(self, ran_fused, method):
-        # without autograd the slices read their taps per channel (read_interleaved), hbao's
-        # nearest-texel taps too
+        # hbao: its nearest-texel taps too
         with torch.no_grad():
             eager = ssao(_depth(), K, method=method, radius=0.5)
             fused = ssao(_depth(), K, method=method, radius=0.5, compile=True)
