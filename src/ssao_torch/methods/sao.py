@@ -263,16 +263,19 @@ def _fused_tap_sum(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, r
 
 
 def _fused_tap_sum_reads(c: Tensor, n: Tensor, bias: Tensor, eps: Tensor, r: Tensor, radius_px: Tensor,
-                         alpha: Tensor, direction: Tensor, ops: Ops, texels: Tensor) -> Tensor:
-    """:func:`_fused_tap_sum` for a graph without autograd: the taps read per coordinate from
-    ``texels``, ``(B, H, W, 3)`` the points with their coordinates interleaved
-    (:func:`~.point_taps.read_interleaved`), and the dot products written out per coordinate,
-    so that every tensor is ``(B, S, H, W)`` and inductor fuses the reads with the tap term
-    (no tap-sized index tensor stored). Equal to :func:`_fused_tap_sum` within float rounding.
+                         rotation: Tensor, samples: int, turns: int, ops: Ops, texels: Tensor) -> Tensor:
+    """:func:`_fused_tap_sum` for a graph without autograd: the spiral (:func:`spiral_taps` of
+    ``samples``, ``turns`` and the ``(H, W)`` ``rotation``) made inside the kernel, the taps
+    read per coordinate from ``texels``, ``(B, H, W, 3)`` the points with their coordinates
+    interleaved (:func:`~.point_taps.read_interleaved`), and the dot products written out per
+    coordinate, so that every tensor is ``(B, S, H, W)`` and inductor fuses the spiral, the
+    reads and the tap term (no tap-sized direction or index tensor stored). Equal to
+    :func:`_fused_tap_sum` within float rounding.
 
     Returns:
         ``(B, 1, H, W)``, >= 0.
     """
+    alpha, direction = spiral_taps(samples, turns, rotation)  # (S, 1, 1), (S, H, W, 2)
     tu, tv, inside = _spiral_pixels(c, radius_px, alpha, direction)
     vx, vy, vz = (q - c[:, k : k + 1] for k, q in enumerate(read_interleaved(texels, tu, tv)))  # (B, S, H, W)
     vv = vx * vx + vy * vy + vz * vz
@@ -311,7 +314,6 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     r2 = r * r
     radius_px = r * frame.pixels_per_unit  # (B, 1, H, W)
     rotation = 2.0 * math.pi * pixel_noise(h, w, seed=settings.seed, dtype=dtype, device=device)[0]  # (H, W)
-    alpha, direction = spiral_taps(s, settings.turns, rotation)  # (S, 1, 1), (S, H, W, 2)
     c = frame.points  # (B, 3, H, W)
     n = frame.normals
     bias = settings.bias * frame.depth  # (B, 1, H, W): beta z, scene units
@@ -319,11 +321,13 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     source = point_pyramid(c, settings.mip_levels).flatten(1, 2) if settings.mip else None  # (B, 3 (L+1), H, W)
     if get_compile() and source is None and not torch.is_grad_enabled():
         texels = c.permute(0, 2, 3, 1).contiguous()  # (B, H, W, 3): no copy if stored interleaved
-        total = fused(_fused_tap_sum_reads, c, n, bias, eps, r, radius_px, alpha, direction, ops, texels)
-    elif get_compile() and source is None:
-        total = fused(_fused_tap_sum, c, n, bias, eps, r, radius_px, alpha, direction, ops)
+        total = fused(_fused_tap_sum_reads, c, n, bias, eps, r, radius_px, rotation, s, settings.turns, ops, texels)
     else:
-        total = _tap_sum(c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset,
-                         settings.mip_levels, ops)  # (B, 1, H, W)
+        alpha, direction = spiral_taps(s, settings.turns, rotation)  # (S, 1, 1), (S, H, W, 2)
+        if get_compile() and source is None:
+            total = fused(_fused_tap_sum, c, n, bias, eps, r, radius_px, alpha, direction, ops)
+        else:
+            total = _tap_sum(c, n, source, bias, eps, r, radius_px, alpha, direction, settings.log_max_offset,
+                             settings.mip_levels, ops)  # (B, 1, H, W)
     vis = ops.relu(1.0 - 2.0 * settings.intensity / s * total)  # (B, 1, H, W): max(0, .), at most 1
     return safe_power(vis, settings.power)
