@@ -193,7 +193,7 @@ def train(args) -> dict:
         train_x, train_y, train_m, mirror_x = (torch.cat(pair) for pair in zip((train_x, train_y, train_m, mirror_x), wide))
     val_x, val_y, val_m = load_split(VAL_SEEDS, VAL_RAYS)
     data_s = time.perf_counter() - t0
-    net = LearnedNet()
+    net = LearnedNet(coarse=args.coarse)
     params = sum(p.numel() for p in net.parameters())
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     steps_per_epoch = math.ceil(len(train_x) / args.batch)
@@ -240,7 +240,7 @@ def write_report(args, result: dict) -> None:
         "",
         "Written by `OMP_NUM_THREADS=1 python -m benchmarks.train_learned` "
         f"(`--seed {args.seed} --epochs {args.epochs} --train {args.train} --wide {args.wide} --batch {args.batch} "
-        f"--lr {args.lr} --loss {args.loss}`).",
+        f"--lr {args.lr} --loss {args.loss} --coarse {args.coarse}`).",
         "The method is described in `src/ssao_torch/methods/learned.py`; its scores against the ray tracer "
         "on the built-in and held-out scenes are in the harness's reports.",
         "",
@@ -259,7 +259,7 @@ def write_report(args, result: dict) -> None:
         "",
         "## Network",
         "",
-        f"- `LearnedNet()`: {result['params']} parameters; weights file "
+        f"- `LearnedNet(coarse={args.coarse})`: {result['params']} parameters; weights file "
         f"`src/ssao_torch/methods/{WEIGHTS_FILE.name}` ({WEIGHTS_FILE.stat().st_size} bytes).",
         f"- Adam, learning rate {args.lr} with a cosine schedule, batches of {args.batch} images, loss `{args.loss}` "
         + ("(mean squared error over the batch's valid pixels)." if args.loss == "mse" else
@@ -389,6 +389,8 @@ def main(argv=None) -> None:
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--wide", type=int, default=400,
                         help="training scenes of the generator's wide draw, added to --train (from the first seed)")
+    parser.add_argument("--coarse", type=int, default=32,
+                        help="channels of the network's coarse branch (LearnedNet; 0: none)")
     parser.add_argument("--loss", choices=LOSSES, default="log", help="training loss (LOSSES)")
     parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")
@@ -402,7 +404,7 @@ def main(argv=None) -> None:
         return
     _, state, _ = result["best"]
     net = result["net"]
-    torch.save({"state_dict": state, "hidden": net.hidden, "context": net.context}, WEIGHTS_FILE)
+    torch.save({"state_dict": state, "hidden": net.hidden, "context": net.context, "coarse": net.coarse}, WEIGHTS_FILE)
     write_report(args, result)
     print(f"wrote {WEIGHTS_FILE} and {REPORT}")
     score()

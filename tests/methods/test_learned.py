@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import Tensor
 
 import analytic
 from method_checks import (bumpy, check_background, check_batch_invariance, check_crease_darker,
@@ -91,6 +92,41 @@ def test_shared_checks():
     check_background("learned")
     check_row_chunks("learned")
     check_module_matches_function("learned")
+
+
+def _trained_like(coarse: int) -> LearnedNet:
+    """A float64 network whose output layer is not zero (an untrained one returns its prior)."""
+    torch.manual_seed(0)
+    net = LearnedNet(coarse=coarse).double()
+    torch.nn.init.normal_(net.body[-1].weight, std=0.3)
+    return net
+
+
+def _open_gate(height: int, width: int) -> Tensor:
+    """Features with every sample behind the surface (the gate open) and a mid prior, ``(1, FEATURES, h, w)``."""
+    x = torch.zeros(1, FEATURES, height, width, dtype=torch.float64)
+    x[:, 1:3 * learned.SAMPLES:3] = 1.0
+    x[:, -1] = 0.5
+    return x
+
+
+@pytest.mark.parametrize("coarse", [0, 32])
+def test_coarse_branch_sees_past_the_local_context(coarse):
+    # a change 10 pixels away reaches a pixel through the coarse branch only (the 3 x 3 pair sees 5 x 5)
+    net = _trained_like(coarse)
+    x = _open_gate(24, 28)
+    y = x.clone()
+    y[:, :3 * learned.SAMPLES, 12, 22] = -1.0
+    with torch.no_grad():
+        change = float((net(x) - net(y))[0, 0, 12, 12].abs())
+    assert (change > 0.0) == bool(coarse)  # without the branch no path links the two pixels: exactly 0
+
+
+def test_coarse_branch_gradcheck_on_a_size_not_a_multiple_of_its_cells():
+    net = _trained_like(8)
+    g = torch.Generator().manual_seed(1)
+    x = (_open_gate(7, 9) + 0.3 * torch.rand(1, FEATURES, 7, 9, generator=g, dtype=torch.float64)).clamp(-1, 1)
+    assert torch.autograd.gradcheck(net, (x.requires_grad_(),))
 
 
 def test_untrained_net_returns_the_prior():

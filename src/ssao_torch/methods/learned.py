@@ -35,7 +35,8 @@ The pipeline, read top to bottom:
    same at every pixel (its taps alone can leave echoes of silhouettes); the prior's
    slices turn from pixel to pixel and are blurred, so they do not repeat that pattern.
 2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), two 3 x 3
-   layers for the context of the neighbours (5 x 5 pixels), one output layer: a correction
+   layers for the context of the neighbours (5 x 5 pixels), a coarse branch on 4 x 4-pixel
+   cells for the extent of what is around (28 x 28 pixels), one output layer: a correction
    to the logit of the prior's occlusion, then a sigmoid stretched by :data:`STRETCH` on
    either side: the network's occlusion ``1 - v``.
 3. **Gate**: the correction is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2 /
@@ -62,6 +63,7 @@ from pathlib import Path
 from typing import ClassVar
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..camera import orthonormal_basis
@@ -76,7 +78,7 @@ from .point_taps import depth_at, pixel_rows, sample_chunks
 
 __all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel", "prior_visibility",
            "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "PRIOR",
-           "PRIOR_MARGIN", "WEIGHTS_FILE"]
+           "PRIOR_MARGIN", "COARSE_POOL", "WEIGHTS_FILE"]
 
 #: hemisphere samples of the feature kernel (the weights are trained for this kernel)
 SAMPLES = 16
@@ -95,6 +97,9 @@ STRETCH = 0.01
 GATE_BIAS = 0.02
 #: how far behind the surface (a fraction of the radius, summed in squares over samples) opens the gate to 1 - 1/e
 GATE_SCALE = 0.05
+#: pixels per side of the coarse branch's cells (:class:`LearnedNet`): with its three 3 x 3
+#: layers a context of 28 x 28 pixels, about the extent of a part at the training size (128 x 160)
+COARSE_POOL = 4
 #: the shipped weights, written by ``python -m benchmarks.train_learned``
 WEIGHTS_FILE = Path(__file__).with_name("learned_weights.pt")
 
@@ -233,16 +238,25 @@ class LearnedNet(nn.Module):
     """The network of method ``"learned"``: ``(B, FEATURES, H, W) -> (B, 1, H, W)`` in ``(-STRETCH, 1 + STRETCH)``.
 
     1 x 1 (``FEATURES -> hidden``), SiLU, 1 x 1 (``hidden -> hidden``), SiLU, 3 x 3
-    (``hidden -> context``), SiLU, 3 x 3 (``context -> context``), SiLU (both 3 x 3 with
-    replicate padding: a 5 x 5 context in all), 1 x 1 (``context -> 1``): a correction,
-    scaled by :func:`occlusion_gate`, added to the logit of the prior's occlusion (the last
-    feature, clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]``); its sigmoid, stretched by
-    :data:`STRETCH`, is the occlusion (unclamped: training fits it, the method clamps it).
-    The last layer starts at zero, so an untrained network returns the prior (up to the
-    margin and the stretch).
+    (``hidden -> context``), SiLU, 3 x 3 (``context -> context``) (both 3 x 3 with replicate
+    padding: a 5 x 5 context in all), plus the coarse branch, SiLU, 1 x 1 (``context -> 1``):
+    a correction, scaled by :func:`occlusion_gate`, added to the logit of the prior's
+    occlusion (the last feature, clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]``); its
+    sigmoid, stretched by :data:`STRETCH`, is the occlusion (unclamped: training fits it, the
+    method clamps it). The last layer starts at zero, so an untrained network returns the
+    prior (up to the margin and the stretch).
+
+    The coarse branch (``coarse > 0``) sees the extent of what is around a pixel (the
+    thickness of a pole, the size of a cavity), which the 5 x 5 context cannot: the second
+    per-pixel layer's output averaged over :data:`COARSE_POOL` x :data:`COARSE_POOL` cells
+    (a last, partial cell averages the pixels it holds), three 3 x 3 layers there
+    (``hidden -> coarse -> coarse -> context``, SiLU between, replicate padding: a context of
+    7 x 7 cells, 28 x 28 pixels), upsampled bilinearly to the pixels (each cell's value at
+    its centre) and added to the second 3 x 3 layer's output before its SiLU.
 
     Args:
-        hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layers.
+        hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layers;
+        coarse: channels of the coarse branch (0: no coarse branch).
 
     Example:
         >>> net = LearnedNet()
@@ -250,9 +264,9 @@ class LearnedNet(nn.Module):
         ((1, 1, 5, 6), True)
     """
 
-    def __init__(self, hidden: int = 64, context: int = 32):
+    def __init__(self, hidden: int = 64, context: int = 32, coarse: int = 32):
         super().__init__()
-        self.hidden, self.context = hidden, context
+        self.hidden, self.context, self.coarse = hidden, context, coarse
         self.body = nn.Sequential(
             nn.Conv2d(FEATURES, hidden, 1), nn.SiLU(),
             nn.Conv2d(hidden, hidden, 1), nn.SiLU(),
@@ -260,18 +274,34 @@ class LearnedNet(nn.Module):
             nn.Conv2d(context, context, 3, padding=1, padding_mode="replicate"), nn.SiLU(),
             nn.Conv2d(context, 1, 1),
         )
+        self.wide = nn.Sequential(
+            nn.Conv2d(hidden, coarse, 3, padding=1, padding_mode="replicate"), nn.SiLU(),
+            nn.Conv2d(coarse, coarse, 3, padding=1, padding_mode="replicate"), nn.SiLU(),
+            nn.Conv2d(coarse, context, 3, padding=1, padding_mode="replicate"),
+        ) if coarse else None
         nn.init.zeros_(self.body[-1].weight)
         nn.init.zeros_(self.body[-1].bias)
 
     def forward(self, features: Tensor) -> Tensor:
         prior = (1.0 - features[:, -1:]).clamp(PRIOR_MARGIN, 1.0 - PRIOR_MARGIN)  # (B, 1, H, W): its occlusion
-        logit = torch.log(prior) - torch.log1p(-prior) + occlusion_gate(features) * self.body(features)
+        pixel = self.body[:4](features)  # (B, hidden, H, W)
+        local = self.body[4:7](pixel)  # (B, context, H, W), before the last SiLU
+        if self.wide is not None:
+            height, width = features.shape[-2:]
+            cells = F.avg_pool2d(pixel, COARSE_POOL, ceil_mode=True)  # (B, hidden, ceil(H / 4), ceil(W / 4))
+            up = F.interpolate(self.wide(cells), scale_factor=COARSE_POOL, mode="bilinear", align_corners=False)
+            local = local + up[..., :height, :width]  # (B, context, H, W)
+        correction = self.body[7:](local)  # (B, 1, H, W)
+        logit = torch.log(prior) - torch.log1p(-prior) + occlusion_gate(features) * correction
         return 1.0 - ((1.0 + 2.0 * STRETCH) * torch.sigmoid(logit) - STRETCH)
 
 
 @lru_cache(maxsize=8)
 def load_net(dtype: torch.dtype, device: str) -> LearnedNet:
     """The shipped network in ``dtype`` on ``device``, read once from :data:`WEIGHTS_FILE`.
+
+    The file holds the ``state_dict`` and the sizes ``hidden``, ``context`` and ``coarse`` of
+    :class:`LearnedNet` (a file without ``coarse`` is a network without the coarse branch).
 
     Raises:
         FileNotFoundError: the weights file is missing (it is written by
@@ -281,7 +311,7 @@ def load_net(dtype: torch.dtype, device: str) -> LearnedNet:
         raise FileNotFoundError(f"method 'learned' needs its weights file {WEIGHTS_FILE}, which is missing; "
                                 "train it with `python -m benchmarks.train_learned`")
     saved = torch.load(WEIGHTS_FILE, map_location="cpu", weights_only=True)
-    net = LearnedNet(hidden=int(saved["hidden"]), context=int(saved["context"]))
+    net = LearnedNet(hidden=int(saved["hidden"]), context=int(saved["context"]), coarse=int(saved.get("coarse", 0)))
     net.load_state_dict(saved["state_dict"])
     net.requires_grad_(False)
     return net.to(dtype=dtype, device=device).eval()
