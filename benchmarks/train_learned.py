@@ -389,8 +389,8 @@ def main(argv=None) -> None:
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--wide", type=int, default=400,
                         help="training scenes of the generator's wide draw, added to --train (from the first seed)")
-    parser.add_argument("--coarse", type=int, default=32,
-                        help="channels of the network's coarse branch (LearnedNet; 0: none)")
+    parser.add_argument("--coarse", type=int, default=0,
+                        help="channels of the network's coarse branch (LearnedNet; default 0: none, as shipped)")
     parser.add_argument("--loss", choices=LOSSES, default="log", help="training loss (LOSSES)")
     parser.add_argument("--minutes", type=float, default=45.0, help="stop after this much training wall time")
     parser.add_argument("--no-write", action="store_true", help="train and print only")

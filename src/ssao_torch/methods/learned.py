@@ -35,8 +35,9 @@ The pipeline, read top to bottom:
    same at every pixel (its taps alone can leave echoes of silhouettes); the prior's
    slices turn from pixel to pixel and are blurred, so they do not repeat that pattern.
 2. **Network** (:class:`LearnedNet`): two per-pixel layers (1 x 1 convolutions), two 3 x 3
-   layers for the context of the neighbours (5 x 5 pixels), a coarse branch on 4 x 4-pixel
-   cells for the extent of what is around (28 x 28 pixels), one output layer: a correction
+   layers for the context of the neighbours (5 x 5 pixels), optionally a coarse branch on
+   4 x 4-pixel cells for the extent of what is around (28 x 28 pixels; not in the shipped
+   weights, as it gained less than the spread between training seeds), one output layer: a correction
    to the logit of the prior's occlusion, then a sigmoid stretched by :data:`STRETCH` on
    either side: the network's occlusion ``1 - v``.
 3. **Gate**: the correction is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2 /
@@ -256,7 +257,7 @@ class LearnedNet(nn.Module):
 
     Args:
         hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layers;
-        coarse: channels of the coarse branch (0: no coarse branch).
+        coarse: channels of the coarse branch (default 0: none, the shipped network).
 
     Example:
         >>> net = LearnedNet()
@@ -264,7 +265,7 @@ class LearnedNet(nn.Module):
         ((1, 1, 5, 6), True)
     """
 
-    def __init__(self, hidden: int = 64, context: int = 32, coarse: int = 32):
+    def __init__(self, hidden: int = 64, context: int = 32, coarse: int = 0):
         super().__init__()
         self.hidden, self.context, self.coarse = hidden, context, coarse
         self.body = nn.Sequential(
