@@ -94,3 +94,35 @@ def test_safe_grid_node_has_the_gradient_of_nan_to_num_and_clamp():
     assert torch.equal(value, expected_value)
     assert torch.isfinite(grad).all() and float(grad.abs().max()) > 0.0
     assert torch.equal(grad, expected_grad)
+
+
+def test_taps_grouped_by_threads_read_what_each_tap_reads_alone():
+    """The taps go into one ``grid_sample`` batch item per thread (several taps stacked in a
+    batch item's rows): values and gradients equal each tap's own ``grid_sample`` within
+    float64 rounding, for tap counts that the threads divide and that they do not."""
+    import torch.nn.functional as F
+
+    from ssao_torch.sampling import pixel_to_grid
+
+    g = torch.Generator().manual_seed(2)
+    before = torch.get_num_threads()
+    try:
+        for threads, taps in ((1, 4), (2, 4), (3, 6), (2, 5)):
+            torch.set_num_threads(threads)
+            img = torch.rand(2, 2, 6, 5, generator=g, dtype=torch.float64, requires_grad=True)
+            off = ((torch.rand(2, taps, 6, 5, 2, generator=g, dtype=torch.float64) - 0.5) * 8).requires_grad_(True)
+            out = sample_offsets(img, off)  # (B, S, C, H, W)
+            u = torch.arange(5, dtype=torch.float64).view(1, 1, 5)
+            v = torch.arange(6, dtype=torch.float64).view(1, 6, 1)
+            grid = pixel_to_grid(torch.stack((u + off[..., 0], v + off[..., 1]), dim=-1), 6, 5)  # (B, S, H, W, 2)
+            alone = torch.stack([torch.stack([F.grid_sample(img[b:b + 1], grid[b, s:s + 1], mode="bilinear",
+                                                            padding_mode="border", align_corners=False)[0]
+                                              for s in range(taps)]) for b in range(2)])
+            torch.testing.assert_close(out, alone, atol=1e-12, rtol=0.0)
+            weights = torch.rand(out.shape, generator=g, dtype=torch.float64)
+            got = torch.autograd.grad((out * weights).sum(), (img, off))
+            want = torch.autograd.grad((alone * weights).sum(), (img, off))
+            for a, b in zip(got, want):
+                torch.testing.assert_close(a, b, atol=1e-12, rtol=0.0)
+    finally:
+        torch.set_num_threads(before)

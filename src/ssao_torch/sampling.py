@@ -6,9 +6,10 @@ exactly ``grid_sample(mode="bilinear", padding_mode="border", align_corners=Fals
 Offsets are given in pixels relative to each pixel's own centre, so a tap at offset
 ``(du, dv)`` of pixel ``(u, v)`` reads the image at pixel coordinates ``(u + du, v + dv)``.
 
-The taps go into the batch dimension of one ``grid_sample`` call (the input expanded, not
-copied per tap): on the CPU that call is parallel over the batch, while a batch of one runs
-on a single thread.
+The taps go into one ``grid_sample`` call, in as many batch items as there are threads (the
+input expanded, not copied; a batch item's taps stacked along the output rows): on the CPU
+that call is parallel over the batch, while a batch of one runs on a single thread, and each
+batch item costs the backward pass an image-sized gradient buffer.
 
 Memory: ``S`` taps of an ``H x W`` image are ``S H W`` values, so a method that holds all its
 taps at once grows with taps x pixels. :func:`row_chunks` splits the output rows into chunks
@@ -315,21 +316,44 @@ def _grid_sample_taps(image: Tensor, grid: Tensor, lo: int, hi: int, fresh: bool
                       safe: bool = False) -> Tensor:
     """``(B, C, H, W)`` image rows ``[lo, hi)`` and ``(B or 1, S, h, W, 2)`` normalised
     coordinates of that band -> ``(B, S, C, h, W)``; one ``grid_sample`` per batch item with
-    the taps as its batch (the input expanded, not copied). ``fresh``: as :func:`_safe_grid`;
-    ``safe``: the grid is known finite and within ``[-2, 2]`` (:func:`_safe_grid` skipped)."""
+    the taps in :func:`_tap_groups` groups as its batch (the input expanded, not copied).
+    ``fresh``: as :func:`_safe_grid`; ``safe``: the grid is known finite and within ``[-2,
+    2]`` (:func:`_safe_grid` skipped)."""
     b, c, _, w = image.shape
-    s = grid.shape[1]
+    s, h, gw = grid.shape[1:4]  # taps, output rows and columns
+    # Traced (torch.compile), one batch item per tap: inductor lowers the read to loops over
+    # the taps whatever the batch, and the thread count is no value a graph can hold.
+    groups = s if torch.compiler.is_compiling() else _tap_groups(s, torch.get_num_threads())
     band = image[:, :, lo:hi]  # (B, C, hb, W), a view
     grid = grid.to(image.dtype)
     if not safe:
         grid = _safe_grid(grid, fresh=fresh)
     outs = []
     for i in range(b):
-        src = band[i : i + 1].expand(s, c, hi - lo, w)  # (S, C, hb, W)
+        src = band[i : i + 1].expand(groups, c, hi - lo, w)  # (G, C, hb, W)
         # one grid for the batch: a view (indexing would scatter its gradient into zeros)
         g = grid.squeeze(0) if grid.shape[0] == 1 else grid[i]  # (S, h, W, 2)
-        outs.append(F.grid_sample(src, g, mode="bilinear", padding_mode="border", align_corners=False))
+        g = g.reshape(groups, (s // groups) * h, gw, 2)  # (G, S/G h, W, 2): a group's taps stacked in rows
+        out = F.grid_sample(src, g, mode="bilinear", padding_mode="border", align_corners=False)
+        outs.append(out.view(groups, c, s // groups, h, gw).movedim(1, 2).reshape(s, c, h, gw))  # (S, C, h, W)
     return outs[0].unsqueeze(0) if b == 1 else torch.stack(outs)  # (B, S, C, h, W)
+
+
+def _tap_groups(count: int, threads: int) -> int:
+    """How many batch items :func:`_grid_sample_taps` makes of ``count`` taps on ``threads``
+    threads: the largest divisor of ``count`` up to ``threads`` (the CPU ``grid_sample`` is
+    parallel over the batch only), or ``count`` where that is 1 on several threads.
+
+    Fewer batch items than taps give the same values (a bilinear read does not depend on the
+    batch it is in) for less backward work: the gradient of the expanded image is one
+    image-sized buffer per batch item, zeroed and then summed.
+
+    Example:
+        >>> _tap_groups(16, 1), _tap_groups(16, 2), _tap_groups(12, 8), _tap_groups(11, 2)
+        (1, 2, 6, 11)
+    """
+    divisor = next(d for d in range(min(count, threads), 0, -1) if count % d == 0)
+    return count if divisor == 1 and threads > 1 else divisor
 
 
 def _grid_base(start: int, stop: int, width: int, lo: int, hi: int, like: Tensor) -> tuple[Tensor, Tensor, float, float]:
