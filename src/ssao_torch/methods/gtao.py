@@ -206,8 +206,11 @@ def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, 
         k = taps.half
         # A tap's cosine pulled towards the hemisphere's edge by its weight; of its
         # candidates the one further from v (occluding less, the smaller cosine).
-        pos = _candidates(torch.lerp(edge_pos, cosine[:, :, :k], weight[:, :, :k]), ops)  # (B, k, h, W)
-        neg = _candidates(torch.lerp(edge_neg, cosine[:, :, k:], weight[:, :, k:]), ops)
+        # Both sides at once, the taps split into (side, step) by a view: halves taken by
+        # indexing would each cost the backward pass a zeroed buffer of all the taps.
+        edges = torch.stack((edge_pos, edge_neg), dim=1)  # (B, 2, 1, h, W)
+        sides = torch.lerp(edges, cosine.unflatten(2, (2, k)), weight.unflatten(2, (2, k)))  # (C, B, 2, k, h, W)
+        pos, neg = _candidates(sides, ops).unbind(1)  # (B, k, h, W) each
         # Algorithm 1, lines 17-27: the horizon closest to v on each side.
         c_pos, c_neg = _running_max(c_pos, pos, ops), _running_max(c_neg, neg, ops)
     # Back to angles, signed by side. The smooth maximum may pass 1: min(c, 1) = 1 - relu(1 - c)

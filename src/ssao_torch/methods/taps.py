@@ -237,8 +237,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
                                 read_back=sl.read_back)  # (B, T, 2, h, W)
         rx = torch.addcmul(rx0, dist, drx)  # (B, T, h, W): the tap's ray
         ry = torch.addcmul(ry0, dist, dry)
-        z, fg = taps[:, :, 0], taps[:, :, 1]  # (B, T, h, W)
-        extra = taps[:, :, 2:] if image.shape[1] > 2 else None  # (B, T, E, h, W)
+        z, fg, extra = _channels(taps)  # (B, T, h, W) each, and (B, T, E, h, W) or None
         # A tap (almost) on the pixel itself tells nothing, and its offset is rounding noise
         # (about 1e-7 |p| in float32, the pixel's point and the tap's ray being computed
         # differently), or 0, where norms and angles have no derivative: its surface point is
@@ -254,7 +253,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             whole = torch.floor(offsets)
             nearest = whole + snap_weight(offsets - whole, ops)  # (B, T, h, W, 2)
             snapped = sample_offsets(full, nearest, rows=(r0, r1), read_back=sl.read_back)  # (B, T, 2, h, W): level 0
-            zn, fgn = snapped[:, :, 0], snapped[:, :, 1]
+            zn, fgn, extra_n = _channels(snapped)
             # The nearest texel counts only when it is not the pixel itself (it tells nothing)
             # and across a depth edge: its surface point further than EDGE_GAP radii from the
             # bilinear one (both on the tap's ray).
@@ -266,7 +265,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
             z = torch.stack((z, z + use * (zn - z)))  # (2, B, T, h, W)
             fg = torch.stack((fg, fg + use * (fgn - fg)))
             if extra is not None:
-                extra = torch.stack((extra, extra + use.unsqueeze(2) * (snapped[:, :, 2:] - extra)))
+                extra = torch.stack((extra, extra + use.unsqueeze(2) * (extra_n - extra)))
         else:
             z, fg = z.unsqueeze(0), fg.unsqueeze(0)  # (1, B, T, h, W)
             extra = None if extra is None else extra.unsqueeze(0)  # (1, B, T, E, h, W)
@@ -282,6 +281,20 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
         yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
                         rays=None if frame.orthographic else (rx, ry), extra=extra)
+
+
+def _channels(taps: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+    """``(B, T, 2 + E, h, W)`` reads -> the depth and the foreground mask, ``(B, T, h, W)``
+    each, and the ``E`` channels more, ``(B, T, E, h, W)`` (None when ``E = 0``).
+
+    Views of the reads; without channels more by one ``unbind``, whose backward stacks the
+    two gradients into one buffer, where two indexings would each zero a buffer of all the
+    reads and then add them.
+    """
+    if taps.shape[2] == 2:
+        z, fg = taps.unbind(2)
+        return z, fg, None
+    return taps[:, :, 0], taps[:, :, 1], taps[:, :, 2:]
 
 
 def tap_floats(sampling: SliceSampling) -> int:
