@@ -61,9 +61,15 @@ def _offset(shape: str, h: int, w: int) -> Tensor:
 class Case:
     """One recovery problem.
 
+    The two starts, ``plane`` and ``half``, equal ``true`` outside ``free``: a known border
+    is known truth, so a shape that reaches the image's edge (the step, the bump's tail) is
+    not pinned at a wrong height there.
+
     Attributes:
-        true: ``(1, 1, H, W)`` the true depth; plane: ``(1, 1, H, W)`` the bare plane;
-        half: ``(1, 1, H, W)`` the plane plus half the shape's offset;
+        true: ``(1, 1, H, W)`` the true depth;
+        plane: ``(1, 1, H, W)`` the bare plane inside ``free``, ``true`` outside it;
+        half: ``(1, 1, H, W)`` the plane plus half the shape's offset inside ``free``,
+            ``true`` outside it;
         footprint: ``(1, 1, H, W)`` bool, where the shape differs from the plane;
         free: ``(1, 1, H, W)`` bool, all but a known border; K: ``(3, 3)`` intrinsics.
     """
@@ -83,7 +89,9 @@ def make_case(shape: str, h: int = 48, w: int = 64) -> Case:
     free = torch.zeros_like(plane, dtype=torch.bool)
     b = max(1, BORDER * h // 48)
     free[..., b:-b, b:-b] = True
-    return Case(true=plane + off, plane=plane, half=plane + 0.5 * off,
+    true = plane + off
+    # the border is known, so both starts hold the truth there
+    return Case(true=true, plane=torch.where(free, plane, true), half=torch.where(free, plane + 0.5 * off, true),
                 footprint=off.abs() > 1e-3 * float(off.abs().max()), free=free, K=intrinsics(h, w))
 
 

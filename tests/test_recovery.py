@@ -44,6 +44,18 @@ def test_cases_put_every_shape_on_the_plane():
         assert footprint_error(case.half, case) == pytest.approx(0.5 * footprint_error(case.plane, case), rel=1e-5)
 
 
+@pytest.mark.parametrize("size", [(12, 16), (48, 64)])
+def test_cases_start_from_the_truth_in_the_known_border(size):
+    # a known border is known truth: the step reaches the image's edge and the bump's tail
+    # crosses the border, so a start that held half the shape there pinned it at a wrong height
+    for shape in SHAPES:
+        case = make_case(shape, *size)
+        for name in ("half", "plane"):
+            start = getattr(case, name)
+            assert bool(torch.equal(start[~case.free], case.true[~case.free])), f"{shape}: {name} differs off free"
+        assert bool(((case.plane - 2.0)[case.free] == 0).all()), f"{shape}: the plane start is the bare plane"
+
+
 def test_crytek_recovers_the_bump_2x_on_a_coarse_grid():
     # The per-pixel random kernel's gradient is noisy from pixel to pixel; a coarse
     # parameterisation (scale 2) averages it out and the bump comes back.
