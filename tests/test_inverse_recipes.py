@@ -48,12 +48,16 @@ def test_recipe_settings_are_accepted_by_their_method():
         assert (recipe_run(method) is None) == (not mine.settings)
 
 
-@pytest.mark.parametrize("method, shape", [("sao", "contact")])
-def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape):
-    # the soft operators at the default temperature switch over a sliver of depth far
-    # narrower than a step of the descent; the recipe's wider temperature recovers sao's two
-    # boxes in contact (docs/RECOVERY_BEHIND.md, the recipe rows)
-    case = make_case(shape)
+@pytest.mark.parametrize("method, shape, size", [("sao", "contact", (48, 64)), ("auerbach", "box", (24, 32)),
+                                                     ("hemisphere", "box", (48, 64))])
+def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape, size):
+    # sao: the soft operators at the default temperature switch over a sliver of depth far
+    # narrower than a step of the descent; auerbach: the box's edges lie beyond the seed
+    # kernel's ratio window, so at the default temperature the bare plane fits the truth's
+    # image better than the half start and the fit flattens the box; hemisphere: at the
+    # default the box's descent ends short of its height. The recipe's wider temperature
+    # recovers each (docs/RECOVERY_BEHIND.md, the recipe rows)
+    case = make_case(shape, *size)
     mine = recipe(method)
     shared = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
     errors = {}

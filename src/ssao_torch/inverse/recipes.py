@@ -6,14 +6,29 @@ behind``, docs/RECOVERY_BEHIND.md): targets at several radii, the Huber prior at
 weight, the unknown on a grid twice as coarse, and the one-sided penalty on depth behind the
 start. :class:`Recipe` holds it, and :data:`RECIPES` adds what one method needs beyond it.
 
-What a method needs is its soft-mode temperature. The soft operators of ``sao`` at its
-default temperature (0.002, a fraction of the radius) switch a tap's term and its range
-check over a sliver of depth about a thousandth of the radius wide, while one step of the
-descent moves depth by up to ``lr`` (0.01 scene units): the gradient is exact for the loss
-in a neighbourhood far smaller than a step, and a step lands where it no longer holds. A
-wider temperature smooths the loss on the scale of a step. The temperatures of
-:data:`RECIPES` were chosen on that benchmark, each the value tried that recovered every
-shape standing on the plane there (docs/RECOVERY_BEHIND.md, the recipe rows). They are a
+What a method needs is its soft-mode temperature, for one of two reasons.
+
+* **A step of the descent outruns the gradient** (``sao``, ``gtao``, ``hemisphere``). The
+  soft operators of ``sao`` at its default temperature (0.002, a fraction of the radius)
+  switch a tap's term and its range check over a sliver of depth about a thousandth of the
+  radius wide, while one step of the descent moves depth by up to ``lr`` (0.01 scene
+  units): the gradient is exact for the loss in a neighbourhood far smaller than a step, and
+  a step lands where it no longer holds. A wider temperature smooths the loss on the scale
+  of a step. ``hemisphere`` at its default leaves the box short of its height with its
+  objective above the truth's (a descent not finished); a wider temperature lets it finish.
+* **The image of the truth does not tell it from the plane** (``auerbach``). The seed
+  kernel's range check drops a tap whose ratio term ``r`` exceeds the window's upper edge
+  (a depth step of about a tenth of the depth), so the sharp edges of the box, the step and
+  the two boxes in contact occlude nothing in the truth's image, and nothing in the bare
+  plane's, while the half start's lower edges lie inside the window and occlude: the bare
+  plane fits the truth's image better than the half start does, and the descent flattens
+  the shape towards the plane. A temperature of the order of the window's width lets the
+  soft window's tail see the steps beyond it, and the loss then falls along the straight
+  path from the plane to the truth.
+
+The temperatures of :data:`RECIPES` were chosen on that benchmark, each a value that
+recovered every shape standing on the plane there, its neighbours tried on both sides doing
+so too (docs/RECOVERY_BEHIND.md, the recipe rows). They are a
 property of the fit, not of the image, so the target must be rendered at the same
 temperature for the truth to be an exact minimum of the data term (as the benchmark renders
 it); a soft image at a wider temperature departs further from the hard one, so a target
@@ -81,16 +96,17 @@ class Recipe:
 
 _SHARED = Recipe()
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
-#: configuration, and for ``sao`` and ``gtao`` a wider soft temperature (their defaults:
-#: 0.002 and 0.02), the value tried that recovered all five shapes standing on the plane
+#: configuration, and for ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` a wider soft
+#: temperature (their defaults: 0.0025 in units of the ratio term, 0.05, 0.002 and 0.02 of
+#: the radius), a value that recovered all five shapes standing on the plane
 #: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` takes the shared configuration (a
 #: wider temperature moved its contact by less than the spread between neighbouring
 #: temperatures), ``bitmask`` too, untested there (each of its recoveries costs minutes; the
 #: report leaves it out)
 RECIPES: dict[str, Recipe] = {
-    "auerbach": _SHARED,
+    "auerbach": replace(_SHARED, settings={"temperature": 0.06}),
     "crytek": _SHARED,
-    "hemisphere": _SHARED,
+    "hemisphere": replace(_SHARED, settings={"temperature": 0.3}),
     "hbao": _SHARED,
     "sao": replace(_SHARED, settings={"temperature": 0.03}),
     "gtao": replace(_SHARED, settings={"temperature": 0.05}),
