@@ -126,7 +126,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     with ``smoothness=0.1``, targets at three radii, ``prior="huber"``, ``scale=2``; which
     methods and shapes reach the bar, and which do not, are in docs/RECOVERY_BEHIND.md).
     :func:`~ssao_torch.inverse.recipes.recipe` returns that configuration per method, with the
-    wider soft temperature that ``sao`` and ``gtao`` need there (the target rendered at it too).
+    wider soft temperature that ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` need there (the
+    target rendered at it too).
 
     Args:
         target: the visibility to match, in [0, 1]: ``(B, 1, H, W)`` for one radius;

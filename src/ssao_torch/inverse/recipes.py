@@ -27,13 +27,13 @@ What a method needs is its soft-mode temperature, for one of two reasons.
   path from the plane to the truth.
 
 The temperatures of :data:`RECIPES` were chosen on that benchmark, each a value that
-recovered every shape standing on the plane there, its neighbours tried on both sides doing
-so too (docs/RECOVERY_BEHIND.md, the recipe rows). They are a
-property of the fit, not of the image, so the target must be rendered at the same
-temperature for the truth to be an exact minimum of the data term (as the benchmark renders
-it); a soft image at a wider temperature departs further from the hard one, so a target
-that is a hard image, or another renderer's, does not match it, and with such a target the
-benchmark's numbers do not apply.
+recovered every shape standing on the plane there (docs/RECOVERY_BEHIND.md, the recipe
+rows); ``auerbach``'s and ``hemisphere``'s were chosen where a neighbouring value on each side
+does so too, not at one lucky value. They are a property of the fit, not of the image, so
+the target must be rendered at the same temperature for the truth to be an exact minimum of
+the data term (as the benchmark renders it); a soft image at a wider temperature departs
+further from the hard one, so a target that is a hard image, or another renderer's, does
+not match it, and with such a target the benchmark's numbers do not apply.
 
 The penalty on depth behind the start assumes the start lies at or behind the truth (the
 bare ground a shape stands on, a flattened estimate of it); where the truth lies behind the
