@@ -70,3 +70,14 @@ def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape
     before = footprint_error(case.half, case)
     assert errors["recipe"] * 2 <= before, f"the recipe should halve the error: {before:.4f} -> {errors}"
     assert errors["default"] * 2 > before, f"at the default temperature it does not: {before:.4f} -> {errors}"
+
+
+def test_recipe_settings_are_read_only_and_copied():
+    # RECIPES is shared by every caller: a recipe's settings cannot be changed in place
+    given = {"temperature": 0.5}
+    mine = Recipe(settings=given)
+    given["temperature"] = 0.9
+    assert mine.settings["temperature"] == 0.5
+    with pytest.raises(TypeError):
+        recipe("sao").settings["temperature"] = 1.0
+    assert mine.arguments()["temperature"] == 0.5

@@ -42,7 +42,9 @@ start (a hole) set ``behind=0`` (docs/RECOVERY_BEHIND.md, the hole rows).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 from typing import Any
 
 from .priors import PRIORS
@@ -68,11 +70,12 @@ class Recipe:
         scale: coarsening factor of the unknown depth change, an int >= 1. Default 2.
         behind: weight of the one-sided penalty on depth behind the start, >= 0. Default 3.
         settings: the method's soft-mode settings for the fit and the target (e.g.
-            ``{"temperature": 0.03}``); default none (the method's defaults).
+            ``{"temperature": 0.03}``), kept as a read-only mapping; default none (the
+            method's defaults).
 
     Example:
         >>> r = recipe("sao")
-        >>> r.settings, r.arguments()["behind"]
+        >>> dict(r.settings), r.arguments()["behind"]
         ({'temperature': 0.03}, 3.0)
     """
 
@@ -82,11 +85,13 @@ class Recipe:
     prior: str = "huber"
     scale: int = 2
     behind: float = 3.0
-    settings: dict[str, Any] = field(default_factory=dict)
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
             raise ValueError(f"prior must be one of {PRIORS}, got {self.prior!r}")
+        # a read-only copy: the recipes in RECIPES are shared by every caller
+        object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
 
     def arguments(self) -> dict[str, Any]:
         """The keyword arguments of :func:`~ssao_torch.inverse.recover_depth`, settings included."""
@@ -119,7 +124,7 @@ def recipe(method: str) -> Recipe:
     """The :class:`Recipe` of ``method``, one of :data:`ssao_torch.METHODS`.
 
     Example:
-        >>> recipe("gtao").settings
+        >>> dict(recipe("gtao").settings)
         {'temperature': 0.05}
     """
     if method not in RECIPES:
