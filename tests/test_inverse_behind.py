@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from benchmarks import recovery
-from benchmarks.recovery_behind import CHOSEN, behind_md
+from benchmarks.recovery_behind import CHOSEN, RECIPE, behind_md
 from benchmarks.recovery_cases import footprint_error, make_case
 from ssao_torch import ssao
 from ssao_torch.inverse import behind_energy, recover_depth
@@ -80,7 +80,12 @@ def test_behind_section_runs_its_configurations_where_they_apply():
     # the quick plan fits auerbach on bump and box: the rows for every method, not those of gtao
     # or of the methods that read normals; the chosen configuration at twice the iterations
     names = ("three radii, huber, scale 2", "behind 1", CHOSEN)
-    assert [(m, s, n) for m, s, n, _, _ in rows] == [("auerbach", s, n) for n in names for s in ("bump", "box")]
+    expected = [("auerbach", s, n) for n in names for s in ("bump", "box")]
+    got = [(m, s, n) for m, s, n, _, _ in rows]
+    assert got[: len(expected)] == expected
+    # auerbach's recipe has a temperature of its own, so its recipe rows follow
+    assert [(m, s) for m, s, _ in got[len(expected) :]] == [("auerbach", s) for s in ("bump", "box")]
+    assert all(n.startswith(RECIPE) for _, _, n in got[len(expected) :])
     assert [i for _, _, n, i, _ in rows if n == CHOSEN] == [2 * recovery.quick_plan().multi_iterations] * 2
     # the truth lies in front of the half start: the penalty costs it nothing, the plain rows' objective
     truth = {(s, n): r["objective_true"] for _, s, n, _, r in rows}
