@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ..frame import Frame
-from ..sampling import equal_row_chunks, row_chunks, sample_offsets
+from ..sampling import _safe_grid, equal_row_chunks, row_chunks, sample_offsets
 
 __all__ = ["CHUNK", "VALUES_PER_TAP", "KERNEL_SEED", "sample_chunks", "pixel_rows", "depth_at", "read_pixels",
            "read_interleaved"]
@@ -131,8 +131,8 @@ def read_pixels(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     s, h, w = u.shape[1:]
     gu = (2.0 * u + 1.0) / width - 1.0
     gv = (2.0 * v + 1.0) / height - 1.0
-    grid = torch.stack((gu, gv), dim=-1).reshape(b, s * h, w, 2)
-    grid = torch.nan_to_num(grid, nan=2.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)
+    grid = torch.stack((gu, gv), dim=-1).reshape(b, s * h, w, 2)  # a temporary of this call
+    grid = _safe_grid(grid, fresh=not (torch.is_grad_enabled() and grid.requires_grad))
     out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
     return out.view(b, c, s, h, w).transpose(1, 2)
 
