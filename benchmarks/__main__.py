@@ -50,6 +50,8 @@ def write_report(path: Path, tables, command: str, info: dict[str, str], seconds
         "",
         f"- Machine: {info['cpu']}, {info['cores']} cores",
         f"- torch {info['torch']}, {info['threads']} threads; numpy {info['numpy']}",
+        f"- Memory: filling 64 MiB takes {info['memory']} (new memory's page faults, which eager ops pay: "
+        "compare runs only where these agree)",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; "
         f"the whole run took {seconds:.0f} s",
         "- GPU: " + (f"see [BENCHMARKS_CUDA.md]({cuda.name})." if cuda.exists() else

@@ -839,5 +839,27 @@ def machine() -> dict[str, str]:
             if line.startswith("model name"):
                 model = line.split(":", 1)[1].strip()
                 break
+    fresh, touched = first_touch_ms()
     return {"cpu": model, "cores": str(os.cpu_count()), "torch": torch.__version__,
-            "threads": str(torch.get_num_threads()), "numpy": np.__version__}
+            "threads": str(torch.get_num_threads()), "numpy": np.__version__,
+            "memory": f"{fresh:.1f} ms freshly allocated, {touched:.1f} ms into a buffer already touched"}
+
+
+def first_touch_ms(mib: int = 64, repeats: int = 5) -> tuple[float, float]:
+    """Milliseconds to fill ``mib`` MiB of float32 freshly allocated, and into a buffer already
+    touched (medians of ``repeats``). Their difference is the page faults of new memory, which
+    every eager op pays for its output: where the first is many times the second (a virtual
+    machine whose host backs guest memory lazily), the eager paths slow down against the
+    fused ones and the shaders, and runs on one machine at different times disagree."""
+    n = mib * (1 << 20) // 4
+    buffer = torch.empty(n)
+    buffer.fill_(0.0)
+    fresh, touched = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        torch.full((n,), 1.0)
+        fresh.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        buffer.fill_(1.0)
+        touched.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(fresh), 1e3 * statistics.median(touched)

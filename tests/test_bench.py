@@ -68,6 +68,7 @@ def test_quick_suite_writes_the_report(tmp_path):
     write_report(out, tables, "ssao-torch bench --quick", machine(), 1.0)
     text = out.read_text()
     assert "ssao-torch bench --quick" in text and f"torch {torch.__version__}" in text
+    assert "- Memory: filling 64 MiB takes" in text and "ms into a buffer already touched" in text
     assert "## 1. The seed kernel against a compiled shader" in text and "| auerbach |" in text
 
 
