@@ -267,7 +267,8 @@ _OFF_IMAGE = 2.0
 def _safe_grid(grid: Tensor, fresh: bool = False) -> Tensor:
     """A grid ``grid_sample`` can always take: NaN becomes an off-image tap, and every
     coordinate is clamped to ``[-2, 2]``. ``fresh``: ``grid`` is the caller's own
-    temporary, outside autograd, and is made safe in place (no tap-sized copy).
+    temporary, made safe in place (no tap-sized copy) where autograd does not record it; a
+    grid that requires grad always gets the one :class:`_SafeGrid` node (a copy, traced).
 
     With ``padding_mode="border"`` a coordinate beyond ``[-1, 1]`` reads the edge texel and
     has no gradient in the coordinate, so the clamp changes neither values nor gradients of
@@ -275,8 +276,8 @@ def _safe_grid(grid: Tensor, fresh: bool = False) -> Tensor:
     taken at an enormous pixel footprint) out of ``grid_sample``, whose backward is not safe
     on them.
     """
-    if not fresh and torch.is_grad_enabled() and grid.requires_grad and not torch.compiler.is_compiling():
-        return _SafeGrid.apply(grid)
+    if torch.is_grad_enabled() and grid.requires_grad:
+        return _clamped_grid(grid, in_place=False) if torch.compiler.is_compiling() else _SafeGrid.apply(grid)
     return _clamped_grid(grid, in_place=fresh)
 
 

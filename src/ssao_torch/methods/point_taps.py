@@ -132,7 +132,7 @@ def read_pixels(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     gu = (2.0 * u + 1.0) / width - 1.0
     gv = (2.0 * v + 1.0) / height - 1.0
     grid = torch.stack((gu, gv), dim=-1).reshape(b, s * h, w, 2)  # a temporary of this call
-    grid = _safe_grid(grid, fresh=not (torch.is_grad_enabled() and grid.requires_grad))
+    grid = _safe_grid(grid, fresh=True)
     out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
     return out.view(b, c, s, h, w).transpose(1, 2)
 
@@ -153,13 +153,9 @@ def _gather_bilinear(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     """
     b, c, height, width = image.shape
     s, h, w = u.shape[1:]
-    x = torch.nan_to_num(u, nan=float(width)).clamp(0.0, width - 1.0)  # (B, S, h, W)
-    y = torch.nan_to_num(v, nan=float(height)).clamp(0.0, height - 1.0)
-    x0, y0 = torch.floor(x).detach(), torch.floor(y).detach()
+    x, y, x0, y0, (ix0, ix1, iy0, iy1) = _texel_corners(u, v, height, width)
     wx0, wy0 = (x0 + 1.0) - x, (y0 + 1.0) - y  # weights of column x0 and of row y0
     wx1, wy1 = x - x0, y - y0  # of column x0 + 1 and of row y0 + 1 (0 at the last texel)
-    ix0, iy0 = x0.long(), y0.long()
-    ix1, iy1 = (ix0 + 1).clamp_max(width - 1), (iy0 + 1).clamp_max(height - 1)
     flat = image.reshape(b, c, height * width)
 
     def texel(iy: Tensor, ix: Tensor, weight: Tensor) -> Tensor:  # (B, C, S h W)
@@ -169,6 +165,19 @@ def _gather_bilinear(image: Tensor, u: Tensor, v: Tensor) -> Tensor:
     out = (texel(iy0, ix0, wx0 * wy0) + texel(iy0, ix1, wx1 * wy0)
            + texel(iy1, ix0, wx0 * wy1) + texel(iy1, ix1, wx1 * wy1))
     return out.view(b, c, s, h, w).transpose(1, 2)
+
+
+def _texel_corners(u: Tensor, v: Tensor, height: int, width: int):
+    """The clamp-to-edge bilinear read's coordinates, shared by :func:`_gather_bilinear` and
+    :func:`read_interleaved`: ``u, v`` clamped to the outermost texel centres (NaN to the
+    last texel) as ``x, y``; their floors ``x0, y0`` (no gradient); and the four texels'
+    columns and rows ``(ix0, ix1, iy0, iy1)`` as int64, the second of each clamped to the
+    image. Every tensor has ``u``'s shape."""
+    x = torch.nan_to_num(u, nan=float(width)).clamp(0.0, width - 1.0)
+    y = torch.nan_to_num(v, nan=float(height)).clamp(0.0, height - 1.0)
+    x0, y0 = torch.floor(x).detach(), torch.floor(y).detach()
+    ix0, iy0 = x0.long(), y0.long()
+    return x, y, x0, y0, (ix0, (ix0 + 1).clamp_max(width - 1), iy0, (iy0 + 1).clamp_max(height - 1))
 
 
 def read_interleaved(texels: Tensor, u: Tensor, v: Tensor) -> tuple[Tensor, ...]:
@@ -195,12 +204,8 @@ def read_interleaved(texels: Tensor, u: Tensor, v: Tensor) -> tuple[Tensor, ...]
     """
     b, height, width, c = texels.shape
     flat = texels.reshape(b, height * width * c)
-    x = torch.nan_to_num(u, nan=float(width)).clamp(0.0, width - 1.0)  # (B, S, h, W)
-    y = torch.nan_to_num(v, nan=float(height)).clamp(0.0, height - 1.0)
-    x0, y0 = torch.floor(x).detach(), torch.floor(y).detach()
+    x, y, x0, y0, (ix0, ix1, iy0, iy1) = _texel_corners(u, v, height, width)
     fx, fy = x - x0, y - y0  # in [0, 1): the weights of column x0 + 1 and of row y0 + 1
-    ix0, iy0 = x0.long(), y0.long()
-    ix1, iy1 = (ix0 + 1).clamp_max(width - 1), (iy0 + 1).clamp_max(height - 1)
     row0, row1 = iy0 * width, iy1 * width
     corners = [((row + ix) * c).reshape(b, -1) for row, ix in ((row0, ix0), (row0, ix1), (row1, ix0), (row1, ix1))]
     out = []
