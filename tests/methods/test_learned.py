@@ -129,6 +129,17 @@ def test_coarse_branch_gradcheck_on_a_size_not_a_multiple_of_its_cells():
     assert torch.autograd.gradcheck(net, (x.requires_grad_(),))
 
 
+@pytest.mark.parametrize("sizes, error, match", [
+    ({"coarse": -1}, ValueError, "coarse must be an int >= 0.*got -1"),
+    ({"hidden": 0}, ValueError, "hidden must be an int >= 1.*got 0"),
+    ({"context": 2.5}, TypeError, "context must be an int.*got float 2.5"),
+    ({"coarse": True}, TypeError, "coarse must be an int.*got bool"),
+])
+def test_network_sizes_are_checked_by_name(sizes, error, match):
+    with pytest.raises(error, match=match):
+        LearnedNet(**sizes)
+
+
 def test_untrained_net_returns_the_prior():
     # the last layer starts at zero: the output is the prior, stretched
     net = LearnedNet().double()

@@ -258,6 +258,7 @@ class LearnedNet(nn.Module):
     Args:
         hidden: channels of the per-pixel layers; context: channels of the 3 x 3 layers;
         coarse: channels of the coarse branch (default 0: none, the shipped network).
+        ``hidden`` and ``context`` are ints >= 1, ``coarse`` an int >= 0.
 
     Example:
         >>> net = LearnedNet()
@@ -267,6 +268,11 @@ class LearnedNet(nn.Module):
 
     def __init__(self, hidden: int = 64, context: int = 32, coarse: int = 0):
         super().__init__()
+        for name, value, least in (("hidden", hidden, 1), ("context", context, 1), ("coarse", coarse, 0)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"{name} must be an int (channels), got {type(value).__name__} {value!r}")
+            if value < least:
+                raise ValueError(f"{name} must be an int >= {least} (channels), got {value}")
         self.hidden, self.context, self.coarse = hidden, context, coarse
         self.body = nn.Sequential(
             nn.Conv2d(FEATURES, hidden, 1), nn.SiLU(),
