@@ -41,6 +41,7 @@ def _rows(text: str) -> tuple[int, ...]:
 
 def write_report(path: Path, tables, command: str, info: dict[str, str], seconds: float) -> None:
     """The markdown report: how it was made, then one section per table."""
+    from .suite import memory_note
     cuda = _REPO / "docs" / "BENCHMARKS_CUDA.md"
     lines = [
         "# Benchmarks",
@@ -50,8 +51,7 @@ def write_report(path: Path, tables, command: str, info: dict[str, str], seconds
         "",
         f"- Machine: {info['cpu']}, {info['cores']} cores",
         f"- torch {info['torch']}, {info['threads']} threads; numpy {info['numpy']}",
-        f"- Memory: filling 64 MiB takes {info['memory']} (new memory's page faults, which eager ops pay: "
-        "compare runs only where these agree)",
+        f"- Memory: {memory_note(info)}",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; "
         f"the whole run took {seconds:.0f} s",
         "- GPU: " + (f"see [BENCHMARKS_CUDA.md]({cuda.name})." if cuda.exists() else

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.suite import machine
+from benchmarks.suite import machine, memory_note
 from ssao_torch.cli.threads import usable_cores
 
 __all__ = ["measure", "report", "main"]
@@ -111,6 +111,7 @@ def report(rows: list[tuple[str, int, dict]], height: int, width: int, rays: int
         "in Embree's float32 layout, straight into embreex. M rays/s = traced rays (valid pixels x rays) / 1e6 / s.",
         "",
         f"- Machine: {info['cpu']}, {usable_cores()} cores usable; torch {info['torch']}, numpy {info['numpy']}",
+        f"- Memory: {memory_note(info)}",
         f"- Date: {date}; the whole run took {seconds:.0f} s",
         f"- Load average before the run: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (the machine may be shared: "
         "both columns carry that load; their ratio is what the code controls)",

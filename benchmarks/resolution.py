@@ -25,7 +25,7 @@ import ssao_torch
 from ssao_torch.evaluation.harness import DEFAULT_CACHE, psnr, ray_traced_reference
 from ssao_torch.truth.scenes import HELD_OUT, SCENES, load_scene, scene_views
 
-from .suite import machine
+from .suite import machine, memory_note
 
 FACTORS = (1, 2, 4)
 
@@ -82,7 +82,7 @@ def report_head(title: str, command: str, seconds: float, head: list[str], setup
         f"# {title}",
         "",
         f"Written by `{command}` ({seconds:.0f} s; {info['cpu']}, {info['threads']} thread(s), torch "
-        f"{info['torch']}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
+        f"{info['torch']}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; memory: {memory_note(info)}).",
         "",
         setup,
         "",

@@ -205,7 +205,7 @@ def report(times: dict[Point, float | None], methods: list[str], policies: list[
     """The markdown of docs/THREADS.md."""
     import torch
 
-    from .suite import machine
+    from .suite import machine, memory_note
 
     info = machine()
     lines = [
@@ -221,6 +221,7 @@ def report(times: dict[Point, float | None], methods: list[str], policies: list[
         "",
         f"- Machine: {info['cpu']}, {usable_cores()} cores usable; torch {torch.__version__} "
         f"(parallel backend: {torch.__config__.parallel_info().splitlines()[-1].split(':')[-1].strip()})",
+        f"- Memory: {memory_note(info)}",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; "
         f"the whole run took {seconds:.0f} s; each configuration is one process, so its "
         "startup (torch's import) is not in the times",

@@ -350,3 +350,4 @@ def test_speed_benchmark_measures_both_throughputs():
     assert got["end_to_end"] > 0 and got["embree"] > 0
     text = reference_speed.report([("corner", 2, got)], 12, 16, 8, 1, (0.0, 0.0, 0.0), 1.0)
     assert "python -m benchmarks.reference_speed --out docs/REFERENCE_SPEED.md" in text and "| corner | 2 |" in text
+    assert "- Memory: filling 64 MiB takes" in text  # the machine state the rates were measured in

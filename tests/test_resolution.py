@@ -113,6 +113,7 @@ def test_benchmark_writes_its_report(tmp_path):
 
     out = tmp_path / "RESOLUTION.md"
     assert resolution.main(["--quick", "--cache", "", "--out", str(out)]) == 0
+    assert "memory: filling 64 MiB takes" in out.read_text()
     rows = [line for line in out.read_text().splitlines() if line.startswith("| `")]
     assert [row.split("|")[1].strip() for row in rows] == ["`gtao`", "`hemisphere`"]
     assert all(len(row.strip("|").split("|")) == 7 for row in rows)
