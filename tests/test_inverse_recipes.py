@@ -81,3 +81,9 @@ def test_recipe_settings_are_read_only_and_copied():
     with pytest.raises(TypeError):
         recipe("sao").settings["temperature"] = 1.0
     assert mine.arguments()["temperature"] == 0.5
+
+
+@pytest.mark.parametrize("settings", [[("temperature", 0.1)], 0.1, "temperature"])
+def test_recipe_settings_that_are_not_a_mapping_are_refused_by_name(settings):
+    with pytest.raises(TypeError, match="settings must be a mapping.*got"):
+        Recipe(settings=settings)

@@ -90,6 +90,9 @@ class Recipe:
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
             raise ValueError(f"prior must be one of {PRIORS}, got {self.prior!r}")
+        if not isinstance(self.settings, Mapping):
+            raise TypeError(f"settings must be a mapping of a method's setting names to values, got "
+                            f"{type(self.settings).__name__} {self.settings!r}")
         # a read-only copy: the recipes in RECIPES are shared by every caller
         object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
 
