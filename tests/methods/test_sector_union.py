@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from ssao_torch.methods.sector_union import sector_union, sector_union_graph
+from ssao_torch.methods import sector_union as sector_union_module
+from ssao_torch.methods.sector_union import runs_in_blocks, sector_union, sector_union_graph
 from ssao_torch.ops import Ops
 
 SCALE = 1.0 / math.pi
@@ -124,3 +125,45 @@ def test_soft_gradients_of_some_inputs(wanted):
     for g, w in zip(got_grads, want_grads):
         assert float(w.abs().max()) > 0
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("block", [1, 100, 2**18], ids=["pixel", "partial", "one"])
+@pytest.mark.parametrize("weight_shape", ["full", "broadcast"])
+def test_blocks_of_pixels_change_nothing(monkeypatch, block, weight_shape):
+    """The soft forward and backward run over blocks of pixels: one pixel per block, blocks
+    that leave a partial last one, and one block give the autograd form's values (bit-identical)
+    and gradients, with a weight broadcast over taps and pixels too."""
+    monkeypatch.setattr(sector_union_module, "BLOCK_ELEMENTS", block)
+    unoccluded, lo, hi, weight, centres = _case(dtype=torch.float64, h=3, w=5)
+    if weight_shape == "broadcast":
+        weight = torch.full((2, 1, 1, 1, 1), 0.6, dtype=torch.float64)
+    ops = Ops(soft=True, temperature=0.05)
+    inputs = (unoccluded, lo, hi, weight)
+    want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
+    got, got_grads = _grads(sector_union, inputs, ops, centres)
+    assert torch.equal(got, want)
+    for g, w in zip(got_grads, want_grads):
+        assert g.shape == w.shape and float(w.abs().max()) > 0
+        torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+
+
+def test_gradcheck_soft_in_blocks_of_one_pixel(monkeypatch):
+    """Finite differences through the blocked path with a block per pixel (each block's
+    temporaries reused by the next)."""
+    monkeypatch.setattr(sector_union_module, "BLOCK_ELEMENTS", 1)
+    unoccluded, lo, hi, weight, centres = _case(c=2, b=1, t=3, k=4, h=2, w=2)
+    ops = Ops(soft=True, temperature=0.1)
+
+    def fn(u, a, z, wt):
+        return sector_union(u, a, z, wt, centres, ops, SCALE)
+
+    inputs = tuple(x.clone().requires_grad_() for x in (unoccluded, lo, hi, weight))
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-8, rtol=1e-6)
+
+
+def test_runs_in_blocks_only_for_the_plain_soft_window():
+    tau = torch.tensor(0.05, requires_grad=True)
+    assert runs_in_blocks(Ops(soft=True, temperature=0.05))
+    assert not runs_in_blocks(Ops(soft=True, temperature=0.05, straight_through=True))
+    assert not runs_in_blocks(Ops(soft=True, temperature=tau))
+    assert not runs_in_blocks(Ops(soft=False))

@@ -81,7 +81,7 @@ from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
-from .sector_union import sector_union, sector_union_graph
+from .sector_union import runs_in_blocks, sector_union, sector_union_graph
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import Slice, slices
 from .taps import slice_taps, step_jitter, tap_image, tap_source
@@ -135,14 +135,23 @@ def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
     return not ops.soft and is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
 
 
-def _per_pixel(settings: BitmaskSettings, bits: bool) -> int:
-    """Tensors of a tap candidate's size held per tap candidate (the sectors' coverage, or
-    with ``bits`` the int64 bounds and words, each two floats' size; a thickness map adds
-    its read and the tap's thickness): chunk sizing, and so the bands' and chunks' sizes
-    on which float32 rounding depends. The backward of
-    :func:`~ssao_torch.methods.sector_union.sector_union` holds about three times the
-    coverage of one chunk (see that module)."""
-    return (28 if bits else 2 * settings.sectors + 16) + 2 * is_map(settings.thickness)
+def _per_pixel(settings: BitmaskSettings, ops: Ops, bits: bool) -> int:
+    """Tensors of a tap candidate's size held per tap candidate (the taps' ranges and
+    weights; the sectors' coverage where it is made per chunk, or with ``bits`` the int64
+    bounds and words, each two floats' size; a thickness map adds its read and the tap's
+    thickness): chunk sizing, and so the bands' and chunks' sizes on which float32
+    rounding depends. Where :func:`~ssao_torch.methods.sector_union.sector_union` runs in
+    blocks of pixels (:func:`~ssao_torch.methods.sector_union.runs_in_blocks`: the soft
+    mode, eager) the coverage is not of the chunk's size: its few blocks' temporaries are
+    bounded by :data:`~ssao_torch.methods.sector_union.BLOCK_ELEMENTS`, and the bands are
+    sized by the taps alone (larger bands, fewer eager ops)."""
+    if bits:
+        held = 28
+    elif not get_compile() and runs_in_blocks(ops):
+        held = 16
+    else:
+        held = 2 * settings.sectors + 16
+    return held + 2 * is_map(settings.thickness)
 
 
 #: Tensors of a tap candidate's size that autograd keeps per tap candidate, eager: its
@@ -175,7 +184,7 @@ def _tap_ranges(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Op
     thickness = None if per_tap else settings.thickness * r  # (B, 1, 1, 1) scene units of z
     start = sl.normal_angle - 0.5 * math.pi  # (B, 1, h, W): the hemisphere's edge on the negative side
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
-                           per_pixel=_per_pixel(settings, bits)):
+                           per_pixel=_per_pixel(settings, ops, bits)):
         # The occluder's part inside the ball; the nearest point decides whether it
         # reaches into the ball at all, and its falloff.
         occluder_depth = taps.extra[:, :, :, 0] * r if per_tap else thickness  # (C, B, T, h, W) z
@@ -303,6 +312,6 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     bits = usable if bits is None else bits
     image = tap_source(image, radius, settings.sampling)  # or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
-                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, bits),
+                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, ops, bits),
                       tensors=setting_tensors(settings), kept=None if get_compile() else _KEPT_PER_PIXEL,
                       release_heap=True)

@@ -27,20 +27,26 @@ s2) / tau`` and ``dw/dtau = -(z1 s1 (1 - s1) s2 + z2 s1 s2 (1 - s2)) / tau`` wit
 the sigmoids' arguments. Straight-through mode has the hard values and these gradients;
 hard mode has no gradient through the window (only through ``weight``).
 
-Memory: the forward holds one chunk's coverage at a time, as the autograd form does; the
-backward holds about three times that (the two sigmoids, the coverage and its gradient;
-in soft mode the two sigmoids and the product of the windows) for one chunk at a time,
-and nothing per sector outlives the call.
+Memory and time: in soft mode (:func:`runs_in_blocks`) the forward and the backward run
+over blocks of the chunk's pixels, each block's sector-sized temporaries (two in the
+forward; the two sigmoids, the windows and the taps' factors in the backward) reused from
+block to block and bounded by :data:`BLOCK_ELEMENTS`: a dozen passes over cache-resident
+memory instead of over freshly allocated tensors of the whole chunk, and a chunk of taps
+no longer needs to fit its ``K``-wide coverage in the memory budget. The other modes hold
+one chunk's coverage at a time in the forward, as the autograd form does, and about three
+times that in the backward. Nothing per sector outlives the call.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import Tensor
 
 from ..ops import Ops
 
-__all__ = ["sector_union", "sector_union_graph"]
+__all__ = ["BLOCK_ELEMENTS", "runs_in_blocks", "sector_union", "sector_union_graph"]
 
 
 def sector_union_graph(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor, ops: Ops,
@@ -97,29 +103,138 @@ def _chain_grads(start: Tensor, factors: list[Tensor], grad: Tensor) -> tuple[Te
 
 
 def _union_in_place(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor, ops: Ops,
-                    scale: float) -> Tensor:
-    """:func:`sector_union_graph` without autograd: the same operations in the same order
-    (so bit-identical values), written in place into two ``(C, B, T, K, h, W)`` temporaries
-    where the autograd form makes about ten. Besides time, this spares the C heap: a
-    chunk's coverage is a few MiB, a size glibc's malloc serves from its heap once its
-    dynamic ``mmap`` threshold has risen, and ten such temporaries per chunk, freed between
-    the small tensors that the backward pass keeps, leave holes that the process's resident
-    memory keeps too. Soft mode only (the other modes take :func:`sector_union_graph`)."""
-    lo_k, hi_k, weight_k = lo.unsqueeze(3), hi.unsqueeze(3), weight.unsqueeze(3)  # (C, B, T, 1, h, W)
+                    scale: float, scratch: _Scratch) -> Tensor:
+    """:func:`sector_union_graph` without autograd for one block of pixels (:func:`_in_blocks`):
+    the same operations in the same order (so bit-identical values), written in place into
+    two of ``scratch``'s ``(C, B, T, K, P)`` temporaries where the autograd form makes about
+    ten. Soft mode only (the other modes take :func:`sector_union_graph`).
+
+    Args:
+        unoccluded: ``(B, K, P)``; lo, hi, weight: ``(C, B, T, P)``; centres: ``(K, 1)``;
+        ops, scale: :func:`sector_union`'s; scratch: the call's temporaries.
+
+    Returns:
+        ``(B, K, P)``.
+    """
+    lo_k, hi_k, weight_k = lo.unsqueeze(3), hi.unsqueeze(3), weight.unsqueeze(3)  # (C, B, T, 1, P)
     tau = ops.temperature * scale
-    cover = torch.sub(centres, lo_k).div_(tau).sigmoid_()  # (C, B, T, K, h, W): the window's rising side
-    cover.mul_(torch.sub(hi_k, centres).div_(tau).sigmoid_()).mul_(weight_k)  # times the falling side and weight
+    x = scratch.centres(centres, lo.shape[-1])  # (K, P)
+    shape = (*lo.shape[:3], *x.shape)  # (C, B, T, K, P)
+    cover = torch.sub(x, lo_k, out=scratch.get("rise", shape, lo)).div_(tau).sigmoid_()  # the window's rising side
+    fall = torch.sub(hi_k, x, out=scratch.get("fall", shape, lo)).div_(tau).sigmoid_()
+    cover.mul_(fall).mul_(weight_k)  # times the falling side and weight
     hidden_by_tap = cover[0]
     for c in range(1, cover.shape[0]):
-        hidden_by_tap.mul_(cover[c])  # (B, T, K, h, W)
+        hidden_by_tap.mul_(cover[c])  # (B, T, K, P)
     kept = hidden_by_tap.neg_().add_(1.0)  # 1 - hidden, per tap
     for t in range(kept.shape[1]):
         unoccluded = unoccluded * kept[:, t] if t == 0 else unoccluded.mul_(kept[:, t])
     return unoccluded
 
 
+class _Scratch:
+    """The temporaries of one call's blocks (:func:`_in_blocks`), allocated by the first
+    block and reused by the others: each pass writes into memory that is already mapped
+    and in cache (a fresh tensor of a block's size is served by the C heap, which may
+    have to map and fault it in again), and the centres expanded along the pixels, so
+    that the broadcast subtractions run along contiguous pixels on both sides."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[str, Tensor] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], like: Tensor) -> Tensor:
+        """A tensor of ``shape`` (uninitialised), ``like``'s dtype and device, in buffer ``name``."""
+        count = math.prod(shape)
+        buffer = self._buffers.get(name)
+        if buffer is None or buffer.numel() < count:
+            buffer = self._buffers[name] = torch.empty(count, dtype=like.dtype, device=like.device)
+        return buffer[:count].view(shape)
+
+    def centres(self, centres: Tensor, pixels: int) -> Tensor:
+        """``centres`` (``(K, 1)``) expanded to ``(K, pixels)``, contiguous."""
+        full = self._buffers.get("centres")
+        if full is None or full.shape[1] < pixels:
+            full = self._buffers["centres"] = centres.expand(centres.shape[0], pixels).contiguous()
+        return full[:, :pixels]
+
+
+#: Pixels per block of the soft mode's sector-sized work are chosen so that one ``(C, B, T,
+#: K, pixels)`` temporary holds about this many elements (``2**18``: 1 MiB of float32, within
+#: a core's L2 cache): the forward's and backward's dozen passes over the taps' coverage then
+#: reuse a few cache-resident temporaries of the C heap instead of streaming (and, for the
+#: large chunks that autograd's memory budget allows, mapping and faulting in) tensors of
+#: the whole chunk. Elementwise work per pixel, so the values do not depend on it.
+BLOCK_ELEMENTS = 2**18
+
+
+def runs_in_blocks(ops: Ops) -> bool:
+    """Whether :func:`sector_union` runs its forward and backward over blocks of pixels
+    (:data:`BLOCK_ELEMENTS`) for ``ops``: the soft window without straight-through and
+    without a temperature that requires grad (the other cases take the autograd form's
+    operations over the whole chunk)."""
+    tau = ops.temperature
+    return ops.soft and not ops.straight_through and not (isinstance(tau, Tensor) and tau.requires_grad)
+
+
+def _blocks(lo: Tensor, k_count: int) -> tuple[tuple[int, ...], list[slice]]:
+    """The taps' broadcast shape without its pixels, ``(C, B, T)``, and the slices of the
+    flattened pixels ``h W`` into blocks of :data:`BLOCK_ELEMENTS` sector-sized elements
+    (at least one pixel each)."""
+    lead, pixels = tuple(lo.shape[:3]), lo.shape[3] * lo.shape[4]
+    per_pixel = max(1, lead[0] * lead[1] * lead[2] * k_count)
+    step = max(1, BLOCK_ELEMENTS // per_pixel)
+    return lead, [slice(i, min(i + step, pixels)) for i in range(0, pixels, step)]
+
+
+def _flat(x: Tensor, lead: tuple[int, ...], h: int, w: int) -> Tensor:
+    """``x`` (broadcastable to ``(*lead, h, w)``) as ``(*lead, h w)``, a view where it can be."""
+    return x.expand(*lead, h, w).reshape(*lead, h * w)
+
+
+def _in_blocks(fn, unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor, ops: Ops,
+               scale: float) -> Tensor:
+    """``fn(unoccluded, lo, hi, weight, centres, ops, scale)`` (:func:`_union_in_place`) run
+    over blocks of pixels (:data:`BLOCK_ELEMENTS`), written into one ``(B, K, h, W)`` result:
+    the same values, elementwise per pixel."""
+    shape = torch.broadcast_shapes(lo.shape, hi.shape, weight.shape)
+    b, k_count, h, w = unoccluded.shape
+    lead, blocks = _blocks(lo.expand(shape), k_count)
+    lo_f, hi_f, weight_f = (_flat(x, lead, h, w) for x in (lo, hi, weight))  # (C, B, T, h W)
+    unoccluded_f = unoccluded.reshape(b, k_count, h * w)  # (B, K, h W)
+    out = torch.empty(unoccluded_f.shape, dtype=torch.result_type(unoccluded, lo), device=lo.device)
+    scratch = _Scratch()
+    for sl in blocks:
+        out[..., sl] = fn(unoccluded_f[..., sl], lo_f[..., sl], hi_f[..., sl], weight_f[..., sl],
+                          centres.view(-1, 1), ops, scale, scratch)
+    return out.view(b, k_count, h, w)
+
+
+def _soft_backward_in_blocks(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor,
+                             tau: Tensor | float, grad: Tensor, want: tuple[bool, ...]) -> tuple[Tensor | None, ...]:
+    """:func:`_soft_backward` over blocks of pixels (:data:`BLOCK_ELEMENTS`): the same
+    arguments and results, each block's gradients written into the whole's."""
+    shape = torch.broadcast_shapes(lo.shape, hi.shape, weight.shape)
+    b, k_count, h, w = grad.shape
+    lead, blocks = _blocks(lo.expand(shape), k_count)
+    lo_f, hi_f, weight_f = (_flat(x, lead, h, w) for x in (lo, hi, weight))  # (C, B, T, h W)
+    unoccluded_f, grad_f = unoccluded.reshape(b, k_count, h * w), grad.reshape(b, k_count, h * w)
+    outs = [torch.empty(like.shape, dtype=grad.dtype, device=grad.device) if wanted else None
+            for like, wanted in zip((unoccluded_f, lo_f, hi_f, weight_f), want)]
+    scratch = _Scratch()
+    for sl in blocks:
+        parts = _soft_backward(unoccluded_f[..., sl], lo_f[..., sl], hi_f[..., sl], weight_f[..., sl],
+                               centres.view(-1, 1), tau, grad_f[..., sl], want, scratch)
+        for out, part in zip(outs, parts):
+            if out is not None:
+                out[..., sl] = part
+    full = (unoccluded.shape, shape, shape, shape)
+    grads = [None if out is None else out.view(*full_shape[:-2], h, w) for out, full_shape in zip(outs, full)]
+    return (grads[0] if want[0] else None, _fit(grads[1], lo), _fit(grads[2], hi), _fit(grads[3], weight))
+
+
 def _soft_backward(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor,
-                   tau: Tensor | float, grad: Tensor, want: tuple[bool, ...]) -> tuple[Tensor | None, ...]:
+                   tau: Tensor | float, grad: Tensor, want: tuple[bool, ...],
+                   scratch: _Scratch) -> tuple[Tensor | None, ...]:
     """The soft window's backward pass (no straight-through, no temperature gradient) in
     about half the sector-sized passes of the general one, the products' derivatives
     gathered per tap before the sums over sectors.
@@ -130,22 +245,29 @@ def _soft_backward(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, c
     window's derivatives of the module). No factor is divided out, so a saturated window
     or a weight 0 gives exact gradients.
 
-    Args:
-        unoccluded, lo, hi, weight, centres: :func:`sector_union`'s (shapes there);
-        tau: the window's temperature times its scale; grad: ``(B, K, h, W)`` the
-        result's gradient; want: which of ``(unoccluded, lo, hi, weight)`` need one.
+    Args (one block of pixels, :func:`_soft_backward_in_blocks`):
+        unoccluded: ``(B, K, P)``; lo, hi, weight: ``(C, B, T, P)``; centres: ``(K, 1)``;
+        tau: the window's temperature times its scale; grad: ``(B, K, P)`` the result's
+        gradient; want: which of ``(unoccluded, lo, hi, weight)`` need one; scratch: the
+        call's temporaries (:class:`_Scratch`).
 
     Returns:
         The gradients of ``(unoccluded, lo, hi, weight)``, each of its input's shape or None.
     """
-    lo_k, hi_k, weight_k = lo.unsqueeze(3), hi.unsqueeze(3), weight.unsqueeze(3)  # (C, B, T, 1, h, W)
-    # (C, B, T, K, h, W): the window's rising and falling sides, rounded as the forward's
-    s1 = torch.sub(centres, lo_k).div_(tau).sigmoid_()
-    s2 = torch.sub(hi_k, centres).div_(tau).sigmoid_()
-    hidden = _product(list((s1 * s2).unbind(0)), like=s1[0])  # (B, T, K, h, W): W, the candidates' windows' product
-    weights = list(weight_k.unbind(0))  # (B, T, 1, h, W) each
-    weight_all = _product(weights, like=weights[0])  # (B, T, 1, h, W)
-    kept = torch.addcmul(hidden.new_ones(()), hidden, weight_all, value=-1.0).unbind(1)  # (B, K, h, W) per tap: 1 - H
+    lo_k, hi_k, weight_k = lo.unsqueeze(3), hi.unsqueeze(3), weight.unsqueeze(3)  # (C, B, T, 1, P)
+    x = scratch.centres(centres, lo.shape[-1])  # (K, P)
+    shape = (*lo.shape[:3], *x.shape)  # (C, B, T, K, P)
+    # the window's rising and falling sides, rounded as the forward's
+    s1 = torch.sub(x, lo_k, out=scratch.get("rise", shape, lo)).div_(tau).sigmoid_()
+    s2 = torch.sub(hi_k, x, out=scratch.get("fall", shape, lo)).div_(tau).sigmoid_()
+    windows = torch.mul(s1, s2, out=scratch.get("window", shape, lo))
+    hidden = windows[0]  # (B, T, K, P): W, the candidates' windows' product (in place)
+    for c in range(1, windows.shape[0]):
+        hidden.mul_(windows[c])
+    weights = list(weight_k.unbind(0))  # (B, T, 1, P) each
+    weight_all = _product(weights, like=weights[0])  # (B, T, 1, P)
+    kept = torch.addcmul(hidden.new_ones(()), hidden, weight_all, value=-1.0,
+                         out=scratch.get("kept", hidden.shape, lo)).unbind(1)  # (B, K, P) per tap: 1 - H
     prefixes = [unoccluded]  # the mask before each tap, as the forward multiplied it
     for factor in kept[:-1]:
         prefixes.append(prefixes[-1] * factor)
@@ -192,7 +314,7 @@ class _SectorUnion(torch.autograd.Function):
         ctx.save_for_backward(unoccluded, lo, hi, weight, temperature)
         ctx.centres, ctx.ops, ctx.scale = centres, ops, scale
         if ops.soft and not ops.straight_through and lo.shape[2] > 0:
-            return _union_in_place(unoccluded, lo, hi, weight, centres, ops, scale)
+            return _in_blocks(_union_in_place, unoccluded, lo, hi, weight, centres, ops, scale)
         return sector_union_graph(unoccluded, lo, hi, weight, centres, ops, scale)
 
     @staticmethod
@@ -201,7 +323,7 @@ class _SectorUnion(torch.autograd.Function):
         ops, x, scale = ctx.ops, ctx.centres, ctx.scale
         want = ctx.needs_input_grad
         if ops.soft and not ops.straight_through and not want[4] and lo.shape[2] > 0:
-            grads = _soft_backward(unoccluded, lo, hi, weight, x, ops.temperature * scale, grad, want[:4])
+            grads = _soft_backward_in_blocks(unoccluded, lo, hi, weight, x, ops.temperature * scale, grad, want[:4])
             return (*grads, None, None, None, None)
         soft_grad = ops.soft and (want[1] or want[2] or want[4])
         lo_k, hi_k = lo.unsqueeze(3), hi.unsqueeze(3)  # (C, B, T, 1, h, W)
