@@ -84,13 +84,16 @@ def test_gradcheck_with_temperature():
 def test_single_candidate_and_broadcast_weight():
     unoccluded, lo, hi, _, centres = _case(c=1)
     weight = torch.full((1, 1, 1, 1, 1), 0.7, dtype=torch.float64)  # broadcast over taps and pixels
-    ops = Ops(soft=True, temperature=0.05)
-    inputs = (unoccluded, lo, hi, weight)
+    _assert_like_graph((unoccluded, lo, hi, weight), Ops(soft=True, temperature=0.05), centres)
+
+
+def _assert_like_graph(inputs, ops, centres):
+    """sector_union's values bit-identical to the autograd form's, its gradients equal (float64)."""
     want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
     got, got_grads = _grads(sector_union, inputs, ops, centres)
     assert torch.equal(got, want)
     for g, w in zip(got_grads, want_grads):
-        assert g.shape == w.shape
+        assert g.shape == w.shape and float(w.abs().max()) > 0
         torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
 
 
@@ -137,14 +140,7 @@ def test_blocks_of_pixels_change_nothing(monkeypatch, block, weight_shape):
     unoccluded, lo, hi, weight, centres = _case(dtype=torch.float64, h=3, w=5)
     if weight_shape == "broadcast":
         weight = torch.full((2, 1, 1, 1, 1), 0.6, dtype=torch.float64)
-    ops = Ops(soft=True, temperature=0.05)
-    inputs = (unoccluded, lo, hi, weight)
-    want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
-    got, got_grads = _grads(sector_union, inputs, ops, centres)
-    assert torch.equal(got, want)
-    for g, w in zip(got_grads, want_grads):
-        assert g.shape == w.shape and float(w.abs().max()) > 0
-        torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+    _assert_like_graph((unoccluded, lo, hi, weight), Ops(soft=True, temperature=0.05), centres)
 
 
 def test_gradcheck_soft_in_blocks_of_one_pixel(monkeypatch):
