@@ -159,12 +159,13 @@ class _Scratch:
 
 
 #: Pixels per block of the soft mode's sector-sized work are chosen so that one ``(C, B, T,
-#: K, pixels)`` temporary holds about this many elements (``2**18``: 1 MiB of float32, within
-#: a core's L2 cache): the forward's and backward's dozen passes over the taps' coverage then
-#: reuse a few cache-resident temporaries of the C heap instead of streaming (and, for the
-#: large chunks that autograd's memory budget allows, mapping and faulting in) tensors of
-#: the whole chunk. Elementwise work per pixel, so the values do not depend on it.
-BLOCK_ELEMENTS = 2**18
+#: K, pixels)`` temporary holds about this many elements (``2**19``: 2 MiB of float32; the
+#: four temporaries of the backward stay within the last-level cache): the forward's and
+#: backward's dozen passes over the taps' coverage then reuse a few cache-resident
+#: temporaries instead of streaming (and mapping and faulting in) fresh tensors of the whole
+#: chunk, while a block stays large enough that its few dozen eager ops cost little
+#: dispatch. Elementwise work per pixel, so the values do not depend on it.
+BLOCK_ELEMENTS = 2**19
 
 
 def runs_in_blocks(ops: Ops) -> bool:
