@@ -156,9 +156,9 @@ def _per_pixel(settings: BitmaskSettings, ops: Ops, bits: bool) -> int:
 
 #: Bytes of one band of rows (the estimate of :func:`~ssao_torch.methods.bands.band_bytes`)
 #: where autograd records the soft mode (``32 * 2**20``, twice an unrecorded band's
-#: :data:`~ssao_torch.sampling.FAST_CHUNK_BYTES`): each of a band's few hundred eager ops per
-#: slice runs recorded, again in the checkpoint's recomputation and once more differentiated,
-#: so its dispatch, not its memory traffic, dominates small bands; the peak memory it gives
+#: :data:`~ssao_torch.sampling.FAST_CHUNK_BYTES`): each of a band's eager ops per slice runs
+#: recorded, again in the checkpoint's recomputation and once more differentiated, so its
+#: dispatch, not its memory traffic, dominates small bands; the peak memory it gives
 #: is row 6 of docs/BENCHMARKS.md (``python -m benchmarks.probe --backward``).
 _RECORDED_BAND_BYTES = 32 * 2**20
 
