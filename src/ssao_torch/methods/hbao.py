@@ -52,6 +52,9 @@ Which quantity it estimates, and departures, each with its reason:
 Soft mode: the running horizon is ``ops.minimum`` of angles (a log-sum-exp), the bias and
 attenuation clamps are ``ops`` clamps; the temperature is in radians for the horizon form and
 in units of the elevation sine for the per-sample form (both dimensionless); default 0.005.
+Under autograd the horizon form's search over each chunk of taps is one
+:func:`~ssao_torch.methods.hbao_sides.horizon_sides`: the same values, and a backward pass
+that recomputes the search instead of keeping its graph (docs/BENCHMARKS.md, row 6).
 """
 
 from __future__ import annotations
@@ -74,8 +77,8 @@ from .depth_mip import MipSettings
 from .screen_taps import on_screen
 from .shaping import safe_power
 from .bands import over_bands, over_slice, slice_indices
-from .slice_integrals import arc_integral, horizon_angle
-from .slices import Slice, SliceSampling, projections, slices
+from .hbao_sides import horizon_sides
+from .slices import Slice, SliceSampling, slices
 from .taps import slice_taps, step_jitter, tap_image, tap_source
 
 __all__ = ["HBAOSettings", "hbao_visibility", "FORMS", "WEIGHTINGS"]
@@ -163,36 +166,14 @@ def _horizon_slice(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Op
     ``image``: :func:`tap_image` of the frame, ``jitter``: :func:`step_jitter` of the slice's rows."""
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     cosine = settings.weighting == "cosine"
-    signs = (1.0, -1.0)
-    n_sides = {sign: sign * sl.normal_angle for sign in signs}  # (B, 1, h, W): this side positive
-    tangents = {sign: n_sides[sign] + 0.5 * math.pi for sign in signs}  # angle of the tangent plane from v
-    horizons = {sign: tangents[sign] - settings.bias for sign in signs}  # (B, 1, h, W): paper's angle bias
-    occ = {sign: torch.zeros_like(sl.normal_angle) for sign in signs}
+    # (B, 1, h, W) each: the tangent plane's angle from v on each side, raised by the paper's angle bias
+    horizons = tuple((sign * sl.normal_angle + 0.5 * math.pi) - settings.bias for sign in (1.0, -1.0))
+    occ = (torch.zeros_like(sl.normal_angle), torch.zeros_like(sl.normal_angle))
     for taps in slice_taps(frame, sl, s, radius, sampling, ops, image, jitter):
-        k = taps.half
-        along_d, along_v = projections(taps.parts, sl)  # (C, B, T, h, W): the candidates
-        for sign in signs:
-            part = slice(0, k) if sign > 0 else slice(k, 2 * k)
-            tangent, n_side = tangents[sign], n_sides[sign]
-            # (C, B, k, h, W): unsigned angle from v, in [0, pi]
-            theta = horizon_angle(along_d[:, :, part], along_v[:, :, part], 1.0)
-            # An off-screen or background candidate is pulled down to the tangent (no
-            # occlusion); of the candidates the one that occludes less is taken, as
-            # "gtao" does.
-            theta = ops.maximum(tangent + taps.weight[:, :, part] * (theta - tangent), dim=0)  # (B, k, h, W)
-            dist2 = taps.dist2[:, :, part]  # (C, B, k, h, W)
-            atten = ops.minimum(ops.clamp((1.0 - dist2 / (r * r)) / settings.falloff, 0.0, 1.0), dim=0)
-            # The running horizon before and after each step (the paper's loop over
-            # steps, as one running minimum); a step adds W(r) (g(before) - g(after)).
-            running = ops.cummin(torch.cat((horizons[sign], theta), dim=1), dim=1)  # (B, k + 1, h, W)
-            before, after = running[:, :-1], running[:, 1:]
-            if cosine:
-                gain = arc_integral(before, n_side) - arc_integral(after, n_side)
-            else:
-                gain = torch.cos(after) - torch.cos(before)
-            occ[sign] = occ[sign] + (atten * gain).sum(dim=1, keepdim=True)
-            horizons[sign] = running[:, -1:]
-    return tuple(2.0 * sl.normal_length * occ[sign] if cosine else occ[sign] for sign in signs)
+        gains, horizons = horizon_sides(taps.parts, taps.weight, sl.direction, sl.view, sl.normal_angle, horizons,
+                                        r, settings.falloff, cosine, ops)
+        occ = tuple(total + gain for total, gain in zip(occ, gains))
+    return tuple(2.0 * sl.normal_length * total if cosine else total for total in occ)
 
 
 def _horizon_band(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops, sampling: SliceSampling,

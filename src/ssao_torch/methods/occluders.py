@@ -84,11 +84,11 @@ def occluder_in_ball(sl: Slice, taps: SliceTaps, radius: Tensor, ops: Ops,
         end_t = _smooth_min(length, end_t, ops, r)  # min(length, exit)
         near_t = _smooth_min(length, near_t, ops, r)
     begin_t = _smooth_min(end_t, ops.relu(-along - root, scale=r), ops, r)  # max(0, entry), <= end
-    delta_d, delta_v = projections(taps.parts, sl)  # (C, B, T, H, W)
+    delta_d, delta_v = projections(taps.parts, sl.direction, sl.view)  # (C, B, T, H, W)
     if taps.rays is None:  # orthographic: the ray is +z
         ray_d, ray_v = sl.direction[:, 2:3], sl.view[:, 2:3]  # (B, 1, H, W)
     else:
-        ray_d, ray_v = projections(taps.ray, sl)  # (B, T, H, W)
+        ray_d, ray_v = projections(taps.ray, sl.direction, sl.view)  # (B, T, H, W)
     return OccluderSpan(
         front_d=torch.addcmul(delta_d, begin_t, ray_d), front_v=torch.addcmul(delta_v, begin_t, ray_v),
         back_d=torch.addcmul(delta_d, end_t, ray_d), back_v=torch.addcmul(delta_v, end_t, ray_v),

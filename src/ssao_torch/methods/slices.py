@@ -243,17 +243,17 @@ def slices(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops,
                        normal_length=length, rays=(rx, ry))
 
 
-def projections(parts, sl: Slice) -> tuple[Tensor, Tensor]:
+def projections(parts, d: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
     """``x . d`` and ``x . v`` of view-space vectors ``x`` given by components.
 
     Args:
-        parts: ``(x, y, z)``, tensors ``(..., B, T, H, W)``; sl: the slice.
+        parts: ``(x, y, z)``, tensors ``(..., B, T, H, W)``; d, v: ``(B, 3, H, W)`` a
+            slice's :attr:`Slice.direction` and :attr:`Slice.view`.
 
     Returns:
         ``(..., B, T, H, W)`` each.
     """
     x, y, z = parts
-    d, v = sl.direction, sl.view  # (B, 3, H, W)
     along_d = torch.addcmul(torch.addcmul(x * d[:, 0:1], y, d[:, 1:2]), z, d[:, 2:3])
     along_v = torch.addcmul(torch.addcmul(x * v[:, 0:1], y, v[:, 1:2]), z, v[:, 2:3])
     return along_d, along_v

@@ -74,7 +74,6 @@ class SliceTaps:
     Attributes:
         parts: ``(dx, dy, dz)``, each ``(C, B, T, H, W)``: the view-space offset from the
             point to each candidate's surface point, by components.
-        dist2: ``(C, B, T, H, W)`` its squared length (> 0).
         terms: the factors of the taps' weight, ``(a, b, scale)`` terms whose ``ops.step(a -
             b, scale)`` is 1 on screen and on a foreground pixel (:attr:`weight`).
         ops: the operator set the weight is made with.
@@ -87,11 +86,16 @@ class SliceTaps:
     """
 
     parts: tuple[Tensor, Tensor, Tensor]
-    dist2: Tensor
     terms: tuple[tuple[Tensor | float, Tensor | float, Tensor | float], ...]
     ops: Ops
     rays: tuple[Tensor, Tensor] | None
     extra: Tensor | None = None
+
+    @_cached
+    def dist2(self) -> Tensor:
+        """``(C, B, T, H, W)`` the offsets' squared length (> 0), computed on first use (a
+        method that differentiates it by hand never records it)."""
+        return squared_length(*self.parts)
 
     @_cached
     def weight(self) -> Tensor:
@@ -124,13 +128,13 @@ class SliceTaps:
     @property
     def half(self) -> int:
         """``k``: taps per side in this chunk."""
-        return self.dist2.shape[2] // 2
+        return self.parts[0].shape[2] // 2
 
     @property
     def side(self) -> Tensor:
         """``(1, T, 1, 1)``: +1 for the first ``k`` taps, -1 for the others."""
         k = self.half
-        return torch.cat((torch.ones(k), -torch.ones(k))).to(self.dist2).view(1, 2 * k, 1, 1)
+        return torch.cat((torch.ones(k), -torch.ones(k))).to(self.parts[0]).view(1, 2 * k, 1, 1)
 
 
 def _step_fractions(sampling: SliceSampling, s: int, steps: range, jitter: Tensor) -> Tensor:
@@ -274,12 +278,11 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
         else:
             dx, dy = torch.addcmul(neg_px, z, rx), torch.addcmul(neg_py, z, ry)  # (C, B, T, h, W)
         dz = z + neg_pz
-        dist2 = squared_length(dx, dy, dz)  # (C, B, T, h, W)
         # On screen: not beyond the outermost texel centres along the line (there the
         # clamped lookup reads the border's surface, off the slice).
         margin = (exits - reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) pixels
         terms = ((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0))  # on screen, on a foreground pixel
-        yield SliceTaps(parts=(dx, dy, dz), dist2=dist2, terms=terms, ops=ops,
+        yield SliceTaps(parts=(dx, dy, dz), terms=terms, ops=ops,
                         rays=None if frame.orthographic else (rx, ry), extra=extra)
 
 
