@@ -57,9 +57,10 @@ from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting
 from .common import DENOISE_RANGE
-from ..settings import setting_tensors
+from ..settings import is_plain, setting_tensors
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
+from .gtao_sides import candidates, dot_view, function_applies, horizon_cosines, running_max
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slices import Slice, slices
@@ -148,30 +149,6 @@ def _occluded_arcs(h_pos: Tensor, h_neg: Tensor, n: Tensor, sin_n: Tensor) -> Te
             + torch.cos(2.0 * h_pos - n) + torch.cos(2.0 * h_neg - n)) * 0.25
 
 
-def _candidates(x: Tensor, ops: Ops) -> Tensor:
-    """``(C, B, k, h, W)`` candidate cosines -> ``(B, k, h, W)``: the smallest (occluding least)."""
-    return x[0] if x.shape[0] == 1 else ops.minimum(x, dim=0)
-
-
-def _dot_view(parts: tuple[Tensor, Tensor, Tensor], view: tuple[Tensor, Tensor, Tensor]) -> Tensor:
-    """``offset . v``: ``(C, B, T, h, W)`` offsets by components and ``(B, 1, h, W)`` view
-    components; accumulated in place outside autograd (the same arithmetic)."""
-    (dx, dy, dz), (vx, vy, vz) = parts, view
-    out = dx * vx
-    if recorded(dy, dz, vy, vz, out):
-        return torch.addcmul(torch.addcmul(out, dy, vy), dz, vz)
-    return out.addcmul_(dy, vy).addcmul_(dz, vz)
-
-
-def _running_max(horizon: Tensor, taps: Tensor, ops: Ops) -> Tensor:
-    """``(B, 1, h, W)`` running horizon and ``(B, k, h, W)`` tap cosines -> the new running
-    horizon ``(B, 1, h, W)``: the maximum of all (smooth in soft mode). In hard mode the
-    maximum of the taps' maximum and the horizon, without joining them (the same value)."""
-    if not ops.soft:
-        return torch.maximum(horizon, taps.amax(dim=1, keepdim=True))
-    return ops.maximum(torch.cat((horizon, taps), dim=1), dim=1).unsqueeze(1)
-
-
 def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, bent: bool, image: Tensor,
                 jitter: Tensor, s: int | Tensor, sl: Slice) -> tuple[Tensor, Tensor | None]:
     """One slice's occluded arcs weighted by ``|pn|`` ``(B, 1, h, W)`` (and, if ``bent``, its
@@ -185,7 +162,14 @@ def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, 
     edge_pos, edge_neg = -sin_n, sin_n  # (B, 1, h, W)
     c_pos, c_neg = edge_pos, edge_neg
     vx, vy, vz = (c.unsqueeze(1) for c in sl.view.unbind(1))  # (B, 1, h, W) each
+    # The default taps in soft mode under autograd: the same search with a recomputing backward.
+    default_taps = not settings.solid_behind and is_plain(c, 0.0)
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter):
+        if default_taps and function_applies(ops, *taps.parts, taps.weight, sl.view, c_pos, c_neg, edge_pos, radius,
+                                             settings.falloff):
+            c_pos, c_neg = horizon_cosines(taps.parts, taps.weight, sl.view, (c_pos, c_neg), (edge_pos, edge_neg),
+                                           radius.view(-1, 1, 1, 1), settings.falloff, ops)
+            continue
         dx, dy, dz = taps.parts  # (C, B, T, h, W) each
         dist2 = taps.dist2
         if settings.solid_behind:
@@ -194,7 +178,7 @@ def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, 
             along, distance = span.front_v, span.near
             cosine = along * torch.rsqrt(span.front_dist2.clamp_min(1e-30))  # (C, B, T, h, W)
         else:
-            along = _dot_view(taps.parts, (vx, vy, vz))  # (C, B, T, h, W): offset . v
+            along = dot_view(taps.parts, (vx, vy, vz))  # (C, B, T, h, W): offset . v
             if isinstance(c, Tensor) or c != 0.0:
                 # |delta + c (delta . v) v|^2 = |delta|^2 + (2 c + c^2) (delta . v)^2
                 distance = torch.sqrt(dist2 + (2.0 * c + c * c) * along * along)
@@ -210,9 +194,9 @@ def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, 
         # indexing would each cost the backward pass a zeroed buffer of all the taps.
         edges = torch.stack((edge_pos, edge_neg), dim=1)  # (B, 2, 1, h, W)
         sides = torch.lerp(edges, cosine.unflatten(2, (2, k)), weight.unflatten(2, (2, k)))  # (C, B, 2, k, h, W)
-        pos, neg = _candidates(sides, ops).unbind(1)  # (B, k, h, W) each
+        pos, neg = candidates(sides, ops).unbind(1)  # (B, k, h, W) each
         # Algorithm 1, lines 17-27: the horizon closest to v on each side.
-        c_pos, c_neg = _running_max(c_pos, pos, ops), _running_max(c_neg, neg, ops)
+        c_pos, c_neg = running_max(c_pos, pos, ops), running_max(c_neg, neg, ops)
     # Back to angles, signed by side. The smooth maximum may pass 1: min(c, 1) = 1 - relu(1 - c)
     # keeps it below smoothly (exactly c in hard mode); the clamp only guards acos' domain.
     lim = 1.0 - 16.0 * torch.finfo(c_pos.dtype).eps
