@@ -160,12 +160,12 @@ def _soft_backward(parts, weight, view, horizons, edges, radius, falloff, tau, o
     v = [view[:, i:i + 1].unsqueeze(1) for i in range(3)]  # (B, 1, 1, h, W) each
     r = _per_side(radius)
     edge = torch.stack(edges, dim=1)  # (B, 2, 1, h, W)
-    # Recomputed forward (no graph):
+    # Recomputed forward (no graph), in place where nothing else reads the operand:
     along = torch.addcmul(torch.addcmul(px * v[0], py, v[1]), pz, v[2])  # (C, B, 2, k, h, W)
-    distance = torch.sqrt(squared_length(px, py, pz))
+    distance = squared_length(px, py, pz).sqrt_()
     cosine = along.div_(distance)
     if is_plain(falloff, 0.0):
-        fade = torch.sigmoid((r - distance) / (tau * r))  # the falloff step
+        fade = torch.sub(r, distance).div_(tau * r).sigmoid_()  # the falloff step
     else:
         f = _per_side(falloff)
         inside = 1.0 - distance / r
@@ -183,18 +183,19 @@ def _soft_backward(parts, weight, view, horizons, edges, radius, falloff, tau, o
     out = torch.stack(outputs, dim=1)  # (B, 2, 1, h, W)
     grad_out = torch.stack(grads, dim=1)
     grad_start = grad_out * ((torch.stack(horizons, dim=1) - out) / tau).exp_()  # (B, 2, 1, h, W)
-    grad_tap = ((tap - out) / tau).exp_().mul_(grad_out)  # (B, 2, k, h, W)
+    grad_tap = torch.sub(tap, out).div_(tau).exp_().mul_(grad_out)  # (B, 2, k, h, W)
+    del sides, tap
     grad_sides = grad_tap.unsqueeze(0) if share is None else share.mul_(grad_tap)  # (C, B, 2, k, h, W)
-    grad_edge = (grad_sides - grad_sides * w).sum(dim=(0, 3)).unsqueeze(2)  # (B, 2, 1, h, W)
-    grad_w = grad_sides * (cosine - edge)
-    grad_cosine = grad_sides.mul_(w)
-    del w, sides
+    grad_cosine = grad_sides * w
+    del w
+    grad_edge = (grad_sides.sum(dim=(0, 3)) - grad_cosine.sum(dim=(0, 3))).unsqueeze(2)  # (B, 2, 1, h, W)
+    grad_w = grad_sides.mul_(cosine - edge)
     grad_weight = grad_w * fade if want[3] else None
     grad_fade = grad_w.mul_(w_taps)
     # The falloff: d/d|delta| (and d/dR, d/dfalloff).
     grad_radius = grad_falloff = None
     if is_plain(falloff, 0.0):
-        grad_distance = grad_fade.mul_(fade.mul_(fade - 1.0)).div_(tau * r)  # s (1 - s) * -1 / (tau R)
+        grad_distance = grad_fade.mul_(fade * (fade - 1.0)).div_(tau * r)  # s (s - 1) / (tau R)
         if want[9]:
             grad_radius = _fit((grad_distance * distance).div_(-r), radius)
     else:
@@ -205,8 +206,8 @@ def _soft_backward(parts, weight, view, horizons, edges, radius, falloff, tau, o
         if want[9]:
             grad_radius = _fit(grad_inside * distance / (r * r), radius)
     # cos = along / |delta|, |delta| = sqrt(delta . delta):
-    grad_along = grad_cosine / distance
-    grad_distance = grad_distance.sub_(grad_along * cosine).div_(distance)  # d/d|delta| / |delta|
+    grad_along = grad_cosine.div_(distance)
+    grad_distance = grad_distance.addcmul_(grad_along, cosine, value=-1.0).div_(distance)  # d/d|delta| / |delta|
     grad_parts = []
     for i, p in enumerate((px, py, pz)):
         grad_parts.append(torch.addcmul(grad_along * v[i], grad_distance, p).flatten(2, 3) if want[i] else None)
