@@ -21,9 +21,12 @@ of the hard and straight-through modes, of a temperature that requires grad and 
 ``torch.compile`` (which fuses it). Its graph keeps about a dozen tensors of the taps' size
 per slice (atan2's and the soft clamps' inputs, the log-sum-exps, the arcs' arguments), the
 bulk of hbao's backward memory. :func:`horizon_sides` gives the same values with a
-:class:`torch.autograd.Function` that saves only the taps' offsets and weights and the
-slice's small tensors; its backward recomputes the chain once, without a graph, and
-differentiates it by hand, both sides at once.
+:class:`torch.autograd.Function` that saves only the taps' offsets and weights, the
+candidates' attenuation slopes, the taps' attenuations and the slice's small tensors; its
+backward recomputes the rest of the chain once, without a graph, and differentiates it by
+hand, both sides at once. The softmax weights of the soft maximum and minimum are formed as
+autograd forms them (from the log-sum-exp of the same operand, not from the rounded
+result), so that the gradients agree with the autograd chain's to float rounding.
 
 Derivatives of the soft forms (temperature ``tau``):
 
@@ -39,8 +42,8 @@ Derivatives of the soft forms (temperature ``tau``):
   ``dg/dn_s = (2 h cos n_s - sin n_s - sin(2 h - n_s)) / 4`` (cosine), ``g' = sin`` (uniform);
 * ``atan2(p, q)``: ``(q, -p) / (p^2 + q^2)``, as autograd's (``|delta . d|`` through ``sign``).
 
-Memory: the graph keeps four tensors of a chunk's taps (the three offset components and the
-weight) per chunk; the backward holds about a dozen of them for one chunk at a time.
+Memory: the graph keeps five tensors of a chunk's taps (the three offset components, the
+weight and the attenuation slope) and one of half that size per chunk; the backward holds about a dozen of them for one chunk at a time.
 ``python -m benchmarks.probe --method hbao --backward`` measures the peak (docs/BENCHMARKS.md,
 row 6).
 """
@@ -141,7 +144,7 @@ def horizon_sides(parts: tuple[Tensor, Tensor, Tensor], weight: Tensor, directio
 
 class _HorizonSides(torch.autograd.Function):
     """:func:`horizon_sides`: forward as :func:`horizon_sides_graph` without a graph, keeping
-    the taps' angles and attenuations and the candidates' attenuation slopes; backward by
+    the taps' attenuations and the candidates' attenuation slopes; backward by
     recomputation (see the module). Soft mode, a temperature without gradient."""
 
     @staticmethod
@@ -149,17 +152,17 @@ class _HorizonSides(torch.autograd.Function):
         sides = _sides((dx, dy, dz), weight, direction, view, normal_angle, (h_pos, h_neg), radius, falloff,
                        cosine, ops)
         tau = ops.temperature
-        theta = torch.stack([side[2] for side in sides], dim=1)  # (B, 2, k, h, W)
-        atten = torch.stack([side[3] for side in sides], dim=1)
-        # d atten / d ramp_c, (C, B, 2, k, h, W): the soft minimum's weight exp((atten - a_c) / tau)
-        # times the soft clamp's slope sigmoid(y / tau) - sigmoid((y - 1) / tau)
-        slope = torch.stack([side[5] for side in sides], dim=2)
-        slope = slope.neg_().add_(atten).div_(tau).exp_()
+        atten = torch.stack([side[3] for side in sides], dim=1)  # (B, 2, k, h, W)
+        # d atten / d ramp_c, (C, B, 2, k, h, W): the soft minimum's weight softmax(-a / tau)_c
+        # (as autograd forms it, from the log-sum-exp of the same operand) times the soft
+        # clamp's slope sigmoid(y / tau) - sigmoid((y - 1) / tau)
+        slope = torch.stack([side[5] for side in sides], dim=2).neg_().div_(tau)  # -a_c / tau
+        slope = slope.sub_(torch.logsumexp(slope, dim=0)).exp_()
         ramp = torch.stack([side[4] for side in sides], dim=2)
         slope.mul_(_softplus_slope(ramp / tau).sub_(_softplus_slope(ramp.sub_(1.0).div_(tau))))
         tensor_falloff = isinstance(falloff, Tensor)
-        ctx.save_for_backward(dx, dy, dz, weight, direction, view, normal_angle, h_pos, h_neg, radius, theta, atten,
-                              slope, *((falloff,) if tensor_falloff else ()))
+        ctx.save_for_backward(dx, dy, dz, weight, direction, view, normal_angle, h_pos, h_neg, radius, atten, slope,
+                              *((falloff,) if tensor_falloff else ()))
         ctx.falloff = None if tensor_falloff else falloff
         ctx.cosine, ctx.tau = cosine, tau
         (occ_pos, out_pos), (occ_neg, out_neg) = (side[:2] for side in sides)
@@ -167,11 +170,11 @@ class _HorizonSides(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_occ_pos, g_occ_neg, g_out_pos, g_out_neg):
-        (dx, dy, dz, weight, direction, view, normal_angle, h_pos, h_neg, radius, theta, atten, slope,
+        (dx, dy, dz, weight, direction, view, normal_angle, h_pos, h_neg, radius, atten, slope,
          *rest) = ctx.saved_tensors
         falloff = rest[0] if rest else ctx.falloff
         grads = _soft_backward((dx, dy, dz), weight, direction, view, normal_angle, (h_pos, h_neg), radius, falloff,
-                               ctx.cosine, ctx.tau, (theta, atten, slope), (g_occ_pos, g_occ_neg),
+                               ctx.cosine, ctx.tau, (atten, slope), (g_occ_pos, g_occ_neg),
                                (g_out_pos, g_out_neg), ctx.needs_input_grad)
         return (*grads, None, None)
 
@@ -209,9 +212,9 @@ def _soft_backward(parts, weight, direction, view, normal_angle, horizons, radiu
     (three), ``weight``, ``direction``, ``view``, ``normal_angle``, the two ``horizons``,
     ``radius`` and ``falloff`` (None where ``want``, the Function's ``needs_input_grad``,
     is False), both sides at once: the taps split into ``(C, B, 2, k, h, W)`` by a view.
-    ``kept``: the forward's angles and attenuations ``(B, 2, k, h, W)`` and attenuation
-    slopes ``(C, B, 2, k, h, W)`` (:class:`_HorizonSides`)."""
-    theta, atten, slope = kept
+    ``kept``: the forward's attenuations ``(B, 2, k, h, W)`` and attenuation slopes
+    ``(C, B, 2, k, h, W)`` (:class:`_HorizonSides`)."""
+    atten, slope = kept
     k = weight.shape[2] // 2
     px, py, pz, w = (t.unflatten(2, (2, k)) for t in (*parts, weight))  # (C, B, 2, k, h, W)
     d = [direction[:, i:i + 1].unsqueeze(1) for i in range(3)]  # (B, 1, 1, h, W) each
@@ -220,6 +223,16 @@ def _soft_backward(parts, weight, direction, view, normal_angle, horizons, radiu
     n_side = signs * normal_angle.unsqueeze(1)  # (B, 2, 1, h, W)
     tangent = n_side + 0.5 * math.pi
     r, f = _per_side(radius), _per_side(falloff)
+    # The candidates' angles again, the taps' (their soft maximum) and its softmax weights,
+    # formed as the forward and autograd form them:
+    along_d = torch.addcmul(torch.addcmul(px * d[0], py, d[1]), pz, d[2])  # (C, B, 2, k, h, W)
+    along_v = torch.addcmul(torch.addcmul(px * v[0], py, v[1]), pz, v[2])
+    abs_d = along_d.abs()
+    diff = torch.atan2(abs_d, along_v).sub_(tangent)  # theta_c - t
+    scaled = (tangent + w * diff).div_(tau)  # x_c / tau
+    lse = torch.logsumexp(scaled, dim=0)  # (B, 2, k, h, W)
+    theta = tau * lse
+    share = scaled.sub_(lse).exp_()  # softmax(x / tau)_c
     # The running horizon R_0 .. R_k again (small tensors) and the arcs' slopes there:
     running = [torch.stack(horizons, dim=1)]  # (B, 2, 1, h, W) each
     for j in range(k):
@@ -252,13 +265,8 @@ def _soft_backward(parts, weight, direction, view, normal_angle, horizons, radiu
         grad_theta[:, :, j] = carry * take[:, :, j]
         carry = grad_run[:, :, j] + carry * keep[:, :, j]
     grad_h_pos, grad_h_neg = carry.unsqueeze(1).unbind(2)  # (B, 1, h, W) each: d/dR_0
-    # The candidates' angles again; the maximum over them (its softmax weights from the kept
-    # maximum), the pull to the tangent and atan2:
-    along_d = torch.addcmul(torch.addcmul(px * d[0], py, d[1]), pz, d[2])  # (C, B, 2, k, h, W)
-    along_v = torch.addcmul(torch.addcmul(px * v[0], py, v[1]), pz, v[2])
-    abs_d = along_d.abs()
-    diff = torch.atan2(abs_d, along_v).sub_(tangent)  # theta_c - t
-    grad_x = torch.addcmul(tangent - theta, w, diff).div_(tau).exp_().mul_(grad_theta)  # d/dx_c
+    # The maximum over candidates, the pull to the tangent and atan2:
+    grad_x = share.mul_(grad_theta)  # d/dx_c
     grad_w = grad_x * diff if want[3] else None
     del diff
     pulled = grad_x.mul_(w)  # d/dtheta_c
