@@ -47,7 +47,7 @@ from ssao_torch import METHODS, ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 
-from .recovery_behind import BEHIND_CONFIGS, BEHIND_RADII, RECIPE, RECIPE_SHAPES, behind_md, recipe_run
+from .recovery_behind import BEHIND_CONFIGS, BEHIND_RADII, CHOSEN, CHOSEN_TIMES, RECIPE_SHAPES, behind_md, recipe_run
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
 from .recovery_multi import CONFIGS, FIT_COLUMNS, fit_row, multi_md, multi_recover
@@ -107,6 +107,9 @@ class Plan:
     #: the methods of the behind section's recoveries (a configuration may name fewer)
     behind_methods: tuple[str, ...] = ("auerbach", "crytek", "hemisphere", "hbao", "sao", "gtao", "bitmask",
                                        "learned")
+    #: the methods whose behind rows are their recipe's alone (the chosen rows where the
+    #: recipe is the chosen configuration): each of their iterations costs seconds here
+    recipe_only: tuple[str, ...] = ("bitmask",)
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -283,20 +286,22 @@ def _behind(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
     """The behind section's rows (:mod:`benchmarks.recovery_behind`), appended to ``rows``.
 
     Every method runs the full iterations here, the slow ones too: the section measures the
-    recipe users get (60 iterations), which fewer iterations would understate."""
+    recipe users get (the recipe rows at each recipe's own iterations), which fewer iterations
+    would understate."""
     for method in (m for m in plan.behind_methods if m in plan.methods):
-        iters = plan.multi_iterations
-        runs = [(name, optimiser, stages, times, shapes, {})
+        runs = [(name, optimiser, stages, plan.multi_iterations * times, shapes, {})
                 for name, optimiser, stages, times, only, shapes in BEHIND_CONFIGS if only is None or method in only]
-        own = recipe_run(method)
-        if own is not None:
-            label = ", ".join(f"{k} {v:g}" for k, v in own[1].items())
-            runs.append((f"{RECIPE} ({label})", own[0], None, 2, RECIPE_SHAPES, own[1]))
-        for name, optimiser, stages, times, shapes, settings in runs:
+        own = recipe_run(method, plan.multi_iterations * CHOSEN_TIMES)
+        if own is not None:  # the recipe as it stands, its own iterations included
+            name, iterations, optimiser, settings = own
+            runs.append((name, optimiser, None, iterations, RECIPE_SHAPES, settings))
+        if method in plan.recipe_only:
+            runs = [run for run in runs if run[0] == (CHOSEN if own is None else own[0])]
+        for name, optimiser, stages, iters, shapes, settings in runs:
             for shape in (s for s in shapes if s in cases):
                 t = time.perf_counter()
-                r = multi_recover(cases[shape], method, BEHIND_RADII, iters * times, optimiser, stages, **settings)
-                rows["behind"].append((method, shape, name, iters * times, r))
+                r = multi_recover(cases[shape], method, BEHIND_RADII, iters, optimiser, stages, **settings)
+                rows["behind"].append((method, shape, name, iters, r))
                 _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} behind {r['behind']:.3f} "
                      f"[{time.perf_counter() - t:.0f} s]")
 
@@ -416,7 +421,7 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
     if rows["pinning_shares"] or rows["pinning"]:
         out += pinning_md(rows["pinning_shares"], rows["pinning"], _section)
     if rows["behind"]:
-        out += behind_md(rows["behind"], _section)
+        out += behind_md(rows["behind"], _section, tuple(m for m in plan.recipe_only if m in plan.methods))
     if rows["optimiser"]:
         out += _section("Optimiser choices",
                         "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "

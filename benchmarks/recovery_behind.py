@@ -25,12 +25,13 @@ without them (:data:`BEHIND_CONFIGS`):
 
 The chosen configuration without the penalty (:data:`PLAIN`) runs beside it on the ridge,
 the step and the contact, so that every shape shows the penalty's effect. Last, for the
-methods whose entry of :data:`ssao_torch.inverse.recipes.RECIPES` sets a soft temperature of
-its own (:func:`recipe_run`), the recipe on every shape that stands on the plane (the target
-rendered at the recipe's temperature too).
+methods whose entry of :data:`ssao_torch.inverse.recipes.RECIPES` differs from the chosen
+rows in any argument, its iteration count or a soft temperature of its own
+(:func:`recipe_run`), the recipe as it stands, its own iterations included, on every shape
+that stands on the plane (the target rendered at the recipe's settings too).
 
-``bitmask`` costs minutes per recovery here; the committed report leaves it out with
-``--methods``.
+Each of ``bitmask``'s iterations costs seconds here, so the full plan runs its recipe's rows
+alone (``Plan.recipe_only`` of :mod:`benchmarks.recovery`).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from ssao_torch.inverse.recipes import recipe
 
 from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
 
-__all__ = ["BEHIND_CONFIGS", "CHOSEN", "PLAIN", "RECIPE", "RECIPE_SHAPES", "recipe_run", "behind_md"]
+__all__ = ["BEHIND_CONFIGS", "CHOSEN", "CHOSEN_ARGUMENTS", "CHOSEN_TIMES", "PLAIN", "RECIPE", "RECIPE_SHAPES", "recipe_run", "behind_md"]
 
 #: the configuration that passes the bar on the most methods and shapes of the rows before it
 #: (twice the plan's iterations)
@@ -56,6 +57,9 @@ RECIPE_SHAPES = ("bump", "box", "ridge", "step", "contact")
 _MULTI = {"prior": "huber", "scale": 2, "lr": 0.01}
 _ONE = ((1.0, {}),)
 _LIGHT = {**_MULTI, "smoothness": 0.1}
+#: the :data:`CHOSEN` rows' ``recover_depth`` arguments, and their iteration multiplier
+CHOSEN_ARGUMENTS = {**_LIGHT, "behind": 3.0}
+CHOSEN_TIMES = 2
 #: the methods that read normals (those of the pinning section)
 _NORMALS = ("hemisphere", "hbao", "sao", "gtao", "bitmask", "learned")
 #: (name, recover_depth arguments, stages of :func:`benchmarks.recovery_multi.multi_recover`,
@@ -77,24 +81,32 @@ BEHIND_CONFIGS: tuple[tuple[str, dict[str, Any], tuple[tuple[float, dict[str, An
     ("three radii, huber, scale 2", _MULTI, _ONE, 1, ("gtao",), ("hole",)),
     ("behind 1", {**_MULTI, "behind": 1.0}, _ONE, 1, ("gtao",), ("hole",)),
     ("behind 3, smoothness 0.1", {**_LIGHT, "behind": 3.0}, _ONE, 1, _NORMALS, ("bump", "box")),
-    (CHOSEN, {**_LIGHT, "behind": 3.0}, _ONE, 2, None, ("bump", "box", "ridge", "step", "contact")),
-    (CHOSEN, {**_LIGHT, "behind": 3.0}, _ONE, 2, ("gtao",), ("hole",)),
-    (PLAIN, _LIGHT, _ONE, 2, None, ("ridge", "step", "contact")),
+    (CHOSEN, CHOSEN_ARGUMENTS, _ONE, CHOSEN_TIMES, None, ("bump", "box", "ridge", "step", "contact")),
+    (CHOSEN, CHOSEN_ARGUMENTS, _ONE, CHOSEN_TIMES, ("gtao",), ("hole",)),
+    (PLAIN, _LIGHT, _ONE, CHOSEN_TIMES, None, ("ridge", "step", "contact")),
 )
 #: the radii of every row
 BEHIND_RADII = (0.25, 0.5, 1.0)
 
 
-def recipe_run(method: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
-    """The recipe rows' ``multi_recover`` optimiser and method settings for ``method``, or
-    None where its recipe has no settings of its own (its rows would repeat the chosen ones)."""
-    chosen = recipe(method)
-    if not chosen.settings:
+def recipe_run(method: str, chosen_iterations: int) -> tuple[str, int, dict[str, Any], dict[str, Any]] | None:
+    """The recipe rows of ``method``: ``(label, iterations, optimiser, settings)`` for
+    :func:`benchmarks.recovery_multi.multi_recover`, all taken from
+    :func:`~ssao_torch.inverse.recipes.recipe`, or None where the recipe's arguments are
+    the :data:`CHOSEN` rows' (:data:`CHOSEN_ARGUMENTS` at ``chosen_iterations``): its rows
+    would repeat them. ``label`` is :data:`RECIPE` and the arguments that differ, e.g.
+    ``"the method's recipe (temperature 0.05)"``."""
+    mine = recipe(method)
+    run = mine.arguments()
+    chosen = {**CHOSEN_ARGUMENTS, "iterations": chosen_iterations}
+    if run == chosen:
         return None
-    run = chosen.arguments()
-    for key in ("iterations", *chosen.settings):
+    changed = ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}"
+                        for k, v in run.items() if chosen.get(k) != v)
+    iterations = run.pop("iterations")
+    for key in mine.settings:
         run.pop(key)
-    return run, dict(chosen.settings)
+    return f"{RECIPE} ({changed})", iterations, run, dict(mine.settings)
 
 
 #: the section's introduction above its table
@@ -103,14 +115,17 @@ INTRO = ("From half the shape, soft mode, `recover_depth` at radii (0.25, 0.5, 1
          "from the last one's depth (the target stays the image at the method's defaults; gtao's default "
          "temperature is 0.02). behind w: `behind=w`, the one-sided penalty on depth behind the start; smoothness s: "
          "`smoothness=s` (default 1); twice the iterations: 60 where the other rows run 30; the method's recipe: "
-         "`ssao_torch.inverse.recipes.recipe(method)` (the chosen configuration and 60 iterations, at the soft "
-         "temperature named, the target rendered at it too). "
+         "`ssao_torch.inverse.recipes.recipe(method)` as it stands, its iterations included (the chosen "
+         "configuration with the arguments named changed; a soft temperature named renders the target at it too). "
          f"{TRENCH_TERMS} objective = data + smoothness * prior + behind * penalty, of the result and of the "
          "true depth.")
 
 
-def behind_md(rows: list, section: Any) -> list[str]:
-    """The section's markdown; ``section`` is :func:`benchmarks.recovery._section`."""
-    head = section("A trench and what stops it", INTRO,
+def behind_md(rows: list, section: Any, recipe_only: tuple[str, ...] = ()) -> list[str]:
+    """The section's markdown; ``section`` is :func:`benchmarks.recovery._section`;
+    ``recipe_only`` names the methods that ran their recipe's rows alone."""
+    only = (f" {', '.join(recipe_only)}: the rows of the method's recipe alone (the chosen configuration where "
+            "the recipe is it), as each of its iterations costs seconds here.") if recipe_only else ""
+    head = section("A trench and what stops it", INTRO + only,
                    ["method", "shape", "configuration", "iterations", *FIT_COLUMNS, *TRENCH_COLUMNS])
     return head + [trench_row(tuple(row), r) for *row, r in rows]

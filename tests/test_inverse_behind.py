@@ -3,6 +3,8 @@ and the benchmark's behind section."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -10,7 +12,7 @@ from benchmarks import recovery
 from benchmarks.recovery_behind import CHOSEN, RECIPE, behind_md
 from benchmarks.recovery_cases import footprint_error, make_case
 from ssao_torch import ssao
-from ssao_torch.inverse import behind_energy, recover_depth
+from ssao_torch.inverse import RECIPES, behind_energy, recipe, recover_depth
 from single_thread import one_thread  # noqa: F401  (the fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -73,9 +75,12 @@ def test_chosen_configuration_recovers_the_shape_2x(method, shape, iterations):
     assert float((fit - case.half)[case.free].max()) < 0.005, "the fit should not dig behind its start"
 
 
-def test_behind_section_runs_its_configurations_where_they_apply():
+def test_behind_section_runs_its_configurations_where_they_apply(monkeypatch):
     plan = recovery.quick_plan()
     plan.sections = ("behind",)
+    # the recipe rows run the recipe's own iterations (few here, to stay quick)
+    own = recipe("auerbach").iterations // 12
+    monkeypatch.setitem(RECIPES, "auerbach", replace(recipe("auerbach"), iterations=own))
     rows = recovery.run(plan)["behind"]
     # the quick plan fits auerbach on bump and box: the rows for every method, not those of gtao
     # or of the methods that read normals; the chosen configuration at twice the iterations
@@ -86,9 +91,21 @@ def test_behind_section_runs_its_configurations_where_they_apply():
     # auerbach's recipe has a temperature of its own, so its recipe rows follow
     assert [(m, s) for m, s, _ in got[len(expected) :]] == [("auerbach", s) for s in ("bump", "box")]
     assert all(n.startswith(RECIPE) for _, _, n in got[len(expected) :])
+    assert [i for _, _, n, i, _ in rows if n.startswith(RECIPE)] == [own] * 2
     assert [i for _, _, n, i, _ in rows if n == CHOSEN] == [2 * recovery.quick_plan().multi_iterations] * 2
     # the truth lies in front of the half start: the penalty costs it nothing, the plain rows' objective
     truth = {(s, n): r["objective_true"] for _, s, n, _, r in rows}
     assert all(truth[(s, "behind 1")] == truth[(s, "three radii, huber, scale 2")] > 0 for s in ("bump", "box"))
     text = "\n".join(behind_md(rows, recovery._section))
     assert "## A trench and what stops it" in text and "| auerbach | bump | behind 1 | 3 |" in text
+
+
+def test_behind_section_runs_a_recipe_only_method_on_its_recipes_rows_alone(monkeypatch):
+    plan = recovery.quick_plan()
+    plan.sections, plan.recipe_only = ("behind",), ("auerbach",)
+    monkeypatch.setitem(RECIPES, "auerbach", replace(recipe("auerbach"), iterations=2))
+    rows = recovery.run(plan)["behind"]
+    assert [(m, s, i) for m, s, _, i, _ in rows] == [("auerbach", s, 2) for s in ("bump", "box")]
+    assert all(n.startswith(RECIPE) for _, _, n, _, _ in rows)
+    text = "\n".join(behind_md(rows, recovery._section, plan.recipe_only))
+    assert "auerbach: the rows of the method's recipe alone" in text

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
 import ssao_torch
 from benchmarks import recovery
-from benchmarks.recovery_behind import BEHIND_CONFIGS, CHOSEN, recipe_run
+from benchmarks.recovery_behind import BEHIND_CONFIGS, CHOSEN, CHOSEN_ARGUMENTS, CHOSEN_TIMES, RECIPE, recipe_run
 from benchmarks.recovery_cases import footprint_error, make_case
 from ssao_torch import ssao
 from ssao_torch.inverse import RECIPES, Recipe, recipe, recover_depth
@@ -45,7 +47,24 @@ def test_recipe_settings_are_accepted_by_their_method():
         out = recover_depth(target, case.half, case.K, method=method, radius=0.5, free=case.free,
                             **{**mine.arguments(), "iterations": 1})
         assert tuple(out.depth.shape) == (1, 1, 12, 16)
-        assert (recipe_run(method) is None) == (not mine.settings)
+        chosen = CHOSEN_TIMES * recovery.full_plan().multi_iterations
+        assert (recipe_run(method, chosen) is None) == (mine.arguments() == {**CHOSEN_ARGUMENTS, "iterations": chosen})
+
+
+def test_recipe_rows_run_where_any_argument_differs_and_take_the_recipes_iterations(monkeypatch):
+    # not only a soft temperature: a recipe that changes the learning rate or the iteration
+    # count has rows of its own, and they run the recipe's iterations, not the chosen rows'
+    chosen = CHOSEN_TIMES * recovery.full_plan().multi_iterations
+    shared = recipe("crytek")
+    assert recipe_run("crytek", chosen) is None, "the shared recipe is the chosen rows' configuration"
+    monkeypatch.setitem(RECIPES, "crytek", replace(shared, lr=2 * shared.lr))
+    label, iterations, optimiser, settings = recipe_run("crytek", chosen)
+    assert (label, iterations, optimiser["lr"], settings) == (f"{RECIPE} (lr {2 * shared.lr:g})", shared.iterations,
+                                                               2 * shared.lr, {})
+    monkeypatch.setitem(RECIPES, "crytek", replace(shared, iterations=chosen + 7))
+    label, iterations, optimiser, _ = recipe_run("crytek", chosen)
+    assert (label, iterations) == (f"{RECIPE} (iterations {chosen + 7})", chosen + 7)
+    assert "iterations" not in optimiser and optimiser == CHOSEN_ARGUMENTS
 
 
 @pytest.mark.parametrize("method, shape, size", [("sao", "contact", (48, 64)), ("auerbach", "box", (24, 32)),
