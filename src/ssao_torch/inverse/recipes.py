@@ -6,7 +6,7 @@ behind``, docs/RECOVERY_BEHIND.md): targets at several radii, the Huber prior at
 weight, the unknown on a grid twice as coarse, and the one-sided penalty on depth behind the
 start. :class:`Recipe` holds it, and :data:`RECIPES` adds what one method needs beyond it.
 
-What a method needs is its soft-mode temperature, for one of two reasons.
+What a method needs is its soft-mode temperature, for one of two reasons, or more iterations.
 
 * **A step of the descent outruns the gradient** (``sao``, ``gtao``, ``hemisphere``). The
   soft operators of ``sao`` at its default temperature (0.002, a fraction of the radius)
@@ -25,11 +25,19 @@ What a method needs is its soft-mode temperature, for one of two reasons.
   the shape towards the plane. A temperature of the order of the window's width lets the
   soft window's tail see the steps beyond it, and the loss then falls along the straight
   path from the plane to the truth.
+* **The descent is not done at the shared count** (``hbao``). With the shared configuration
+  hbao's fit of the two boxes in contact is still under way when the iterations end: its
+  data loss and its footprint error both still fall, step after step, and the error halves
+  only some iterations later. A wider temperature does not change that (it moved the
+  contact by less than neighbouring temperatures differ); more iterations let the descent
+  go on along the same path, and the other four shapes keep or improve their ratio.
 
-The temperatures of :data:`RECIPES` were chosen on that benchmark, each a value that
-recovered every shape standing on the plane there (docs/RECOVERY_BEHIND.md, the recipe
-rows); ``auerbach``'s and ``hemisphere``'s were chosen where a neighbouring value on each side
-does so too, not at one lucky value. They are a property of the fit, not of the image, so
+The temperatures and the iteration count of :data:`RECIPES` were chosen on that benchmark,
+each a value that recovered every shape standing on the plane there (docs/RECOVERY_BEHIND.md,
+the recipe rows); ``auerbach``'s and ``hemisphere``'s temperatures and ``hbao``'s count were
+chosen where a neighbouring value on each side (for the count, ten iterations fewer and
+more) does so too, not at one lucky value. The temperatures are a property of the fit, not
+of the image, so
 the target must be rendered at the same temperature for the truth to be an exact minimum of
 the data term (as the benchmark renders it); a soft image at a wider temperature departs
 further from the hard one, so a target that is a hard image, or another renderer's, does
@@ -103,16 +111,16 @@ _SHARED = Recipe()
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
 #: configuration, and for ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` a wider soft
 #: temperature (their defaults: 0.0025 in units of the ratio term, 0.05, 0.002 and 0.02 of
-#: the radius), a value that recovered all five shapes standing on the plane
-#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``hbao`` takes the shared configuration (a
-#: wider temperature moved its contact by less than the spread between neighbouring
-#: temperatures), ``bitmask`` too, untested there (each of its recoveries costs minutes; the
-#: report leaves it out)
+#: the radius), for ``hbao`` 90 iterations (its contact's descent is still under way at the
+#: shared 60; a wider temperature moved it by less than the spread between neighbouring
+#: temperatures), each a value that recovered all five shapes standing on the plane
+#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``bitmask`` takes the shared configuration,
+#: untested there (each of its recoveries costs minutes; the report leaves it out)
 RECIPES: dict[str, Recipe] = {
     "auerbach": replace(_SHARED, settings={"temperature": 0.06}),
     "crytek": _SHARED,
     "hemisphere": replace(_SHARED, settings={"temperature": 0.3}),
-    "hbao": _SHARED,
+    "hbao": replace(_SHARED, iterations=90),
     "sao": replace(_SHARED, settings={"temperature": 0.03}),
     "gtao": replace(_SHARED, settings={"temperature": 0.05}),
     "bitmask": _SHARED,
