@@ -127,7 +127,7 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     methods and shapes reach the bar, and which do not, are in docs/RECOVERY_BEHIND.md).
     :func:`~ssao_torch.inverse.recipes.recipe` returns that configuration per method, with the
     wider soft temperature that ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` need there (the
-    target rendered at it too).
+    target rendered at it too) and the longer descent ``hbao`` needs.
 
     Args:
         target: the visibility to match, in [0, 1]: ``(B, 1, H, W)`` for one radius;

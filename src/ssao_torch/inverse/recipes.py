@@ -115,7 +115,8 @@ _SHARED = Recipe()
 #: shared 60; a wider temperature moved it by less than the spread between neighbouring
 #: temperatures), each a value that recovered all five shapes standing on the plane
 #: (docs/RECOVERY_BEHIND.md, the recipe rows); ``bitmask`` takes the shared configuration,
-#: untested there (each of its recoveries costs minutes; the report leaves it out)
+#: which recovers its bump and ridge there but not its box, step or contact (its rows in that
+#: report; no change of its own has been tried)
 RECIPES: dict[str, Recipe] = {
     "auerbach": replace(_SHARED, settings={"temperature": 0.06}),
     "crytek": _SHARED,
