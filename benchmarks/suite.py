@@ -845,13 +845,17 @@ def machine() -> dict[str, str]:
             "memory": f"{fresh:.1f} ms freshly allocated, {touched:.1f} ms into a buffer already touched"}
 
 
+#: MiB that :func:`machine` fills to measure the page faults of new memory
+FIRST_TOUCH_MIB = 64
+
+
 def memory_note(info: dict[str, str]) -> str:
     """The reports' sentence on :func:`machine`'s ``memory`` entry."""
-    return (f"filling 64 MiB takes {info['memory']} (new memory's page faults, which eager ops pay: "
-            "compare runs only where these agree)")
+    return (f"filling {FIRST_TOUCH_MIB} MiB takes {info['memory']} (new memory's page faults, which eager ops "
+            "pay: compare runs only where these agree)")
 
 
-def first_touch_ms(mib: int = 64, repeats: int = 5) -> tuple[float, float]:
+def first_touch_ms(mib: int = FIRST_TOUCH_MIB, repeats: int = 5) -> tuple[float, float]:
     """Milliseconds to fill ``mib`` MiB of float32 freshly allocated, and into a buffer already
     touched (medians of ``repeats``). Their difference is the page faults of new memory, which
     every eager op pays for its output: where the first is many times the second (a virtual

@@ -50,6 +50,15 @@ class Ops:
     temperature: float = 1.0
     straight_through: bool = False
 
+    @property
+    def plain_soft(self) -> bool:
+        """The soft operators alone (no straight-through) at one temperature without a
+        gradient (a number or a ``()`` tensor that does not require grad): the case that
+        the hand-written backward passes of the methods cover."""
+        tau = self.temperature
+        return (self.soft and not self.straight_through
+                and not (isinstance(tau, Tensor) and (tau.requires_grad or tau.numel() > 1)))
+
     def _pick(self, hard_fn, soft_fn) -> Tensor:
         """The value of the mode from the hard and soft forms' thunks: the soft mode (without
         straight-through) never computes the hard form, a pass over the operand saved."""

@@ -8,14 +8,15 @@ import torch
 from method_checks import bumpy
 from ssao_torch import ssao
 from ssao_torch.methods import gtao
-from ssao_torch.methods.gtao_sides import function_applies, horizon_cosines
+from ssao_torch.methods.gtao_sides import horizon_cosines
+from ssao_torch.methods.recompute import recomputes
 from ssao_torch.ops import Ops
 
 
 def _grads(settings: dict, learn: dict, by_function: bool, monkeypatch, dtype=torch.float64):
     """gtao's visibility and the gradients of a weighted sum with respect to depth (a
     silhouette against background included), K, the radius and the ``learn`` settings."""
-    monkeypatch.setattr(gtao, "function_applies", function_applies if by_function else (lambda *args: False))
+    monkeypatch.setattr(gtao, "recomputes", recomputes if by_function else (lambda *args: False))
     depth, K = bumpy(1, 12, 14, seed=2)
     depth, K = depth.to(dtype), K.to(dtype)
     depth[..., :3, :5] = 0.0
@@ -55,7 +56,7 @@ def test_gradcheck(falloff, c):
     ops = Ops(soft=True, temperature=0.1)
     inputs = tuple(x.clone().requires_grad_() for x in (*parts, weight, view, -sin_n, sin_n, -sin_n, sin_n, radius))
     fall = torch.tensor(falloff, dtype=torch.float64, requires_grad=True) if falloff else 0.0
-    assert function_applies(ops, *inputs)
+    assert recomputes(ops, *inputs)
 
     def fn(dx, dy, dz, wt, v, h_pos, h_neg, e_pos, e_neg, r, *f):
         return horizon_cosines((dx, dy, dz), wt, v, (h_pos, h_neg), (e_pos, e_neg), r, f[0] if f else fall, ops)
@@ -66,8 +67,27 @@ def test_gradcheck(falloff, c):
 
 def test_function_only_where_it_applies():
     x = torch.ones(2, requires_grad=True)
-    assert function_applies(Ops(soft=True, temperature=0.02), x)
-    assert not function_applies(Ops(soft=True, temperature=0.02), x.detach())
-    assert not function_applies(Ops(soft=False), x)
-    assert not function_applies(Ops(soft=True, temperature=0.02, straight_through=True), x)
-    assert not function_applies(Ops(soft=True, temperature=torch.tensor(0.02, requires_grad=True)), x)
+    assert recomputes(Ops(soft=True, temperature=0.02), x)
+    assert not recomputes(Ops(soft=True, temperature=0.02), x.detach())
+    assert not recomputes(Ops(soft=False), x)
+    assert not recomputes(Ops(soft=True, temperature=0.02, straight_through=True), x)
+    assert not recomputes(Ops(soft=True, temperature=torch.tensor(0.02, requires_grad=True)), x)
+    assert not recomputes(Ops(soft=True, temperature=torch.tensor([0.02, 0.03])), x)  # one temperature only
+    assert recomputes(Ops(soft=True, temperature=torch.tensor(0.02)), x)
+
+
+def test_a_second_derivative_is_refused_plainly():
+    # the backward is written by hand for first derivatives: create_graph must say so, not fail in place
+    g = torch.Generator().manual_seed(0)
+    parts = tuple((torch.randn(1, 1, 4, 1, 2, generator=g, dtype=torch.float64) * 0.4).requires_grad_()
+                  for _ in range(3))
+    weight = torch.rand(1, 1, 4, 1, 2, generator=g, dtype=torch.float64)
+    view = torch.nn.functional.normalize(torch.randn(1, 3, 1, 2, generator=g, dtype=torch.float64), dim=1)
+    edge = torch.full((1, 1, 1, 2), -0.2, dtype=torch.float64)
+    radius = torch.tensor(0.6, dtype=torch.float64).view(1, 1, 1, 1)
+    h_pos, h_neg = horizon_cosines(parts, weight, view, (edge, edge), (edge, edge), radius, 0.0,
+                                   Ops(soft=True, temperature=0.1))
+    with pytest.raises(RuntimeError, match="gtao's horizon search: .*first derivatives only"):
+        torch.autograd.grad((h_pos + h_neg).sum(), parts[0], create_graph=True)
+    (grad,) = torch.autograd.grad((h_pos + h_neg).sum(), parts[0])  # the first derivative as before
+    assert float(grad.abs().max()) > 0

@@ -130,7 +130,7 @@ def test_soft_gradients_of_some_inputs(wanted):
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("block", [1, 100, 2**18], ids=["pixel", "partial", "one"])
+@pytest.mark.parametrize("block", [1, 96 * 4, 2**18], ids=["pixel", "partial", "one"])
 @pytest.mark.parametrize("weight_shape", ["full", "broadcast"])
 def test_blocks_of_pixels_change_nothing(monkeypatch, block, weight_shape):
     """The soft forward and backward run over blocks of pixels: one pixel per block, blocks
@@ -140,6 +140,9 @@ def test_blocks_of_pixels_change_nothing(monkeypatch, block, weight_shape):
     unoccluded, lo, hi, weight, centres = _case(dtype=torch.float64, h=3, w=5)
     if weight_shape == "broadcast":
         weight = torch.full((2, 1, 1, 1, 1), 0.6, dtype=torch.float64)
+    # 96 sector-sized elements per pixel here: blocks of 1 pixel, of 4 with a last of 3, or all 15
+    sizes = [s.stop - s.start for s in sector_union_module._blocks(lo, unoccluded.shape[1])[1]]
+    assert sizes == {1: [1] * 15, 96 * 4: [4, 4, 4, 3], 2**18: [15]}[block]
     _assert_like_graph((unoccluded, lo, hi, weight), Ops(soft=True, temperature=0.05), centres)
 
 

@@ -115,11 +115,11 @@ _SHARED = Recipe()
 #: configuration, and for ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` a wider soft
 #: temperature (their defaults: 0.0025 in units of the ratio term, 0.05, 0.002 and 0.02 of
 #: the radius), for ``hbao`` 90 iterations (its contact's descent is still under way at the
-#: shared 60; a wider temperature moved it by less than the spread between neighbouring
+#: shared count; a wider temperature moved it by less than the spread between neighbouring
 #: temperatures), each a value that recovered all five shapes standing on the plane
 #: (docs/RECOVERY_BEHIND.md, the recipe rows); ``bitmask`` takes the shared configuration,
 #: which recovers its bump and ridge there but not its box, step or contact (its rows in that
-#: report; no change of its own has been tried)
+#: report)
 RECIPES: dict[str, Recipe] = {
     "auerbach": replace(_SHARED, settings={"temperature": 0.06}),
     "crytek": _SHARED,

@@ -60,11 +60,12 @@ from .common import DENOISE_RANGE
 from ..settings import is_plain, setting_tensors
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
-from .gtao_sides import candidates, dot_view, function_applies, horizon_cosines, running_max
+from .gtao_sides import candidates, horizon_cosines, running_max
+from .recompute import recomputes
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .slices import Slice, slices
-from .taps import recorded, slice_taps, step_jitter, tap_image, tap_source
+from .taps import dot_view, recorded, slice_taps, step_jitter, tap_image, tap_source
 
 __all__ = ["GTAOSettings", "gtao_visibility", "gtao_visibility_and_bent_normals"]
 
@@ -165,7 +166,7 @@ def _gtao_slice(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, 
     # The default taps in soft mode under autograd: the same search with a recomputing backward.
     default_taps = not settings.solid_behind and is_plain(c, 0.0)
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter):
-        if default_taps and function_applies(ops, *taps.parts, taps.weight, sl.view, c_pos, c_neg, edge_pos, radius,
+        if default_taps and recomputes(ops, *taps.parts, taps.weight, sl.view, c_pos, c_neg, edge_pos, radius,
                                              settings.falloff):
             c_pos, c_neg = horizon_cosines(taps.parts, taps.weight, sl.view, (c_pos, c_neg), (edge_pos, edge_neg),
                                            radius.view(-1, 1, 1, 1), settings.falloff, ops)

@@ -9,14 +9,15 @@ and the falloff with ``|delta|``): ``s_c = e + w_c (cos_c - e)``; the tap's cosi
 candidate that occludes less, ``m = min_c s_c``, and the side's horizon rises,
 ``h' = max(h, m_1, ..., m_k)`` (smooth in soft mode: log-sum-exps).
 
-:func:`dot_view`, :func:`candidates` and :func:`running_max` are those steps as autograd
+:func:`~ssao_torch.methods.taps.dot_view`, :func:`candidates` and :func:`running_max` are those steps as autograd
 operations, the form of :mod:`ssao_torch.methods.gtao` (every mode and setting).
 :func:`horizon_cosines` is the same search for gtao's default taps (``solid_behind`` off, no
 thin-occluder compensation) in soft mode under autograd, through a
 :class:`torch.autograd.Function` that saves only the taps' offsets and on-screen/foreground
 weights and the slice's small tensors; its backward recomputes the chain once, without a
 graph, and differentiates it by hand. Derivatives: ``lerp`` as autograd's; the soft maximum
-and minimum by their softmax weights ``exp((x - result) / tau)``; the falloff step
+and minimum by their softmax weights (the maximum's ``exp((x - result) / tau)``, the
+minimum's formed from its log-sum-exp as the forward forms it); the falloff step
 ``sigmoid((R - |delta|) / (tau R))`` by ``s (1 - s)``, the linear fade's soft clamp by the
 sigmoids of its softplus terms (1 where softplus is linear); ``|delta| = sqrt(delta . delta)``.
 
@@ -33,19 +34,10 @@ from torch import Tensor
 from ..ops import Ops
 from ..settings import is_plain
 from .falloff import falloff_weight
-from .taps import recorded, squared_length
+from .recompute import first_order_only, fit_side, per_side, recomputes, softplus_slope
+from .taps import dot_view, squared_length
 
-__all__ = ["dot_view", "candidates", "running_max", "horizon_cosines", "function_applies"]
-
-
-def dot_view(parts: tuple[Tensor, Tensor, Tensor], view: tuple[Tensor, Tensor, Tensor]) -> Tensor:
-    """``offset . v``: ``(C, B, T, h, W)`` offsets by components and ``(B, 1, h, W)`` view
-    components; accumulated in place outside autograd (the same arithmetic)."""
-    (dx, dy, dz), (vx, vy, vz) = parts, view
-    out = dx * vx
-    if recorded(dy, dz, vy, vz, out):
-        return torch.addcmul(torch.addcmul(out, dy, vy), dz, vz)
-    return out.addcmul_(dy, vy).addcmul_(dz, vz)
+__all__ = ["candidates", "running_max", "horizon_cosines"]
 
 
 def candidates(x: Tensor, ops: Ops) -> Tensor:
@@ -62,20 +54,11 @@ def running_max(horizon: Tensor, taps: Tensor, ops: Ops) -> Tensor:
     return ops.maximum(torch.cat((horizon, taps), dim=1), dim=1).unsqueeze(1)
 
 
-def function_applies(ops: Ops, *tensors: Tensor | float) -> bool:
-    """Whether :func:`horizon_cosines` takes the recomputing Function: soft mode without
-    straight-through, a temperature without gradient, eager (not being compiled), and
-    autograd recording one of ``tensors``."""
-    tau = ops.temperature
-    return (ops.soft and not ops.straight_through and not torch.compiler.is_compiling()
-            and not (isinstance(tau, Tensor) and tau.requires_grad) and recorded(*tensors))
-
-
 def horizon_cosines(parts: tuple[Tensor, Tensor, Tensor], weight: Tensor, view: Tensor,
                     horizons: tuple[Tensor, Tensor], edges: tuple[Tensor, Tensor], radius: Tensor,
                     falloff: float | Tensor, ops: Ops) -> tuple[Tensor, Tensor]:
     """The running horizons' cosines after a chunk of gtao's default taps, through the
-    recomputing Function (use where :func:`function_applies`).
+    recomputing Function (use where :func:`recomputes`).
 
     Args:
         parts: ``(dx, dy, dz)``, each ``(C, B, 2 k, h, W)``: the chunk's offsets, the positive
@@ -126,28 +109,12 @@ class _HorizonCosines(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_pos, g_neg):
+        first_order_only("gtao's horizon search")
         dx, dy, dz, weight, view, h_pos, h_neg, e_pos, e_neg, radius, out_pos, out_neg, *rest = ctx.saved_tensors
         falloff = rest[0] if rest else ctx.falloff
         grads = _soft_backward((dx, dy, dz), weight, view, (h_pos, h_neg), (e_pos, e_neg), radius, falloff,
                                ctx.tau, (out_pos, out_neg), (g_pos, g_neg), ctx.needs_input_grad)
         return (*grads, None)
-
-
-def _per_side(x: float | Tensor) -> float | Tensor:
-    """A per-view ``(B, 1, 1, 1)`` tensor as ``(B, 1, 1, 1, 1)``, to broadcast against taps
-    split by side ``(C, B, 2, k, h, W)``; numbers and ``()`` tensors as they are."""
-    return x.unsqueeze(1) if isinstance(x, Tensor) and x.dim() == 4 else x
-
-
-def _fit(grad: Tensor, like: Tensor) -> Tensor:
-    """``grad`` ``(C, B, 2, k, h, W)`` summed to the per-view tensor ``like``, in its shape."""
-    return grad.sum_to_size(_per_side(like).shape).view(like.shape)
-
-
-def _softplus_slope(z: Tensor) -> Tensor:
-    """The derivative of ``torch.nn.functional.softplus`` at ``z``: ``sigmoid(z)``, exactly 1
-    above its threshold 20 (where softplus is the identity, as its autograd derivative)."""
-    return torch.sigmoid(z).masked_fill_(z > 20.0, 1.0)
 
 
 def _soft_backward(parts, weight, view, horizons, edges, radius, falloff, tau, outputs, grads, want):
@@ -158,16 +125,16 @@ def _soft_backward(parts, weight, view, horizons, edges, radius, falloff, tau, o
     k = weight.shape[2] // 2
     px, py, pz, w_taps = (t.unflatten(2, (2, k)) for t in (*parts, weight))  # (C, B, 2, k, h, W)
     v = [view[:, i:i + 1].unsqueeze(1) for i in range(3)]  # (B, 1, 1, h, W) each
-    r = _per_side(radius)
+    r = per_side(radius)
     edge = torch.stack(edges, dim=1)  # (B, 2, 1, h, W)
     # Recomputed forward (no graph), in place where nothing else reads the operand:
-    along = torch.addcmul(torch.addcmul(px * v[0], py, v[1]), pz, v[2])  # (C, B, 2, k, h, W)
+    along = dot_view((px, py, pz), v)  # (C, B, 2, k, h, W)
     distance = squared_length(px, py, pz).sqrt_()
     cosine = along.div_(distance)
     if is_plain(falloff, 0.0):
         fade = torch.sub(r, distance).div_(tau * r).sigmoid_()  # the falloff step
     else:
-        f = _per_side(falloff)
+        f = per_side(falloff)
         inside = 1.0 - distance / r
         clamped = tau * torch.nn.functional.softplus(inside / tau) - tau * torch.nn.functional.softplus((inside - f) / tau)
         fade = clamped / f
@@ -197,14 +164,14 @@ def _soft_backward(parts, weight, view, horizons, edges, radius, falloff, tau, o
     if is_plain(falloff, 0.0):
         grad_distance = grad_fade.mul_(fade * (fade - 1.0)).div_(tau * r)  # s (s - 1) / (tau R)
         if want[9]:
-            grad_radius = _fit((grad_distance * distance).div_(-r), radius)
+            grad_radius = fit_side((grad_distance * distance).div_(-r), radius)
     else:
-        grad_inside = grad_fade * (_softplus_slope(inside / tau) - _softplus_slope((inside - f) / tau)) / f
+        grad_inside = grad_fade * (softplus_slope(inside / tau) - softplus_slope((inside - f) / tau)) / f
         if want[10]:
-            grad_falloff = _fit(grad_fade * (_softplus_slope((inside - f) / tau) - fade) / f, falloff)
+            grad_falloff = fit_side(grad_fade * (softplus_slope((inside - f) / tau) - fade) / f, falloff)
         grad_distance = grad_inside / -r
         if want[9]:
-            grad_radius = _fit(grad_inside * distance / (r * r), radius)
+            grad_radius = fit_side(grad_inside * distance / (r * r), radius)
     # cos = along / |delta|, |delta| = sqrt(delta . delta):
     grad_along = grad_cosine.div_(distance)
     grad_distance = grad_distance.addcmul_(grad_along, cosine, value=-1.0).div_(distance)  # d/d|delta| / |delta|

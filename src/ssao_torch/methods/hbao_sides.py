@@ -43,7 +43,8 @@ Derivatives of the soft forms (temperature ``tau``):
 * ``atan2(p, q)``: ``(q, -p) / (p^2 + q^2)``, as autograd's (``|delta . d|`` through ``sign``).
 
 Memory: the graph keeps five tensors of a chunk's taps (the three offset components, the
-weight and the attenuation slope) and one of half that size per chunk; the backward holds about a dozen of them for one chunk at a time.
+weight and the attenuation slope) and one of 1/C of that size (the attenuations) per chunk;
+the backward holds about a dozen of them for one chunk at a time.
 ``python -m benchmarks.probe --method hbao --backward`` measures the peak (docs/BENCHMARKS.md,
 row 6).
 """
@@ -58,7 +59,8 @@ from torch import Tensor
 from ..ops import Ops
 from .slice_integrals import arc_integral, horizon_angle
 from .slices import projections
-from .taps import recorded, squared_length
+from .recompute import first_order_only, fit_side, per_side, recomputes, softplus_slope
+from .taps import dot_view, squared_length
 
 __all__ = ["horizon_sides", "horizon_sides_graph"]
 
@@ -132,10 +134,7 @@ def horizon_sides(parts: tuple[Tensor, Tensor, Tensor], weight: Tensor, directio
     """:func:`horizon_sides_graph`'s values; where autograd records the soft mode, through
     the recomputing :class:`torch.autograd.Function` (same arguments and results)."""
     args = (parts, weight, direction, view, normal_angle, horizons, radius, falloff, cosine, ops)
-    tau = ops.temperature
-    if (not ops.soft or ops.straight_through or torch.compiler.is_compiling()
-            or (isinstance(tau, Tensor) and tau.requires_grad)
-            or not recorded(*parts, weight, direction, view, normal_angle, *horizons, radius, falloff)):
+    if not recomputes(ops, *parts, weight, direction, view, normal_angle, *horizons, radius, falloff):
         return horizon_sides_graph(*args)
     occ_pos, occ_neg, h_pos, h_neg = _HorizonSides.apply(*parts, weight, direction, view, normal_angle, *horizons,
                                                          radius, falloff, cosine, ops)
@@ -159,7 +158,7 @@ class _HorizonSides(torch.autograd.Function):
         slope = torch.stack([side[5] for side in sides], dim=2).neg_().div_(tau)  # -a_c / tau
         slope = slope.sub_(torch.logsumexp(slope, dim=0)).exp_()
         ramp = torch.stack([side[4] for side in sides], dim=2)
-        slope.mul_(_softplus_slope(ramp / tau).sub_(_softplus_slope(ramp.sub_(1.0).div_(tau))))
+        slope.mul_(softplus_slope(ramp / tau).sub_(softplus_slope(ramp.sub_(1.0).div_(tau))))
         tensor_falloff = isinstance(falloff, Tensor)
         ctx.save_for_backward(dx, dy, dz, weight, direction, view, normal_angle, h_pos, h_neg, radius, atten, slope,
                               *((falloff,) if tensor_falloff else ()))
@@ -170,6 +169,7 @@ class _HorizonSides(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_occ_pos, g_occ_neg, g_out_pos, g_out_neg):
+        first_order_only("hbao's horizon search")
         (dx, dy, dz, weight, direction, view, normal_angle, h_pos, h_neg, radius, atten, slope,
          *rest) = ctx.saved_tensors
         falloff = rest[0] if rest else ctx.falloff
@@ -177,27 +177,6 @@ class _HorizonSides(torch.autograd.Function):
                                ctx.cosine, ctx.tau, (atten, slope), (g_occ_pos, g_occ_neg),
                                (g_out_pos, g_out_neg), ctx.needs_input_grad)
         return (*grads, None, None)
-
-
-def _softplus_slope(z: Tensor) -> Tensor:
-    """The derivative of ``torch.nn.functional.softplus`` at ``z``: ``sigmoid(z)``, and
-    exactly 1 above its threshold 20, where softplus is the identity (as its autograd
-    derivative)."""
-    return torch.sigmoid(z).masked_fill_(z > 20.0, 1.0)
-
-
-def _per_side(x: float | Tensor) -> float | Tensor:
-    """A per-view ``(B, 1, 1, 1)`` tensor as ``(B, 1, 1, 1, 1)``, to broadcast against taps
-    split by side ``(C, B, 2, k, h, W)``; numbers and ``()`` tensors as they are."""
-    return x.unsqueeze(1) if isinstance(x, Tensor) and x.dim() == 4 else x
-
-
-def _fit(grad: Tensor | None, like: float | Tensor) -> Tensor | None:
-    """``grad`` ``(C, B, 2, k, h, W)`` summed over the dimensions that ``like``, a per-view
-    tensor (:func:`_per_side`), was broadcast along, in ``like``'s shape (None for a number)."""
-    if grad is None or not isinstance(like, Tensor):
-        return None
-    return grad.sum_to_size(_per_side(like).shape).view(like.shape)
 
 
 def _per_component(grad: Tensor, parts: tuple[Tensor, Tensor, Tensor]) -> Tensor:
@@ -222,11 +201,11 @@ def _soft_backward(parts, weight, direction, view, normal_angle, horizons, radiu
     signs = torch.tensor(_SIGNS, dtype=w.dtype, device=w.device).view(2, 1, 1, 1)
     n_side = signs * normal_angle.unsqueeze(1)  # (B, 2, 1, h, W)
     tangent = n_side + 0.5 * math.pi
-    r, f = _per_side(radius), _per_side(falloff)
+    r, f = per_side(radius), per_side(falloff)
     # The candidates' angles again, the taps' (their soft maximum) and its softmax weights,
     # formed as the forward and autograd form them:
-    along_d = torch.addcmul(torch.addcmul(px * d[0], py, d[1]), pz, d[2])  # (C, B, 2, k, h, W)
-    along_v = torch.addcmul(torch.addcmul(px * v[0], py, v[1]), pz, v[2])
+    along_d = dot_view((px, py, pz), d)  # (C, B, 2, k, h, W)
+    along_v = dot_view((px, py, pz), v)
     abs_d = along_d.abs()
     diff = torch.atan2(abs_d, along_v).sub_(tangent)  # theta_c - t
     scaled = (tangent + w * diff).div_(tau)  # x_c / tau
@@ -279,8 +258,8 @@ def _soft_backward(parts, weight, direction, view, normal_angle, horizons, radiu
     grad_ramp = slope * grad_atten  # (C, B, 2, k, h, W)
     grad_dist2 = grad_ramp / (-(r * r) * f)
     dist2 = squared_length(px, py, pz) if want[9] or want[10] else None
-    grad_radius = _fit((grad_dist2 * dist2).mul_(-2.0 / r), radius) if want[9] else None
-    grad_falloff = _fit(grad_ramp.mul_((1.0 - dist2 / (r * r)) / f).div_(-f), falloff) if want[10] else None
+    grad_radius = fit_side((grad_dist2 * dist2).mul_(-2.0 / r), radius) if want[9] else None
+    grad_falloff = fit_side(grad_ramp.mul_((1.0 - dist2 / (r * r)) / f).div_(-f), falloff) if want[10] else None
     # The offsets: through both projections and the squared length.
     grad_parts = []
     for i, p in enumerate((px, py, pz)):

@@ -173,8 +173,7 @@ def runs_in_blocks(ops: Ops) -> bool:
     (:data:`BLOCK_ELEMENTS`) for ``ops``: the soft window without straight-through and
     without a temperature that requires grad (the other cases take the autograd form's
     operations over the whole chunk)."""
-    tau = ops.temperature
-    return ops.soft and not ops.straight_through and not (isinstance(tau, Tensor) and tau.requires_grad)
+    return ops.plain_soft
 
 
 def _blocks(lo: Tensor, k_count: int) -> tuple[tuple[int, ...], list[slice]]:
@@ -314,7 +313,7 @@ class _SectorUnion(torch.autograd.Function):
     def forward(ctx, unoccluded, lo, hi, weight, temperature, centres, ops, scale):
         ctx.save_for_backward(unoccluded, lo, hi, weight, temperature)
         ctx.centres, ctx.ops, ctx.scale = centres, ops, scale
-        if ops.soft and not ops.straight_through and lo.shape[2] > 0:
+        if runs_in_blocks(ops) and lo.shape[2] > 0:
             return _in_blocks(_union_in_place, unoccluded, lo, hi, weight, centres, ops, scale)
         return sector_union_graph(unoccluded, lo, hi, weight, centres, ops, scale)
 
@@ -323,7 +322,7 @@ class _SectorUnion(torch.autograd.Function):
         unoccluded, lo, hi, weight, temperature = ctx.saved_tensors
         ops, x, scale = ctx.ops, ctx.centres, ctx.scale
         want = ctx.needs_input_grad
-        if ops.soft and not ops.straight_through and not want[4] and lo.shape[2] > 0:
+        if runs_in_blocks(ops) and lo.shape[2] > 0:
             grads = _soft_backward_in_blocks(unoccluded, lo, hi, weight, x, ops.temperature * scale, grad, want[:4])
             return (*grads, None, None, None, None)
         soft_grad = ops.soft and (want[1] or want[2] or want[4])

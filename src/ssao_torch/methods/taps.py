@@ -24,7 +24,7 @@ from ..settings import is_plain
 from .depth_mip import depth_atlas, read_levels, snap_weight
 from .slices import Slice, SliceSampling
 
-__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded",
+__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded", "dot_view",
            "squared_length", "tap_source", "tap_floats", "MIP_FLOATS"]
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
@@ -310,6 +310,17 @@ def recorded(*tensors: Tensor | float) -> bool:
     """Whether autograd records an operation on ``tensors`` (grad mode on and one of them
     requires grad): where it does not, a tap-sized chain may run in place."""
     return torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in tensors)
+
+
+def dot_view(parts: tuple[Tensor, Tensor, Tensor], view: tuple[Tensor, Tensor, Tensor]) -> Tensor:
+    """``offset . v`` from components: offsets ``(C, B, T, h, W)`` (or split by side,
+    ``(C, B, 2, k, h, W)``) and a vector's components broadcastable against them (a slice's
+    ``(B, 1, h, W)``); accumulated in place outside autograd (the same arithmetic)."""
+    (dx, dy, dz), (vx, vy, vz) = parts, view
+    out = dx * vx
+    if recorded(dy, dz, vy, vz, out):
+        return torch.addcmul(torch.addcmul(out, dy, vy), dz, vz)
+    return out.addcmul_(dy, vy).addcmul_(dz, vz)
 
 
 def squared_length(x: Tensor, y: Tensor, z: Tensor) -> Tensor:
