@@ -89,7 +89,9 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             :data:`~ssao_torch.sampling.FAST_CHUNK_BYTES`, as unrecorded bands. A method
             whose recorded bands cost more in eager dispatch (each op recorded, recomputed
             and differentiated) than in memory traffic asks for larger ones (``bitmask``).
-            Always within the memory budget.
+            Always within the memory budget. Other bands sum a method's taps in another
+            order, so in float32 an image rendered under autograd can differ from one
+            rendered without it in the last bits (float64: to rounding of its own order).
 
     Returns:
         ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
