@@ -13,7 +13,7 @@ ratio (start / end; >= 2 is the bar). Then the gradient quality
 changed at a time (denoise, temperature, directions or slices, sample count).
 
 ``--sections`` picks what runs (recovery, gradients, variants, optimiser, line, nullspace, multi,
-pinning, behind);
+pinning, behind, hole);
 the committed reports are docs/RECOVERY.md (recovery, gradients), docs/RECOVERY_DIAGNOSIS.md
 (variants), docs/RECOVERY_OPTIMISER.md (optimiser), docs/RECOVERY_LINE.md (line) and
 docs/RECOVERY_NULLSPACE.md (nullspace: whether the loss pins the height at all,
@@ -24,7 +24,10 @@ information lives and whether a larger radius adds it, :mod:`benchmarks.recovery
 ``--sections pinning`` alone writes there by default) and docs/RECOVERY_BEHIND.md (behind: the
 trench the methods that read normals dig, continuation against it and the one-sided penalty
 ``recover_depth(..., behind=w)``, :mod:`benchmarks.recovery_behind`; ``--sections behind`` alone
-writes there by default), each headed by the command that wrote it.
+writes there by default) and docs/RECOVERY_HOLE.md (hole: a shape sunk into the start, the lip
+the methods that read normals raise around it and the mirror penalty ``recover_depth(...,
+front=w)`` of ``recipe(method, sunk=True)``, :mod:`benchmarks.recovery_hole`; ``--sections hole``
+alone writes there by default), each headed by the command that wrote it.
 
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods
@@ -50,6 +53,7 @@ from ssao_torch.inverse import recover_depth, smoothness_energy, visibility_loss
 from .recovery_behind import BEHIND_CONFIGS, BEHIND_RADII, CHOSEN, CHOSEN_TIMES, RECIPE_SHAPES, behind_md, recipe_run
 from .recovery_cases import SHAPES, Case, footprint_error, make_case
 from .recovery_gradients import gradient_quality
+from .recovery_hole import HOLE_STARTS, hole_md, hole_runs
 from .recovery_multi import CONFIGS, FIT_COLUMNS, fit_row, multi_md, multi_recover
 from .recovery_nullspace import descend, near_truth_loss
 from .recovery_pinning import BOUNDED, PINNING_CONFIGS, RADII, loss_shares, pinning_md, screen_radius
@@ -77,7 +81,7 @@ OPTIMISER: tuple[dict[str, Any], ...] = ({"lr": 0.005}, {"scale": 4, "lr": 0.005
                                          {"scale": 4, "lr": 0.005, "smoothness": 0.0})
 NOTES = "<!-- notes: written from the tables above; kept when the tables are regenerated -->"
 SECTIONS = ("recovery", "gradients", "variants", "optimiser", "line", "nullspace", "multi", "pinning",
-            "behind")
+            "behind", "hole")
 #: methods whose multi section runs every configuration (the rest: the first and the last)
 MULTI_FULL = ("auerbach", "crytek", "learned")
 LINE = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)  # fractions of the shape's height
@@ -110,6 +114,8 @@ class Plan:
     #: the methods whose behind rows are their recipe's alone (the chosen rows where the
     #: recipe is the chosen configuration): each of their iterations costs seconds here
     recipe_only: tuple[str, ...] = ("bitmask",)
+    #: the methods of the hole section (the run's --methods may name fewer)
+    hole_methods: tuple[str, ...] = METHODS
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -125,7 +131,7 @@ def quick_plan() -> Plan:
                 variants={"gtao": ({"denoise": 0},)}, variant_iterations=4,
                 optimiser=({"scale": 2, "lr": 0.005},), optimiser_iterations=3, nullspace_iterations=3,
                 multi_shapes=("box",), multi_iterations=3, multi_slow_iterations=2, pinning_methods=("auerbach",),
-                behind_methods=("auerbach",))
+                behind_methods=("auerbach",), hole_methods=("auerbach",))
 
 
 def _target(case: Case, method: str, settings: dict[str, Any]) -> torch.Tensor:
@@ -164,7 +170,8 @@ def run(plan: Plan) -> dict[str, list]:
     """Every measurement of ``plan``; returns the rows of the report's tables."""
     h, w = plan.size
     cases = {s: make_case(s, h, w) for s in SHAPES
-             if s in plan.shapes or s in plan.slow_shapes or s in plan.multi_shapes}
+             if s in plan.shapes or s in plan.slow_shapes or s in plan.multi_shapes
+             or (s == "hole" and "hole" in plan.sections)}
     rows: dict[str, list] = {name: [] for name in SECTIONS}
     rows["pinning_shares"] = []
     for method in plan.methods:
@@ -254,6 +261,8 @@ def run(plan: Plan) -> dict[str, list]:
         _pinning(plan, cases, rows)
     if "behind" in plan.sections:
         _behind(plan, cases, rows)
+    if "hole" in plan.sections:
+        _hole(plan, cases["hole"], rows)
     return rows
 
 
@@ -303,6 +312,21 @@ def _behind(plan: Plan, cases: dict[str, Case], rows: dict[str, list]) -> None:
                 r = multi_recover(cases[shape], method, BEHIND_RADII, iters, optimiser, stages, **settings)
                 rows["behind"].append((method, shape, name, iters, r))
                 _log(f"{method:10s} {shape:5s} {name:44s} x{r['ratio']:.2f} behind {r['behind']:.3f} "
+                     f"[{time.perf_counter() - t:.0f} s]")
+
+
+def _hole(plan: Plan, case: Case, rows: dict[str, list]) -> None:
+    """The hole section's rows (:mod:`benchmarks.recovery_hole`), appended to ``rows``: each
+    method's fits of :func:`~benchmarks.recovery_hole.hole_runs` from each start, at the
+    recipe's own iterations."""
+    for method in (m for m in plan.hole_methods if m in plan.methods):
+        for name, iters, optimiser, settings in hole_runs(method):
+            for start in HOLE_STARTS:
+                t = time.perf_counter()
+                r = multi_recover(case, method, BEHIND_RADII, iters, optimiser, start=getattr(case, start),
+                                  **settings)
+                rows["hole"].append((method, start, name, iters, r))
+                _log(f"{method:10s} {start:5s} {name:28s} x{r['ratio']:.2f} lip {r['front']:.3f} "
                      f"[{time.perf_counter() - t:.0f} s]")
 
 
@@ -422,6 +446,8 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         out += pinning_md(rows["pinning_shares"], rows["pinning"], _section)
     if rows["behind"]:
         out += behind_md(rows["behind"], _section, tuple(m for m in plan.recipe_only if m in plan.methods))
+    if rows["hole"]:
+        out += hole_md(rows["hole"], _section, tuple(m for m in plan.hole_methods if m not in plan.methods))
     if rows["optimiser"]:
         out += _section("Optimiser choices",
                         "The method at its defaults (soft mode) from half the shape; `recover_depth`'s own "
@@ -459,7 +485,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(plan)
     command = "python -m benchmarks.recovery" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     text = markdown(rows, plan, command.strip(), time.perf_counter() - t)
-    own = {("multi",): "RECOVERY_MULTI.md", ("pinning",): "RECOVERY_PINNING.md", ("behind",): "RECOVERY_BEHIND.md"}
+    own = {("multi",): "RECOVERY_MULTI.md", ("pinning",): "RECOVERY_PINNING.md", ("behind",): "RECOVERY_BEHIND.md",
+           ("hole",): "RECOVERY_HOLE.md"}
     default = _REPO / "docs" / own.get(sections, "RECOVERY.md")
     out = args.out if args.out is not None else (None if args.quick else default)
     if out is not None:

@@ -58,7 +58,7 @@ _MULTI = {"prior": "huber", "scale": 2, "lr": 0.01}
 _ONE = ((1.0, {}),)
 _LIGHT = {**_MULTI, "smoothness": 0.1}
 #: the :data:`CHOSEN` rows' ``recover_depth`` arguments, and their iteration multiplier
-CHOSEN_ARGUMENTS = {**_LIGHT, "behind": 3.0}
+CHOSEN_ARGUMENTS = {**_LIGHT, "behind": 3.0, "front": 0.0}
 CHOSEN_TIMES = 2
 #: the methods that read normals (those of the pinning section)
 _NORMALS = ("hemisphere", "hbao", "sao", "gtao", "bitmask", "learned")

@@ -19,7 +19,7 @@ import torch
 from ssao_torch import ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, visibility_loss
-from ssao_torch.inverse.priors import behind_energy, pixel_footprint, prior_energy
+from ssao_torch.inverse.priors import behind_energy, front_energy, pixel_footprint, prior_energy
 
 from .recovery_cases import Case, footprint_error
 
@@ -41,8 +41,8 @@ CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any]], ...] = (
 
 def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations: int,
                   optimiser: dict[str, Any], stages: tuple[tuple[float, dict[str, Any]], ...] | None = None,
-                  **settings: Any) -> dict[str, float]:
-    """One fit from ``case.half`` to the true shape's soft images at ``radii``.
+                  start: torch.Tensor | None = None, **settings: Any) -> dict[str, float]:
+    """One fit from ``start`` (default ``case.half``) to the true shape's soft images at ``radii``.
 
     ``optimiser`` holds :func:`recover_depth`'s own arguments, ``settings`` the method's
     (the targets are rendered with them too). ``stages`` (default: one stage) runs the fit
@@ -56,17 +56,20 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
         ``err0``, ``err1``, ``ratio`` (footprint error at the start, the end, start / end),
         ``saturated`` (the fraction of the footprint unoccluded at every radius), ``height``
         (the recovered offset from the plane summed over the footprint, over the true one's:
-        0.5 at the start, 1 at the truth), ``behind`` (the largest ``depth - max(true, plane)``
-        over the free pixels, scene units: how far the fit dug a surface behind both the truth
-        and the plane, a trench),
-        ``objective`` and ``objective_true`` (data + smoothness * prior + behind * its penalty,
+        0.5 at the half start, 0 at the plane, 1 at the truth), ``behind`` (the largest
+        ``depth - max(true, plane)`` over the free pixels, scene units: how far the fit dug a
+        surface behind both the truth and the plane, a trench), ``front`` (its mirror, the
+        largest ``min(true, plane) - depth``: how far the fit raised a surface in front of
+        both, a lip),
+        ``objective`` and ``objective_true`` (data + smoothness * prior + behind and front * their penalties,
         of the last stage's weights, of the result and of the true depth, whose data term is
         0: where the first is the lower, the objective ranks the result above the truth).
     """
     with torch.no_grad():
         targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings)
                    for r in radii]  # (1, 1, H, W) each
-    valid = valid_mask(case.half)
+    begin = case.half if start is None else start
+    valid = valid_mask(begin)
 
     def data(depth: torch.Tensor) -> float:
         with torch.no_grad():
@@ -74,7 +77,7 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
                                              t, valid)) for r, t in zip(radii, targets)) / len(radii)
 
     plan = stages or ((1.0, {}),)
-    depth, done, run = case.half, 0, dict(optimiser)
+    depth, done, run = begin, 0, dict(optimiser)
     for i, (fraction, changes) in enumerate(plan):
         run = {**optimiser, **changes}
         chosen = run.pop("radii", radii)
@@ -86,16 +89,18 @@ def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations:
     end = data(depth)
     with torch.no_grad():
         bright = torch.stack([t >= SATURATED for t in targets]).all(dim=0)  # (1, 1, H, W)
-        weight, delta = float(run.get("smoothness", 1.0)), pixel_footprint(case.half, valid, case.K)
+        weight, delta = float(run.get("smoothness", 1.0)), pixel_footprint(begin, valid, case.K)
         prior = [weight * float(prior_energy(run.get("prior", "thin_plate"), d, valid, delta))
-                 + float(run.get("behind", 0.0)) * float(behind_energy(d, case.half, case.free))
+                 + float(run.get("behind", 0.0)) * float(behind_energy(d, begin, case.free))
+                 + float(run.get("front", 0.0)) * float(front_energy(d, begin, case.free))
                  for d in (depth, case.true)]
-    e0, e1 = footprint_error(case.half, case), footprint_error(depth, case)
+    e0, e1 = footprint_error(begin, case), footprint_error(depth, case)
     offset, true_offset = (case.plane - depth)[case.footprint], (case.plane - case.true)[case.footprint]
-    return {"loss0": data(case.half), "loss1": end, "err0": e0, "err1": e1,
+    return {"loss0": data(begin), "loss1": end, "err0": e0, "err1": e1,
             "ratio": e0 / max(e1, 1e-12), "saturated": float(bright[case.footprint].float().mean()),
             "height": float(offset.sum() / true_offset.sum()),
             "behind": float((depth - torch.maximum(case.true, case.plane))[case.free].max()),
+            "front": float((torch.minimum(case.true, case.plane) - depth)[case.free].max()),
             "objective": end + prior[0], "objective_true": prior[1]}
 
 

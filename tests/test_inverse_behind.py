@@ -29,13 +29,16 @@ def test_behind_energy_counts_only_free_pixels_behind_the_start():
     assert float(behind_energy(depth, start, torch.zeros_like(free))) == 0.0
 
 
-def test_recover_depth_rejects_a_negative_behind_weight():
+@pytest.mark.parametrize("weight", ["behind", "front"])
+def test_recover_depth_rejects_a_bad_one_sided_weight_by_name(weight):
+    # behind and its mirror front (the penalty on depth in front of the start) are checked alike
     case = make_case("bump", 12, 16)
     target = ssao(case.true, case.K, method="crytek", radius=0.5, soft=True)
     for bad in (-1.0, float("nan"), float("inf")):
-        with pytest.raises(ValueError, match="behind must be a finite number >= 0"):
-            recover_depth(target, case.half, case.K, method="crytek", radius=0.5, behind=bad)
-    for name, bad in (("behind", "x"), ("smoothness", None), ("lr", True), ("lr", torch.ones(2))):
+        with pytest.raises(ValueError, match=f"{weight} must be a finite number >= 0"):
+            recover_depth(target, case.half, case.K, method="crytek", radius=0.5, **{weight: bad})
+    for name, bad in ((weight, "x"), (weight, True), (weight, torch.ones(2)), ("smoothness", None), ("lr", True),
+                      ("lr", torch.ones(2))):
         with pytest.raises(TypeError, match=f"{name} must be a real number"):
             recover_depth(target, case.half, case.K, method="crytek", radius=0.5, **{name: bad})
     with pytest.raises(ValueError, match="lr must be a finite number > 0"):

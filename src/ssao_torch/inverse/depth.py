@@ -11,7 +11,7 @@ edge-preserving Huber form), may match the target at several radii
 
 * :func:`recover_depth`: Adam (Kingma & Ba, 2015) on a depth map, loss
   ``mean_r mean((ssao(depth, r) - target_r)^2) + smoothness * prior(laplacian(depth))``, and
-  optionally a one-sided penalty on depth behind the start.
+  optionally a one-sided penalty on depth behind the start or in front of it.
 * :class:`DepthRefiner`: a few convolutions that refine a noisy depth map; trained with
   :func:`visibility_loss` so that the refined map's AO matches a target (notebook 03).
 """
@@ -28,7 +28,7 @@ from torch import Tensor, nn
 
 from ..api import ssao
 from ..camera import valid_mask
-from .priors import PRIORS, behind_energy, pixel_footprint, prior_energy
+from .priors import PRIORS, behind_energy, front_energy, pixel_footprint, prior_energy
 from .targets import paired_targets
 
 __all__ = ["DepthRecovery", "recover_depth", "visibility_loss", "DepthRefiner"]
@@ -84,11 +84,12 @@ def _check_weight(name: str, value: Any, positive: bool = False) -> None:
 def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tensor, *, method: str,
                   radius: float | Tensor | Sequence[float], iterations: int = 200, lr: float = 0.02,
                   smoothness: float = 1.0, prior: str = "thin_plate", free: Tensor | None = None, scale: int = 1,
-                  behind: float = 0.0, **settings: Any) -> DepthRecovery:
+                  behind: float = 0.0, front: float = 0.0, **settings: Any) -> DepthRecovery:
     """Fit a depth map to a target visibility image by gradient descent (soft mode).
 
     Minimises ``mean_r visibility_loss(ssao(depth, radius=r), target_r) + smoothness * prior(depth)``
-    (``+ behind * behind_energy(depth, init_depth)`` where ``behind > 0``) over
+    (``+ behind * behind_energy(depth, init_depth)`` where ``behind > 0``, ``+ front *
+    front_energy(depth, init_depth)`` where ``front > 0``) over
     ``depth = init_depth + delta * free`` with Adam, starting from ``delta = 0``.
 
     One radius's AO image leaves a shape's height loosely pinned (near the half height,
@@ -129,6 +130,18 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     wider soft temperature that ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` need there (the
     target rendered at it too) and the longer descent ``hbao`` needs.
 
+    ``front > 0`` is the mirror, ``front * mean over free of max(0, init_depth - depth)^2``
+    (:func:`~ssao_torch.inverse.priors.front_energy`), a one-sided penalty on a surface
+    moving in front of (towards the camera) its start. Which to use follows from where the
+    truth lies against the start: a shape standing out of the start (a bump, a box on the
+    ground a fit starts from): ``behind``; a shape sunk into it (a hole, a dent): ``front``.
+    From a start in front of a hole the methods that read normals raise a lip around the rim
+    (the foot of a deeper hole is as occluded), the mirror image of the trench, and ``front``
+    rules the lip out as ``behind`` rules out the trench; ``behind`` there holds the hole at
+    its start. The two may be combined (a band around a known start). ``python -m
+    benchmarks.recovery --sections hole`` measures it (docs/RECOVERY_HOLE.md), and
+    ``recipe(method, sunk=True)`` returns the recipe for a sunk shape.
+
     Args:
         target: the visibility to match, in [0, 1]: ``(B, 1, H, W)`` for one radius;
             ``(B, R, H, W)`` or a list of ``R`` ``(B, 1, H, W)`` tensors for ``R`` radii.
@@ -149,6 +162,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
             unknown per pixel; 4 = one per 4 x 4 pixels, bilinearly upsampled).
         behind: weight of the one-sided penalty on depth behind ``init_depth``, >= 0
             (default 0: none); the penalty is in squared scene units, as the priors are.
+        front: weight of the one-sided penalty on depth in front of ``init_depth``, >= 0
+            (default 0: none), in the same units.
 
     Returns:
         :class:`DepthRecovery` with the depth and the per-step loss histories.
@@ -174,6 +189,7 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
     _check_weight("lr", lr, positive=True)
     _check_weight("smoothness", smoothness)
     _check_weight("behind", behind)
+    _check_weight("front", front)
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     valid = valid_mask(init_depth)
@@ -198,6 +214,8 @@ def recover_depth(target: Tensor | Sequence[Tensor], init_depth: Tensor, K: Tens
         loss = data + smoothness * prior_energy(prior, depth, valid, footprint)
         if behind:
             loss = loss + behind * behind_energy(depth, base, free)
+        if front:
+            loss = loss + front * front_energy(depth, base, free)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

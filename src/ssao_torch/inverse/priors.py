@@ -16,7 +16,9 @@ curvature, measured by the 5-point discrete Laplacian where all five taps are va
 
 Besides the curvature priors, :func:`behind_energy` is a one-sided penalty on a surface
 moving behind (away from the camera) its starting depth: a bound for a start known to lie at
-or behind the truth, such as the bare ground a shape stands on.
+or behind the truth, such as the bare ground a shape stands on; :func:`front_energy` is its
+mirror, a penalty on a surface moving in front of (towards the camera) its start: a bound
+for a start known to lie at or in front of the truth, such as the rim around a hole.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["PRIORS", "laplacian", "smoothness_energy", "huber_energy", "prior_energy", "pixel_footprint",
-           "behind_energy"]
+           "behind_energy", "front_energy"]
 
 #: the names :func:`prior_energy` accepts
 PRIORS = ("thin_plate", "huber")
@@ -145,3 +147,19 @@ def behind_energy(depth: Tensor, start: Tensor, free: Tensor) -> Tensor:
     """
     recede = torch.where(free, (depth - start).clamp_min(0.0), torch.zeros_like(depth))  # (B, 1, H, W)
     return (recede * recede).sum() / free.sum().clamp_min(1)
+
+
+def front_energy(depth: Tensor, start: Tensor, free: Tensor) -> Tensor:
+    """One-sided penalty on depth in front of its start: mean over ``free`` of ``max(0, start - depth)^2``.
+
+    The mirror of :func:`behind_energy` (it is ``behind_energy(-depth, -start, free)``, with
+    the same arguments, shapes and units): it costs nothing where the surface stays at or
+    behind its start, so it bounds a fit whose start lies at or in front of the truth (a
+    shape sunk into it: a hole, a dent).
+
+    Example:
+        >>> start = torch.full((1, 1, 1, 2), 2.0)
+        >>> float(front_energy(torch.tensor([[[[1.0, 2.5]]]]), start, torch.ones(1, 1, 1, 2, dtype=torch.bool)))
+        0.5
+    """
+    return behind_energy(-depth, -start, free)

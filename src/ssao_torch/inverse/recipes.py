@@ -45,7 +45,15 @@ not match it, and with such a target the benchmark's numbers do not apply.
 
 The penalty on depth behind the start assumes the start lies at or behind the truth (the
 bare ground a shape stands on, a flattened estimate of it); where the truth lies behind the
-start (a hole) set ``behind=0`` (docs/RECOVERY_BEHIND.md, the hole rows).
+start (a hole, a dent) it holds the fit at the start (docs/RECOVERY_BEHIND.md, the hole
+rows). For such a sunk shape ``recipe(method, sunk=True)`` returns the same recipe with the
+penalty turned round: ``behind=0`` and ``front=``:data:`SUNK_FRONT`, the mirror penalty on
+depth in front of the start. Without it, from a start in front of the hole, the methods
+that read normals raise a lip around the rim (it occludes the hole's foot as a deeper hole
+would), the trench's mirror image; the front penalty rules the lip out. Its weight was
+chosen on the benchmark's hole where a neighbouring weight on each side does as well, and
+which methods reach the bar from the half start and from the bare plane, with and without
+it, is in docs/RECOVERY_HOLE.md (``python -m benchmarks.recovery --sections hole``).
 """
 
 from __future__ import annotations
@@ -57,7 +65,7 @@ from typing import Any
 
 from .priors import PRIORS
 
-__all__ = ["Recipe", "RECIPES", "recipe"]
+__all__ = ["Recipe", "RECIPES", "SUNK_FRONT", "recipe"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +85,9 @@ class Recipe:
         prior: one of :data:`~ssao_torch.inverse.priors.PRIORS`. Default ``"huber"``.
         scale: coarsening factor of the unknown depth change, an int >= 1. Default 2.
         behind: weight of the one-sided penalty on depth behind the start, >= 0. Default 3.
+        front: weight of the one-sided penalty on depth in front of the start, >= 0.
+            Default 0 (a shape standing out of the start); :data:`SUNK_FRONT` in the recipe
+            for a sunk shape, ``recipe(method, sunk=True)``.
         settings: the method's soft-mode settings for the fit and the target (e.g.
             ``{"temperature": 0.03}``), kept as a read-only mapping; default none (the
             method's defaults).
@@ -93,6 +104,7 @@ class Recipe:
     prior: str = "huber"
     scale: int = 2
     behind: float = 3.0
+    front: float = 0.0
     settings: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -107,10 +119,14 @@ class Recipe:
     def arguments(self) -> dict[str, Any]:
         """The keyword arguments of :func:`~ssao_torch.inverse.recover_depth`, settings included."""
         return {"iterations": self.iterations, "lr": self.lr, "smoothness": self.smoothness, "prior": self.prior,
-                "scale": self.scale, "behind": self.behind, **self.settings}
+                "scale": self.scale, "behind": self.behind, "front": self.front, **self.settings}
 
 
 _SHARED = Recipe()
+#: the weight of the front penalty in the recipe for a sunk shape (``recipe(method,
+#: sunk=True)``), the same for every method: chosen on the benchmark's hole, where the
+#: neighbouring weights on each side were measured too (docs/RECOVERY_HOLE.md)
+SUNK_FRONT = 3.0
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
 #: configuration, and for ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` a wider soft
 #: temperature (their defaults: 0.0025 in units of the ratio term, 0.05, 0.002 and 0.02 of
@@ -132,13 +148,22 @@ RECIPES: dict[str, Recipe] = {
 }
 
 
-def recipe(method: str) -> Recipe:
+def recipe(method: str, *, sunk: bool = False) -> Recipe:
     """The :class:`Recipe` of ``method``, one of :data:`ssao_torch.METHODS`.
+
+    ``sunk=False`` (default): the recipe for a shape standing out of the start (``behind=3``).
+    ``sunk=True``: for a shape sunk into the start (a hole, a dent), the same recipe with
+    the one-sided penalty turned round, ``behind=0`` and ``front=``:data:`SUNK_FRONT`.
 
     Example:
         >>> dict(recipe("gtao").settings)
         {'temperature': 0.05}
+        >>> hole = recipe("gtao", sunk=True)
+        >>> hole.behind, hole.front, dict(hole.settings)
+        (0.0, 3.0, {'temperature': 0.05})
     """
     if method not in RECIPES:
         raise ValueError(f"method must be one of {tuple(RECIPES)}, got {method!r}")
-    return RECIPES[method]
+    if not isinstance(sunk, bool):
+        raise TypeError(f"sunk must be a bool, got {type(sunk).__name__} {sunk!r}")
+    return replace(RECIPES[method], behind=0.0, front=SUNK_FRONT) if sunk else RECIPES[method]
