@@ -34,7 +34,7 @@ PLAIN = "recipe, behind 0"
 #: the rows of ``recipe(method, sunk=True)``
 SUNK = f"sunk recipe (front {SUNK_FRONT:g})"
 #: front weights one on each side of SUNK_FRONT, run with the sunk recipe otherwise
-FRONT_NEIGHBOURS = (1.0, 10.0)
+FRONT_NEIGHBOURS = (3.0, 30.0)
 #: the starts of every row, attributes of :class:`benchmarks.recovery_cases.Case`
 HOLE_STARTS = ("half", "plane")
 #: the columns of the section's table after its leading cells

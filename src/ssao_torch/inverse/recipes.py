@@ -126,7 +126,7 @@ _SHARED = Recipe()
 #: the weight of the front penalty in the recipe for a sunk shape (``recipe(method,
 #: sunk=True)``), the same for every method: chosen on the benchmark's hole, where the
 #: neighbouring weights on each side were measured too (docs/RECOVERY_HOLE.md)
-SUNK_FRONT = 3.0
+SUNK_FRONT = 10.0
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
 #: configuration, and for ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` a wider soft
 #: temperature (their defaults: 0.0025 in units of the ratio term, 0.05, 0.002 and 0.02 of
@@ -160,7 +160,7 @@ def recipe(method: str, *, sunk: bool = False) -> Recipe:
         {'temperature': 0.05}
         >>> hole = recipe("gtao", sunk=True)
         >>> hole.behind, hole.front, dict(hole.settings)
-        (0.0, 3.0, {'temperature': 0.05})
+        (0.0, 10.0, {'temperature': 0.05})
     """
     if method not in RECIPES:
         raise ValueError(f"method must be one of {tuple(RECIPES)}, got {method!r}")
