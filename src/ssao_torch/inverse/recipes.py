@@ -51,9 +51,11 @@ penalty turned round: ``behind=0`` and ``front=``:data:`SUNK_FRONT`, the mirror 
 depth in front of the start. Without it, from a start in front of the hole, the methods
 that read normals raise a lip around the rim (it occludes the hole's foot as a deeper hole
 would), the trench's mirror image; the front penalty rules the lip out. Its weight was
-chosen on the benchmark's hole where a neighbouring weight on each side does as well, and
-which methods reach the bar from the half start and from the bare plane, with and without
-it, is in docs/RECOVERY_HOLE.md (``python -m benchmarks.recovery --sections hole``).
+chosen on the benchmark's hole where a neighbouring weight on each side (about a third and
+three times it) also recovers the hole from the half start with every method measured; from
+the bare plane, a harder start, a heavier weight recovers more. Which methods reach the bar
+from each start, with and without the penalty, is in docs/RECOVERY_HOLE.md (``python -m
+benchmarks.recovery --sections hole``).
 """
 
 from __future__ import annotations
@@ -125,7 +127,7 @@ class Recipe:
 _SHARED = Recipe()
 #: the weight of the front penalty in the recipe for a sunk shape (``recipe(method,
 #: sunk=True)``), the same for every method: chosen on the benchmark's hole, where the
-#: neighbouring weights on each side were measured too (docs/RECOVERY_HOLE.md)
+#: neighbouring weights on each side (3 and 30) were measured too (docs/RECOVERY_HOLE.md)
 SUNK_FRONT = 10.0
 #: per method of :data:`ssao_torch.METHODS`, the recipe the benchmark recommends: the shared
 #: configuration, and for ``auerbach``, ``hemisphere``, ``sao`` and ``gtao`` a wider soft
