@@ -179,25 +179,3 @@ def test_grad_mode_without_an_input_that_requires_grad_records_nothing(monkeypat
     assert got.grad_fn is None and not got.requires_grad
     assert float(want.min()) < 0.9  # occluded: not a comparison of constants
     torch.testing.assert_close(got, want, rtol=0, atol=0)
-
-
-def test_recorded_band_bytes_size_the_recorded_bands_only(monkeypatch):
-    """bitmask's recorded bands follow its ``recorded_band_bytes`` (a tiny one: a band per
-    row; None: the unrecorded bands' size, here one band), the unrecorded ones do not, and
-    the gradient is the same either way."""
-    depth, K = scene(batch=1)
-    calls, grads = [], []
-    monkeypatch.setattr(bands, "release_free_heap", lambda threshold: calls.append(threshold) or False)
-    for size in (1, None):
-        monkeypatch.setattr(bitmask, "_RECORDED_BAND_BYTES", size)
-        del calls[:]
-        with torch.no_grad():
-            plain = ssao_torch.ssao(depth, K, method="bitmask", radius=0.8, soft=True, **FAST["bitmask"])
-        x = depth.clone().requires_grad_(True)
-        vis = ssao_torch.ssao(x, K, method="bitmask", radius=0.8, soft=True, **FAST["bitmask"])
-        assert len(calls) == (depth.shape[2] if size == 1 else 1)
-        torch.testing.assert_close(vis.detach(), plain, rtol=0, atol=1e-5)
-        vis.sum().backward()
-        grads.append(x.grad)
-    assert float(grads[0].abs().max()) > 0
-    torch.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-4)

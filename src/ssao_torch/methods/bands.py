@@ -44,7 +44,7 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
 
 def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, args: tuple = (),
                per_pixel: int = 3, tensors: tuple[Tensor, ...] = (), kept: int | None = None,
-               release_heap: bool = False, recorded_band_bytes: int | None = None):
+               release_heap: bool = False):
     """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
@@ -84,14 +84,6 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         tensors: every tensor of the method's settings (its learnable settings given as
             tensors), so that a graph recorded for them alone is checkpointed too.
         release_heap: give the C heap's free memory back after each recorded band (above).
-        recorded_band_bytes: the most bytes of one band (its estimate, :func:`band_bytes`)
-            where autograd records the call and the graph is kept whole; None:
-            :data:`~ssao_torch.sampling.FAST_CHUNK_BYTES`, as unrecorded bands. A method
-            whose recorded bands cost more in eager dispatch (each op recorded, recomputed
-            and differentiated) than in memory traffic asks for larger ones (``bitmask``).
-            Always within the memory budget. Other bands sum a method's taps in another
-            order, so in float32 an image rendered under autograd can differ from one
-            rendered without it in the last bits (float64: to rounding of its own order).
 
     Returns:
         ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
@@ -116,10 +108,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
         parts = [_trimmed(part, budget) for part in parts] if release else parts
     else:
-        if recorded and recorded_band_bytes is not None:
-            chunks = row_chunks(h, band_bytes(frame, sampling, per_pixel), min(budget, recorded_band_bytes))
-        else:
-            chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
+        chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
         # Nothing recorded (no input requires grad): grad mode off inside, so that a band
         # takes its no-grad path (no checkpoint, in-place chains) even under enable_grad.
         with torch.set_grad_enabled(recorded):

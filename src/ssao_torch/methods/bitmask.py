@@ -154,14 +154,6 @@ def _per_pixel(settings: BitmaskSettings, ops: Ops, bits: bool) -> int:
     return held + 2 * is_map(settings.thickness)
 
 
-#: Bytes of one band of rows (the estimate of :func:`~ssao_torch.methods.bands.band_bytes`)
-#: where autograd records the soft mode (``32 * 2**20``, twice an unrecorded band's
-#: :data:`~ssao_torch.sampling.FAST_CHUNK_BYTES`): each of a band's eager ops per slice runs
-#: recorded, again in the checkpoint's recomputation and once more differentiated, so its
-#: dispatch, not its memory traffic, dominates small bands; the peak memory it gives
-#: is row 6 of docs/BENCHMARKS.md (``python -m benchmarks.probe --backward``).
-_RECORDED_BAND_BYTES = 32 * 2**20
-
 #: Tensors of a tap candidate's size that autograd keeps per tap candidate, eager: its
 #: ``(lo, hi, weight)`` (:func:`_slice_occlusion` checkpoints the rest).
 _KEPT_PER_PIXEL = 3
@@ -322,4 +314,4 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
                       (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, ops, bits),
                       tensors=setting_tensors(settings), kept=None if get_compile() else _KEPT_PER_PIXEL,
-                      release_heap=True, recorded_band_bytes=_RECORDED_BAND_BYTES)
+                      release_heap=True)
