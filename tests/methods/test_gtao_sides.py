@@ -13,15 +13,16 @@ from ssao_torch.methods.recompute import recomputes
 from ssao_torch.ops import Ops
 
 
-def _grads(settings: dict, learn: dict, by_function: bool, monkeypatch, dtype=torch.float64):
+def _grads(settings: dict, learn: dict, by_function: bool, monkeypatch, dtype=torch.float64, batch: int = 1):
     """gtao's visibility and the gradients of a weighted sum with respect to depth (a
-    silhouette against background included), K, the radius and the ``learn`` settings."""
+    silhouette against background included), K, the radius (one per view) and the ``learn``
+    settings."""
     monkeypatch.setattr(gtao, "recomputes", recomputes if by_function else (lambda *args: False))
-    depth, K = bumpy(1, 12, 14, seed=2)
+    depth, K = bumpy(batch, 12, 14, seed=2)
     depth, K = depth.to(dtype), K.to(dtype)
     depth[..., :3, :5] = 0.0
     d, k = depth.clone().requires_grad_(), K.clone().requires_grad_()
-    r = torch.tensor([0.6], dtype=dtype, requires_grad=True)
+    r = torch.tensor([0.6, 0.45][:batch], dtype=dtype, requires_grad=True)
     tensors = {name: torch.tensor(value, dtype=dtype, requires_grad=True) for name, value in learn.items()}
     vis = ssao(d, k, method="gtao", radius=r, soft=True, **tensors, **settings)
     vis.backward(torch.linspace(0.5, 1.5, vis.numel(), dtype=dtype).view_as(vis))
@@ -33,9 +34,10 @@ def _grads(settings: dict, learn: dict, by_function: bool, monkeypatch, dtype=to
                                              ({"quality": "fast", "temperature": 0.05}, {}), ({"mip": True}, {})],
                          ids=["defaults", "nearest_texel", "falloff", "nearest_texel_falloff", "temperature", "mip"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_values_bit_identical_and_gradients_match_the_graph(settings, learn, dtype, monkeypatch):
-    got_vis, got = _grads(settings, learn, True, monkeypatch, dtype)
-    want_vis, want = _grads(settings, learn, False, monkeypatch, dtype)
+@pytest.mark.parametrize("batch", [1, 2])
+def test_values_bit_identical_and_gradients_match_the_graph(settings, learn, dtype, batch, monkeypatch):
+    got_vis, got = _grads(settings, learn, True, monkeypatch, dtype, batch)
+    want_vis, want = _grads(settings, learn, False, monkeypatch, dtype, batch)
     assert torch.equal(got_vis, want_vis)
     tol = 1e-10 if dtype == torch.float64 else 1e-4
     for g, w in zip(got, want):

@@ -89,17 +89,18 @@ def test_recorded_soft_mode_goes_through_the_function_and_others_through_the_gra
 
 @pytest.mark.parametrize("settings", [{}, {"weighting": "uniform"}, {"mip": True}, {"temperature": 0.05}],
                          ids=["defaults", "uniform", "mip", "temperature"])
-def test_method_gradients_match_the_graph_form(settings, monkeypatch):
-    """Depth (a silhouette against background included), intrinsics, radius and the learnable
-    settings, float64: the Function's gradients against the autograd chain's."""
-    depth, K = bumpy(1, 12, 14, seed=2)
+@pytest.mark.parametrize("batch", [1, 2])
+def test_method_gradients_match_the_graph_form(settings, batch, monkeypatch):
+    """Depth (a silhouette against background included), intrinsics, radius (one per view)
+    and the learnable settings, float64: the Function's gradients against the autograd chain's."""
+    depth, K = bumpy(batch, 12, 14, seed=2)
     depth[..., :3, :5] = 0.0  # background beside a silhouette
     tensors = {"falloff": torch.tensor(0.4, dtype=torch.float64), "bias": torch.tensor(0.05, dtype=torch.float64),
                "strength": torch.tensor(1.2, dtype=torch.float64)}
 
     def grads():
         d, k = depth.clone().requires_grad_(), K.clone().requires_grad_()
-        r = torch.tensor([0.6], dtype=torch.float64, requires_grad=True)
+        r = torch.tensor([0.6, 0.45][:batch], dtype=torch.float64, requires_grad=True)
         learn = {name: t.clone().requires_grad_() for name, t in tensors.items()}
         vis = ssao(d, k, method="hbao", radius=r, soft=True, **learn, **settings)
         vis.backward(torch.linspace(0.5, 1.5, vis.numel(), dtype=vis.dtype).view_as(vis))
