@@ -40,7 +40,7 @@ from typing import Any
 
 from ssao_torch.inverse.recipes import recipe
 
-from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
+from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, recipe_fit, trench_row
 
 __all__ = ["BEHIND_CONFIGS", "CHOSEN", "CHOSEN_ARGUMENTS", "CHOSEN_TIMES", "PLAIN", "RECIPE", "RECIPE_SHAPES", "recipe_run", "behind_md"]
 
@@ -103,10 +103,7 @@ def recipe_run(method: str, chosen_iterations: int) -> tuple[str, int, dict[str,
         return None
     changed = ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}"
                         for k, v in run.items() if chosen.get(k) != v)
-    iterations = run.pop("iterations")
-    for key in mine.settings:
-        run.pop(key)
-    return f"{RECIPE} ({changed})", iterations, run, dict(mine.settings)
+    return (f"{RECIPE} ({changed})", *recipe_fit(mine))
 
 
 #: the section's introduction above its table

@@ -25,7 +25,7 @@ from typing import Any
 
 from ssao_torch.inverse.recipes import SUNK_FRONT, recipe
 
-from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, trench_row
+from .recovery_multi import FIT_COLUMNS, TRENCH_COLUMNS, TRENCH_TERMS, recipe_fit, trench_row
 
 __all__ = ["FRONT_NEIGHBOURS", "HOLE_COLUMNS", "HOLE_STARTS", "PLAIN", "SUNK", "hole_runs", "hole_md"]
 
@@ -49,11 +49,7 @@ def hole_runs(method: str) -> list[tuple[str, int, dict[str, Any], dict[str, Any
     sunk = recipe(method, sunk=True)
     chosen = [(PLAIN, replace(recipe(method), behind=0.0)), (SUNK, sunk)]
     chosen += [(f"sunk recipe at front {w:g}", replace(sunk, front=w)) for w in FRONT_NEIGHBOURS]
-    runs = []
-    for label, mine in chosen:
-        optimiser = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
-        runs.append((label, optimiser.pop("iterations"), optimiser, dict(mine.settings)))
-    return runs
+    return [(label, *recipe_fit(mine)) for label, mine in chosen]
 
 
 #: the section's introduction above its table

@@ -20,10 +20,11 @@ from ssao_torch import ssao
 from ssao_torch.camera import valid_mask
 from ssao_torch.inverse import recover_depth, visibility_loss
 from ssao_torch.inverse.priors import behind_energy, front_energy, pixel_footprint, prior_energy
+from ssao_torch.inverse.recipes import Recipe
 
 from .recovery_cases import Case, footprint_error
 
-__all__ = ["SATURATED", "CONFIGS", "multi_recover", "multi_md", "fit_row", "FIT_COLUMNS", "TRENCH_COLUMNS",
+__all__ = ["SATURATED", "CONFIGS", "recipe_fit", "multi_recover", "multi_md", "fit_row", "FIT_COLUMNS", "TRENCH_COLUMNS",
            "TRENCH_TERMS", "trench_row"]
 
 #: visibility at or above which a pixel counts as unoccluded (its target carries no height)
@@ -37,6 +38,13 @@ CONFIGS: tuple[tuple[str, tuple[float, ...], dict[str, Any]], ...] = (
     ("three radii, huber", (0.25, 0.5, 1.0), {"prior": "huber"}),
     ("three radii, huber, scale 2", (0.25, 0.5, 1.0), {"prior": "huber", "scale": 2, "lr": 0.01}),
 )
+
+
+def recipe_fit(mine: Recipe) -> tuple[int, dict[str, Any], dict[str, Any]]:
+    """A :class:`~ssao_torch.inverse.recipes.Recipe` as :func:`multi_recover`'s arguments:
+    ``(iterations, optimiser, settings)``, its method settings apart from the rest."""
+    optimiser = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
+    return optimiser.pop("iterations"), optimiser, dict(mine.settings)
 
 
 def multi_recover(case: Case, method: str, radii: tuple[float, ...], iterations: int,
