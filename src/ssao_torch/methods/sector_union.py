@@ -191,33 +191,37 @@ def _flat(x: Tensor, lead: tuple[int, ...], h: int, w: int) -> Tensor:
     return x.expand(*lead, h, w).reshape(*lead, h * w)
 
 
+def _blocked(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor) -> tuple[tuple[int, ...], list[slice],
+                                                                             tuple[Tensor, ...]]:
+    """What a blocked pass needs: the taps' broadcast shape ``(C, B, T, h, W)``, the blocks'
+    slices of the pixels (:func:`_blocks`), and ``(unoccluded, lo, hi, weight)`` flattened
+    along the pixels, ``(B, K, h W)`` and ``(C, B, T, h W)`` (views where they can be)."""
+    shape = torch.broadcast_shapes(lo.shape, hi.shape, weight.shape)
+    b, k_count, h, w = unoccluded.shape
+    lead, blocks = _blocks(lo.expand(shape), k_count)
+    return shape, blocks, (unoccluded.reshape(b, k_count, h * w), *(_flat(x, lead, h, w) for x in (lo, hi, weight)))
+
+
 def _in_blocks(fn, unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor, ops: Ops,
                scale: float) -> Tensor:
     """``fn(unoccluded, lo, hi, weight, centres, ops, scale)`` (:func:`_union_in_place`) run
     over blocks of pixels (:data:`BLOCK_ELEMENTS`), written into one ``(B, K, h, W)`` result:
     the same values, elementwise per pixel."""
-    shape = torch.broadcast_shapes(lo.shape, hi.shape, weight.shape)
-    b, k_count, h, w = unoccluded.shape
-    lead, blocks = _blocks(lo.expand(shape), k_count)
-    lo_f, hi_f, weight_f = (_flat(x, lead, h, w) for x in (lo, hi, weight))  # (C, B, T, h W)
-    unoccluded_f = unoccluded.reshape(b, k_count, h * w)  # (B, K, h W)
+    _, blocks, (unoccluded_f, lo_f, hi_f, weight_f) = _blocked(unoccluded, lo, hi, weight)
     out = torch.empty(unoccluded_f.shape, dtype=torch.result_type(unoccluded, lo), device=lo.device)
     scratch = _Scratch()
     for sl in blocks:
         out[..., sl] = fn(unoccluded_f[..., sl], lo_f[..., sl], hi_f[..., sl], weight_f[..., sl],
                           centres.view(-1, 1), ops, scale, scratch)
-    return out.view(b, k_count, h, w)
+    return out.view(unoccluded.shape)
 
 
 def _soft_backward_in_blocks(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor,
                              tau: Tensor | float, grad: Tensor, want: tuple[bool, ...]) -> tuple[Tensor | None, ...]:
     """:func:`_soft_backward` over blocks of pixels (:data:`BLOCK_ELEMENTS`): the same
     arguments and results, each block's gradients written into the whole's."""
-    shape = torch.broadcast_shapes(lo.shape, hi.shape, weight.shape)
-    b, k_count, h, w = grad.shape
-    lead, blocks = _blocks(lo.expand(shape), k_count)
-    lo_f, hi_f, weight_f = (_flat(x, lead, h, w) for x in (lo, hi, weight))  # (C, B, T, h W)
-    unoccluded_f, grad_f = unoccluded.reshape(b, k_count, h * w), grad.reshape(b, k_count, h * w)
+    shape, blocks, (unoccluded_f, lo_f, hi_f, weight_f) = _blocked(unoccluded, lo, hi, weight)
+    grad_f = grad.reshape(unoccluded_f.shape)  # (B, K, h W)
     outs = [torch.empty(like.shape, dtype=grad.dtype, device=grad.device) if wanted else None
             for like, wanted in zip((unoccluded_f, lo_f, hi_f, weight_f), want)]
     scratch = _Scratch()
@@ -228,7 +232,7 @@ def _soft_backward_in_blocks(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight:
             if out is not None:
                 out[..., sl] = part
     full = (unoccluded.shape, shape, shape, shape)
-    grads = [None if out is None else out.view(*full_shape[:-2], h, w) for out, full_shape in zip(outs, full)]
+    grads = [None if out is None else out.view(full_shape) for out, full_shape in zip(outs, full)]
     return (grads[0] if want[0] else None, _fit(grads[1], lo), _fit(grads[2], hi), _fit(grads[3], weight))
 
 
