@@ -113,3 +113,13 @@ def test_method_gradients_match_the_graph_form(settings, batch, monkeypatch):
     for g, w in zip(got, want):
         assert torch.isfinite(g).all() and float(w.abs().max()) > 0
         torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-9 * float(w.abs().max()))
+
+
+def test_a_second_derivative_is_refused_plainly():
+    # the backward is written by hand for first derivatives: create_graph must say so
+    inputs = [x.clone().requires_grad_() if isinstance(x, torch.Tensor) else x for x in _case()]
+    ops = Ops(soft=True, temperature=0.05)
+    with pytest.raises(RuntimeError, match="hbao's horizon search: .*first derivatives only"):
+        torch.autograd.grad(sum(o.sum() for o in _call(horizon_sides, inputs, True, ops)), inputs[0], create_graph=True)
+    (grad,) = torch.autograd.grad(sum(o.sum() for o in _call(horizon_sides, inputs, True, ops)), inputs[0])
+    assert float(grad.abs().max()) > 0
