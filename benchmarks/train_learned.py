@@ -43,7 +43,7 @@ from ssao_torch.camera import valid_mask
 from ssao_torch.frame import build_frame
 from ssao_torch.methods import learned
 from ssao_torch.methods.learned import WEIGHTS_FILE, LearnedNet, learned_features
-from ssao_torch.truth.generator import GENERATOR_VERSION, generated_sample
+from ssao_torch.truth.generator import DRAW_VERSIONS, generated_sample
 
 ROOT = Path(__file__).resolve().parent.parent
 CACHE = ROOT / ".cache" / "learned"
@@ -90,7 +90,7 @@ def _feature_code() -> str:
 def _features_path(seed: int, rays: int, mirror: bool, draw: str = "base") -> Path:
     """Cache file of one sample's features: its name hashes the sample's arguments and the feature code."""
     tag = "" if draw == "base" else f"{draw}-"  # the base draw's files keep their names
-    key = f"{tag}{seed}-{SIZE}-{rays}-{GENERATOR_VERSION}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{_feature_code()}".encode()
+    key = f"{tag}{seed}-{SIZE}-{rays}-{DRAW_VERSIONS[draw]}-{learned.SAMPLES}-{learned.PRIOR}-{mirror}-{_feature_code()}".encode()
     return CACHE / f"features-{tag}{seed}-{hashlib.sha256(key).hexdigest()[:16]}.pt"
 
 

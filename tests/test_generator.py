@@ -130,8 +130,8 @@ class TestWideDraw:
 
     def test_height_fields_concave_kinds_and_camera_heights(self):
         drawn = [random_scene(seed, "wide") for seed in range(12)]
-        kinds = {kind for scene in drawn for kind in ("pit", "room") if kind in scene.description}
-        assert kinds == {"pit", "room"}
+        kinds = {kind for scene in drawn for kind in ("pit", "room", "vessel") if kind in scene.description}
+        assert kinds == {"pit", "room", "vessel"}
         # the ground: the flat floor (0.2 thick) or a height field (its base 1.5 below), in layout units
         lowest = [scene.mesh.bounds[0, 2] / float(scene.description.rsplit("scale ", 1)[1]) for scene in drawn]
         assert min(lowest) < -1.0 and max(lowest) > -0.3
@@ -146,6 +146,36 @@ class TestWideDraw:
         assert len(list(tmp_path.glob("generated-wide-2-*.npz"))) == 1 and len(list(tmp_path.glob("generated-2-*.npz"))) == 1
         assert not torch.equal(wide.depth, base.depth)
         assert float((wide.depth > 0).float().mean()) >= generator.MIN_VALID * 0.8
+
+    def test_vessels_are_open_closed_solids_with_a_ball_inside(self):
+        rng = np.random.default_rng(4)
+        drawn = [generator._vessel(rng) for _ in range(16)]
+        assert {len(pieces) for pieces in drawn} == {1, 2}  # with and without a ball
+        for pieces in drawn:
+            shell = pieces[0]
+            assert shell.is_watertight and shell.bounds[0, 2] == pytest.approx(0.0, abs=1e-9)
+            # open: a ray straight down the axis enters at the inner bottom, not at the rim's height
+            hit = trimesh.ray.ray_triangle.RayMeshIntersector(shell).intersects_location(
+                [[0.0, 0.0, 5.0]], [[0.0, 0.0, -1.0]])[0]
+            assert hit[:, 2].max() < 0.1 < shell.bounds[1, 2]
+            if len(pieces) == 2:  # the ball rests on the inner bottom, inside the rim
+                ball = pieces[1]
+                assert ball.is_watertight and ball.bounds[0, 2] == pytest.approx(hit[:, 2].max(), abs=1e-6)
+                assert ball.bounds[1, :2].max() < shell.bounds[1, :2].max()
+
+    def test_cache_keys_hold_each_draws_version(self, tmp_path, monkeypatch):
+        # bumping the wide draw's version re-renders its samples and leaves the base draw's files alone
+        generated_sample(2, H, W, rays=RAYS, cache_dir=tmp_path, draw="wide")
+        generated_sample(2, H, W, rays=RAYS, cache_dir=tmp_path)
+        monkeypatch.setitem(generator.DRAW_VERSIONS, "wide", generator.DRAW_VERSIONS["wide"] + 1)
+
+        def traced_again(seed, *args, **kwargs):
+            raise AssertionError(f"rendered again: {args[-1] if args else kwargs}")
+
+        monkeypatch.setattr(generator, "_render", traced_again)
+        assert generated_sample(2, H, W, rays=RAYS, cache_dir=tmp_path).name == "generated-2"
+        with pytest.raises(AssertionError, match="rendered again"):
+            generated_sample(2, H, W, rays=RAYS, cache_dir=tmp_path, draw="wide")
 
     @pytest.mark.parametrize("draw", ["", "Wide", None])
     def test_rejects_bad_draws(self, draw):

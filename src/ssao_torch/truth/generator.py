@@ -26,7 +26,9 @@ again from the same random stream, so the scene is still a function of the seed.
 A second draw, ``draw="wide"`` (:data:`DRAWS`), widens this for training only (the
 validation split keeps the ``"base"`` draw, so its scenes never change): a long floor, or
 with probability a rolling height field of random mounds and hollows (:func:`_ground`); two
-concave kinds more, ``pit`` (an open box) and ``room`` (three walls, sometimes half roofed);
+concave kinds more, ``pit`` (an open box), ``room`` (three walls, sometimes half roofed) and
+``vessel`` (a bowl or a cup, a solid of revolution, sometimes with a ball in it: curved
+cavities, darker inside than any box);
 and cameras from grazing (a few centimetres above the ground) to high, from near to far
 (:func:`_wide_camera`), so that long floors, large depth ranges and steep slopes are seen.
 
@@ -63,19 +65,23 @@ import torch
 import trimesh
 from torch import Tensor
 
-from .scenes import (RayCaster, Scene, height_field_solid, open_box, box_mesh, floor_slab, look_at, merge_parts,
-                     placed_on, rotated, scene_views)
+from .scenes import (RayCaster, Scene, arc_points, box_mesh, floor_slab, height_field_solid, look_at, merge_parts, open_box,
+                     placed_on, revolved, rotated, scene_views)
 
-__all__ = ["KINDS", "WIDE_KINDS", "DRAWS", "GENERATOR_VERSION", "Sample", "random_scene", "view_is_usable", "generated_sample"]
+__all__ = ["KINDS", "WIDE_KINDS", "DRAWS", "GENERATOR_VERSION", "DRAW_VERSIONS", "Sample", "random_scene", "view_is_usable", "generated_sample"]
 
-#: bumped whenever the scene drawn for a seed changes (cache keys use it)
+#: bumped whenever the ``"base"`` draw's scene for a seed changes (cache keys use it)
 GENERATOR_VERSION = 1
+#: the version of each draw (:data:`DRAWS`), bumped whenever that draw's scene for a seed changes:
+#: the cache keys of a draw's samples (and of the features computed from them) hold it, so that
+#: widening the training draw leaves the validation split's files as they are
+DRAW_VERSIONS = {"base": GENERATOR_VERSION, "wide": 2}
 #: mixed into every seed, so that the generator's streams differ from any other use of a seed
 SALT = 0x5CE9E5
 #: the kinds of part a scene is made of
 KINDS = ("box", "sphere", "cylinder", "torus", "pole", "clutter", "slab", "stairs")
-#: the kinds of the ``"wide"`` draw: :data:`KINDS` and two concave ones
-WIDE_KINDS = KINDS + ("pit", "room")
+#: the kinds of the ``"wide"`` draw: :data:`KINDS` and three concave ones
+WIDE_KINDS = KINDS + ("pit", "room", "vessel")
 #: the scene distributions (module docstring): ``"base"`` (training and validation) and ``"wide"`` (training only)
 DRAWS = ("base", "wide")
 #: parts per scene (inclusive range)
@@ -144,6 +150,8 @@ def _part(kind: str, rng: np.random.Generator) -> list[trimesh.Trimesh]:
         pieces = [open_box(extents, rng.uniform(0.03, 0.12), (0, 0))]
     elif kind == "room":
         pieces = _room(rng)
+    elif kind == "vessel":
+        pieces = _vessel(rng)
     else:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     turn = trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * math.pi), (0, 0, 1))
@@ -183,6 +191,26 @@ def _room(rng: np.random.Generator) -> list[trimesh.Trimesh]:
     pieces += [box_mesh((t, d, h), (s * (w - t) / 2, 0, h / 2)) for s in (-1, 1)]
     if rng.random() < 0.5:
         pieces.append(box_mesh((w, d / 2, t), (0, d / 4, h + t / 2)))
+    return pieces
+
+
+def _vessel(rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """An open bowl (a spherical shell cut 45 to 85 degrees from its bottom) or cup (a round wall on
+    a floor, as deep as 2.5 times its width), walls 0.02 to 0.08 thick; half the time a ball rests on
+    its inner bottom."""
+    wall = rng.uniform(0.02, 0.08)
+    if rng.random() < 0.5:
+        shell, rim = rng.uniform(0.25, 0.9), rng.uniform(45.0, 85.0)  # outer radius, rim's angle from the bottom
+        inside = shell - wall
+        profile = np.concatenate((arc_points(shell, shell, (0.0, rim)), arc_points(inside, shell, (rim, 0.0))))
+    else:
+        outer, deep = rng.uniform(0.1, 0.5), rng.uniform(0.2, 1.0)
+        inside = outer - wall
+        profile = [(0.0, 0.0), (outer, 0.0), (outer, deep), (inside, deep), (inside, wall), (0.0, wall)]
+    pieces = [revolved(profile)]
+    if rng.random() < 0.5:  # on the inner bottom, on the axis: it touches the inside there
+        ball = trimesh.creation.icosphere(subdivisions=2, radius=inside * rng.uniform(0.2, 0.6))
+        pieces.append(placed_on(ball, 0.0, 0.0, wall))
     return pieces
 
 
@@ -397,7 +425,7 @@ def generated_sample(seed: int, height: int, width: int, *, rays: int = 256, ray
         rays, ray_seed: rays per pixel and seed of :func:`~ssao_torch.truth.reference.ray_traced_ao`.
         cache_dir: a folder of ``.npz`` files (created if missing), or None: no cache. A
             file's name holds the seed and a hash of every argument and of
-            :data:`GENERATOR_VERSION` and ``REFERENCE_VERSION`` (and of ``draw`` but for
+            the draw's :data:`DRAW_VERSIONS` and ``REFERENCE_VERSION`` (and of ``draw`` but for
             ``"base"``, whose files keep their names); it is written atomically.
         draw: the scene distribution of :func:`random_scene`.
 
@@ -410,7 +438,7 @@ def generated_sample(seed: int, height: int, width: int, *, rays: int = 256, ray
     if cache_dir is None:
         return _render(seed, height, width, rays, ray_seed, draw)
     key = {"seed": seed, "height": height, "width": width, "rays": rays, "ray_seed": ray_seed,
-           "generator": GENERATOR_VERSION, "reference": REFERENCE_VERSION, **({} if draw == "base" else {"draw": draw})}
+           "generator": DRAW_VERSIONS[draw], "reference": REFERENCE_VERSION, **({} if draw == "base" else {"draw": draw})}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
     path = Path(cache_dir) / f"{_scene_name(seed, draw)}-{digest}.npz"
     if path.is_file():

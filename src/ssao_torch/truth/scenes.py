@@ -66,6 +66,8 @@ __all__ = [
     "rotated",
     "floor_slab",
     "merge_parts",
+    "revolved",
+    "arc_points",
 ]
 
 #: rays per call of the ray engine (bounds the memory of one query to some 100 MB)
@@ -558,13 +560,13 @@ SCENES: tuple[str, ...] = tuple(_BUILDERS)
 # --------------------------------------------------------------------------- held-out scenes
 
 
-def _revolved(profile) -> trimesh.Trimesh:
+def revolved(profile) -> trimesh.Trimesh:
     """A closed solid of revolution about z from a ``(N, 2)`` (radius, height) profile that
     starts and ends on the axis."""
     return trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=64)
 
 
-def _arc(radius: float, centre_z: float, degrees: tuple[float, float], count: int = 12) -> np.ndarray:
+def arc_points(radius: float, centre_z: float, degrees: tuple[float, float], count: int = 12) -> np.ndarray:
     """``(count, 2)`` (r, z) points of a circle about ``(0, centre_z)``, angles from straight down."""
     a = np.radians(np.linspace(*degrees, count))
     return np.stack((radius * np.sin(a), centre_z - radius * np.cos(a)), axis=1)
@@ -683,8 +685,8 @@ def _clutter() -> tuple[list, np.ndarray, float]:
 
 def _cavity() -> tuple[list, np.ndarray, float]:
     # a bowl 0.08 thick: outer and inner spherical caps about (0, 0.8); a ball rests in it
-    bowl = _revolved(np.concatenate((_arc(0.8, 0.8, (0, 70)), _arc(0.72, 0.8, (70, 0)))))
-    cup = _revolved([(0, 0), (0.2, 0), (0.2, 0.7), (0.17, 0.7), (0.17, 0.04), (0, 0.04)])  # deep and narrow
+    bowl = revolved(np.concatenate((arc_points(0.8, 0.8, (0, 70)), arc_points(0.72, 0.8, (70, 0)))))
+    cup = revolved([(0, 0), (0.2, 0), (0.2, 0.7), (0.17, 0.7), (0.17, 0.04), (0, 0.04)])  # deep and narrow
     parts = [
         floor_slab(-4, 4, -4, 4),
         placed_on(bowl, -0.7, 0.3),
