@@ -420,14 +420,13 @@ def markdown(rows: dict[str, list], plan: Plan, command: str, seconds: float) ->
         "The target is the true shape's image rendered as the forward pass renders (soft mode; "
         "the hard image with straight-through). err = mean |depth - true| inside the footprint "
         "(scene units); ratio = err at start / err at end (>= 2 is the bar).",
-        "",
-        f"Plan: {plan.iterations} iterations per run for {', '.join(m for m in plan.methods if m not in SLOW)} "
-        f"on {', '.join(plan.shapes)} (from half the shape and from the plane; straight-through from half "
-        f"only, as its hard gradient is zero on a bare plane); {plan.slow_iterations} iterations for "
-        f"{', '.join(m for m in plan.methods if m in SLOW) or 'none'} on {', '.join(plan.slow_shapes)}, "
-        "from half only (each of their iterations costs seconds here).",
     ]
-    if rows["recovery"]:
+    if rows["recovery"]:  # the plan of this section; every other section states its own
+        out += ["", f"Plan: {plan.iterations} iterations per run for "
+                f"{', '.join(m for m in plan.methods if m not in SLOW)} on {', '.join(plan.shapes)} (from half the "
+                "shape and from the plane; straight-through from half only, as its hard gradient is zero on a bare "
+                f"plane); {plan.slow_iterations} iterations for {', '.join(m for m in plan.methods if m in SLOW) or 'none'} "
+                f"on {', '.join(plan.slow_shapes)}, from half only (each of their iterations costs seconds here)."]
         out += _recovery_md(rows["recovery"], plan.methods)
     if rows["gradients"]:
         out += _gradients_md(rows["gradients"])

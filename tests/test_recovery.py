@@ -28,6 +28,7 @@ def test_quick_benchmark_writes_its_report(tmp_path):
     assert "python -m benchmarks.recovery --quick" in text
     assert "## Recovery" in text and "## Optimiser choices" in text
     assert "| crytek | bump | half | no |" in text and "| crytek | box | half | yes |" in text
+    assert "Plan: 3 iterations per run for crytek" in text  # the recovery section's plan
 
 
 def test_benchmark_rejects_unknown_methods_and_sections():
@@ -82,3 +83,4 @@ def test_nullspace_descent_only_lowers_the_loss_and_reports_its_section(tmp_path
     assert recovery.main(["--quick", "--methods", "auerbach", "--sections", "nullspace", "--out", str(out)]) == 0
     text = out.read_text()
     assert "## Does the loss pin the height?" in text and "| auerbach | bump | 3 |" in text
+    assert "Plan:" not in text  # the recovery section's plan belongs to that section alone
