@@ -11,6 +11,7 @@ from method_checks import (bumpy, check_background, check_batch_invariance, chec
                            check_module_matches_function, check_planes_unoccluded, check_row_chunks,
                            check_scale_invariance)
 from ssao_torch import ssao
+from ssao_torch.camera import intrinsics_from_fov
 from ssao_torch.frame import build_frame
 from ssao_torch.methods import learned
 from ssao_torch.methods.learned import FEATURES, WEIGHTS_FILE, LearnedNet, learned_features, load_net
@@ -146,10 +147,22 @@ def test_untrained_net_returns_the_prior():
     x = torch.zeros(1, FEATURES, 3, 4, dtype=torch.float64)
     x[:, 1:3 * learned.SAMPLES:3] = 1.0  # every sample far behind the surface: the gate is 1
     x[:, -1] = torch.linspace(0.0, 1.0, 12, dtype=torch.float64).view(3, 4)
-    occlusion = (1.0 - x[:, -1:]).clamp(learned.PRIOR_MARGIN, 1.0 - learned.PRIOR_MARGIN)
+    occlusion = learned.PRIOR_MARGIN + (1.0 - 2.0 * learned.PRIOR_MARGIN) * (1.0 - x[:, -1:])
     expected = 1.0 - ((1.0 + 2.0 * learned.STRETCH) * occlusion - learned.STRETCH)
     with torch.no_grad():
         torch.testing.assert_close(net(x), expected)
+
+
+def test_depth_gradient_on_a_bare_plane():
+    # nothing occludes a plane: the gate is closed, but the prior's gradient still reaches depth, so a
+    # fit that starts from a bare plane moves (a clamped prior gave exactly zero here)
+    depth = torch.full((1, 1, 24, 32), 2.0, requires_grad=True)
+    K = intrinsics_from_fov(60.0, 24, 32)
+    bump = 0.3 * torch.exp(-((torch.arange(32.0) - 16) ** 2).view(1, 32) / 20 - ((torch.arange(24.0) - 12) ** 2).view(24, 1) / 20)
+    target = ssao((depth - bump).detach(), K, method="learned", radius=0.5)
+    ((ssao(depth, K, method="learned", radius=0.5) - target) ** 2).sum().backward()
+    inner = depth.grad[..., 4:-4, 4:-4]
+    assert bool(torch.isfinite(depth.grad).all()) and float((inner != 0).float().mean()) > 0.9
 
 
 def test_prior_is_soft_gtao_at_its_quality():

@@ -45,7 +45,10 @@ The pipeline, read top to bottom:
    result clamped to [0, 1]. With no sample behind the surface (a plane with nothing around
    it) ``g = 0`` and the visibility is the prior's, which is 1 there as the ground truth
    says; a correction learned on the features alone would give the training set's mean
-   over such pixels, slightly below 1 (occluders the kernel misses). ``GATE_BIAS`` is the
+   over such pixels, slightly below 1 (occluders the kernel misses). The gate's own
+   gradient is zero there, but the prior's is not (its occlusion is squeezed, not clamped,
+   before the logit: :data:`PRIOR_MARGIN`), so a depth fit that starts from a bare plane
+   still moves. ``GATE_BIAS`` is the
    depth tolerance of the hemisphere method, for the same reason: clamped reads off screen
    and reconstructed normals. SiLU activations and a squared hinge: the output has
    continuous derivatives wherever it is not clamped.
@@ -90,7 +93,9 @@ FEATURES = 3 * SAMPLES + 5
 #: soft at its default temperature (smooth in depth, K and radius), blurred as ``gtao``'s
 #: default denoise blurs it
 PRIOR = GTAOSettings(quality="accurate")
-#: the prior's occlusion is clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]`` before its logit
+#: the prior's occlusion ``o`` enters the logit as ``PRIOR_MARGIN + (1 - 2 PRIOR_MARGIN) o``: squeezed into
+#: ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]`` (the logit stays finite), not clamped, so that the output keeps
+#: the prior's gradient where it sees no occlusion at all (a bare plane, the start of a depth fit)
 PRIOR_MARGIN = 0.01
 #: the sigmoid is stretched to ``(-STRETCH, 1 + STRETCH)`` before the clamp to [0, 1]
 STRETCH = 0.01
@@ -242,7 +247,7 @@ class LearnedNet(nn.Module):
     (``hidden -> context``), SiLU, 3 x 3 (``context -> context``) (both 3 x 3 with replicate
     padding: a 5 x 5 context in all), plus the coarse branch, SiLU, 1 x 1 (``context -> 1``):
     a correction, scaled by :func:`occlusion_gate`, added to the logit of the prior's
-    occlusion (the last feature, clamped to ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]``); its
+    occlusion (the last feature, squeezed into ``[PRIOR_MARGIN, 1 - PRIOR_MARGIN]``); its
     sigmoid, stretched by :data:`STRETCH`, is the occlusion (unclamped: training fits it, the
     method clamps it). The last layer starts at zero, so an untrained network returns the
     prior (up to the margin and the stretch).
@@ -290,7 +295,8 @@ class LearnedNet(nn.Module):
         nn.init.zeros_(self.body[-1].bias)
 
     def forward(self, features: Tensor) -> Tensor:
-        prior = (1.0 - features[:, -1:]).clamp(PRIOR_MARGIN, 1.0 - PRIOR_MARGIN)  # (B, 1, H, W): its occlusion
+        occlusion = (1.0 - features[:, -1:]).clamp(0.0, 1.0)  # (B, 1, H, W): the prior's (in [0, 1] already)
+        prior = PRIOR_MARGIN + (1.0 - 2.0 * PRIOR_MARGIN) * occlusion
         pixel = self.body[:4](features)  # (B, hidden, H, W)
         local = self.body[4:7](pixel)  # (B, context, H, W), before the last SiLU
         if self.wide is not None:
