@@ -1,10 +1,11 @@
-"""The README's Python examples run as written."""
+"""The README's Python examples run as written, and its figures are the reports'."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
+import pytest
 import torch
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -18,3 +19,19 @@ def test_readme_examples_run():
     vis, loss = namespace["vis"], namespace["loss"]
     assert vis.shape == (2, 1, 240, 320) and bool(((vis >= 0) & (vis <= 1)).all())
     assert torch.isfinite(loss) and namespace["ao"].radius.grad is not None
+
+
+def test_readme_table_is_the_reports():
+    # the "Which method" figures are read from the accuracy and tuning reports, never typed in
+    from benchmarks import readme_table
+
+    assert readme_table.main(["--check"]) == 0, "run `python -m benchmarks.readme_table`"
+
+
+def test_readme_table_rewrites_between_its_markers_only():
+    from benchmarks.readme_table import BEGIN, END, rewritten
+
+    text = f"intro\n{BEGIN}\n| old |\n{END}\noutro\n"
+    assert rewritten(text, "| new |") == f"intro\n{BEGIN}\n| new |\n{END}\noutro\n"
+    with pytest.raises(ValueError, match="markers"):
+        rewritten("no markers here", "| new |")

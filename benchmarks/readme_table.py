@@ -1,0 +1,100 @@
+"""The README's "Which method" table, read from the reports that measured it.
+
+    python -m benchmarks.readme_table            # rewrite the table in README.md
+    python -m benchmarks.readme_table --check    # exit 1 where README.md's table is not the reports'
+
+The README shows, per method at its defaults, the mean PSNR over the built-in scenes
+(docs/ACCURACY.md) and over the held-out scenes (docs/ACCURACY_HELD_OUT.md), both from the
+harness's "Mean over scenes" table against the ray-traced reference, and the time of one call
+at 512 x 512 from docs/TUNING.md's summary ("default ms"; ``-`` for a method that report does
+not time). The table lies between :data:`BEGIN` and :data:`END`; nothing else in the README
+is touched. Regenerating a report and then running this keeps the README's figures the
+reports' own (a test runs ``--check``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from ssao_torch import METHODS
+from ssao_torch.batch.io import atomic_write
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+BUILT_IN, HELD_OUT, TUNING = (ROOT / "docs" / name for name in ("ACCURACY.md", "ACCURACY_HELD_OUT.md", "TUNING.md"))
+#: the markers about the generated table in README.md
+BEGIN = "<!-- table written by `python -m benchmarks.readme_table` from the reports: do not edit -->"
+END = "<!-- end of the table -->"
+#: the harness's floor row, shown under the methods
+FLOOR = "all-visible"
+
+__all__ = ["BEGIN", "END", "mean_psnr", "default_ms", "table", "rewritten", "main"]
+
+
+def _rows(text: str, heading: str, path: Path) -> list[list[str]]:
+    """The cells of the first markdown table after the line ``heading`` (a ``ValueError`` naming ``path`` if none)."""
+    lines = text.splitlines()
+    if heading not in lines:
+        raise ValueError(f"{path} has no section {heading!r}: regenerate it with the command in its header")
+    rows = []
+    for line in lines[lines.index(heading) + 1:]:
+        if line.startswith("|"):
+            rows.append([cell.strip() for cell in line.strip().strip("|").split("|")])
+        elif rows:
+            break
+    return rows
+
+
+def mean_psnr(path: Path) -> dict[str, str]:
+    """``{row: PSNR}`` of a harness report's "Mean over scenes" table (the ray-traced column), as written."""
+    rows = _rows(path.read_text(), "## Mean over scenes", path)
+    return {row[0].strip("*"): row[1].split("/")[0].strip() for row in rows[2:]}
+
+
+def default_ms(path: Path) -> dict[str, str]:
+    """``{method: ms}`` of docs/TUNING.md's summary: the time at 512 x 512 of the method's current default."""
+    rows = _rows(path.read_text(), "## Summary", path)
+    column = rows[0].index("default ms")
+    return {row[0]: row[column] for row in rows[2:]}
+
+
+def table(built_in: Path = BUILT_IN, held_out: Path = HELD_OUT, tuning: Path = TUNING) -> str:
+    """The markdown table, every method of :data:`ssao_torch.METHODS` and the floor."""
+    psnr_b, psnr_h, ms = mean_psnr(built_in), mean_psnr(held_out), default_ms(tuning)
+    missing = [m for m in (*METHODS, FLOOR) if m not in psnr_b or m not in psnr_h]
+    if missing:
+        raise ValueError(f"the accuracy reports lack rows for {missing}: regenerate them with `ssao-torch eval`")
+    lines = ["| method | PSNR dB, built-in | PSNR dB, held-out | ms at 512x512 |", "|---|---|---|---|"]
+    lines += [f"| `{m}` | {psnr_b[m]} | {psnr_h[m]} | {ms.get(m, '-')} |" for m in METHODS]
+    lines.append(f"| {FLOOR} (the floor) | {psnr_b[FLOOR]} | {psnr_h[FLOOR]} | - |")
+    return "\n".join(lines)
+
+
+def rewritten(readme: str, new_table: str) -> str:
+    """``readme`` with the text between :data:`BEGIN` and :data:`END` replaced by ``new_table``."""
+    pattern = re.compile(re.escape(BEGIN) + r"\n.*?\n" + re.escape(END), flags=re.DOTALL)
+    if len(pattern.findall(readme)) != 1:
+        raise ValueError(f"README.md must hold the markers {BEGIN!r} and {END!r} once, around the table")
+    return pattern.sub(lambda _: f"{BEGIN}\n{new_table}\n{END}", readme)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.readme_table", description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only compare; exit 1 where README.md differs")
+    args = parser.parse_args(argv)
+    current = README.read_text()
+    wanted = rewritten(current, table())
+    if args.check:
+        if wanted != current:
+            print("README.md's table is not the reports': run `python -m benchmarks.readme_table`")
+            return 1
+        return 0
+    if wanted != current:
+        atomic_write(README, lambda f: f.write(wanted.encode()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
