@@ -1,7 +1,6 @@
 """The README's "Which method" table, read from the reports that measured it.
 
-    python -m benchmarks.readme_table            # rewrite the table in README.md
-    python -m benchmarks.readme_table --check    # exit 1 where README.md's table is not the reports'
+    python -m benchmarks.readme_table
 
 The README shows, per method at its defaults, the mean PSNR over the built-in scenes
 (docs/ACCURACY.md) and over the held-out scenes (docs/ACCURACY_HELD_OUT.md), both from the
@@ -9,7 +8,7 @@ harness's "Mean over scenes" table against the ray-traced reference, and the tim
 at 512 x 512 from docs/TUNING.md's summary ("default ms"; ``-`` for a method that report does
 not time). The table lies between :data:`BEGIN` and :data:`END`; nothing else in the README
 is touched. Regenerating a report and then running this keeps the README's figures the
-reports' own (a test runs ``--check``).
+reports' own (``tests/test_reports.py`` checks that they are).
 """
 
 from __future__ import annotations
@@ -81,16 +80,9 @@ def rewritten(readme: str, new_table: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.readme_table", description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="only compare; exit 1 where README.md differs")
-    args = parser.parse_args(argv)
+    argparse.ArgumentParser(prog="python -m benchmarks.readme_table", description=__doc__.splitlines()[0]).parse_args(argv)
     current = README.read_text()
     wanted = rewritten(current, table())
-    if args.check:
-        if wanted != current:
-            print("README.md's table is not the reports': run `python -m benchmarks.readme_table`")
-            return 1
-        return 0
     if wanted != current:
         atomic_write(README, lambda f: f.write(wanted.encode()))
     return 0

@@ -1,4 +1,4 @@
-"""The README's Python examples run as written, and its figures are the reports'."""
+"""The README's Python examples run as written; its method table is rewritten between its markers."""
 
 from __future__ import annotations
 
@@ -21,17 +21,12 @@ def test_readme_examples_run():
     assert torch.isfinite(loss) and namespace["ao"].radius.grad is not None
 
 
-def test_readme_table_is_the_reports():
-    # the "Which method" figures are read from the accuracy and tuning reports, never typed in
-    from benchmarks import readme_table
-
-    assert readme_table.main(["--check"]) == 0, "run `python -m benchmarks.readme_table`"
-
-
 def test_readme_table_rewrites_between_its_markers_only():
-    from benchmarks.readme_table import BEGIN, END, rewritten
+    from benchmarks.readme_table import BEGIN, END, rewritten, table
 
     text = f"intro\n{BEGIN}\n| old |\n{END}\noutro\n"
     assert rewritten(text, "| new |") == f"intro\n{BEGIN}\n| new |\n{END}\noutro\n"
     with pytest.raises(ValueError, match="markers"):
         rewritten("no markers here", "| new |")
+    # the committed README is what the tool writes from the committed reports
+    assert rewritten(README.read_text(), table()) == README.read_text()

@@ -121,7 +121,8 @@ def _table(text: str, first_header: str) -> dict[str, list[str]]:
 
 
 def test_readme_method_table_quotes_the_reports():
-    """The README's "which method" numbers are the generated reports' numbers, as printed."""
+    """The README's "which method" numbers are the generated reports' numbers, as printed
+    (``python -m benchmarks.readme_table`` writes them)."""
     readme = _table((DOCS.parent / "README.md").read_text(), "method")
     built_in = _table((DOCS / "ACCURACY.md").read_text(), "PSNR vs ray-traced")
     held_out = _table((DOCS / "ACCURACY_HELD_OUT.md").read_text(), "PSNR vs ray-traced")
