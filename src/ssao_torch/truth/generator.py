@@ -153,7 +153,7 @@ def _part(kind: str, rng: np.random.Generator) -> list[trimesh.Trimesh]:
     elif kind == "vessel":
         pieces = _vessel(rng)
     else:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        raise ValueError(f"kind must be one of {WIDE_KINDS}, got {kind!r}")
     turn = trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * math.pi), (0, 0, 1))
     for piece in pieces:
         piece.apply_transform(turn)
@@ -195,9 +195,9 @@ def _room(rng: np.random.Generator) -> list[trimesh.Trimesh]:
 
 
 def _vessel(rng: np.random.Generator) -> list[trimesh.Trimesh]:
-    """An open bowl (a spherical shell cut 45 to 85 degrees from its bottom) or cup (a round wall on
-    a floor, as deep as 2.5 times its width), walls 0.02 to 0.08 thick; half the time a ball rests on
-    its inner bottom."""
+    """An open bowl (a spherical shell 0.25 to 0.9 in radius, cut 45 to 85 degrees from its bottom)
+    or cup (a round wall 0.1 to 0.5 in radius on a floor, 0.2 to 1 high: up to five times as deep as
+    it is wide), walls 0.02 to 0.08 thick; half the time a ball rests on its inner bottom."""
     wall = rng.uniform(0.02, 0.08)
     if rng.random() < 0.5:
         shell, rim = rng.uniform(0.25, 0.9), rng.uniform(45.0, 85.0)  # outer radius, rim's angle from the bottom
