@@ -27,7 +27,10 @@ trench the methods that read normals dig, continuation against it and the one-si
 writes there by default) and docs/RECOVERY_HOLE.md (hole: a shape sunk into the start, the lip
 the methods that read normals raise around it and the mirror penalty ``recover_depth(...,
 front=w)`` of ``recipe(method, sunk=True)``, :mod:`benchmarks.recovery_hole`; ``--sections hole``
-alone writes there by default), each headed by the command that wrote it.
+alone writes there by default) and docs/RECOVERY_BITMASK.md (behind and hole for ``bitmask``
+alone, whose fits take minutes each: ``--sections behind,hole --methods bitmask --out
+docs/RECOVERY_BITMASK.md``; the behind and hole reports run the other methods), each headed by
+the command that wrote it.
 
 ``--quick`` is the smoke test (24 x 32, three cheap methods, a few iterations; its numbers
 mean little). The full run's plan is cut to fit a shared 2-core machine: the slow methods

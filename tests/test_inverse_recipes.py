@@ -91,6 +91,21 @@ def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape
     assert errors["default"] * 2 > before, f"at the default temperature it does not: {before:.4f} -> {errors}"
 
 
+def test_bitmask_recipe_temperature_lets_a_plateau_see_its_height():
+    # bitmask's reason for a recipe of its own: at the default temperature a flat top's taps lie
+    # on its tangent plane and its soft image is saturated at every radius of the fit, so the
+    # plateau tells nothing of its height; the recipe's temperature lifts it off 1 (a whole
+    # 2x recovery takes minutes per shape here: docs/RECOVERY_BITMASK.md runs it)
+    case = make_case("box", 48, 64)
+    plateau = -torch.nn.functional.max_pool2d(-case.footprint.float(), 5, 1, 2) > 0.5  # 2 px inside
+    mine = recipe("bitmask")
+    for radius in RADII:
+        default = ssao(case.half, case.K, method="bitmask", radius=radius, soft=True)
+        wider = ssao(case.half, case.K, method="bitmask", radius=radius, soft=True, **mine.settings)
+        assert float(default[plateau].min()) >= 0.999, radius
+        assert float(wider[plateau].min()) < 0.99, radius
+
+
 def test_recipe_settings_are_read_only_and_copied():
     # RECIPES is shared by every caller: a recipe's settings cannot be changed in place
     given = {"temperature": 0.5}

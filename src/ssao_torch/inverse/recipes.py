@@ -6,7 +6,7 @@ behind``, docs/RECOVERY_BEHIND.md): targets at several radii, the Huber prior at
 weight, the unknown on a grid twice as coarse, and the one-sided penalty on depth behind the
 start. :class:`Recipe` holds it, and :data:`RECIPES` adds what one method needs beyond it.
 
-What a method needs is its soft-mode temperature, for one of two reasons, or more iterations.
+What a method needs is its soft-mode temperature, for one of three reasons, or more iterations.
 
 * **A step of the descent outruns the gradient** (``sao``, ``gtao``, ``hemisphere``). The
   soft operators of ``sao`` at its default temperature (0.002, a fraction of the radius)
@@ -25,6 +25,16 @@ What a method needs is its soft-mode temperature, for one of two reasons, or mor
   the shape towards the plane. A temperature of the order of the window's width lets the
   soft window's tail see the steps beyond it, and the loss then falls along the straight
   path from the plane to the truth.
+* **A flat top's image is saturated** (``bitmask``). On a plateau every tap of the horizon
+  search lies on the pixel's tangent plane, so at the default temperature (0.02, in radians
+  of horizon angle) the soft sector windows cover nothing, and the plateau's image is 1 to
+  within 0.001 at every radius of the fit: the data gradient reaches only the plateau's edge
+  and the floor around it, which it pushes back (a trench the penalty behind the start has
+  to hold), and the plateau rises only as far as the prior drags it. A wider temperature
+  lets the top's image vary with its height. At it the fit of the two boxes in contact is
+  still under way at the shared count, so the recipe also doubles the learning rate and runs
+  90 iterations. Too wide (0.4) blurs the image until the objective ranks a flattened box
+  above the true one.
 * **The descent is not done at the shared count** (``hbao``). With the shared configuration
   hbao's fit of the two boxes in contact is still under way when the iterations end: its
   data loss and its footprint error both still fall, step after step, and the error halves
@@ -34,9 +44,10 @@ What a method needs is its soft-mode temperature, for one of two reasons, or mor
 
 The temperatures and the iteration count of :data:`RECIPES` were chosen on that benchmark,
 each a value that recovered every shape standing on the plane there (docs/RECOVERY_BEHIND.md,
-the recipe rows); ``auerbach``'s and ``hemisphere``'s temperatures and ``hbao``'s count were
-chosen where a neighbouring value on each side (for the count, ten iterations fewer and
-more) does so too, not at one lucky value. The temperatures are a property of the fit, not
+the recipe rows; ``bitmask``'s in docs/RECOVERY_BITMASK.md); ``auerbach``'s, ``hemisphere``'s
+and ``bitmask``'s temperatures and ``hbao``'s count were chosen where a neighbouring value on
+each side (for the count, ten iterations fewer and more; for ``bitmask``, 0.2 and 0.3 at its
+learning rate and count) does so too, not at one lucky value. The temperatures are a property of the fit, not
 of the image, so
 the target must be rendered at the same temperature for the truth to be an exact minimum of
 the data term (as the benchmark renders it); a soft image at a wider temperature departs
@@ -55,7 +66,7 @@ chosen on the benchmark's hole where a neighbouring weight on each side (about a
 three times it) also recovers the hole from the half start with every method measured; from
 the bare plane, a harder start, a heavier weight recovers more. Which methods reach the bar
 from each start, with and without the penalty, is in docs/RECOVERY_HOLE.md (``python -m
-benchmarks.recovery --sections hole``).
+benchmarks.recovery --sections hole``; ``bitmask``'s in docs/RECOVERY_BITMASK.md).
 """
 
 from __future__ import annotations
@@ -134,10 +145,11 @@ SUNK_FRONT = 10.0
 #: temperature (their defaults: 0.0025 in units of the ratio term, 0.05, 0.002 and 0.02 of
 #: the radius), for ``hbao`` 90 iterations (its contact's descent is still under way at the
 #: shared count; a wider temperature moved it by less than the spread between neighbouring
-#: temperatures), each a value that recovered all five shapes standing on the plane
-#: (docs/RECOVERY_BEHIND.md, the recipe rows); ``bitmask`` takes the shared configuration,
-#: which recovers its bump and ridge there but not its box, step or contact (its rows in that
-#: report)
+#: temperatures), for ``bitmask`` a wider temperature (0.25 radians of horizon angle, default
+#: 0.02: its plateaus' image is saturated at the default), twice the learning rate and 90
+#: iterations, each a value that recovered all five shapes standing on the plane
+#: (docs/RECOVERY_BEHIND.md and, for the slow ``bitmask``, docs/RECOVERY_BITMASK.md: the
+#: recipe rows)
 RECIPES: dict[str, Recipe] = {
     "auerbach": replace(_SHARED, settings={"temperature": 0.06}),
     "crytek": _SHARED,
@@ -145,7 +157,7 @@ RECIPES: dict[str, Recipe] = {
     "hbao": replace(_SHARED, iterations=90),
     "sao": replace(_SHARED, settings={"temperature": 0.03}),
     "gtao": replace(_SHARED, settings={"temperature": 0.05}),
-    "bitmask": _SHARED,
+    "bitmask": replace(_SHARED, iterations=90, lr=0.02, settings={"temperature": 0.25}),
     "learned": _SHARED,
 }
 

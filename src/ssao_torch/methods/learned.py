@@ -44,7 +44,7 @@ The pipeline, read top to bottom:
    GATE_SCALE^2)``, the evidence that some sample lies behind the visible surface, and the
    result clamped to [0, 1]. With no sample behind the surface (a plane with nothing around
    it) ``g = 0`` and the visibility is the prior's, which is 1 there as the ground truth
-   says; a correction learned on the features alone would give the training set's mean
+   says (to within its soft mode's sigmoids, a fraction of a percent below); a correction learned on the features alone would give the training set's mean
    over such pixels, slightly below 1 (occluders the kernel misses). The gate's own
    gradient is zero there, but the prior's is not (its occlusion is squeezed, not clamped,
    before the logit: :data:`PRIOR_MARGIN`), so a depth fit that starts from a bare plane
