@@ -91,6 +91,20 @@ def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape
     assert errors["default"] * 2 > before, f"at the default temperature it does not: {before:.4f} -> {errors}"
 
 
+@pytest.mark.parametrize("method", ["hbao", "bitmask"])
+def test_slow_methods_recipe_recovers_the_bump_2x_on_a_small_case(method):
+    # the two methods whose fits cost seconds per step have no other small recovery test: their
+    # recipe, as it stands, halves the bump's error at 24 x 32 (the five shapes at 48 x 64 are
+    # in docs/RECOVERY_BEHIND.md and docs/RECOVERY_BITMASK.md)
+    case = make_case("bump", 24, 32)
+    mine = recipe(method)
+    targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **mine.settings) for r in RADII]
+    fit = recover_depth(targets, case.half, case.K, method=method, radius=RADII, free=case.free,
+                        **mine.arguments()).depth
+    before, after = footprint_error(case.half, case), footprint_error(fit, case)
+    assert after * 2 <= before, f"{method}: the recipe should halve the bump's error: {before:.4f} -> {after:.4f}"
+
+
 def test_bitmask_recipe_temperature_lets_a_plateau_see_its_height():
     # bitmask's reason for a recipe of its own: at the default temperature a flat top's taps lie
     # on its tangent plane and its soft image is saturated at every radius of the fit, so the
