@@ -20,6 +20,8 @@ from pathlib import Path
 from ssao_torch import METHODS
 from ssao_torch.batch.io import atomic_write
 
+from .markdown import table_at
+
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 BUILT_IN, HELD_OUT, TUNING = (ROOT / "docs" / name for name in ("ACCURACY.md", "ACCURACY_HELD_OUT.md", "TUNING.md"))
@@ -32,31 +34,25 @@ FLOOR = "all-visible"
 __all__ = ["BEGIN", "END", "mean_psnr", "default_ms", "table", "rewritten", "main"]
 
 
-def _rows(text: str, heading: str, path: Path) -> list[list[str]]:
-    """The cells of the first markdown table after the line ``heading`` (a ``ValueError`` naming ``path`` if none)."""
-    lines = text.splitlines()
+def _table(path: Path, heading: str) -> tuple[list[str], list[list[str]]]:
+    """The header and body rows of the first table after the line ``heading`` of the report ``path``."""
+    lines = path.read_text().splitlines()
     if heading not in lines:
         raise ValueError(f"{path} has no section {heading!r}: regenerate it with the command in its header")
-    rows = []
-    for line in lines[lines.index(heading) + 1:]:
-        if line.startswith("|"):
-            rows.append([cell.strip() for cell in line.strip().strip("|").split("|")])
-        elif rows:
-            break
-    return rows
+    return table_at(lines, lines.index(heading) + 1)
 
 
 def mean_psnr(path: Path) -> dict[str, str]:
     """``{row: PSNR}`` of a harness report's "Mean over scenes" table (the ray-traced column), as written."""
-    rows = _rows(path.read_text(), "## Mean over scenes", path)
-    return {row[0].strip("*"): row[1].split("/")[0].strip() for row in rows[2:]}
+    _, rows = _table(path, "## Mean over scenes")
+    return {row[0].strip("*"): row[1].split("/")[0].strip() for row in rows}
 
 
 def default_ms(path: Path) -> dict[str, str]:
     """``{method: ms}`` of docs/TUNING.md's summary: the time at 512 x 512 of the method's current default."""
-    rows = _rows(path.read_text(), "## Summary", path)
-    column = rows[0].index("default ms")
-    return {row[0]: row[column] for row in rows[2:]}
+    header, rows = _table(path, "## Summary")
+    column = header.index("default ms")
+    return {row[0]: row[column] for row in rows}
 
 
 def table(built_in: Path = BUILT_IN, held_out: Path = HELD_OUT, tuning: Path = TUNING) -> str:

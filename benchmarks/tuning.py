@@ -62,6 +62,8 @@ from ssao_torch.evaluation.harness import DEFAULT_CACHE, psnr, ray_traced_refere
 from ssao_torch.presets import XEGTAO, XEGTAO_PRESETS, xegtao, xegtao_settings
 from ssao_torch.truth.scenes import HELD_OUT, SCENES, load_scene, scene_views
 
+from .markdown import table_at
+
 #: Gaussian sigma in pixels of the blur of the blurred PSNR and the blotch measure
 BLUR_SIGMA = 2.0
 #: lowest blotch level (dB) a default may have: RMS low-frequency noise at most 0.01
@@ -405,23 +407,8 @@ def _xegtao_section(points: list[Point]) -> list[str]:
     return out
 
 
-def _cells(line: str) -> list[str]:
-    return [c.strip() for c in line.strip().strip("|").split("|")]
-
-
 def _number(cell: str) -> float:
     return math.nan if cell == "-" else float(cell)
-
-
-def _table_rows(lines: list[str], start: int) -> list[list[str]]:
-    """The body rows of the first Markdown table at or after line ``start``."""
-    i = next(j for j in range(start, len(lines)) if lines[j].startswith("|"))
-    rows = []
-    for line in lines[i + 2:]:
-        if not line.startswith("|"):
-            break
-        rows.append(_cells(line))
-    return rows
 
 
 def read_points(text: str) -> tuple[list[Point], str]:
@@ -448,7 +435,7 @@ def read_points(text: str) -> tuple[list[Point], str]:
     known.update({(c.method, c.label): c for c in candidates(methods, quick=True)})
     points = []
     for m in methods:
-        for cells in _table_rows(lines, heads[m]):
+        for cells in table_at(lines, heads[m])[1]:
             c = known.get((m, cells[0]))
             if c is None:
                 raise ValueError(f"report's {m} point {cells[0]!r} is not in the grid")
@@ -456,7 +443,7 @@ def read_points(text: str) -> tuple[list[Point], str]:
                                 blotch=_number(cells[4]), held_out=_number(cells[5]), ms=_number(cells[6])))
     xe = next((i for name, i in heads.items() if name.startswith("XeGTAO")), None)
     if xe is not None:
-        for cells in _table_rows(lines, xe):
+        for cells in table_at(lines, xe)[1]:
             label = cells[0][cells[0].index("(") + 1:-1]
             c = known.get((XEGTAO_METHOD, label))
             if c is None:

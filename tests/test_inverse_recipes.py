@@ -67,6 +67,13 @@ def test_recipe_rows_run_where_any_argument_differs_and_take_the_recipes_iterati
     assert "iterations" not in optimiser and optimiser == CHOSEN_ARGUMENTS
 
 
+def _fit_half(case, method: str, arguments: dict, settings: dict) -> torch.Tensor:
+    """The fit from the half start, the targets rendered at ``RADII`` with ``settings`` (soft)."""
+    targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings) for r in RADII]
+    return recover_depth(targets, case.half, case.K, method=method, radius=RADII, free=case.free,
+                         **arguments, **settings).depth
+
+
 @pytest.mark.parametrize("method, shape, size", [("sao", "contact", (48, 64)), ("auerbach", "box", (24, 32)),
                                                      ("hemisphere", "box", (48, 64))])
 def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape, size):
@@ -81,9 +88,7 @@ def test_recipe_recovers_2x_where_the_default_temperature_does_not(method, shape
     shared = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
     errors = {}
     for name, settings in (("default", {}), ("recipe", mine.settings)):
-        targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **settings) for r in RADII]
-        fit = recover_depth(targets, case.half, case.K, method=method, radius=RADII, free=case.free,
-                            **shared, **settings).depth
+        fit = _fit_half(case, method, shared, settings)
         errors[name] = footprint_error(fit, case)
         assert bool(torch.equal(fit[~case.free], case.half[~case.free])), "known pixels must not move"
     before = footprint_error(case.half, case)
@@ -98,9 +103,8 @@ def test_slow_methods_recipe_recovers_the_bump_2x_on_a_small_case(method):
     # in docs/RECOVERY_BEHIND.md and docs/RECOVERY_BITMASK.md)
     case = make_case("bump", 24, 32)
     mine = recipe(method)
-    targets = [ssao(case.true, case.K, method=method, radius=r, soft=True, **mine.settings) for r in RADII]
-    fit = recover_depth(targets, case.half, case.K, method=method, radius=RADII, free=case.free,
-                        **mine.arguments()).depth
+    shared = {k: v for k, v in mine.arguments().items() if k not in mine.settings}
+    fit = _fit_half(case, method, shared, mine.settings)
     before, after = footprint_error(case.half, case), footprint_error(fit, case)
     assert after * 2 <= before, f"{method}: the recipe should halve the bump's error: {before:.4f} -> {after:.4f}"
 

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from benchmarks import tuning
+from benchmarks.markdown import cells
 
 
 def test_quick_sweep_writes_the_report(tmp_path):
@@ -80,7 +81,7 @@ def _stale_report(tmp_path, drop_default: bool = False):
 
 def _summary(text: str) -> dict[str, list[str]]:
     rows = text.split("## Summary")[1].split("\n## ")[0].splitlines()
-    return {cells[0]: cells[1:] for cells in (tuning._cells(r) for r in rows if r.startswith("| ") and "---" not in r)}
+    return {cells[0]: cells[1:] for cells in (cells(r) for r in rows if r.startswith("| ") and "---" not in r)}
 
 
 def test_report_reads_back_its_points(tmp_path):

@@ -68,14 +68,12 @@ from torch import Tensor
 from .scenes import (RayCaster, Scene, arc_points, box_mesh, floor_slab, height_field_solid, look_at, merge_parts, open_box,
                      placed_on, revolved, rotated, scene_views)
 
-__all__ = ["KINDS", "WIDE_KINDS", "DRAWS", "GENERATOR_VERSION", "DRAW_VERSIONS", "Sample", "random_scene", "view_is_usable", "generated_sample"]
+__all__ = ["KINDS", "WIDE_KINDS", "DRAWS", "DRAW_VERSIONS", "Sample", "random_scene", "view_is_usable", "generated_sample"]
 
-#: bumped whenever the ``"base"`` draw's scene for a seed changes (cache keys use it)
-GENERATOR_VERSION = 1
 #: the version of each draw (:data:`DRAWS`), bumped whenever that draw's scene for a seed changes:
 #: the cache keys of a draw's samples (and of the features computed from them) hold it, so that
 #: widening the training draw leaves the validation split's files as they are
-DRAW_VERSIONS = {"base": GENERATOR_VERSION, "wide": 2}
+DRAW_VERSIONS = {"base": 1, "wide": 2}
 #: mixed into every seed, so that the generator's streams differ from any other use of a seed
 SALT = 0x5CE9E5
 #: the kinds of part a scene is made of
