@@ -30,3 +30,15 @@ def test_readme_table_rewrites_between_its_markers_only():
         rewritten("no markers here", "| new |")
     # the committed README is what the tool writes from the committed reports
     assert rewritten(README.read_text(), table()) == README.read_text()
+
+
+def test_readme_table_names_a_report_without_its_section(tmp_path):
+    from benchmarks import readme_table
+
+    stale = tmp_path / "ACCURACY.md"
+    stale.write_text("# Accuracy\n\nno tables here\n")
+    with pytest.raises(ValueError, match=r"ACCURACY.md has no section '## Mean over scenes'"):
+        readme_table.mean_psnr(stale)
+    stale.write_text("## Mean over scenes\n\nthe table is missing\n")
+    with pytest.raises(ValueError, match="no Markdown table"):
+        readme_table.mean_psnr(stale)
