@@ -5,7 +5,9 @@ restored after the call; a bad ``compile`` is a TypeError; a failed compilation 
 and gives the eager result. Each real compilation costs seconds to minutes on the CPU, so
 only ``"gtao"`` (hard forward and soft backward) and ``"bitmask"`` (soft backward, float64)
 are compiled here, on a 16 x 20 image; the plumbing tests replace the compiled call instead
-of compiling.
+of compiling. ``"gtao"``'s hard forward without a gradient has a native kernel under
+``compile=True`` (tests/methods/test_gtao_native.py); here it is switched off, so that
+these calls reach the ``torch.compile`` path they test.
 """
 
 from __future__ import annotations
@@ -35,6 +37,12 @@ def _depth() -> torch.Tensor:
 
 
 K = intrinsics_from_fov(60.0, H, W)
+
+
+@pytest.fixture(autouse=True)
+def tensor_code_only(monkeypatch):
+    """gtao's native kernel off: every call here runs the tensor code (fused or eager)."""
+    monkeypatch.setattr("ssao_torch.methods.gtao.applies", lambda *args: False)
 
 
 class TestArgument:

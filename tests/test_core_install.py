@@ -1,8 +1,9 @@
 """The core installs and runs with torch and numpy alone.
 
 A fresh virtual environment gets this torch's release and ``pip install .`` (no extras);
-every method then runs in hard and soft mode, and each optional part names the extra to
-install when it is imported without it.
+every method then runs in hard and soft mode, gtao's native kernel builds from the
+installed package's C source, and each optional part names the extra to install when it
+is imported without it.
 """
 
 from __future__ import annotations
@@ -31,6 +32,12 @@ SCRIPT = textwrap.dedent(
             vis = ssao_torch.ssao(depth, K, method=method, radius=0.5, soft=soft)
             assert vis.shape == (1, 1, 12, 16) and bool(torch.isfinite(vis).all()), method
         vis.sum().backward()
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # gtao's native kernel builds from the installed source
+        with torch.no_grad():
+            fused = ssao_torch.ssao(depth, K, method="gtao", radius=0.5, compile=True)
+    assert bool(torch.isfinite(fused).all())
     heavy = [m for m in ("trimesh", "PIL", "tifffile", "OpenEXR", "tqdm", "matplotlib", "kornia", "ray")
              if m in sys.modules]
     assert not heavy, heavy

@@ -55,11 +55,13 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..ops import Ops
+from ..sampling import get_compile
 from ..settings import setting
 from .common import DENOISE_RANGE
 from ..settings import is_plain, setting_tensors
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
+from .gtao_native import applies, native_visibility
 from .gtao_sides import candidates, horizon_cosines, running_max
 from .recompute import recomputes
 from .horizon import QUALITY_PRESETS, HorizonSettings
@@ -256,7 +258,14 @@ def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: O
 
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
+
+    Under ``compile=True``, a call without a gradient in hard mode runs the fused native
+    kernel (:mod:`~ssao_torch.methods.gtao_native`) where it applies.
     """
+    if get_compile() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, radius, settings)
+        if vis is not None:
+            return vis
     return _gtao_bands(frame, radius, settings, ops, bent=False)[0]
 
 

@@ -1,0 +1,147 @@
+"""Native kernels: C sources shipped with the package, compiled on first use with the
+system's C compiler and loaded with :mod:`ctypes`.
+
+A kernel is one C file beside the method it fuses (for example
+``methods/gtao_kernel.c``): plain C over float32 planes, no torch headers, so that it
+builds in about a second (``torch.utils.cpp_extension`` would compile torch's headers, tens
+of seconds, and needs ninja). The shared library is cached under :func:`cache_dir`, named
+by a hash of the source and the compiler command, and written to a temporary name and
+renamed into place, so that concurrent processes (test workers, batch workers) never load
+a half-written file. Where no C compiler is found or the build fails, :func:`load` warns
+once per kernel, naming the reason, and returns None: the caller then runs its tensor code,
+with the same values up to float rounding.
+
+The kernels are called through :mod:`ctypes`, which releases the GIL during the call, so
+that :func:`parallel_rows` runs bands of rows on several threads.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+__all__ = ["cache_dir", "compiler", "load", "parallel_rows", "pointer"]
+
+#: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
+#: into fused multiply-adds (the tensor code rounds each product, so must the kernel).
+FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math")
+
+
+def vector_flags() -> tuple[str, ...]:
+    """Flags for the widest vector instructions torch itself uses on this CPU
+    (``torch.backends.cpu.get_cpu_capability()``): ``-mavx2`` on an x86-64 CPU with AVX2
+    (gathers for the kernels' depth reads), none elsewhere (the baseline target's
+    vectors, SSE2 or NEON). Kept in the cache key, so a library is never loaded on a CPU
+    it was not built for."""
+    if platform.machine().lower() in ("x86_64", "amd64") and torch.backends.cpu.get_cpu_capability() in ("AVX2",
+                                                                                                         "AVX512"):
+        return ("-mavx2",)
+    return ()
+
+_loaded: dict[str, ctypes.CDLL | None] = {}
+
+
+def cache_dir() -> Path:
+    """Where built kernels are kept: ``$SSAO_TORCH_CACHE/native``, else
+    ``$XDG_CACHE_HOME/ssao_torch/native``, else ``~/.cache/ssao_torch/native``."""
+    root = os.environ.get("SSAO_TORCH_CACHE")
+    if root:
+        return Path(root) / "native"
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ssao_torch" / "native"
+
+
+def compiler() -> str | None:
+    """The C compiler: ``$CC`` if set, else the first of ``cc``, ``gcc``, ``clang`` on the
+    ``PATH``; None if there is none."""
+    named = os.environ.get("CC")
+    if named:
+        return shutil.which(named) or None
+    return next((found for name in ("cc", "gcc", "clang") if (found := shutil.which(name))), None)
+
+
+def _build(source: Path) -> Path:
+    """Compile ``source`` into the cache (if not there yet) and return the library's path.
+
+    Raises:
+        RuntimeError: no compiler, or the compiler failed (its message included).
+    """
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC, or install cc, gcc or clang)")
+    text = source.read_bytes()
+    flags = (*FLAGS, *vector_flags())
+    key = hashlib.sha256(text + "\0".join((cc, *flags)).encode()).hexdigest()[:16]
+    folder = cache_dir()
+    target = folder / f"{source.stem}-{key}.so"
+    if target.exists():
+        return target
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, partial = tempfile.mkstemp(prefix=f".{source.stem}-", suffix=".so", dir=folder)
+    os.close(fd)
+    try:
+        result = subprocess.run([cc, *flags, "-o", partial, str(source), "-lm"], capture_output=True, text=True)
+        if result.returncode != 0:
+            message = (result.stderr or result.stdout).strip().splitlines()
+            raise RuntimeError(f"{cc} failed: {message[0] if message else 'exit status ' + str(result.returncode)}")
+        os.replace(partial, target)  # atomic: another process sees the whole file or none
+    finally:
+        if os.path.exists(partial):
+            os.unlink(partial)
+    return target
+
+
+def load(source: Path, declare: Callable[[ctypes.CDLL], None]) -> ctypes.CDLL | None:
+    """The kernel library built from ``source``, or None (after one warning) where it cannot
+    be built or loaded.
+
+    Args:
+        source: the C file.
+        declare: sets the library's functions' ``argtypes`` and ``restype``.
+    """
+    name = str(source)
+    if name not in _loaded:
+        try:
+            library = ctypes.CDLL(str(_build(source)))
+            declare(library)
+            _loaded[name] = library
+        except (OSError, RuntimeError, AttributeError) as error:
+            _loaded[name] = None
+            warnings.warn(f"the native kernel {source.name} is not available ({error}); the tensor code runs "
+                          "instead, with the same values", RuntimeWarning, stacklevel=3)
+    return _loaded[name]
+
+
+def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
+    """The data pointer of a contiguous CPU tensor, for a kernel's argument (the caller keeps
+    the tensor alive during the call)."""
+    if not tensor.is_contiguous() or tensor.device.type != "cpu":
+        raise ValueError(f"a native kernel needs contiguous CPU tensors, got device {tensor.device}, "
+                         f"strides {tensor.stride()}")
+    return ctypes.c_void_p(tensor.data_ptr())
+
+
+def parallel_rows(height: int, run: Callable[[int, int], None], threads: int | None = None) -> None:
+    """``run(start, stop)`` over bands of ``height`` rows that cover it, on ``threads``
+    threads (default ``torch.get_num_threads()``): about four bands per thread, so that a
+    thread finishing early takes another."""
+    threads = max(1, torch.get_num_threads() if threads is None else threads)
+    if threads == 1 or height < 2:
+        run(0, height)
+        return
+    count = min(height, 4 * threads)
+    bounds = [round(i * height / count) for i in range(count + 1)]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        for future in [pool.submit(run, a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
+            future.result()

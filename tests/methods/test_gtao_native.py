@@ -1,0 +1,159 @@
+"""``"gtao"``'s native kernel (``methods/gtao_kernel.c``): what ``ssao(..., compile=True)``
+runs for a hard forward without a gradient.
+
+It equals the tensor code within float rounding on built-in scenes at every setting it
+takes, batched with a camera and a radius per view; it is what runs where it applies and
+is not where it does not (a gradient, soft mode, a setting it does not port); invalid depth
+gives no NaN; a missing compiler warns once and leaves the tensor code to run.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import pytest
+import torch
+
+from ssao_torch import native, ssao
+from ssao_torch.methods import gtao, gtao_native
+from ssao_torch.truth.scenes import load_scene, scene_views
+
+H, W = 48, 64
+
+
+@functools.lru_cache(maxsize=None)
+def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
+    scene = load_scene(name)
+    depth, K, _ = scene_views(scene, H, W)
+    return depth, K, scene.radius
+
+
+def _spy(monkeypatch) -> list:
+    """Records each call of the native kernel (the real one runs)."""
+    calls = []
+    real = gtao_native.native_visibility
+
+    def recording(*args):
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(gtao, "native_visibility", recording)
+    return calls
+
+
+def _agrees(native_vis: torch.Tensor, tensor_vis: torch.Tensor) -> None:
+    """Float rounding: a tap within rounding of a threshold (the radius, the screen edge) may
+    count on one side only and move a pixel's slice, so a few pixels may differ by more; a
+    wrong term or tap moves most pixels by 1e-2 or more."""
+    diff = (native_vis - tensor_vis).abs()
+    assert (diff > 1e-4).float().mean() <= 0.002, diff.max()
+    assert diff.max() < 0.1
+
+
+SETTINGS = [
+    {},
+    {"nearest_texel": True},
+    {"falloff": 0.3, "thin_occluder_compensation": 0.5, "sample_power": 2.0, "intensity": 1.5,
+     "search_scale": 1.3},
+    {"quality": "fast", "seed": 7, "denoise": 0},
+    {"slices": 3, "steps": 5, "max_radius_fraction": 0.1},
+]
+
+
+@pytest.mark.parametrize("settings", SETTINGS, ids=lambda s: ",".join(s) or "defaults")
+@pytest.mark.parametrize("name", ["contact", "thin", "overhang"])
+def test_native_equals_tensor_code(monkeypatch, name, settings):
+    depth, K, radius = _view(name)
+    tensor_vis = ssao(depth, K, method="gtao", radius=radius, **settings)
+    calls = _spy(monkeypatch)
+    native_vis = ssao(depth, K, method="gtao", radius=radius, compile=True, **settings)
+    assert len(calls) == 1  # the kernel ran, not torch.compile
+    assert (tensor_vis < 0.9).float().mean() > 0.01  # occlusion to compare
+    _agrees(native_vis, tensor_vis)
+
+
+def test_batch_with_a_camera_and_a_radius_per_view(monkeypatch):
+    (d1, k1, r1), (d2, k2, r2) = _view("contact"), _view("stairs")
+    depth, K, radius = torch.cat((d1, d2)), torch.stack((k1, k2)), torch.tensor([r1, r2])
+    calls = _spy(monkeypatch)
+    got = ssao(depth, K, method="gtao", radius=radius, compile=True)
+    assert len(calls) == 1
+    for i, (d, k, r) in enumerate(((d1, k1, r1), (d2, k2, r2))):
+        _agrees(got[i:i + 1], ssao(d, k, method="gtao", radius=r))
+
+
+def test_rows_split_over_threads_change_nothing():
+    depth, K, radius = _view("stairs")
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = ssao(depth, K, method="gtao", radius=radius, compile=True)
+        torch.set_num_threads(3)  # bands of rows on three threads
+        three = ssao(depth, K, method="gtao", radius=radius, compile=True)
+    finally:
+        torch.set_num_threads(previous)
+    assert torch.equal(one, three)
+
+
+@pytest.mark.parametrize("case", ["gradient", "soft", "solid_behind", "tensor_setting", "float64", "orthographic"])
+def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, case):
+    depth, K, radius = _view("contact")
+    calls = _spy(monkeypatch)
+    ran = []
+    monkeypatch.setattr(gtao, "_gtao_bands", lambda *args, **kw: ran.append(True) or (torch.ones_like(args[0].depth),))
+    kwargs = {"gradient": {}, "soft": {"soft": True}, "solid_behind": {"solid_behind": True},
+              "tensor_setting": {"intensity": torch.tensor(1.0)}, "float64": {}, "orthographic": {}}[case]
+    if case == "gradient":
+        depth = depth.clone().requires_grad_(True)
+    if case == "float64":
+        depth = depth.double()
+    if case == "orthographic":
+        K = torch.tensor([[40.0, 0.0, W / 2], [0.0, 40.0, H / 2], [0.0, 0.0, 1.0]])
+        kwargs["orthographic"] = True
+    ssao(depth, K, method="gtao", radius=radius, compile=True, **kwargs)
+    assert not calls and ran
+
+
+def test_invalid_depth_gives_no_nan():
+    depth, K, radius = _view("contact")
+    depth = depth.clone()
+    depth[0, 0, 5:9, 10:20] = float("nan")
+    depth[0, 0, 20:24, 30:40] = float("inf")
+    depth[0, 0, 30:34, 5:15] = -1.0
+    depth[0, 0, :, :3] = 0.0
+    got = ssao(depth, K, method="gtao", radius=radius, compile=True)
+    assert torch.isfinite(got).all() and (got >= 0).all() and (got <= 1).all()
+    assert (got[0, 0, 5:9, 10:20] == 1).all()  # background
+
+
+def test_missing_compiler_warns_once_and_returns_none(monkeypatch, tmp_path):
+    monkeypatch.setenv("CC", "no-such-compiler-ssao-torch")
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_loaded", {})
+    depth, K, radius = _view("contact")
+    from ssao_torch.api import prepare
+
+    call = prepare(depth, K, method="gtao", radius=radius)
+    with pytest.warns(RuntimeWarning, match="gtao_kernel.c is not available .*no C compiler"):
+        assert gtao_native.native_visibility(call.frame, call.radius, call.settings) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once
+        assert gtao_native.native_visibility(call.frame, call.radius, call.settings) is None
+    assert not list(tmp_path.rglob("*.so"))
+
+
+def test_build_is_cached_by_source_and_written_whole(monkeypatch, tmp_path):
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
+    first = native._build(gtao_native._SOURCE)
+    assert first.parent == tmp_path / "native" and first.suffix == ".so"
+    assert native._build(gtao_native._SOURCE) == first  # found, not rebuilt
+    assert [p.name for p in (tmp_path / "native").iterdir()] == [first.name]  # no partial file left
+    changed = tmp_path / "gtao_kernel.c"
+    changed.write_text(gtao_native._SOURCE.read_text() + "\n/* changed */\n")
+    assert native._build(changed) != first
+
+
+def test_pointer_needs_contiguous_cpu_tensors():
+    with pytest.raises(ValueError, match="contiguous CPU tensors"):
+        native.pointer(torch.zeros(4, 4).t())
