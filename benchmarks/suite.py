@@ -221,8 +221,8 @@ def taps_per_pixel(method: str, settings: dict) -> int | None:
         return 16
     if method in ("crytek", "hemisphere", "sao"):
         return s.samples
-    if method == "hbao":
-        return s.directions * s.steps
+    if method == "hbao":  # the horizon form marches each slice on both sides
+        return (2 if s.form == "horizon" else 1) * s.directions * s.steps
     if method in ("gtao", "bitmask"):
         return 2 * s.slice_count * s.step_count
     return None
@@ -420,7 +420,8 @@ def row_gtao_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
         "'torch prepare ms' is that part of the torch call, which the shader does not port.",
         f"Torch: `ssao(depth, K, method=\"gtao\", radius=scene.radius)` at its defaults (float32, hard, "
         f"{torch.get_num_threads()} threads) on the `stairs` scene's view; compiled: the same call with "
-        "`compile=True` ('compile s': its first call, compilation included).",
+        "`compile=True`, which runs gtao's native C kernel (`src/ssao_torch/methods/gtao_kernel.c`; 'compile s': "
+        "its first call, the C build included unless an earlier run left it in the cache).",
         f"Agreement at {cfg.eval_size[1]}x{cfg.eval_size[0]} as well, untimed: {check.flipped:.2e} of pixels "
         f"differ by more than 1e-3, max difference {check.max_diff:.1e}. A pixel differs by more "
         "than rounding where a tap lies within float rounding of the radius or of the screen edge: it then "
@@ -521,7 +522,9 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
         table.notes.append(f"Fused: `ssao(..., compile=True)` in a fresh `python -m benchmarks.probe --compile` "
                            f"process with an empty inductor cache of its own, median of {cfg.repeats} runs after "
                            "the first call; 'first fused call s' is that first call, compiling every kernel from "
-                           "scratch (a later process finds them in inductor's on-disk cache).")
+                           "scratch (a later process finds them in inductor's on-disk cache). gtao's fused hard forward is "
+                           "its native C kernel (`src/ssao_torch/methods/gtao_kernel.c`, built by the system's C "
+                           "compiler in that first call), the other methods' their `torch.compile` kernels.")
     else:
         table.notes.append("Fused: not run in this configuration (the quick run compiles nothing).")
     if slow:
@@ -663,8 +666,9 @@ def probe(method: str, h: int, w: int, settings: dict, repeats: int, warmup: boo
     cmd += [] if scene is None else ["--scene", scene]
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with tempfile.TemporaryDirectory(prefix="inductor-") as cache:
-        if compile:
+        if compile:  # and native kernels (gtao's) built from scratch as well
             env["TORCHINDUCTOR_CACHE_DIR"] = cache
+            env["SSAO_TORCH_CACHE"] = cache
         try:
             out = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, check=False,
                                  timeout=timeout)
@@ -757,7 +761,8 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
         f"At {w}x{h} on `{name}`, defaults; eager and fused run in turn, medians of {cfg.repeats} runs after the "
         "first fused call, whose time includes compiling (inductor's on-disk cache makes a later process's first "
         "call shorter). Every method has the fused path; this row times the two whose kernels are the "
-        "point-tap and the slice machinery, since each compiles three graphs for minutes on a CPU.",
+        "point-tap and the slice machinery, since each compiles three graphs for minutes on a CPU. gtao's fused "
+        "hard forward (no gradient) is its native C kernel, not a `torch.compile` graph.",
         "max diff: the largest |fused - eager| of the visibility (float rounding: the fused loops reorder sums; "
         "in hard mode a tap within rounding of a threshold may flip). tests/test_compile.py and "
         "tests/test_compile_points.py check values and depth gradients on small images.",
