@@ -616,14 +616,17 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     repeats = cfg.repeats
     ratios, peaks = {}, {}
     for method in cfg.method_names:
-        with torch.no_grad():
-            fwd = median_seconds(lambda: ssao(depth, K, method=method, radius=radius, soft=True), repeats)
         x = depth.clone().requires_grad_(True)
+
+        def forward():
+            with torch.no_grad():
+                ssao(depth, K, method=method, radius=radius, soft=True)
 
         def step():
             ssao(x, K, method=method, radius=radius, soft=True).sum().backward()
 
-        both = median_seconds(step, repeats)
+        # in turn, so that a change of the machine's load moves both sides of the ratio alike
+        fwd, both = interleaved_medians([forward, step], repeats)
         ratios[method] = both / fwd
         peak = probe(method, h, w, {}, 1, warmup=False, backward=True)
         memory = peak.get("error", "")[:60] or f"{peak['peak_rss'] / 2**20:.0f}"
@@ -634,7 +637,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
                        None if not ratios else max(ratios.values()) <= 3.0))
     table.bars.append(("bitmask's forward + backward peak under 1 GiB",
                        None if "bitmask" not in peaks else peaks["bitmask"] < 1024))
-    table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; median of {repeats} runs. "
+    table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; medians of {repeats} runs, the "
+                       "forward and the forward + backward run in turn. "
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
                        "default memory budget (256 MiB): the slice methods checkpoint bands of rows when the "

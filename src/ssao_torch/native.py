@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import platform
 import shutil
@@ -31,7 +32,7 @@ from typing import Callable
 
 import torch
 
-__all__ = ["cache_dir", "compiler", "load", "parallel_rows", "pointer"]
+__all__ = ["cache_dir", "compiler", "layout_params", "load", "parallel_rows", "pointer"]
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
 #: into fused multiply-adds (the tensor code rounds each product, so must the kernel).
@@ -80,7 +81,7 @@ def _build(source: Path) -> Path:
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC, or install cc, gcc or clang)")
-    text = source.read_bytes()
+    text = b"".join(path.read_bytes() for path in (source, *sorted(source.parent.glob("*.h"))))  # and its headers
     flags = (*FLAGS, *vector_flags())
     key = hashlib.sha256(text + "\0".join((cc, *flags)).encode()).hexdigest()[:16]
     folder = cache_dir()
@@ -121,6 +122,18 @@ def load(source: Path, declare: Callable[[ctypes.CDLL], None]) -> ctypes.CDLL | 
             warnings.warn(f"the native kernel {source.name} is not available ({error}); the tensor code runs "
                           "instead, with the same values", RuntimeWarning, stacklevel=3)
     return _loaded[name]
+
+
+def layout_params(sampling, height: int, width: int) -> list[float]:
+    """The seven numbers of a slice kernel's ``Layout`` (``methods/slice_kernel.h``), from
+    a :class:`~ssao_torch.methods.slices.SliceSampling` with plain-number settings, for an
+    image of ``height`` x ``width``: search scale, largest screen radius (pixels), sample
+    power, the R1 step, ``pi / slices``, the nearest reach (pixels) and the depth-edge gap
+    (radii), as :mod:`~ssao_torch.methods.slices` and :mod:`~ssao_torch.methods.taps` use them."""
+    from .methods.taps import _EDGE_GAP, _GOLDEN, _MIN_REACH
+
+    return [sampling.search_scale, sampling.max_radius_fraction * max(height, width), float(sampling.sample_power),
+            _GOLDEN, math.pi / sampling.slice_count, _MIN_REACH, _EDGE_GAP]
 
 
 def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:

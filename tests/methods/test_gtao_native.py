@@ -149,9 +149,12 @@ def test_build_is_cached_by_source_and_written_whole(monkeypatch, tmp_path):
     assert first.parent == tmp_path / "native" and first.suffix == ".so"
     assert native._build(gtao_native._SOURCE) == first  # found, not rebuilt
     assert [p.name for p in (tmp_path / "native").iterdir()] == [first.name]  # no partial file left
-    changed = tmp_path / "gtao_kernel.c"
-    changed.write_text(gtao_native._SOURCE.read_text() + "\n/* changed */\n")
-    assert native._build(changed) != first
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    header = gtao_native._SOURCE.with_name("slice_kernel.h")
+    (copy / "gtao_kernel.c").write_text(gtao_native._SOURCE.read_text())
+    (copy / header.name).write_text(header.read_text() + "\n/* changed */\n")
+    assert native._build(copy / "gtao_kernel.c") != first  # a header is part of the source
 
 
 def test_pointer_needs_contiguous_cpu_tensors():

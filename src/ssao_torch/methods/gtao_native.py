@@ -19,7 +19,6 @@ tensor code, compiled by ``torch.compile``.
 from __future__ import annotations
 
 import ctypes
-import math
 from pathlib import Path
 
 import torch
@@ -30,7 +29,7 @@ from ..frame import Frame
 from ..noise import interleaved_gradient_noise
 from ..ops import Ops
 from ..settings import setting_tensors
-from .taps import _EDGE_GAP, _GOLDEN, _MIN_REACH, step_jitter
+from .taps import step_jitter
 
 __all__ = ["applies", "native_visibility"]
 
@@ -72,10 +71,8 @@ def native_visibility(frame: Frame, radius: Tensor, settings) -> Tensor | None:
     b, _, h, w = frame.shape
     sampling = settings.sampling
     c = float(settings.thin_occluder_compensation)
-    params = torch.tensor([sampling.search_scale, sampling.max_radius_fraction * max(h, w),
-                           float(sampling.sample_power), float(settings.falloff), float(settings.intensity),
-                           2.0 * c + c * c, _GOLDEN, 1.0 - 16.0 * torch.finfo(torch.float32).eps,
-                           math.pi / sampling.slice_count, _MIN_REACH, _EDGE_GAP], dtype=torch.float32)
+    params = torch.tensor([*native.layout_params(sampling, h, w), float(settings.falloff), float(settings.intensity),
+                           2.0 * c + c * c, 1.0 - 16.0 * torch.finfo(torch.float32).eps], dtype=torch.float32)
     xi = interleaved_gradient_noise(h, w, seed=sampling.seed, dtype=torch.float32).contiguous()  # (1, H, W)
     jitter = step_jitter(frame, sampling).contiguous()  # (1, H, W)
     tap = torch.stack((frame.depth[:, 0], frame.valid[:, 0].to(torch.float32)), dim=-1).contiguous()  # (B, H, W, 2)

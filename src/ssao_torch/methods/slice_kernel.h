@@ -1,0 +1,180 @@
+/* What the native kernels of the slice methods share ("gtao": gtao_kernel.c, "bitmask":
+ * bitmask_kernel.c): the per-pixel frame and slice of slices.py, the taps of taps.py (the
+ * bilinear read, a tap near the pixel moved behind it, the nearest texel across a depth
+ * edge), in the tensor code's order of float32 operations.
+ *
+ * Layout: per row, the per-pixel state is held in arrays over the row's pixels (enum
+ * below), and a tap is one loop over them without calls or branches, which the compiler
+ * vectorises (with AVX2, the depth reads become gathers). Division and square root are
+ * IEEE operations in scalar and vector form alike, so vectorising changes no value.
+ */
+#ifndef SSAO_TORCH_SLICE_KERNEL_H
+#define SSAO_TORCH_SLICE_KERNEL_H
+
+#include <math.h>
+#include <stdlib.h>
+
+/* min, max and floor without a call into the C library; the operands are never NaN. */
+static inline float min_f(float a, float b) { return a < b ? a : b; }
+static inline float max_f(float a, float b) { return a > b ? a : b; }
+static inline int min_i(int a, int b) { return a < b ? a : b; }
+static inline int max_i(int a, int b) { return a > b ? a : b; }
+static inline float floor_f(float x) {
+    float t = (float)(int)x;
+    return t > x ? t - 1.0f : t;
+}
+
+/* Per-pixel arrays of one row (W floats each): the frame, the slice, the step. A kernel
+ * numbers its own arrays from SLICE_ARRAYS on. */
+enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX, DY, DZ, SU, SV, DRX, DRY,
+       EXIT_POS, EXIT_NEG, CENTRE, REACH_PX, FRAC, ANGLE, SIN_N, LENGTH, OCCLUSION, SLICE_ARRAYS };
+
+/* The layout of one image's slices and taps. */
+typedef struct {
+    int h, w, slices, steps;
+    float radius, search_scale, max_px, power, golden, slice_step, min_reach, edge_gap;
+    float k00, k01, k02, k10, k11, k12, fx, skew, fy;  /* K^-1's first two rows; K's fx, skew, fy */
+} Layout;
+
+/* params: search_scale, max_px, sample_power, golden, slice_step (pi / slices),
+ * min_reach, edge_gap; k: K^-1 row-major (9), then K's fx, skew, fy. */
+static Layout make_layout(int h, int w, int slices, int steps, float radius, const float *params, const float *k) {
+    Layout l = {h, w, slices, steps, radius, params[0], params[1], params[2], params[3], params[4], params[5],
+                params[6], k[0], k[1], k[2], k[3], k[4], k[5], k[9], k[10], k[11]};
+    return l;
+}
+
+/* The row's arrays, ``count`` of them in one allocation (NULL where refused). */
+static float *row_arrays(float **a, int count, int w) {
+    float *store = malloc(sizeof(float) * (size_t)count * (size_t)w);
+    for (int i = 0; store != NULL && i < count; ++i)
+        a[i] = store + (size_t)i * w;
+    return store;
+}
+
+/* Row v's frame: the point, its ray K^-1 (u, v, 1), the view vector, the frame (t1, t2, v)
+ * and the normal in it (slices.py's slices before its loop). points and normals: (3, H, W). */
+static void frame_row(float *const *a, const float *restrict points, const float *restrict normals, const Layout *l,
+                      int v) {
+    const long plane = (long)l->h * l->w, row = (long)v * l->w;
+    const float fv = (float)v;
+    for (int u = 0; u < l->w; ++u) {
+        const long i = row + u;
+        const float fu = (float)u;
+        const float nx = normals[i], ny = normals[plane + i], nz = normals[2 * plane + i];
+        const float rx = (l->k00 * fu + l->k01 * fv) + l->k02, ry = (l->k10 * fu + l->k11 * fv) + l->k12;
+        const float neg_inv = -(1.0f / sqrtf((rx * rx + 1.0f) + ry * ry));
+        const float vx = rx * neg_inv, vy = ry * neg_inv, vz = neg_inv;
+        const float q = 1.0f - vx * vx;
+        const float inv = 1.0f / sqrtf(max_f(q, 1e-30f));
+        const float neg_vx = -vx * inv;
+        const float n_v = (nx * vx + ny * vy) + nz * vz;
+        a[PX][u] = points[i], a[PY][u] = points[plane + i], a[PZ][u] = points[2 * plane + i];
+        a[RX][u] = rx, a[RY][u] = ry, a[VX][u] = vx, a[VY][u] = vy, a[VZ][u] = vz;
+        a[T1X][u] = q * inv, a[T1Y][u] = neg_vx * vy, a[T1Z][u] = neg_vx * vz;
+        a[T2Y][u] = vz * inv, a[T2Z][u] = -vy * inv;
+        a[NV][u] = n_v, a[NT1][u] = (nx + -vx * n_v) * inv, a[NT2][u] = (ny * vz + -nz * vy) * inv;
+        a[OCCLUSION][u] = 0.0f;
+    }
+}
+
+/* Slice s of row v: its direction d, screen direction and search radius in pixels, the
+ * texel-centre exits on both sides, the projected normal's angle, sine and length (slices.py
+ * and taps.py's line_geometry). noise: the row's interleaved gradient noise. */
+static void slice_row(float *const *a, const float *restrict noise, const Layout *l, int v, int s) {
+    const float fv = (float)v, last_u = (float)(l->w - 1), last_v = (float)(l->h - 1);
+    const float scaled_radius = l->search_scale * l->radius;
+    for (int u = 0; u < l->w; ++u) {  /* a few transcendentals per pixel: not vectorised */
+        const float fu = (float)u;
+        const float psi = ((float)s + noise[u]) * l->slice_step;
+        const float c = cosf(psi), sn = sinf(psi);
+        const float dx = c * a[T1X][u], dy = c * a[T1Y][u] + sn * a[T2Y][u];
+        const float dz = c * a[T1Z][u] + sn * a[T2Z][u];
+        const float inv_z = 1.0f / a[PZ][u];
+        const float gx = (dx + -a[RX][u] * dz) * inv_z, gy = (dy + -a[RY][u] * dz) * inv_z;
+        const float gu = l->fx * gx + l->skew * gy, gv = l->fy * gy;
+        const float speed = max_f(sqrtf(gu * gu + gv * gv), 1e-12f);
+        const float wanted = scaled_radius * speed;
+        const float n_d = c * a[NT1][u] + sn * a[NT2][u];
+        const float n_v = a[NV][u];
+        const float n = atan2f(n_d, n_v);
+        const float su = gu / speed, sv = gv / speed;
+        const float scale_u = 1.0f / max_f(fabsf(su), 1e-12f), scale_v = 1.0f / max_f(fabsf(sv), 1e-12f);
+        const float up_u = ((last_u - fu) + 1e-6f) * scale_u, down_u = (fu + 1e-6f) * scale_u;
+        const float up_v = ((last_v - fv) + 1e-6f) * scale_v, down_v = (fv + 1e-6f) * scale_v;
+        a[DX][u] = dx, a[DY][u] = dy, a[DZ][u] = dz;
+        a[SU][u] = su, a[SV][u] = sv;
+        a[DRX][u] = l->k00 * su + l->k01 * sv, a[DRY][u] = l->k10 * su + l->k11 * sv;
+        a[EXIT_POS][u] = min_f(su > 0.0f ? up_u : down_u, sv > 0.0f ? up_v : down_v);
+        a[EXIT_NEG][u] = min_f(su > 0.0f ? down_u : up_u, sv > 0.0f ? down_v : up_v);
+        a[CENTRE][u] = 0.5f / max_f(fabsf(su), fabsf(sv));
+        a[REACH_PX][u] = l->max_px - max_f(l->max_px - wanted, 0.0f);
+        a[ANGLE][u] = n, a[SIN_N][u] = sinf(n);
+        a[LENGTH][u] = sqrtf(max_f(n_v * n_v + n_d * n_d, 1e-30f));
+    }
+}
+
+/* Step j of slice s: each pixel's stratified, jittered fraction of the search radius,
+ * (j + frac(jitter + golden (s + steps j))) / steps, to the power sample_power. */
+static void fraction_row(float *const *a, const float *restrict jitter, const Layout *l, int s, int j) {
+    const float fj = (float)j;
+    const float phase = l->golden * ((float)l->steps * fj + (float)s);
+    float *restrict fraction = a[FRAC];
+    for (int u = 0; u < l->w; ++u) {
+        float offset = jitter[u] + phase;
+        offset = offset - (float)(int)offset;  /* frac: offset > 0 */
+        fraction[u] = (fj + offset) / (float)l->steps;
+    }
+    if (l->power != 1.0f)
+        for (int u = 0; u < l->w; ++u)
+            fraction[u] = powf(fraction[u], l->power);
+}
+
+/* One tap of pixel u of row v on one side (sign +1 or -1) of its slice: its distance along
+ * the screen line, its ray, its on-screen margin, and its candidates' depth and mask. */
+typedef struct {
+    float reach, z, fg, z2, fg2, trx, try_, margin;
+} Tap;
+
+/* tap: (H, W, 2), per pixel its depth and foreground mask side by side. With nearest, the
+ * second candidate (z2, fg2) is the nearest texel across a depth edge, else the first. */
+static inline Tap read_tap(float *const *a, const float *restrict tap, const Layout *l, int u, int v, float sign,
+                           const int nearest) {
+    const int w = l->w, h = l->h;
+    Tap t;
+    const float reach = a[FRAC][u] * a[REACH_PX][u];
+    const float dist = sign * reach;
+    const float su = a[SU][u], sv = a[SV][u];
+    /* The bilinear read of (depth, mask), clamp-to-edge, as grid_sample's. */
+    const float x = min_f((float)(w - 1), max_f((float)u + dist * su, 0.0f));
+    const float y = min_f((float)(h - 1), max_f((float)v + dist * sv, 0.0f));
+    const int x0 = (int)x, y0 = (int)y;  /* x, y >= 0: truncation is the floor */
+    const float wx = x - (float)x0, wy = y - (float)y0;
+    const int x1 = min_i(x0 + 1, w - 1), y1 = min_i(y0 + 1, h - 1);
+    const float nw = (1.0f - wx) * (1.0f - wy), ne = wx * (1.0f - wy);
+    const float sw = (1.0f - wx) * wy, se = wx * wy;
+    const int i00 = y0 * w + x0, i01 = y0 * w + x1, i10 = y1 * w + x0, i11 = y1 * w + x1;
+    const float z = tap[2 * i00] * nw + tap[2 * i01] * ne + tap[2 * i10] * sw + tap[2 * i11] * se;
+    t.fg = tap[2 * i00 + 1] * nw + tap[2 * i01 + 1] * ne + tap[2 * i10 + 1] * sw + tap[2 * i11 + 1] * se;
+    /* A tap (almost) on the pixel tells nothing: two radii behind the point. */
+    t.z = reach < l->min_reach ? 2.0f * l->radius + a[PZ][u] : z;
+    t.trx = a[RX][u] + dist * a[DRX][u], t.try_ = a[RY][u] + dist * a[DRY][u];
+    t.margin = a[sign > 0.0f ? EXIT_POS : EXIT_NEG][u] - reach;
+    t.reach = reach;
+    t.z2 = t.z, t.fg2 = t.fg;
+    if (nearest) {  /* a constant: the caller's copy of the loop */
+        const float ou = dist * su, ov = dist * sv;
+        const float wu = floor_f(ou), wv = floor_f(ov);
+        const int tu = max_i(0, min_i(u + (int)(wu + (ou - wu > 0.5f ? 1.0f : 0.0f)), w - 1));
+        const int tv = max_i(0, min_i(v + (int)(wv + (ov - wv > 0.5f ? 1.0f : 0.0f)), h - 1));
+        const float zn = tap[2 * (tv * w + tu)], fgn = tap[2 * (tv * w + tu) + 1];
+        const float ray2 = (t.trx * t.trx + t.try_ * t.try_) + 1.0f;
+        const float tiny = 1e-12f * l->radius;
+        const float gap = sqrtf((zn - t.z) * (zn - t.z) * ray2 + tiny * tiny);
+        const float use = ((reach - a[CENTRE][u] > 0.0f) & (gap - l->edge_gap * l->radius > 0.0f)) ? 1.0f : 0.0f;
+        t.z2 = t.z + use * (zn - t.z), t.fg2 = t.fg + use * (fgn - t.fg);
+    }
+    return t;
+}
+
+#endif
