@@ -5,9 +5,9 @@ restored after the call; a bad ``compile`` is a TypeError; a failed compilation 
 and gives the eager result. Each real compilation costs seconds to minutes on the CPU, so
 only ``"gtao"`` (hard forward and soft backward) and ``"bitmask"`` (soft backward, float64)
 are compiled here, on a 16 x 20 image; the plumbing tests replace the compiled call instead
-of compiling. ``"gtao"``'s hard forward without a gradient has a native kernel under
-``compile=True`` (tests/methods/test_gtao_native.py); here it is switched off, so that
-these calls reach the ``torch.compile`` path they test.
+of compiling. ``"gtao"``'s and ``"bitmask"``'s hard forward without a gradient have native
+kernels under ``compile=True`` (tests/methods/test_native_kernels.py); here they are
+switched off, so that these calls reach the ``torch.compile`` path they test.
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ K = intrinsics_from_fov(60.0, H, W)
 
 @pytest.fixture(autouse=True)
 def tensor_code_only(monkeypatch):
-    """gtao's native kernel off: every call here runs the tensor code (fused or eager)."""
+    """The native kernels off: every call here runs the tensor code (fused or eager)."""
     monkeypatch.setattr("ssao_torch.methods.gtao.applies", lambda *args: False)
+    monkeypatch.setattr("ssao_torch.methods.bitmask.applies", lambda *args: False)
 
 
 class TestArgument:

@@ -35,8 +35,12 @@ import torch
 __all__ = ["cache_dir", "compiler", "layout_params", "load", "parallel_rows", "pointer"]
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
-#: into fused multiply-adds (the tensor code rounds each product, so must the kernel).
-FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math")
+#: into fused multiply-adds (the tensor code rounds each product, so must the kernel). The
+#: kernels compute on finite numbers only (their inputs are the validated frame's), so the
+#: compiler may assume no NaN, infinity, signed zero or floating-point trap: that turns their
+#: selects and minima into vector instructions and changes no finite value.
+FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
+         "-ffinite-math-only", "-fno-signed-zeros")
 
 
 def vector_flags() -> tuple[str, ...]:

@@ -77,6 +77,7 @@ from ..ops import Ops
 from ..sampling import get_compile, get_memory_budget, memory_budget
 from ..settings import setting
 from ..settings import is_map, is_plain, setting_tensors
+from .bitmask_native import applies, native_visibility
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
@@ -301,7 +302,14 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
 
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
+
+    Under ``compile=True``, a hard call without a gradient on the integer-word path runs the
+    fused native kernel (:mod:`~ssao_torch.methods.bitmask_native`) where it applies.
     """
+    if bits is None and get_compile() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, radius, settings)  # the integer-word path, fused in C
+        if vis is not None:
+            return vis
     image = tap_image(frame)  # (B, 2, H, W)
     if is_map(settings.thickness):  # read at the taps with the depth: (B, 3, H, W)
         image = torch.cat((image, settings.thickness.to(image.dtype).expand(image.shape[0], 1, -1, -1)), dim=1)

@@ -8,8 +8,8 @@
  * threshold (the radius, the screen edge, a depth edge) may count on one side only.
  *
  * Built and loaded by ssao_torch.native (-ffp-contract=off: no fused multiply-adds, which
- * the tensor code does not use either); called by ssao_torch.methods.gtao_native, which
- * documents the arguments. One call computes rows [r0, r1) of one image.
+ * the tensor code does not use either); called by ssao_torch.methods.gtao_native
+ * (arguments: ssao_torch.methods.slice_native). One call computes rows [r0, r1) of one image.
  */
 #include "slice_kernel.h"
 
@@ -96,10 +96,7 @@ int gtao_rows(const float *restrict tap, const float *restrict points, const flo
                 a[OCCLUSION][u] = a[OCCLUSION][u] + a[LENGTH][u] * occluded;
             }
         }
-        for (int u = 0; u < w; ++u) {
-            const float vis = 1.0f - intensity * a[OCCLUSION][u] / (float)slices;
-            out[row + u] = tap[2 * (row + u) + 1] > 0.5f ? vis : 1.0f;
-        }
+        finish_row(a, tap, &l, v, intensity, out);
     }
     free(store);
     return 0;

@@ -130,6 +130,16 @@ static void fraction_row(float *const *a, const float *restrict jitter, const La
             fraction[u] = powf(fraction[u], l->power);
 }
 
+/* Row v's visibility 1 - intensity * occlusion / slices, 1 on background pixels. */
+static void finish_row(float *const *a, const float *restrict tap, const Layout *l, int v, float intensity,
+                       float *restrict out) {
+    const long row = (long)v * l->w;
+    for (int u = 0; u < l->w; ++u) {
+        const float vis = 1.0f - intensity * a[OCCLUSION][u] / (float)l->slices;
+        out[row + u] = tap[2 * (row + u) + 1] > 0.5f ? vis : 1.0f;
+    }
+}
+
 /* One tap of pixel u of row v on one side (sign +1 or -1) of its slice: its distance along
  * the screen line, its ray, its on-screen margin, and its candidates' depth and mask. */
 typedef struct {

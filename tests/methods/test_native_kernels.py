@@ -1,10 +1,10 @@
-"""``"gtao"``'s native kernel (``methods/gtao_kernel.c``): what ``ssao(..., compile=True)``
-runs for a hard forward without a gradient.
+"""The slice methods' native kernels (``methods/gtao_kernel.c``, ``methods/bitmask_kernel.c``):
+what ``ssao(..., compile=True)`` runs for a hard forward without a gradient.
 
-It equals the tensor code within float rounding on built-in scenes at every setting it
-takes, batched with a camera and a radius per view; it is what runs where it applies and
-is not where it does not (a gradient, soft mode, a setting it does not port); invalid depth
-gives no NaN; a missing compiler warns once and leaves the tensor code to run.
+Each equals its method's tensor code within float rounding on built-in scenes at every
+setting it takes, batched with a camera and a radius per view; it is what runs where it
+applies and is not where it does not (a gradient, soft mode, a setting it does not port);
+invalid depth gives no NaN; a missing compiler warns once and leaves the tensor code to run.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from ssao_torch import native, ssao
-from ssao_torch.methods import gtao, gtao_native
+from ssao_torch.methods import bitmask, bitmask_native, gtao, gtao_native
 from ssao_torch.truth.scenes import load_scene, scene_views
 
 H, W = 48, 64
@@ -29,81 +29,104 @@ def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
     return depth, K, scene.radius
 
 
-def _spy(monkeypatch) -> list:
-    """Records each call of the native kernel (the real one runs)."""
+#: method -> (its module, its native module)
+MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native)}
+
+
+def _spy(monkeypatch, method: str = "gtao") -> list:
+    """Records each call of ``method``'s native kernel (the real one runs)."""
     calls = []
-    real = gtao_native.native_visibility
+    module, kernel = MODULES[method]
+    real = kernel.native_visibility
 
     def recording(*args):
         calls.append(args)
         return real(*args)
 
-    monkeypatch.setattr(gtao, "native_visibility", recording)
+    monkeypatch.setattr(module, "native_visibility", recording)
     return calls
 
 
 def _agrees(native_vis: torch.Tensor, tensor_vis: torch.Tensor) -> None:
-    """Float rounding: a tap within rounding of a threshold (the radius, the screen edge) may
-    count on one side only and move a pixel's slice, so a few pixels may differ by more; a
-    wrong term or tap moves most pixels by 1e-2 or more."""
+    """Float rounding: a tap within rounding of a threshold (the radius, the screen edge, a
+    sector's centre) may count on one side only and move a pixel's slice, so a few pixels
+    may differ by more; a wrong term or tap moves most pixels by 1e-2 or more."""
     diff = (native_vis - tensor_vis).abs()
     assert (diff > 1e-4).float().mean() <= 0.002, diff.max()
     assert diff.max() < 0.1
 
 
-SETTINGS = [
+SETTINGS = [("gtao", s) for s in (
     {},
     {"nearest_texel": True},
     {"falloff": 0.3, "thin_occluder_compensation": 0.5, "sample_power": 2.0, "intensity": 1.5,
      "search_scale": 1.3},
     {"quality": "fast", "seed": 7, "denoise": 0},
     {"slices": 3, "steps": 5, "max_radius_fraction": 0.1},
-]
+)] + [("bitmask", s) for s in (
+    {},
+    {"nearest_texel": False},
+    {"thickness": 0.3, "sectors": 16, "intensity": 1.3, "sample_power": 1.5},
+    {"quality": "fast", "seed": 3, "denoise": 0},
+    {"sectors": 62, "slices": 3, "steps": 5},  # both halves of the 64-bit word
+)]
 
 
-@pytest.mark.parametrize("settings", SETTINGS, ids=lambda s: ",".join(s) or "defaults")
+@pytest.mark.parametrize("method, settings", SETTINGS, ids=lambda s: (",".join(s) or "defaults") if isinstance(s, dict) else s)
 @pytest.mark.parametrize("name", ["contact", "thin", "overhang"])
-def test_native_equals_tensor_code(monkeypatch, name, settings):
+def test_native_equals_tensor_code(monkeypatch, name, method, settings):
     depth, K, radius = _view(name)
-    tensor_vis = ssao(depth, K, method="gtao", radius=radius, **settings)
-    calls = _spy(monkeypatch)
-    native_vis = ssao(depth, K, method="gtao", radius=radius, compile=True, **settings)
+    tensor_vis = ssao(depth, K, method=method, radius=radius, **settings)
+    calls = _spy(monkeypatch, method)
+    native_vis = ssao(depth, K, method=method, radius=radius, compile=True, **settings)
     assert len(calls) == 1  # the kernel ran, not torch.compile
     assert (tensor_vis < 0.9).float().mean() > 0.01  # occlusion to compare
     _agrees(native_vis, tensor_vis)
 
 
-def test_batch_with_a_camera_and_a_radius_per_view(monkeypatch):
+@pytest.mark.parametrize("method", MODULES)
+def test_batch_with_a_camera_and_a_radius_per_view(monkeypatch, method):
     (d1, k1, r1), (d2, k2, r2) = _view("contact"), _view("stairs")
     depth, K, radius = torch.cat((d1, d2)), torch.stack((k1, k2)), torch.tensor([r1, r2])
-    calls = _spy(monkeypatch)
-    got = ssao(depth, K, method="gtao", radius=radius, compile=True)
+    calls = _spy(monkeypatch, method)
+    got = ssao(depth, K, method=method, radius=radius, compile=True)
     assert len(calls) == 1
     for i, (d, k, r) in enumerate(((d1, k1, r1), (d2, k2, r2))):
-        _agrees(got[i:i + 1], ssao(d, k, method="gtao", radius=r))
+        _agrees(got[i:i + 1], ssao(d, k, method=method, radius=r))
 
 
-def test_rows_split_over_threads_change_nothing():
+@pytest.mark.parametrize("method", MODULES)
+def test_rows_split_over_threads_change_nothing(method):
     depth, K, radius = _view("stairs")
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
-        one = ssao(depth, K, method="gtao", radius=radius, compile=True)
+        one = ssao(depth, K, method=method, radius=radius, compile=True)
         torch.set_num_threads(3)  # bands of rows on three threads
-        three = ssao(depth, K, method="gtao", radius=radius, compile=True)
+        three = ssao(depth, K, method=method, radius=radius, compile=True)
     finally:
         torch.set_num_threads(previous)
     assert torch.equal(one, three)
 
 
-@pytest.mark.parametrize("case", ["gradient", "soft", "solid_behind", "tensor_setting", "float64", "orthographic"])
-def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, case):
+#: calls a kernel does not take: (method, case, settings)
+NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
+    ("gradient", {}), ("soft", {"soft": True}), ("tensor_setting", {"intensity": torch.tensor(1.0)}),
+    ("float64", {}), ("orthographic", {}), ("mip", {"mip": True}))] + [
+    ("gtao", "solid_behind", {"solid_behind": True}),
+    ("bitmask", "falloff", {"falloff": 0.2}), ("bitmask", "sectors", {"sectors": 63}),
+    ("bitmask", "thickness_map", {"thickness": torch.full((1, 1, H, W), 0.5)})]
+
+
+@pytest.mark.parametrize("method, case, kwargs", NOT_PORTED, ids=lambda v: v if isinstance(v, str) else "")
+def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, kwargs):
     depth, K, radius = _view("contact")
-    calls = _spy(monkeypatch)
+    calls = _spy(monkeypatch, method)
     ran = []
-    monkeypatch.setattr(gtao, "_gtao_bands", lambda *args, **kw: ran.append(True) or (torch.ones_like(args[0].depth),))
-    kwargs = {"gradient": {}, "soft": {"soft": True}, "solid_behind": {"solid_behind": True},
-              "tensor_setting": {"intensity": torch.tensor(1.0)}, "float64": {}, "orthographic": {}}[case]
+    module = MODULES[method][0]
+    tensor_code = module.over_bands
+    monkeypatch.setattr(module, "over_bands", lambda *args, **kw: ran.append(True) or tensor_code(*args, **kw))
+    kwargs = dict(kwargs)
     if case == "gradient":
         depth = depth.clone().requires_grad_(True)
     if case == "float64":
@@ -111,18 +134,23 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, case):
     if case == "orthographic":
         K = torch.tensor([[40.0, 0.0, W / 2], [0.0, 40.0, H / 2], [0.0, 0.0, 1.0]])
         kwargs["orthographic"] = True
-    ssao(depth, K, method="gtao", radius=radius, compile=True, **kwargs)
+    with torch.no_grad() if case != "gradient" else torch.enable_grad():
+        with pytest.MonkeyPatch.context() as eager:  # the tensor code eager: no minutes of compiling
+            eager.setattr("ssao_torch.sampling.fused", lambda fn, *args: fn(*args))
+            eager.setattr("ssao_torch.methods.bands.fused", lambda fn, *args: fn(*args))
+            ssao(depth, K, method=method, radius=radius, compile=True, **kwargs)
     assert not calls and ran
 
 
-def test_invalid_depth_gives_no_nan():
+@pytest.mark.parametrize("method", MODULES)
+def test_invalid_depth_gives_no_nan(method):
     depth, K, radius = _view("contact")
     depth = depth.clone()
     depth[0, 0, 5:9, 10:20] = float("nan")
     depth[0, 0, 20:24, 30:40] = float("inf")
     depth[0, 0, 30:34, 5:15] = -1.0
     depth[0, 0, :, :3] = 0.0
-    got = ssao(depth, K, method="gtao", radius=radius, compile=True)
+    got = ssao(depth, K, method=method, radius=radius, compile=True)
     assert torch.isfinite(got).all() and (got >= 0).all() and (got <= 1).all()
     assert (got[0, 0, 5:9, 10:20] == 1).all()  # background
 

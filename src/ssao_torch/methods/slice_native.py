@@ -1,0 +1,88 @@
+"""What the slice methods' native kernels share on the Python side: when one applies, and
+the call of its C function over the image's bands of rows (:mod:`ssao_torch.native`).
+
+A slice kernel (``gtao_kernel.c``, ``bitmask_kernel.c``, on ``slice_kernel.h``) is one C
+function ``NAME_rows(tap, points, normals, xi, jitter, h, w, k, radius, params, slices,
+steps, nearest, r0, r1, out)`` that computes rows ``[r0, r1)`` of one view: ``tap`` ``(H,
+W, 2)`` the depth and the foreground mask side by side, ``points`` and ``normals`` ``(3, H,
+W)``, ``xi`` and ``jitter`` ``(H, W)`` the slice rotation and step jitter noise, ``k`` the
+camera (``K^-1`` row-major, then ``fx``, skew, ``fy``), ``radius`` the world radius in the
+frame's unit, ``params`` the layout's seven numbers (:func:`~ssao_torch.native.layout_params`)
+then the method's own, ``out`` ``(H, W)`` the visibility before the blur (1 on background
+pixels); it returns 0, or 1 where memory for a row's arrays was refused.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .. import native
+from ..frame import Frame
+from ..noise import interleaved_gradient_noise
+from ..ops import Ops
+from ..settings import setting_tensors
+from .slices import SliceSampling
+from .taps import step_jitter
+
+__all__ = ["usable", "run_rows"]
+
+_P, _I = ctypes.c_void_p, ctypes.c_int
+_ARGTYPES = [_P, _P, _P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _I, _I, _I, _I, _P]
+
+
+def usable(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
+    """Whether a slice kernel may compute this call: hard mode, nothing recorded by
+    autograd, float32 CPU tensors, a perspective camera, no ``mip``, and no setting given as
+    a tensor or a per-pixel map. A method adds its own conditions."""
+    if ops.soft or frame.orthographic or settings.mip or setting_tensors(settings):
+        return False
+    if frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu" or frame.normals is None:
+        return False
+    inputs = (frame.depth, frame.points, frame.normals, frame.K, radius)
+    return not (torch.is_grad_enabled() and any(t.requires_grad for t in inputs))
+
+
+def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: SliceSampling,
+             method_params: list[float]) -> Tensor | None:
+    """``(B, 1, H, W)``: the kernel ``name`` of the C file ``source`` over every view's rows, on
+    ``torch.get_num_threads()`` threads; None where it cannot be built (after one warning).
+
+    Args:
+        frame: the validated views (float32, CPU, perspective); radius: ``(B,)`` world radius;
+        sampling: the method's slice layout (plain-number settings); method_params: the
+            method's numbers after the layout's.
+    """
+
+    def declare(library: ctypes.CDLL) -> None:
+        function = getattr(library, name)
+        function.argtypes, function.restype = _ARGTYPES, ctypes.c_int
+
+    library = native.load(source, declare)
+    if library is None:
+        return None
+    kernel = getattr(library, name)
+    b, _, h, w = frame.shape
+    params = torch.tensor([*native.layout_params(sampling, h, w), *method_params], dtype=torch.float32)
+    xi = interleaved_gradient_noise(h, w, seed=sampling.seed, dtype=torch.float32).contiguous()  # (1, H, W)
+    jitter = step_jitter(frame, sampling).contiguous()  # (1, H, W)
+    tap = torch.stack((frame.depth[:, 0], frame.valid[:, 0].to(torch.float32)), dim=-1).contiguous()  # (B, H, W, 2)
+    points, normals = frame.points.contiguous(), frame.normals.contiguous()
+    cameras = torch.cat((frame.k_inv.reshape(b, 9), frame.K[:, 0, 0:2], frame.K[:, 1, 1:2]), dim=1)
+    cameras = cameras.to(torch.float32).contiguous()  # (B, 12): K^-1 row-major, fx, skew, fy
+    out = torch.empty_like(frame.depth)
+    radii = radius.to(torch.float32).reshape(b).tolist()
+    for n in range(b):
+        args = (native.pointer(tap[n]), native.pointer(points[n]), native.pointer(normals[n]), native.pointer(xi),
+                native.pointer(jitter), h, w, native.pointer(cameras[n]), radii[n], native.pointer(params),
+                sampling.slice_count, sampling.step_count, int(sampling.nearest_texel))
+
+        def rows(start: int, stop: int, args=args, n=n) -> None:
+            if kernel(*args, start, stop, native.pointer(out[n])) != 0:
+                raise MemoryError(f"{source.name} could not allocate its arrays for a row of {w} pixels")
+
+        native.parallel_rows(h, rows)
+    return out
