@@ -408,3 +408,29 @@ def test_real_sigint_then_resume(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert "2 done, 3 skipped" in resumed.stdout
     assert len(_names(tmp_path / "out")) == 5 and _leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("method", ["gtao", "bitmask"])
+def test_compile_runs_the_fused_path_and_is_recorded(tmp_path, capsys, monkeypatch, method):
+    (path,) = _good_folder(tmp_path / "in", 1)
+    args = (path, "--fov", FOV, "--method", method, "--radius", 0.5, "--format", "npy")
+    assert _run(*args, "--out", tmp_path / "plain", capsys=capsys)[0] == 0
+    seen = []
+    module = __import__(f"ssao_torch.methods.{method}", fromlist=["native_visibility"])
+    real = module.native_visibility
+    monkeypatch.setattr(module, "native_visibility", lambda *a: seen.append(True) or real(*a))
+    assert _run(*args, "--out", tmp_path / "fused", "--compile", capsys=capsys)[0] == 0
+    assert seen  # the native kernel made the image
+    plain, fused = (np.load(tmp_path / folder / "good0.npy") for folder in ("plain", "fused"))
+    assert np.abs(plain - fused).max() < 0.05 and np.mean(np.abs(plain - fused) > 1e-4) < 0.01
+    assert "compile" not in manifest.read_record(tmp_path / "plain" / "good0.npy")["job"]  # old records still match
+    assert manifest.read_record(tmp_path / "fused" / "good0.npy")["job"]["compile"] is True
+    status, out = _run(*args, "--out", tmp_path / "plain", "--compile", capsys=capsys)
+    assert status == 0 and "1 done, 0 skipped" in out.out  # another option: recomputed
+
+
+def test_compile_must_be_a_bool():
+    from ssao_torch.batch.plan import Job
+
+    with pytest.raises(TypeError, match="compile must be a bool"):
+        Job(method="gtao", radius=0.5, compile="yes")

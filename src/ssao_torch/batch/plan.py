@@ -48,6 +48,9 @@ class Job:
             centre ``((W - 1) / 2, (H - 1) / 2)``.
         max_depth: depths greater than this (scene units, finite and > 0) are background,
             set to 0 before the method runs: a sky stored as a large constant. None = none.
+        compile: run the method's fused path (``ssao(..., compile=True)``; for ``gtao`` and
+            ``bitmask`` their native C kernels): the same images within float rounding,
+            faster. Default False.
 
     Raises:
         ValueError, TypeError: a bad option, naming it, the expected and the actual value.
@@ -70,6 +73,7 @@ class Job:
     cx: float | None = None
     cy: float | None = None
     max_depth: float | None = None
+    compile: bool = False
 
     def __post_init__(self) -> None:
         from ..api import METHODS, make_settings
@@ -84,6 +88,8 @@ class Job:
             raise ValueError(f"radius must be finite and > 0, got {self.radius}")
         if self.fmt not in OUTPUT_FORMATS:
             raise ValueError(f"fmt must be one of {tuple(OUTPUT_FORMATS)}, got {self.fmt!r}")
+        if not isinstance(self.compile, bool):
+            raise TypeError(f"compile must be a bool (True or False), got {self.compile!r}")
         if self.depth_kind not in ("linear", "buffer"):
             raise ValueError(f"depth_kind must be 'linear' or 'buffer', got {self.depth_kind!r}")
         if self.depth_kind == "buffer" and self.near is None:
@@ -137,13 +143,15 @@ class Job:
         """Every option as JSON-able values (for the manifest): what decides an output."""
         data = dataclasses.asdict(self)
         data["settings"] = {name: repr(value) for name, value in self.settings}
+        if not self.compile:  # the default: a record written before the option existed still matches
+            del data["compile"]
         return data
 
     def make_module(self) -> Any:
         """The :class:`ssao_torch.SSAO` module of this job (on the CPU)."""
         from ..api import SSAO
 
-        return SSAO(self.method, radius=self.radius, **dict(self.settings))
+        return SSAO(self.method, radius=self.radius, compile=self.compile, **dict(self.settings))
 
 
 @dataclasses.dataclass(frozen=True)

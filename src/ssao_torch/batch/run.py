@@ -213,6 +213,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="torch CPU threads (default: the usable cores if OMP_WAIT_POLICY is set, as the "
                           "ssao-torch command does, else 1; 1 per Ray actor, and each actor reserves N CPUs); "
                           "see docs/BATCH.md, Threads")
+    run.add_argument("--compile", action="store_true",
+                     help="the method's fused path (gtao's and bitmask's native C kernels; needs a C compiler): "
+                          "the same images within float rounding, faster")
     run.add_argument("--device", default="auto", help="torch device (default: cuda if available, else cpu)")
     run.add_argument("--shard", default="0/1", metavar="I/N",
                      help="process shard I (0-based) of N of the sorted inputs")
@@ -249,7 +252,8 @@ def main(args: argparse.Namespace) -> int:
         job = Job(method=args.method, radius=args.radius, settings=tuple(args.settings), fmt=args.fmt,
                   npz_key=args.npz_key, exr_channel=args.exr_channel, depth_scale=args.depth_scale,
                   depth_kind=args.depth_kind, near=args.near, far=args.far, reversed_z=args.reversed_z,
-                  fov=args.fov, fx=args.fx, fy=args.fy, cx=args.cx, cy=args.cy, max_depth=args.max_depth)
+                  fov=args.fov, fx=args.fx, fy=args.fy, cx=args.cx, cy=args.cy, max_depth=args.max_depth,
+                  compile=args.compile)
         index, count = parse_shard(args.shard)
         device = torch.device(args.device if args.device != "auto" else
                               ("cuda" if torch.cuda.is_available() else "cpu"))
