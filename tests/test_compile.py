@@ -5,8 +5,8 @@ restored after the call; a bad ``compile`` is a TypeError; a failed compilation 
 and gives the eager result. Each real compilation costs seconds to minutes on the CPU, so
 only ``"gtao"`` (hard forward and soft backward) and ``"bitmask"`` (soft backward, float64)
 are compiled here, on a 16 x 20 image; the plumbing tests replace the compiled call instead
-of compiling. ``"gtao"``'s and ``"bitmask"``'s hard forward without a gradient have native
-kernels under ``compile=True`` (tests/methods/test_native_kernels.py); here they are
+of compiling. ``"gtao"``'s, ``"bitmask"``'s and ``"hbao"``'s hard forward without a gradient
+have native kernels under ``compile=True`` (tests/methods/test_native_kernels.py); here they are
 switched off, so that these calls reach the ``torch.compile`` path they test.
 """
 
@@ -44,6 +44,7 @@ def tensor_code_only(monkeypatch):
     """The native kernels off: every call here runs the tensor code (fused or eager)."""
     monkeypatch.setattr("ssao_torch.methods.gtao.applies", lambda *args: False)
     monkeypatch.setattr("ssao_torch.methods.bitmask.applies", lambda *args: False)
+    monkeypatch.setattr("ssao_torch.methods.hbao.applies", lambda *args: False)
 
 
 class TestArgument:

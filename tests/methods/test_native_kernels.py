@@ -1,4 +1,4 @@
-"""The slice methods' native kernels (``methods/gtao_kernel.c``, ``methods/bitmask_kernel.c``):
+"""The slice methods' native kernels (``methods/gtao_kernel.c``, ``bitmask_kernel.c``, ``hbao_kernel.c``):
 what ``ssao(..., compile=True)`` runs for a hard forward without a gradient.
 
 Each equals its method's tensor code within float rounding on built-in scenes at every
@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from ssao_torch import native, ssao
-from ssao_torch.methods import bitmask, bitmask_native, gtao, gtao_native
+from ssao_torch.methods import bitmask, bitmask_native, gtao, gtao_native, hbao, hbao_native
 from ssao_torch.truth.scenes import load_scene, scene_views
 
 H, W = 48, 64
@@ -30,7 +30,7 @@ def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
 
 
 #: method -> (its module, its native module)
-MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native)}
+MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native), "hbao": (hbao, hbao_native)}
 
 
 def _spy(monkeypatch, method: str = "gtao") -> list:
@@ -69,6 +69,11 @@ SETTINGS = [("gtao", s) for s in (
     {"thickness": 0.3, "sectors": 16, "intensity": 1.3, "sample_power": 1.5},
     {"quality": "fast", "seed": 3, "denoise": 0},
     {"sectors": 62, "slices": 3, "steps": 5},  # both halves of the 64-bit word
+)] + [("hbao", s) for s in (
+    {},
+    {"weighting": "uniform"},
+    {"bias": 0.2, "falloff": 0.5, "strength": 1.5, "power": 2.0, "search": 1.3},
+    {"directions": 3, "steps": 5, "seed": 5, "denoise": 0},
 )]
 
 
@@ -111,11 +116,13 @@ def test_rows_split_over_threads_change_nothing(method):
 
 #: calls a kernel does not take: (method, case, settings)
 NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
-    ("gradient", {}), ("soft", {"soft": True}), ("tensor_setting", {"intensity": torch.tensor(1.0)}),
+    ("gradient", {}), ("soft", {"soft": True}),
+    ("tensor_setting", {"strength" if m == "hbao" else "intensity": torch.tensor(1.0)}),
     ("float64", {}), ("orthographic", {}), ("mip", {"mip": True}))] + [
     ("gtao", "solid_behind", {"solid_behind": True}),
     ("bitmask", "falloff", {"falloff": 0.2}), ("bitmask", "sectors", {"sectors": 63}),
-    ("bitmask", "thickness_map", {"thickness": torch.full((1, 1, H, W), 0.5)})]
+    ("bitmask", "thickness_map", {"thickness": torch.full((1, 1, H, W), 0.5)}),
+    ("hbao", "per_sample", {"form": "per_sample"})]
 
 
 @pytest.mark.parametrize("method, case, kwargs", NOT_PORTED, ids=lambda v: v if isinstance(v, str) else "")
@@ -124,8 +131,10 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
     calls = _spy(monkeypatch, method)
     ran = []
     module = MODULES[method][0]
-    tensor_code = module.over_bands
-    monkeypatch.setattr(module, "over_bands", lambda *args, **kw: ran.append(True) or tensor_code(*args, **kw))
+    for name in ("over_bands", "row_chunks"):  # the slice forms' bands, hbao's per-sample rows
+        if hasattr(module, name):
+            tensor_code = getattr(module, name)
+            monkeypatch.setattr(module, name, lambda *args, code=tensor_code, **kw: ran.append(True) or code(*args, **kw))
     kwargs = dict(kwargs)
     if case == "gradient":
         depth = depth.clone().requires_grad_(True)

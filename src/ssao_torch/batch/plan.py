@@ -48,8 +48,8 @@ class Job:
             centre ``((W - 1) / 2, (H - 1) / 2)``.
         max_depth: depths greater than this (scene units, finite and > 0) are background,
             set to 0 before the method runs: a sky stored as a large constant. None = none.
-        compile: run the method's fused path (``ssao(..., compile=True)``; for ``gtao`` and
-            ``bitmask`` their native C kernels): the same images within float rounding,
+        compile: run the method's fused path (``ssao(..., compile=True)``; for ``gtao``,
+            ``bitmask`` and ``hbao`` their native C kernels): the same images within float rounding,
             faster. Default False.
 
     Raises:

@@ -23,28 +23,6 @@
 
 enum { START = SLICE_ARRAYS, BITMASK_ARRAYS };
 
-#define PI_F 3.14159265358979f
-
-/* atan2(y, x) for y >= 0, in [0, pi], without a call: the octant's reduction to [0, 1],
- * tan(pi/8)'s split, and Cephes' atanf polynomial (S. Moshier), all by selects. */
-static inline float atan2_upper(float y, float x) {
-    /* Every value computed first, then selected: selects of computed values are what the
-     * compiler's if-conversion turns into vector blends. */
-    const float ax = fabsf(x);
-    const float t = min_f(y, ax) / max_f(max_f(y, ax), 1e-30f);  /* in [0, 1]; 0 for y = x = 0 */
-    const float reduced = (t - 1.0f) / (t + 1.0f);
-    const int big = t > 0.414213562373095f;
-    const float r = big ? reduced : t;
-    const float z = r * r;
-    const float p = (((8.05374449538e-2f * z - 1.38776856032e-1f) * z + 1.99777106478e-1f) * z - 3.33329491539e-1f)
-                    * z * r + r;
-    const float octant = p + 0.785398163397448f;
-    const float q = big ? octant : p;
-    const float turned = 1.57079632679490f - q;
-    const float a = y > ax ? turned : q;
-    const float mirrored = PI_F - a;
-    return x < 0.0f ? mirrored : a;
-}
 
 /* BELOW[k]: bits 0 .. k - 1 of a 32-bit half word, k in [0, 32] (a table, not a shift by a
  * varying count: with it the tap loop vectorises, the table read becoming a gather). */
@@ -124,10 +102,7 @@ static inline float edge_arc(float start, float n, float sin_n, float cos_n, int
 /* params: the Layout's seven (slice_kernel.h), then intensity, thickness (radii of
  * view-space z), sectors and the sector's angle (pi / sectors, rounded once). Returns 0, or 1 where memory
  * for the row's arrays was refused. */
-int bitmask_rows(const float *restrict tap, const float *restrict points, const float *restrict normals,
-                 const float *restrict xi, const float *restrict jitter, int h, int w, const float *restrict k,
-                 float radius, const float *restrict params, int slices, int steps, int nearest, int r0, int r1,
-                 float *restrict out) {
+SLICE_KERNEL(bitmask_rows) {
     const Layout l = make_layout(h, w, slices, steps, radius, params, k);
     const float intensity = params[7], thickness = params[8] * radius;  /* scene units of z */
     const int sectors = (int)params[9];

@@ -57,10 +57,7 @@ static inline void tap_row(float *const *a, float *restrict horizon, const float
  * per pixel its depth and foreground mask side by side (one cache line holds both of a
  * tap's reads); points and normals are (3, H, W), xi and jitter (H, W), all row-major.
  * Returns 0, or 1 where memory for the row's arrays was refused. */
-int gtao_rows(const float *restrict tap, const float *restrict points, const float *restrict normals,
-              const float *restrict xi, const float *restrict jitter, int h, int w, const float *restrict k,
-              float radius, const float *restrict params, int slices, int steps, int nearest, int r0, int r1,
-              float *restrict out) {
+SLICE_KERNEL(gtao_rows) {
     const Layout l = make_layout(h, w, slices, steps, radius, params, k);
     const float falloff = params[7], intensity = params[8], thin = params[9], lim = params[10];
     float *a[GTAO_ARRAYS];

@@ -69,7 +69,7 @@ from torch import Tensor
 from ..frame import Frame
 from ..noise import pixel_noise
 from ..ops import Ops
-from ..sampling import row_chunks, sample_offsets
+from ..sampling import get_compile, row_chunks, sample_offsets
 from ..vec3 import dot3
 from ..settings import setting, setting_tensors
 from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
@@ -77,6 +77,7 @@ from .depth_mip import MipSettings
 from .screen_taps import on_screen
 from .shaping import safe_power
 from .bands import over_bands, over_slice, slice_indices
+from .hbao_native import applies, native_visibility
 from .hbao_sides import horizon_sides
 from .slices import Slice, SliceSampling, slices
 from .taps import slice_taps, step_jitter, tap_image, tap_source
@@ -189,6 +190,15 @@ def _horizon_band(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops
     return total / (2 * settings.directions)
 
 
+def _sampling(settings: HBAOSettings) -> SliceSampling:
+    """The horizon form's slice layout, the paper's: evenly stratified taps (sample power 1),
+    each read bilinearly and at its nearest texel (HBAO+'s snapping), the screen radius capped
+    at half the image."""
+    return SliceSampling(slice_count=settings.directions, step_count=settings.steps, search_scale=settings.search,
+                         max_radius_fraction=0.5, seed=settings.seed, sample_power=1.0, nearest_texel=True,
+                         mip=settings.mip, mip_levels=settings.mip_levels, mip_offset=settings.mip_offset)
+
+
 def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:
     """The paper's horizon integral, in slices through the view vector (section 3).
 
@@ -202,12 +212,7 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     Returns:
         ``(B, 1, H, W)`` occlusion, the mean over the ``2 * directions`` slice sides.
     """
-    # The paper's layout: evenly stratified taps (sample power 1), each read bilinearly and at
-    # its nearest texel (HBAO+'s snapping), the screen radius capped at half the image.
-    sampling = SliceSampling(slice_count=settings.directions, step_count=settings.steps,
-                             search_scale=settings.search, max_radius_fraction=0.5, seed=settings.seed,
-                             sample_power=1.0, nearest_texel=True, mip=settings.mip,
-                             mip_levels=settings.mip_levels, mip_offset=settings.mip_offset)
+    sampling = _sampling(settings)
     image = tap_source(tap_image(frame), radius, sampling)  # (B, 2, H, W), or its MIP atlas
     return over_bands(frame, radius, sampling, ops, _horizon_band, (frame, radius, settings, ops, sampling, image),
                       tensors=setting_tensors(settings))
@@ -266,7 +271,14 @@ def hbao_visibility(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: O
 
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
+
+    Under ``compile=True``, a hard call of the horizon form without a gradient runs the
+    fused native kernel (:mod:`~ssao_torch.methods.hbao_native`) where it applies.
     """
+    if get_compile() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, radius, settings, _sampling(settings))  # the horizon form, fused in C
+        if vis is not None:
+            return vis
     if settings.form == "horizon":
         occlusion = _horizon_occlusion(frame, radius, settings, ops)
     else:

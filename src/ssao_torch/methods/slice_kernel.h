@@ -24,10 +24,41 @@ static inline float floor_f(float x) {
     return t > x ? t - 1.0f : t;
 }
 
+#define PI_F 3.14159265358979f
+
+/* atan2(y, x) for y >= 0, in [0, pi], without a call: the octant's reduction to [0, 1],
+ * tan(pi/8)'s split, and Cephes' atanf polynomial (S. Moshier), all by selects. */
+static inline float atan2_upper(float y, float x) {
+    /* Every value computed first, then selected: selects of computed values are what the
+     * compiler's if-conversion turns into vector blends. */
+    const float ax = fabsf(x);
+    const float t = min_f(y, ax) / max_f(max_f(y, ax), 1e-30f);  /* in [0, 1]; 0 for y = x = 0 */
+    const float reduced = (t - 1.0f) / (t + 1.0f);
+    const int big = t > 0.414213562373095f;
+    const float r = big ? reduced : t;
+    const float z = r * r;
+    const float p = (((8.05374449538e-2f * z - 1.38776856032e-1f) * z + 1.99777106478e-1f) * z - 3.33329491539e-1f)
+                    * z * r + r;
+    const float octant = p + 0.785398163397448f;
+    const float q = big ? octant : p;
+    const float turned = 1.57079632679490f - q;
+    const float a = y > ax ? turned : q;
+    const float mirrored = PI_F - a;
+    return x < 0.0f ? mirrored : a;
+}
+
 /* Per-pixel arrays of one row (W floats each): the frame, the slice, the step. A kernel
  * numbers its own arrays from SLICE_ARRAYS on. */
 enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX, DY, DZ, SU, SV, DRX, DRY,
        EXIT_POS, EXIT_NEG, CENTRE, REACH_PX, FRAC, ANGLE, SIN_N, LENGTH, OCCLUSION, SLICE_ARRAYS };
+
+/* A slice kernel's entry point, one signature for every method (its arguments are documented
+ * in ssao_torch.methods.slice_native): rows [r0, r1) of one view into out. */
+#define SLICE_KERNEL(name)                                                                                   \
+    int name(const float *restrict tap, const float *restrict points, const float *restrict normals,        \
+             const float *restrict xi, const float *restrict jitter, int h, int w, const float *restrict k, \
+             float radius, const float *restrict params, int slices, int steps, int nearest, int r0, int r1,  \
+             float *restrict out)
 
 /* The layout of one image's slices and taps. */
 typedef struct {
@@ -38,14 +69,14 @@ typedef struct {
 
 /* params: search_scale, max_px, sample_power, golden, slice_step (pi / slices),
  * min_reach, edge_gap; k: K^-1 row-major (9), then K's fx, skew, fy. */
-static Layout make_layout(int h, int w, int slices, int steps, float radius, const float *params, const float *k) {
+static inline Layout make_layout(int h, int w, int slices, int steps, float radius, const float *params, const float *k) {
     Layout l = {h, w, slices, steps, radius, params[0], params[1], params[2], params[3], params[4], params[5],
                 params[6], k[0], k[1], k[2], k[3], k[4], k[5], k[9], k[10], k[11]};
     return l;
 }
 
 /* The row's arrays, ``count`` of them in one allocation (NULL where refused). */
-static float *row_arrays(float **a, int count, int w) {
+static inline float *row_arrays(float **a, int count, int w) {
     float *store = malloc(sizeof(float) * (size_t)count * (size_t)w);
     for (int i = 0; store != NULL && i < count; ++i)
         a[i] = store + (size_t)i * w;
@@ -54,7 +85,7 @@ static float *row_arrays(float **a, int count, int w) {
 
 /* Row v's frame: the point, its ray K^-1 (u, v, 1), the view vector, the frame (t1, t2, v)
  * and the normal in it (slices.py's slices before its loop). points and normals: (3, H, W). */
-static void frame_row(float *const *a, const float *restrict points, const float *restrict normals, const Layout *l,
+static inline void frame_row(float *const *a, const float *restrict points, const float *restrict normals, const Layout *l,
                       int v) {
     const long plane = (long)l->h * l->w, row = (long)v * l->w;
     const float fv = (float)v;
@@ -81,7 +112,7 @@ static void frame_row(float *const *a, const float *restrict points, const float
 /* Slice s of row v: its direction d, screen direction and search radius in pixels, the
  * texel-centre exits on both sides, the projected normal's angle, sine and length (slices.py
  * and taps.py's line_geometry). noise: the row's interleaved gradient noise. */
-static void slice_row(float *const *a, const float *restrict noise, const Layout *l, int v, int s) {
+static inline void slice_row(float *const *a, const float *restrict noise, const Layout *l, int v, int s) {
     const float fv = (float)v, last_u = (float)(l->w - 1), last_v = (float)(l->h - 1);
     const float scaled_radius = l->search_scale * l->radius;
     for (int u = 0; u < l->w; ++u) {  /* a few transcendentals per pixel: not vectorised */
@@ -116,7 +147,7 @@ static void slice_row(float *const *a, const float *restrict noise, const Layout
 
 /* Step j of slice s: each pixel's stratified, jittered fraction of the search radius,
  * (j + frac(jitter + golden (s + steps j))) / steps, to the power sample_power. */
-static void fraction_row(float *const *a, const float *restrict jitter, const Layout *l, int s, int j) {
+static inline void fraction_row(float *const *a, const float *restrict jitter, const Layout *l, int s, int j) {
     const float fj = (float)j;
     const float phase = l->golden * ((float)l->steps * fj + (float)s);
     float *restrict fraction = a[FRAC];
@@ -131,7 +162,7 @@ static void fraction_row(float *const *a, const float *restrict jitter, const La
 }
 
 /* Row v's visibility 1 - intensity * occlusion / slices, 1 on background pixels. */
-static void finish_row(float *const *a, const float *restrict tap, const Layout *l, int v, float intensity,
+static inline void finish_row(float *const *a, const float *restrict tap, const Layout *l, int v, float intensity,
                        float *restrict out) {
     const long row = (long)v * l->w;
     for (int u = 0; u < l->w; ++u) {
