@@ -94,7 +94,10 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
             on disk by inductor), and so does every new image shape, dtype, device or
             mode; it needs a C++ compiler on the CPU (without one it warns and runs eager).
             False leaves the process-wide switch (:func:`ssao_torch.sampling.set_compile`)
-            as it is.
+            as it is. Either way, a hard call of ``"gtao"``, ``"bitmask"`` or ``"hbao"``
+            without a gradient on the CPU runs the method's native C kernel where it has one
+            (:mod:`ssao_torch.native`: built on first use with the system's C compiler,
+            the tensor code's values within float rounding).
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:

@@ -7,9 +7,14 @@ builds in about a second (``torch.utils.cpp_extension`` would compile torch's he
 of seconds, and needs ninja). The shared library is cached under :func:`cache_dir`, named
 by a hash of the source and the compiler command, and written to a temporary name and
 renamed into place, so that concurrent processes (test workers, batch workers) never load
-a half-written file. Where no C compiler is found or the build fails, :func:`load` warns
-once per kernel, naming the reason, and returns None: the caller then runs its tensor code,
-with the same values up to float rounding.
+a half-written file. Where no C compiler is found or the build fails, :func:`load` returns
+None (under ``compile=True`` after one warning per kernel, naming the reason): the caller
+then runs its tensor code, with the same values up to float rounding.
+
+The kernels run by default where they apply (:func:`set_native`; ``SSAO_TORCH_NATIVE=0``
+in the environment turns the default off, ``compile=True`` still asks for them): they are
+tested equal to the tensor code within float rounding and run several times faster
+(docs/BENCHMARKS.md, row 3).
 
 The kernels are called through :mod:`ctypes`, which releases the GIL during the call, so
 that :func:`parallel_rows` runs bands of rows on several threads.
@@ -32,7 +37,8 @@ from typing import Callable
 
 import torch
 
-__all__ = ["cache_dir", "compiler", "layout_params", "load", "parallel_rows", "pointer"]
+__all__ = ["cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows", "pointer", "set_native",
+           "wanted"]
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
 #: into fused multiply-adds (the tensor code rounds each product, so must the kernel). The
@@ -55,6 +61,32 @@ def vector_flags() -> tuple[str, ...]:
     return ()
 
 _loaded: dict[str, ctypes.CDLL | None] = {}
+_errors: dict[str, str] = {}  # kernel source -> why it could not be built or loaded
+_warned: set[str] = set()
+_enabled = [os.environ.get("SSAO_TORCH_NATIVE", "1") != "0"]
+
+
+def set_native(enabled: bool) -> None:
+    """Let the methods that have a native kernel run it without ``compile=True`` (the
+    default: on, unless the environment sets ``SSAO_TORCH_NATIVE=0``). Off, they run it only
+    under ``compile=True``. Where a kernel cannot be built, the call runs the tensor code,
+    silently on the default path and after one warning under ``compile=True``."""
+    if not isinstance(enabled, bool):
+        raise TypeError(f"enabled must be a bool, got {type(enabled).__name__}")
+    _enabled[0] = enabled
+
+
+def get_native() -> bool:
+    """Whether native kernels run without ``compile=True`` (:func:`set_native`)."""
+    return _enabled[0]
+
+
+def wanted() -> bool:
+    """Whether a method with a native kernel should try it now: ``compile=True``
+    (:func:`ssao_torch.sampling.get_compile`) or :func:`get_native`."""
+    from .sampling import get_compile
+
+    return get_compile() or get_native()
 
 
 def cache_dir() -> Path:
@@ -108,13 +140,16 @@ def _build(source: Path) -> Path:
 
 
 def load(source: Path, declare: Callable[[ctypes.CDLL], None]) -> ctypes.CDLL | None:
-    """The kernel library built from ``source``, or None (after one warning) where it cannot
-    be built or loaded.
+    """The kernel library built from ``source``, or None where it cannot be built or loaded:
+    under ``compile=True`` (which asked for it) after one warning naming the reason, on the
+    default path (:func:`get_native`) silently, since the tensor code gives the same values.
 
     Args:
         source: the C file.
         declare: sets the library's functions' ``argtypes`` and ``restype``.
     """
+    from .sampling import get_compile
+
     name = str(source)
     if name not in _loaded:
         try:
@@ -122,9 +157,11 @@ def load(source: Path, declare: Callable[[ctypes.CDLL], None]) -> ctypes.CDLL | 
             declare(library)
             _loaded[name] = library
         except (OSError, RuntimeError, AttributeError) as error:
-            _loaded[name] = None
-            warnings.warn(f"the native kernel {source.name} is not available ({error}); the tensor code runs "
-                          "instead, with the same values", RuntimeWarning, stacklevel=3)
+            _loaded[name], _errors[name] = None, str(error)
+    if _loaded[name] is None and get_compile() and name not in _warned:
+        _warned.add(name)
+        warnings.warn(f"the native kernel {source.name} is not available ({_errors[name]}); the tensor code runs "
+                      "instead, with the same values", RuntimeWarning, stacklevel=3)
     return _loaded[name]
 
 

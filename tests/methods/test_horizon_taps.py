@@ -41,9 +41,12 @@ def test_tap_weight_is_falloff_times_taps_weight(mode, falloff):
 
 @pytest.mark.parametrize("method", ["gtao", "hbao", "bitmask"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_taps_and_visibility_outside_autograd_equal_the_recorded_ones(method, dtype):
-    """The in-place chains run when autograd records nothing give exactly the values of the
-    recorded (out-of-place) chains: taps (with the nearest-texel candidate) and visibility."""
+def test_taps_and_visibility_outside_autograd_equal_the_recorded_ones(monkeypatch, method, dtype):
+    """The tensor code's in-place chains run when autograd records nothing give exactly the
+    values of the recorded (out-of-place) chains: taps (with the nearest-texel candidate) and
+    visibility. (Its native kernel, which the call without a gradient runs by default, agrees
+    within float rounding: tests/methods/test_native_kernels.py.)"""
+    monkeypatch.setattr("ssao_torch.native._enabled", [False])
     depth, K, _ = analytic.crease(12, 16)
     depth = depth.to(dtype)
 

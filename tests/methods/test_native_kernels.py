@@ -1,10 +1,12 @@
 """The slice methods' native kernels (``methods/gtao_kernel.c``, ``bitmask_kernel.c``, ``hbao_kernel.c``):
-what ``ssao(..., compile=True)`` runs for a hard forward without a gradient.
+what ``ssao(...)`` runs for a hard forward without a gradient, by default and under
+``compile=True``.
 
 Each equals its method's tensor code within float rounding on built-in scenes at every
 setting it takes, batched with a camera and a radius per view; it is what runs where it
 applies and is not where it does not (a gradient, soft mode, a setting it does not port);
-invalid depth gives no NaN; a missing compiler warns once and leaves the tensor code to run.
+invalid depth gives no NaN; a missing compiler leaves the tensor code to run (after one
+warning where ``compile=True`` asked for the kernel); the default can be switched off.
 """
 
 from __future__ import annotations
@@ -47,6 +49,16 @@ def _spy(monkeypatch, method: str = "gtao") -> list:
     return calls
 
 
+def _tensor_code(*args, **kwargs) -> torch.Tensor:
+    """``ssao(*args, **kwargs)`` by the tensor code (the native kernels off, eager)."""
+    previous = native.get_native()
+    native.set_native(False)
+    try:
+        return ssao(*args, **kwargs)
+    finally:
+        native.set_native(previous)
+
+
 def _agrees(native_vis: torch.Tensor, tensor_vis: torch.Tensor) -> None:
     """Float rounding: a tap within rounding of a threshold (the radius, the screen edge, a
     sector's centre) may count on one side only and move a pixel's slice, so a few pixels
@@ -81,7 +93,7 @@ SETTINGS = [("gtao", s) for s in (
 @pytest.mark.parametrize("name", ["contact", "thin", "overhang"])
 def test_native_equals_tensor_code(monkeypatch, name, method, settings):
     depth, K, radius = _view(name)
-    tensor_vis = ssao(depth, K, method=method, radius=radius, **settings)
+    tensor_vis = _tensor_code(depth, K, method=method, radius=radius, **settings)
     calls = _spy(monkeypatch, method)
     native_vis = ssao(depth, K, method=method, radius=radius, compile=True, **settings)
     assert len(calls) == 1  # the kernel ran, not torch.compile
@@ -97,7 +109,7 @@ def test_batch_with_a_camera_and_a_radius_per_view(monkeypatch, method):
     got = ssao(depth, K, method=method, radius=radius, compile=True)
     assert len(calls) == 1
     for i, (d, k, r) in enumerate(((d1, k1, r1), (d2, k2, r2))):
-        _agrees(got[i:i + 1], ssao(d, k, method=method, radius=r))
+        _agrees(got[i:i + 1], _tensor_code(d, k, method=method, radius=r))
 
 
 @pytest.mark.parametrize("method", MODULES)
@@ -164,20 +176,57 @@ def test_invalid_depth_gives_no_nan(method):
     assert (got[0, 0, 5:9, 10:20] == 1).all()  # background
 
 
-def test_missing_compiler_warns_once_and_returns_none(monkeypatch, tmp_path):
+def test_missing_compiler_warns_once_under_compile_and_is_silent_by_default(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "no-such-compiler-ssao-torch")
     monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
     monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_warned", set())
     depth, K, radius = _view("contact")
     from ssao_torch.api import prepare
+    from ssao_torch.sampling import compiling
 
     call = prepare(depth, K, method="gtao", radius=radius)
-    with pytest.warns(RuntimeWarning, match="gtao_kernel.c is not available .*no C compiler"):
-        assert gtao_native.native_visibility(call.frame, call.radius, call.settings) is None
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # once
+        warnings.simplefilter("error")  # the default path: the tensor code, silently
         assert gtao_native.native_visibility(call.frame, call.radius, call.settings) is None
+        default = ssao(depth, K, method="gtao", radius=radius)
+    with compiling(True):
+        with pytest.warns(RuntimeWarning, match="gtao_kernel.c is not available .*no C compiler"):
+            assert gtao_native.native_visibility(call.frame, call.radius, call.settings) is None
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # once
+            assert gtao_native.native_visibility(call.frame, call.radius, call.settings) is None
     assert not list(tmp_path.rglob("*.so"))
+    assert torch.equal(default, _tensor_code(depth, K, method="gtao", radius=radius))  # it was the tensor code
+
+
+@pytest.mark.parametrize("method", MODULES)
+def test_default_path_runs_the_kernel_unless_switched_off(monkeypatch, method):
+    depth, K, radius = _view("thin")
+    calls = _spy(monkeypatch, method)
+    assert native.get_native()
+    ssao(depth, K, method=method, radius=radius)
+    assert len(calls) == 1  # on by default, without compile=True
+    native.set_native(False)
+    try:
+        ssao(depth, K, method=method, radius=radius)
+        assert len(calls) == 1  # off: the tensor code
+        ssao(depth, K, method=method, radius=radius, compile=True)
+        assert len(calls) == 2  # compile=True asks for it whatever the switch
+    finally:
+        native.set_native(True)
+    with pytest.raises(TypeError, match="enabled must be a bool"):
+        native.set_native(1)
+
+
+def test_environment_switches_the_default_off(tmp_path):
+    import subprocess
+    import sys
+
+    script = "import ssao_torch.native as n; print(n.get_native())"
+    env = {**__import__("os").environ, "SSAO_TORCH_NATIVE": "0"}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_build_is_cached_by_source_and_written_whole(monkeypatch, tmp_path):

@@ -73,6 +73,7 @@ import torch
 from torch import Tensor
 
 from ..frame import Frame
+from .. import native
 from ..ops import Ops
 from ..sampling import get_compile, get_memory_budget, memory_budget
 from ..settings import setting
@@ -303,10 +304,11 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
 
-    Under ``compile=True``, a hard call without a gradient on the integer-word path runs the
-    fused native kernel (:mod:`~ssao_torch.methods.bitmask_native`) where it applies.
+    A hard call without a gradient on the integer-word path runs the fused native kernel
+    (:mod:`~ssao_torch.methods.bitmask_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
-    if bits is None and get_compile() and applies(frame, radius, settings, ops):
+    if bits is None and native.wanted() and applies(frame, radius, settings, ops):
         vis = native_visibility(frame, radius, settings)  # the integer-word path, fused in C
         if vis is not None:
             return vis

@@ -7,11 +7,12 @@ It computes what the tensor code's integer-word path computes (:mod:`ssao_torch.
 few ulp, so that the tap loop vectorises; a tap angle within rounding of a sector's centre
 may mark that sector differently; tests/methods/test_native_kernels.py).
 
-It runs under ``compile=True`` (:func:`ssao_torch.sampling.get_compile`) where
-:func:`applies`: hard mode with ``falloff`` 0 and at most 62 sectors (the integer words),
-no autograd recording, float32 on the CPU, a perspective camera, no ``mip``, a uniform
-``thickness`` and every setting a plain number. Elsewhere, or where no C compiler is found
-(a warning, once), the method runs its tensor code, compiled by ``torch.compile``.
+It runs where :func:`applies` (hard mode with ``falloff`` 0 and at most 62 sectors, the
+integer words; no autograd recording, float32 on the CPU, a perspective camera, no
+``mip``, a uniform ``thickness``, every setting a plain number), by default and under
+``compile=True`` (:func:`ssao_torch.native.wanted`). Elsewhere, or where no C compiler is
+found, the method runs its tensor code (under ``compile=True`` after one warning, compiled
+by ``torch.compile``).
 """
 
 from __future__ import annotations

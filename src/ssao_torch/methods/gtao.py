@@ -54,8 +54,8 @@ import torch
 from torch import Tensor
 
 from ..frame import Frame
+from .. import native
 from ..ops import Ops
-from ..sampling import get_compile
 from ..settings import setting
 from .common import DENOISE_RANGE
 from ..settings import is_plain, setting_tensors
@@ -259,10 +259,11 @@ def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: O
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
 
-    Under ``compile=True``, a call without a gradient in hard mode runs the fused native
-    kernel (:mod:`~ssao_torch.methods.gtao_native`) where it applies.
+    A call without a gradient in hard mode runs the fused native kernel
+    (:mod:`~ssao_torch.methods.gtao_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
-    if get_compile() and applies(frame, radius, settings, ops):
+    if native.wanted() and applies(frame, radius, settings, ops):
         vis = native_visibility(frame, radius, settings)
         if vis is not None:
             return vis

@@ -9,11 +9,11 @@ over its pixels and reads the depth buffer once per tap, in loops the compiler v
 before the blur, operation for operation in float32: the same values up to float rounding
 (tests/methods/test_native_kernels.py).
 
-It runs under ``compile=True`` (:func:`ssao_torch.sampling.get_compile`) where
-:func:`applies`: hard mode, no autograd recording, float32 on the CPU, a perspective
-camera, the default taps (``solid_behind`` off, no ``mip``) and every setting a plain
-number. Elsewhere, or where no C compiler is found (a warning, once), the method runs its
-tensor code, compiled by ``torch.compile``.
+It runs where :func:`applies` (hard mode, no autograd recording, float32 on the CPU, a
+perspective camera, the default taps: ``solid_behind`` off, no ``mip``; every setting a
+plain number), by default and under ``compile=True`` (:func:`ssao_torch.native.wanted`).
+Elsewhere, or where no C compiler is found, the method runs its tensor code (under
+``compile=True`` after one warning, compiled by ``torch.compile``).
 """
 
 from __future__ import annotations

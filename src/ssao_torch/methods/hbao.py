@@ -68,8 +68,9 @@ from torch import Tensor
 
 from ..frame import Frame
 from ..noise import pixel_noise
+from .. import native
 from ..ops import Ops
-from ..sampling import get_compile, row_chunks, sample_offsets
+from ..sampling import row_chunks, sample_offsets
 from ..vec3 import dot3
 from ..settings import setting, setting_tensors
 from .common import COUNT_RANGE, DENOISE_RANGE, SEED_RANGE, CommonSettings
@@ -272,10 +273,11 @@ def hbao_visibility(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: O
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
 
-    Under ``compile=True``, a hard call of the horizon form without a gradient runs the
-    fused native kernel (:mod:`~ssao_torch.methods.hbao_native`) where it applies.
+    A hard call of the horizon form without a gradient runs the fused native kernel
+    (:mod:`~ssao_torch.methods.hbao_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
-    if get_compile() and applies(frame, radius, settings, ops):
+    if native.wanted() and applies(frame, radius, settings, ops):
         vis = native_visibility(frame, radius, settings, _sampling(settings))  # the horizon form, fused in C
         if vis is not None:
             return vis

@@ -7,11 +7,11 @@ It computes what the tensor code's horizon form computes (:mod:`ssao_torch.metho
 (its atan2 is a polynomial within a few ulp, so that the tap loop vectorises;
 tests/methods/test_native_kernels.py).
 
-It runs under ``compile=True`` (:func:`ssao_torch.sampling.get_compile`) where
-:func:`applies`: the horizon form in hard mode, no autograd recording, float32 on the CPU,
-a perspective camera, no ``mip`` and every setting a plain number. Elsewhere, or where no
-C compiler is found (a warning, once), the method runs its tensor code, compiled by
-``torch.compile``.
+It runs where :func:`applies` (the horizon form in hard mode, no autograd recording,
+float32 on the CPU, a perspective camera, no ``mip``, every setting a plain number), by
+default and under ``compile=True`` (:func:`ssao_torch.native.wanted`). Elsewhere, or where
+no C compiler is found, the method runs its tensor code (under ``compile=True`` after one
+warning, compiled by ``torch.compile``).
 """
 
 from __future__ import annotations
