@@ -180,8 +180,12 @@ class GTAOShader(FullScreen):
 
 
 def _torch_gtao(depth: torch.Tensor, K: torch.Tensor, radius: float, compiled: bool) -> torch.Tensor:
-    """``ssao(depth, K, method="gtao", radius=radius, compile=compiled)``."""
-    return ssao(depth, K, method="gtao", radius=radius, compile=compiled)
+    """``ssao(depth, K, method="gtao", radius=radius)``: fused (``compiled``: gtao's native
+    kernel, the default path) or its tensor code (eager, native kernels off)."""
+    from ssao_torch import native
+
+    with native.using(compiled):
+        return ssao(depth, K, method="gtao", radius=radius)
 
 
 @dataclass(frozen=True)
@@ -190,10 +194,11 @@ class Comparison:
 
     Attributes:
         size: ``(H, W)``; shader_s: the three draws, ``glFinish`` included; eager_s: the
-            torch call (default path); prepare_s: ``ssao_torch.api.prepare`` alone (checks,
-            background fill, points, normal reconstruction: what the shader is given);
-        compiled_s: ``ssao(..., compile=True)`` (None when not timed); compile_s: its first
-            call, compilation included;
+            torch call by gtao's tensor code (eager, native kernels off); prepare_s:
+            ``ssao_torch.api.prepare`` alone (checks, background fill, points, normal
+            reconstruction: what the shader is given);
+        compiled_s: the call by gtao's native kernel, the default path (None when not
+            timed); compile_s: its first call, the kernel's build included unless cached;
         flipped: fraction of pixels where torch (the worse of eager and compiled) and the
             shader differ by more than 1e-3; max_diff: the largest difference anywhere.
     """
@@ -260,7 +265,7 @@ def main(argv: list[str] | None = None) -> None:
     check = compare(192, 256, args.scene, timed=False)
     print(f"{renderer}; torch {torch.__version__}, {torch.get_num_threads()} threads; scene {args.scene}")
     print(f"agreement at 256x192: {check.flipped:.2e} of pixels differ by > 1e-3, max difference {check.max_diff:.1e}")
-    print("| size | shader ms | torch eager ms | eager / shader | torch prepare ms | compiled ms | compiled / shader "
+    print("| size | shader ms | torch tensor code ms | tensor code / shader | torch prepare ms | native ms | native / shader "
           "| pixels differing > 1e-3 | max diff |")
     for size in args.sizes.split(","):
         w, h = (int(x) for x in size.split("x"))

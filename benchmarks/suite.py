@@ -43,7 +43,7 @@ import torch
 import torch.nn.functional as F
 
 import ssao_torch
-from ssao_torch import auerbach_occlusion, ssao
+from ssao_torch import auerbach_occlusion, native, ssao
 from ssao_torch.camera import fill_background, valid_mask
 
 from .tutorial import tutorial_ssao
@@ -390,9 +390,9 @@ def row_gtao_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
     from .shader import shader_available
 
     table = Table("8. gtao against its GLSL port",
-                  ["size", "shader ms", "torch eager ms", "eager / shader", "torch prepare ms", "compiled ms",
-                   "compiled / shader", "compile s", "pixels differing > 1e-3", "max diff"])
-    bar = "gtao's default fused no slower than its GLSL port at 1024x1024 (compiled / shader <= 1)"
+                  ["size", "shader ms", "torch tensor code ms", "tensor code / shader", "torch prepare ms",
+                   "native ms", "native / shader", "first call s", "pixels differing > 1e-3", "max diff"])
+    bar = "gtao's default fused no slower than its GLSL port at 1024x1024 (native / shader <= 1)"
     ok, renderer = shader_available()
     if not ok:
         table.bars.append((bar, None))
@@ -419,9 +419,10 @@ def row_gtao_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
         "what `ssao_torch.api.prepare` builds (filled depth, mask, points, normals reconstructed from depth): "
         "'torch prepare ms' is that part of the torch call, which the shader does not port.",
         f"Torch: `ssao(depth, K, method=\"gtao\", radius=scene.radius)` at its defaults (float32, hard, "
-        f"{torch.get_num_threads()} threads) on the `stairs` scene's view; compiled: the same call with "
-        "`compile=True`, which runs gtao's native C kernel (`src/ssao_torch/methods/gtao_kernel.c`; 'compile s': "
-        "its first call, the C build included unless an earlier run left it in the cache).",
+        f"{torch.get_num_threads()} threads) on the `stairs` scene's view. Native: that call as it runs by "
+        "default, gtao's native C kernel (`src/ssao_torch/methods/gtao_kernel.c`; 'first call s': its first "
+        "call, the C build included unless an earlier run left it in the cache); tensor code: the same call "
+        "with the native kernels off (`ssao_torch.native.using(False)`), eager.",
         f"Agreement at {cfg.eval_size[1]}x{cfg.eval_size[0]} as well, untimed: {check.flipped:.2e} of pixels "
         f"differ by more than 1e-3, max difference {check.max_diff:.1e}. A pixel differs by more "
         "than rounding where a tap lies within float rounding of the radius or of the screen edge: it then "
@@ -486,7 +487,7 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
     h, w = cfg.eval_size
     name = views.names[0]
     table = Table("3. Against the sampling floor",
-                  ["method", "taps / pixel", "eager ms", "floor ms", "eager x floor", "fused ms", "fused x floor",
+                  ["method", "taps / pixel", "default ms", "floor ms", "default x floor", "fused ms", "fused x floor",
                    "first fused call s"])
     fused_ratios: dict[str, float] = {}
     slow: list[str] = []
@@ -517,7 +518,9 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
                        "arithmetic overhead around the reads (methods that read more channels per tap pay more than "
                        "the floor: the slice methods read depth and mask, 2 channels, and with nearest_texel a "
                        "second, nearest read). Every time includes the whole `ssao` call (the frame, the noise, "
-                       "the denoise blur), not only the taps.")
+                       "the denoise blur), not only the taps. Default: `ssao` without a flag, which for "
+                       f"{', '.join(NATIVE_METHODS)} (hard, no gradient) runs their native C kernels, for the others "
+                       "their eager tensor code; row 9 times those native kernels against their tensor code.")
     if cfg.compiled:
         table.notes.append(f"Fused: `ssao(..., compile=True)` in a fresh `python -m benchmarks.probe --compile` "
                            f"process with an empty inductor cache of its own, median of {cfg.repeats} runs after "
@@ -722,6 +725,8 @@ def row_scaling(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
 
 #: the methods of row 9 (each compiles three graphs, for minutes on a CPU; see the row's notes)
 FUSED_METHODS = ("crytek", "gtao")
+#: the methods whose hard forward without a gradient has a native kernel (row 9's native rows)
+NATIVE_METHODS = ("gtao", "bitmask", "hbao")
 
 
 def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Table:
@@ -734,30 +739,37 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
                   ["method", "mode", "eager ms", "fused ms", "fused / eager", "first fused call s",
                    "max diff (values)"])
     ratios: dict[str, float] = {}
-    for method in (m for m in FUSED_METHODS if m in cfg.method_names):
-        fused_s: dict[str, float] = {}
-        for mode in ("hard forward", "soft forward", "soft forward + backward"):
-            soft, backward = mode != "hard forward", mode.endswith("backward")
-            results = {}
+    runs = [(m, mode) for m in FUSED_METHODS if m in cfg.method_names
+            for mode in ("hard forward", "soft forward", "soft forward + backward")]
+    runs += [(m, "hard forward, native") for m in NATIVE_METHODS if m in cfg.method_names and m not in FUSED_METHODS]
+    fused_s: dict[str, dict[str, float]] = {}
+    for method, mode in runs:
+        soft, backward = mode.startswith("soft"), mode.endswith("backward")
+        results = {}
 
-            def call(compile: bool) -> torch.Tensor:
-                x = depth.clone().requires_grad_(backward)
-                with torch.set_grad_enabled(backward):
-                    vis = ssao(x, K, method=method, radius=radius, soft=soft, compile=compile)
-                    if backward:
-                        vis.sum().backward()
-                results[compile] = vis.detach()
-                return vis
+        def call(compile: bool) -> torch.Tensor:
+            x = depth.clone().requires_grad_(backward)
+            # eager: the tensor code, native kernels off; fused: compile=True (a hard
+            # forward of a method with a native kernel runs that kernel)
+            with torch.set_grad_enabled(backward), native.using(compile):
+                vis = ssao(x, K, method=method, radius=radius, soft=soft, compile=compile)
+                if backward:
+                    vis.sum().backward()
+            results[compile] = vis.detach()
+            return vis
 
-            start = time.perf_counter()
-            call(True)
-            first = time.perf_counter() - start
-            eager_s, fused_s[mode] = interleaved_medians([lambda: call(False), lambda: call(True)], cfg.repeats)
-            diff = float((results[True] - results[False]).abs().max())
-            table.rows.append([method, mode, _ms(eager_s), _ms(fused_s[mode]), f"{fused_s[mode] / eager_s:.2f}",
-                               f"{first:.1f}", f"{diff:.1e}"])
-            log(f"fused {method} {mode}: eager {eager_s:.3f} s, fused {fused_s[mode]:.3f} s, first {first:.1f} s")
-        ratios[method] = fused_s["soft forward + backward"] / fused_s["soft forward"]
+        start = time.perf_counter()
+        call(True)
+        first = time.perf_counter() - start
+        eager_s, fused = interleaved_medians([lambda: call(False), lambda: call(True)], cfg.repeats)
+        fused_s.setdefault(method, {})[mode] = fused
+        diff = float((results[True] - results[False]).abs().max())
+        table.rows.append([method, mode, _ms(eager_s), _ms(fused), f"{fused / eager_s:.2f}", f"{first:.1f}",
+                           f"{diff:.1e}"])
+        log(f"fused {method} {mode}: eager {eager_s:.3f} s, fused {fused:.3f} s, first {first:.1f} s")
+    for method, times in fused_s.items():
+        if "soft forward" in times:
+            ratios[method] = times["soft forward + backward"] / times["soft forward"]
     for method, ratio in ratios.items():
         table.bars.append((f"{method} fused soft forward + backward <= 3 x fused soft forward ({ratio:.2f})",
                            ratio <= 3.0))
@@ -765,8 +777,11 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
         f"At {w}x{h} on `{name}`, defaults; eager and fused run in turn, medians of {cfg.repeats} runs after the "
         "first fused call, whose time includes compiling (inductor's on-disk cache makes a later process's first "
         "call shorter). Every method has the fused path; this row times the two whose kernels are the "
-        "point-tap and the slice machinery, since each compiles three graphs for minutes on a CPU. gtao's fused "
-        "hard forward (no gradient) is its native C kernel, not a `torch.compile` graph.",
+        "point-tap and the slice machinery, since each compiles three graphs for minutes on a CPU. Eager is the "
+        "tensor code (the native kernels off, `ssao_torch.native.using(False)`). The hard forward without a "
+        f"gradient of {', '.join(NATIVE_METHODS)} is their native C kernel, not a `torch.compile` graph: what "
+        "`ssao` runs for them by default, with or without `compile=True` ('hard forward, native' rows; 'first "
+        "fused call s' includes the kernel's C build unless an earlier run cached it).",
         "max diff: the largest |fused - eager| of the visibility (float rounding: the fused loops reorder sums; "
         "in hard mode a tap within rounding of a threshold may flip). tests/test_compile.py and "
         "tests/test_compile_points.py check values and depth gradients on small images.",

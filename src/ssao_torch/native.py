@@ -33,12 +33,13 @@ import tempfile
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable
+from contextlib import contextmanager
+from typing import Callable, Iterator
 
 import torch
 
 __all__ = ["cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows", "pointer", "set_native",
-           "wanted"]
+           "using", "wanted"]
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
 #: into fused multiply-adds (the tensor code rounds each product, so must the kernel). The
@@ -79,6 +80,24 @@ def set_native(enabled: bool) -> None:
 def get_native() -> bool:
     """Whether native kernels run without ``compile=True`` (:func:`set_native`)."""
     return _enabled[0]
+
+
+@contextmanager
+def using(enabled: bool) -> Iterator[None]:
+    """Context manager: :func:`set_native` inside the block, the previous state after (also
+    when the block raises). ``with using(False):`` runs the tensor code (without ``compile=True``).
+
+    Example:
+        >>> with using(False):
+        ...     get_native()
+        False
+    """
+    previous = get_native()
+    set_native(enabled)
+    try:
+        yield
+    finally:
+        _enabled[0] = previous
 
 
 def wanted() -> bool:
