@@ -5,7 +5,8 @@
 The README shows, per method at its defaults, the mean PSNR over the built-in scenes
 (docs/ACCURACY.md) and over the held-out scenes (docs/ACCURACY_HELD_OUT.md), both from the
 harness's "Mean over scenes" table against the ray-traced reference, and the time of one call
-at 512 x 512 from docs/TUNING.md's summary ("default ms"; ``-`` for a method that report does
+at the method's defaults from docs/BENCHMARKS.md's row 5 ("Accuracy against time", the
+default path at 256 x 192, every method timed in one run; ``-`` for a method that row does
 not time). The table lies between :data:`BEGIN` and :data:`END`; nothing else in the README
 is touched. Regenerating a report and then running this keeps the README's figures the
 reports' own (``tests/test_reports.py`` checks that they are).
@@ -24,7 +25,10 @@ from .markdown import table_at
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-BUILT_IN, HELD_OUT, TUNING = (ROOT / "docs" / name for name in ("ACCURACY.md", "ACCURACY_HELD_OUT.md", "TUNING.md"))
+BUILT_IN, HELD_OUT, BENCHMARKS = (ROOT / "docs" / name
+                                  for name in ("ACCURACY.md", "ACCURACY_HELD_OUT.md", "BENCHMARKS.md"))
+#: the section of docs/BENCHMARKS.md the times are read from, and its image size
+TIMES, TIMES_SIZE = "## 5. Accuracy against time", "256x192"
 #: the markers about the generated table in README.md
 BEGIN = "<!-- table written by `python -m benchmarks.readme_table` from the reports: do not edit -->"
 END = "<!-- end of the table -->"
@@ -49,19 +53,20 @@ def mean_psnr(path: Path) -> dict[str, str]:
 
 
 def default_ms(path: Path) -> dict[str, str]:
-    """``{method: ms}`` of docs/TUNING.md's summary: the time at 512 x 512 of the method's current default."""
-    header, rows = _table(path, "## Summary")
-    column = header.index("default ms")
-    return {row[0]: row[column] for row in rows}
+    """``{method: ms}`` of docs/BENCHMARKS.md's row 5: each method's time at its defaults (the
+    preset marked "(defaults)", or "defaults")."""
+    header, rows = _table(path, TIMES)
+    preset, column = header.index("preset"), header.index("ms")
+    return {row[0]: row[column] for row in rows if row[preset] == "defaults" or row[preset].endswith("(defaults)")}
 
 
-def table(built_in: Path = BUILT_IN, held_out: Path = HELD_OUT, tuning: Path = TUNING) -> str:
+def table(built_in: Path = BUILT_IN, held_out: Path = HELD_OUT, benchmarks: Path = BENCHMARKS) -> str:
     """The markdown table, every method of :data:`ssao_torch.METHODS` and the floor."""
-    psnr_b, psnr_h, ms = mean_psnr(built_in), mean_psnr(held_out), default_ms(tuning)
+    psnr_b, psnr_h, ms = mean_psnr(built_in), mean_psnr(held_out), default_ms(benchmarks)
     missing = [m for m in (*METHODS, FLOOR) if m not in psnr_b or m not in psnr_h]
     if missing:
         raise ValueError(f"the accuracy reports lack rows for {missing}: regenerate them with `ssao-torch eval`")
-    lines = ["| method | PSNR dB, built-in | PSNR dB, held-out | ms at 512x512 |", "|---|---|---|---|"]
+    lines = [f"| method | PSNR dB, built-in | PSNR dB, held-out | ms at {TIMES_SIZE} |", "|---|---|---|---|"]
     lines += [f"| `{m}` | {psnr_b[m]} | {psnr_h[m]} | {ms.get(m, '-')} |" for m in METHODS]
     lines.append(f"| {FLOOR} (the floor) | {psnr_b[FLOOR]} | {psnr_h[FLOOR]} | - |")
     return "\n".join(lines)

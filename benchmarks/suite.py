@@ -525,9 +525,10 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
         table.notes.append(f"Fused: `ssao(..., compile=True)` in a fresh `python -m benchmarks.probe --compile` "
                            f"process with an empty inductor cache of its own, median of {cfg.repeats} runs after "
                            "the first call; 'first fused call s' is that first call, compiling every kernel from "
-                           "scratch (a later process finds them in inductor's on-disk cache). gtao's fused hard forward is "
-                           "its native C kernel (`src/ssao_torch/methods/gtao_kernel.c`, built by the system's C "
-                           "compiler in that first call), the other methods' their `torch.compile` kernels.")
+                           "scratch (a later process finds them in inductor's on-disk cache). The fused hard forward of "
+                           f"{', '.join(NATIVE_METHODS)} is their native C kernel (as on the default path; "
+                           "`src/ssao_torch/methods/*_kernel.c`, built by the system's C compiler in that first "
+                           "call), the other methods' their `torch.compile` kernels.")
     else:
         table.notes.append("Fused: not run in this configuration (the quick run compiles nothing).")
     if slow:

@@ -120,21 +120,33 @@ def _table(text: str, first_header: str) -> dict[str, list[str]]:
     return rows
 
 
+def _default_times(text: str) -> dict[str, str]:
+    """``{method: ms}`` of docs/BENCHMARKS.md's row 5 at each method's defaults, as printed."""
+    lines = text.splitlines()
+    start = lines.index("## 5. Accuracy against time")
+    out = {}
+    for line in lines[start + 1:]:
+        if line.startswith("## "):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")] if line.startswith("|") else []
+        if len(cells) == 6 and (cells[1] == "defaults" or cells[1].endswith("(defaults)")):
+            out[cells[0]] = cells[3]
+    return out
+
+
 def test_readme_method_table_quotes_the_reports():
     """The README's "which method" numbers are the generated reports' numbers, as printed
     (``python -m benchmarks.readme_table`` writes them)."""
     readme = _table((DOCS.parent / "README.md").read_text(), "method")
     built_in = _table((DOCS / "ACCURACY.md").read_text(), "PSNR vs ray-traced")
     held_out = _table((DOCS / "ACCURACY_HELD_OUT.md").read_text(), "PSNR vs ray-traced")
-    tuning = _table((DOCS / "TUNING.md").read_text(), "method")  # the summary: each default's point
+    times = _default_times((DOCS / "BENCHMARKS.md").read_text())  # row 5: each default's time
     assert set(METHODS) <= set(readme), f"methods missing from the README's table: {set(METHODS) - set(readme)}"
     for method in METHODS:
         psnr_built_in, psnr_held_out, ms = readme[method]
         assert psnr_built_in == built_in[method][-1], method
         assert psnr_held_out == held_out[method][-1], method
-        # the time of the point the sweep chose, or of the default kept beside it; a method
-        # the sweep does not cover has none here (its time is in its own report)
-        assert ms in ((tuning[method][4], tuning[method][7]) if method in tuning else ("-",)), method
+        assert ms == times.get(method, "-"), method
     assert readme["all-visible (the floor)"][:2] == [built_in["all-visible"][-1], held_out["all-visible"][-1]]
 
 
