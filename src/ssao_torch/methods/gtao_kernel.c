@@ -53,9 +53,7 @@ static inline void tap_row(float *const *a, float *restrict horizon, const float
 }
 
 /* params: the Layout's seven (slice_kernel.h), then falloff, intensity, thin (2 c + c^2)
- * and lim (the acos guard). k: K^-1 row-major (9), then K's fx, skew, fy. tap is (H, W, 2):
- * per pixel its depth and foreground mask side by side (one cache line holds both of a
- * tap's reads); points and normals are (3, H, W), xi and jitter (H, W), all row-major.
+ * and lim (the acos guard). The other arguments: slice_kernel.h (SLICE_KERNEL, read_tap).
  * Returns 0, or 1 where memory for the row's arrays was refused. */
 SLICE_KERNEL(gtao_rows) {
     const Layout l = make_layout(h, w, slices, steps, radius, params, k);

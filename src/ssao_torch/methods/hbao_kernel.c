@@ -123,7 +123,7 @@ SLICE_KERNEL(hbao_rows) {
             const long i = (long)v * w + u;
             const float vis = max_f(1.0f - strength * (a[OCCLUSION][u] / (float)(2 * slices)), 0.0f);
             const float shaped = power == 1.0f ? vis : (vis > 0.0f ? powf(vis, power) : 0.0f);
-            out[i] = tap[2 * i + 1] > 0.5f ? shaped : 1.0f;
+            out[i] = tap[i] > 0.0f ? shaped : 1.0f;
         }
     }
     free(store);

@@ -167,7 +167,7 @@ static inline void finish_row(float *const *a, const float *restrict tap, const 
     const long row = (long)v * l->w;
     for (int u = 0; u < l->w; ++u) {
         const float vis = 1.0f - intensity * a[OCCLUSION][u] / (float)l->slices;
-        out[row + u] = tap[2 * (row + u) + 1] > 0.5f ? vis : 1.0f;
+        out[row + u] = tap[row + u] > 0.0f ? vis : 1.0f;
     }
 }
 
@@ -177,8 +177,11 @@ typedef struct {
     float reach, z, fg, z2, fg2, trx, try_, margin;
 } Tap;
 
-/* tap: (H, W, 2), per pixel its depth and foreground mask side by side. With nearest, the
- * second candidate (z2, fg2) is the nearest texel across a depth edge, else the first. */
+/* tap: (H, W), per pixel its depth (> 0, the background filled) signed by its foreground
+ * mask: positive on the foreground, negated on the background, so that one read gives both
+ * (the mask's bilinear read sums the weights of the positive texels, as grid_sample's read
+ * of a 0/1 mask sums its weights times 1). With nearest, the second candidate (z2, fg2) is
+ * the nearest texel across a depth edge, else the first. */
 static inline Tap read_tap(float *const *a, const float *restrict tap, const Layout *l, int u, int v, float sign,
                            const int nearest) {
     const int w = l->w, h = l->h;
@@ -195,8 +198,9 @@ static inline Tap read_tap(float *const *a, const float *restrict tap, const Lay
     const float nw = (1.0f - wx) * (1.0f - wy), ne = wx * (1.0f - wy);
     const float sw = (1.0f - wx) * wy, se = wx * wy;
     const int i00 = y0 * w + x0, i01 = y0 * w + x1, i10 = y1 * w + x0, i11 = y1 * w + x1;
-    const float z = tap[2 * i00] * nw + tap[2 * i01] * ne + tap[2 * i10] * sw + tap[2 * i11] * se;
-    t.fg = tap[2 * i00 + 1] * nw + tap[2 * i01 + 1] * ne + tap[2 * i10 + 1] * sw + tap[2 * i11 + 1] * se;
+    const float d00 = tap[i00], d01 = tap[i01], d10 = tap[i10], d11 = tap[i11];  /* four reads, not eight */
+    const float z = fabsf(d00) * nw + fabsf(d01) * ne + fabsf(d10) * sw + fabsf(d11) * se;
+    t.fg = (d00 > 0.0f ? nw : 0.0f) + (d01 > 0.0f ? ne : 0.0f) + (d10 > 0.0f ? sw : 0.0f) + (d11 > 0.0f ? se : 0.0f);
     /* A tap (almost) on the pixel tells nothing: two radii behind the point. */
     t.z = reach < l->min_reach ? 2.0f * l->radius + a[PZ][u] : z;
     t.trx = a[RX][u] + dist * a[DRX][u], t.try_ = a[RY][u] + dist * a[DRY][u];
@@ -208,7 +212,8 @@ static inline Tap read_tap(float *const *a, const float *restrict tap, const Lay
         const float wu = floor_f(ou), wv = floor_f(ov);
         const int tu = max_i(0, min_i(u + (int)(wu + (ou - wu > 0.5f ? 1.0f : 0.0f)), w - 1));
         const int tv = max_i(0, min_i(v + (int)(wv + (ov - wv > 0.5f ? 1.0f : 0.0f)), h - 1));
-        const float zn = tap[2 * (tv * w + tu)], fgn = tap[2 * (tv * w + tu) + 1];
+        const float dn = tap[tv * w + tu];
+        const float zn = fabsf(dn), fgn = dn > 0.0f ? 1.0f : 0.0f;
         const float ray2 = (t.trx * t.trx + t.try_ * t.try_) + 1.0f;
         const float tiny = 1e-12f * l->radius;
         const float gap = sqrtf((zn - t.z) * (zn - t.z) * ray2 + tiny * tiny);

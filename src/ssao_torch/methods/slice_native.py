@@ -4,8 +4,8 @@ the call of its C function over the image's bands of rows (:mod:`ssao_torch.nati
 A slice kernel (``gtao_kernel.c``, ``bitmask_kernel.c``, on ``slice_kernel.h``) is one C
 function ``NAME_rows(tap, points, normals, xi, jitter, h, w, k, radius, params, slices,
 steps, nearest, r0, r1, out)`` that computes rows ``[r0, r1)`` of one view: ``tap`` ``(H,
-W, 2)`` the depth and the foreground mask side by side, ``points`` and ``normals`` ``(3, H,
-W)``, ``xi`` and ``jitter`` ``(H, W)`` the slice rotation and step jitter noise, ``k`` the
+W)`` the depth (> 0, the background filled) signed by the foreground mask (negated on the
+background), ``points`` and ``normals`` ``(3, H, W)``, ``xi`` and ``jitter`` ``(H, W)`` the slice rotation and step jitter noise, ``k`` the
 camera (``K^-1`` row-major, then ``fx``, skew, ``fy``), ``radius`` the world radius in the
 frame's unit, ``params`` the layout's seven numbers (:func:`~ssao_torch.native.layout_params`)
 then the method's own, ``out`` ``(H, W)`` the visibility before the blur (1 on background
@@ -69,7 +69,7 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
     params = torch.tensor([*native.layout_params(sampling, h, w), *method_params], dtype=torch.float32)
     xi = interleaved_gradient_noise(h, w, seed=sampling.seed, dtype=torch.float32).contiguous()  # (1, H, W)
     jitter = step_jitter(frame, sampling).contiguous()  # (1, H, W)
-    tap = torch.stack((frame.depth[:, 0], frame.valid[:, 0].to(torch.float32)), dim=-1).contiguous()  # (B, H, W, 2)
+    tap = torch.where(frame.valid, frame.depth, -frame.depth)[:, 0].contiguous()  # (B, H, W): depth signed by the mask
     points, normals = frame.points.contiguous(), frame.normals.contiguous()
     cameras = torch.cat((frame.k_inv.reshape(b, 9), frame.K[:, 0, 0:2], frame.K[:, 1, 1:2]), dim=1)
     cameras = cameras.to(torch.float32).contiguous()  # (B, 12): K^-1 row-major, fx, skew, fy
