@@ -8,8 +8,8 @@
  * its candidates hide, and the mask is the OR over the taps, as in the paper's shader.
  *
  * The operations follow the tensor code's order in float32, so that the two agree to float
- * rounding, with two departures of that size: an angle is atan2 by a polynomial (Cephes'
- * atanf, within a few ulp), so that the tap loop vectorises, and the occluded sectors'
+ * rounding, with two departures of that size: sin, cos and atan2 are polynomials (Cephes',
+ * within a few ulp; slice_kernel.h), so that the loops vectorise, and the occluded sectors'
  * cosine-weighted measure is summed per run of set bits (a telescoping sum of the arc's
  * antiderivative) rather than per sector. A tap angle within rounding of a sector's centre,
  * or a tap within rounding of a threshold, may mark one sector differently.
@@ -95,7 +95,7 @@ static inline void tap_row(float *const *a, uint64_t *restrict words, const floa
  * around n (bitmask.py's _signed_arc and _sector_weights). */
 static inline float edge_arc(float start, float n, float sin_n, float cos_n, int k, float sector_angle) {
     const float h = start + (float)k * sector_angle;
-    const float arc = ((cos_n + 2.0f * h * sin_n) - cosf(2.0f * h - n)) * 0.25f;
+    const float arc = ((cos_n + 2.0f * h * sin_n) - cos_f(2.0f * h - n)) * 0.25f;
     return h > 0.0f ? arc : (h < 0.0f ? -arc : 0.0f);
 }
 
@@ -133,7 +133,7 @@ SLICE_KERNEL(bitmask_rows) {
                 }
             }
             for (int u = 0; u < w; ++u) {  /* the occluded sectors' cosine-weighted measure, run by run */
-                const float n = a[ANGLE][u], sin_n = a[SIN_N][u], cos_n = cosf(n);
+                const float n = a[ANGLE][u], sin_n = a[SIN_N][u], cos_n = cos_f(n);
                 float occluded = 0.0f;
                 uint64_t rest = words[u];
                 while (rest != 0) {

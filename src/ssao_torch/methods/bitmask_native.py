@@ -3,7 +3,7 @@ each slice's mask as one 64-bit word, in one pass of C (``bitmask_kernel.c`` on
 ``slice_kernel.h``, built by :mod:`ssao_torch.native`), for the calls that need no gradient.
 
 It computes what the tensor code's integer-word path computes (:mod:`ssao_torch.methods.bitmask`,
-``_uses_bits``): the same words up to float rounding (its atan2 is a polynomial within a
+``_uses_bits``): the same words up to float rounding (its sin, cos and atan2 are polynomials within a
 few ulp, so that the tap loop vectorises; a tap angle within rounding of a sector's centre
 may mark that sector differently; tests/methods/test_native_kernels.py).
 

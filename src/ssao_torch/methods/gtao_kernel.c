@@ -3,9 +3,10 @@
  * write as tensor operations, fused into one pass over each row of pixels, as an engine's
  * shader runs it (the shared frame, slice and taps in slice_kernel.h). Every operation
  * follows the tensor code's order of float32 operations, so that the two agree to float
- * rounding (the transcendentals are the C library's, the bilinear read is computed in pixel
- * coordinates instead of grid_sample's normalised ones); a tap within rounding of a
- * threshold (the radius, the screen edge, a depth edge) may count on one side only.
+ * rounding (sin, cos, acos and atan2 are Cephes' polynomials within a few ulp, so that every
+ * loop vectorises; the bilinear read is computed in pixel coordinates instead of
+ * grid_sample's normalised ones); a tap within rounding of a threshold (the radius, the
+ * screen edge, a depth edge) may count on one side only.
  *
  * Built and loaded by ssao_torch.native (-ffp-contract=off: no fused multiply-adds, which
  * the tensor code does not use either); called by ssao_torch.methods.gtao_native
@@ -84,10 +85,10 @@ SLICE_KERNEL(gtao_rows) {
                 const float n = a[ANGLE][u], sin_n = a[SIN_N][u];
                 const float c_pos = 1.0f - max_f(1.0f - a[HORIZON_POS][u], 0.0f);
                 const float c_neg = 1.0f - max_f(1.0f - a[HORIZON_NEG][u], 0.0f);
-                const float h_pos = acosf(min_f(max_f(c_pos, -lim), lim));
-                const float h_neg = -acosf(min_f(max_f(c_neg, -lim), lim));
-                const float occluded = (2.0f * sin_n * ((2.0f * n - h_pos) - h_neg) + 2.0f * cosf(n)
-                                        + cosf(2.0f * h_pos - n) + cosf(2.0f * h_neg - n)) * 0.25f;
+                const float h_pos = acos_f(min_f(max_f(c_pos, -lim), lim));
+                const float h_neg = -acos_f(min_f(max_f(c_neg, -lim), lim));
+                const float occluded = (2.0f * sin_n * ((2.0f * n - h_pos) - h_neg) + 2.0f * cos_f(n)
+                                        + cos_f(2.0f * h_pos - n) + cos_f(2.0f * h_neg - n)) * 0.25f;
                 a[OCCLUSION][u] = a[OCCLUSION][u] + a[LENGTH][u] * occluded;
             }
         }

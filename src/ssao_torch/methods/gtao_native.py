@@ -6,8 +6,9 @@ The tensor code (:mod:`ssao_torch.methods.gtao`) streams every tap through dozen
 operations, each a pass over a tap-sized tensor; the kernel keeps a row's slice in arrays
 over its pixels and reads the depth buffer once per tap, in loops the compiler vectorises
 (docs/BENCHMARKS.md, rows 3 and 8, time both). It computes what the tensor code computes
-before the blur, operation for operation in float32: the same values up to float rounding
-(tests/methods/test_native_kernels.py).
+before the blur, operation for operation in float32 (its sin, cos, acos and atan2 are
+polynomials within a few ulp, so that its loops vectorise): the same values up to float
+rounding (tests/methods/test_native_kernels.py).
 
 It runs where :func:`applies` (hard mode, no autograd recording, float32 on the CPU, a
 perspective camera, the default taps: ``solid_behind`` off, no ``mip``; every setting a

@@ -7,8 +7,8 @@
  * between the old and the new horizon (cosine-weighted or uniform).
  *
  * The operations follow the tensor code's order in float32, so that the two agree to float
- * rounding, with one departure of that size: a tap's angle is atan2 by a polynomial
- * (slice_kernel.h), so that the tap loop vectorises. The slice measure, which needs a
+ * rounding, with one departure of that size: sin, cos and atan2 are polynomials within a few
+ * ulp (slice_kernel.h), so that the loops vectorise. The slice measure, which needs a
  * cosine per change of the horizon, is taken after a slice's taps, only where the horizon
  * changed (elsewhere the tensor code's term is exactly 0 too).
  *
@@ -60,7 +60,7 @@ static inline void tap_row(float *const *a, float *restrict horizon, float *rest
 /* The slice measure of angles up to h on a side whose normal angle is n_side: the
  * cosine-weighted arc (slice_integrals.py's arc_integral) or -cos h (uniform). */
 static inline float measure(float h, float n_side, float sin_n, float cos_n, int cosine) {
-    return cosine ? ((cos_n + 2.0f * h * sin_n) - cosf(2.0f * h - n_side)) * 0.25f : -cosf(h);
+    return cosine ? ((cos_n + 2.0f * h * sin_n) - cos_f(2.0f * h - n_side)) * 0.25f : -cos_f(h);
 }
 
 /* params: the Layout's seven (slice_kernel.h), then bias (radians), falloff, strength,
@@ -103,7 +103,8 @@ SLICE_KERNEL(hbao_rows) {
                 for (int side = 0; side < 2; ++side) {
                     const float sign = side == 0 ? 1.0f : -1.0f;
                     const float n_side = sign * a[ANGLE][u];
-                    const float sin_n = sinf(n_side), cos_n = cosf(n_side);
+                    float sin_n, cos_n;
+                    sin_cos(n_side, &sin_n, &cos_n);
                     float before = (n_side + HALF_PI_F) - bias;
                     float g_before = measure(before, n_side, sin_n, cos_n, cosine);
                     float occlusion = 0.0f;

@@ -4,7 +4,7 @@ taps in one pass of C (``hbao_kernel.c`` on ``slice_kernel.h``, built by
 
 It computes what the tensor code's horizon form computes (:mod:`ssao_torch.methods.hbao`,
 :mod:`ssao_torch.methods.hbao_sides`) before the blur: the same values up to float rounding
-(its atan2 is a polynomial within a few ulp, so that the tap loop vectorises;
+(its sin, cos and atan2 are polynomials within a few ulp, so that its loops vectorise;
 tests/methods/test_native_kernels.py).
 
 It runs where :func:`applies` (the horizon form in hard mode, no autograd recording,

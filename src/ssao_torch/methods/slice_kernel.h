@@ -47,6 +47,52 @@ static inline float atan2_upper(float y, float x) {
     return x < 0.0f ? mirrored : a;
 }
 
+/* sin and cos of x, |x| < 8192, without a call: Cephes' sinf and cosf (S. Moshier):
+ * reduction by pi/4 in three parts, a polynomial each on [-pi/4, pi/4], the octant's
+ * selects. Within a few ulp of the C library's, so that the loops that call it vectorise. */
+static inline void sin_cos(float x, float *sine, float *cosine) {
+    const float ax = fabsf(x);
+    int j = (int)(ax * 1.27323954473516f);  /* 4 / pi */
+    j = (j + 1) & ~1;  /* the even octant */
+    const float y = (float)j;
+    const float r = ((ax - y * 0.78515625f) - y * 2.4187564849853515625e-4f) - y * 3.77489497744594108e-8f;
+    const float z = r * r;
+    const float c = ((2.443315711809948e-5f * z - 1.388731625493765e-3f) * z + 4.166664568298827e-2f) * z * z
+                    - 0.5f * z + 1.0f;
+    const float s = ((-1.9515295891e-4f * z + 8.3321608736e-3f) * z - 1.6666654611e-1f) * z * r + r;
+    const int swap = (j & 2) != 0;
+    const float sin_abs = swap ? c : s, cos_abs = swap ? s : c;
+    const float sin_sign = ((j & 4) != 0) != (x < 0.0f) ? -1.0f : 1.0f;
+    const float cos_sign = (((j + 2) & 4) != 0) ? -1.0f : 1.0f;
+    *sine = sin_sign * sin_abs;
+    *cosine = cos_sign * cos_abs;
+}
+
+static inline float cos_f(float x) {
+    float s, c;
+    sin_cos(x, &s, &c);
+    return c;
+}
+
+/* acos(x) for x in [-1, 1], without a call: Cephes' asinf polynomial on [0, 1/2] and the
+ * half-angle identity beyond it. */
+static inline float acos_f(float x) {
+    const float ax = fabsf(x);
+    const int far = ax > 0.5f;
+    const float z = far ? 0.5f * (1.0f - ax) : ax * ax;
+    const float t = far ? sqrtf(z) : ax;
+    const float p = ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z + 7.4953002686e-2f) * z
+                     + 1.6666752422e-1f) * z * t + t;  /* asin(t) */
+    const float acos_abs = far ? 2.0f * p : 1.57079632679490f - p;  /* acos(|x|) */
+    return x < 0.0f ? PI_F - acos_abs : acos_abs;
+}
+
+/* atan2(y, x) for any y, without a call. */
+static inline float atan2_f(float y, float x) {
+    const float a = atan2_upper(fabsf(y), x);
+    return y < 0.0f ? -a : a;
+}
+
 /* Per-pixel arrays of one row (W floats each): the frame, the slice, the step. A kernel
  * numbers its own arrays from SLICE_ARRAYS on. */
 enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX, DY, DZ, SU, SV, DRX, DRY,
@@ -89,7 +135,8 @@ static inline void frame_row(float *const *a, const float *restrict points, cons
                       int v) {
     const long plane = (long)l->h * l->w, row = (long)v * l->w;
     const float fv = (float)v;
-    for (int u = 0; u < l->w; ++u) {
+#pragma GCC ivdep
+    for (int u = 0; u < l->w; ++u) {  /* each array stored is none read */
         const long i = row + u;
         const float fu = (float)u;
         const float nx = normals[i], ny = normals[plane + i], nz = normals[2 * plane + i];
@@ -115,10 +162,12 @@ static inline void frame_row(float *const *a, const float *restrict points, cons
 static inline void slice_row(float *const *a, const float *restrict noise, const Layout *l, int v, int s) {
     const float fv = (float)v, last_u = (float)(l->w - 1), last_v = (float)(l->h - 1);
     const float scaled_radius = l->search_scale * l->radius;
-    for (int u = 0; u < l->w; ++u) {  /* a few transcendentals per pixel: not vectorised */
+#pragma GCC ivdep
+    for (int u = 0; u < l->w; ++u) {  /* no call, and each array stored is none read: it vectorises */
         const float fu = (float)u;
         const float psi = ((float)s + noise[u]) * l->slice_step;
-        const float c = cosf(psi), sn = sinf(psi);
+        float sn, c;
+        sin_cos(psi, &sn, &c);
         const float dx = c * a[T1X][u], dy = c * a[T1Y][u] + sn * a[T2Y][u];
         const float dz = c * a[T1Z][u] + sn * a[T2Z][u];
         const float inv_z = 1.0f / a[PZ][u];
@@ -128,7 +177,7 @@ static inline void slice_row(float *const *a, const float *restrict noise, const
         const float wanted = scaled_radius * speed;
         const float n_d = c * a[NT1][u] + sn * a[NT2][u];
         const float n_v = a[NV][u];
-        const float n = atan2f(n_d, n_v);
+        const float n = atan2_f(n_d, n_v);
         const float su = gu / speed, sv = gv / speed;
         const float scale_u = 1.0f / max_f(fabsf(su), 1e-12f), scale_v = 1.0f / max_f(fabsf(sv), 1e-12f);
         const float up_u = ((last_u - fu) + 1e-6f) * scale_u, down_u = (fu + 1e-6f) * scale_u;
@@ -140,7 +189,9 @@ static inline void slice_row(float *const *a, const float *restrict noise, const
         a[EXIT_NEG][u] = min_f(su > 0.0f ? down_u : up_u, sv > 0.0f ? down_v : up_v);
         a[CENTRE][u] = 0.5f / max_f(fabsf(su), fabsf(sv));
         a[REACH_PX][u] = l->max_px - max_f(l->max_px - wanted, 0.0f);
-        a[ANGLE][u] = n, a[SIN_N][u] = sinf(n);
+        float sin_n, cos_n;
+        sin_cos(n, &sin_n, &cos_n);
+        a[ANGLE][u] = n, a[SIN_N][u] = sin_n;
         a[LENGTH][u] = sqrtf(max_f(n_v * n_v + n_d * n_d, 1e-30f));
     }
 }
