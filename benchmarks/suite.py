@@ -481,6 +481,18 @@ def sampling_floor_seconds(taps: int, h: int, w: int, repeats: int) -> float:
 COMPILE_LIMIT_S = 300.0
 
 
+def fixed_seconds(method: str, depth: torch.Tensor, K: torch.Tensor, radius: float, repeats: int) -> float:
+    """Median seconds of what one ``ssao`` call of ``method`` at its defaults spends outside the
+    method's own taps: :func:`ssao_torch.api.prepare` plus :func:`ssao_torch.api.finish`."""
+    from ssao_torch.api import finish, prepare
+
+    with torch.no_grad():
+        call = prepare(depth, K, method=method, radius=radius)
+        vis = call.method.visibility(call.frame, call.radius, call.settings, call.ops)
+        return median_seconds(lambda: finish(vis, prepare(depth, K, method=method, radius=radius), depth.dtype),
+                              repeats)
+
+
 def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable[[str], None]) -> Table:
     """Row 3: each method's eager and fused (``compile=True``) hard forward at its defaults
     against the sampling floor of as many taps, with the fused path's first-call time."""
@@ -488,13 +500,15 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
     name = views.names[0]
     table = Table("3. Against the sampling floor",
                   ["method", "taps / pixel", "default ms", "floor ms", "default x floor", "fused ms", "fused x floor",
-                   "first fused call s"])
+                   "first fused call s", "fixed ms", "fixed x floor"])
     fused_ratios: dict[str, float] = {}
     slow: list[str] = []
     for s in _defaults(scores):
         if s.taps is None:
             continue
         floor = sampling_floor_seconds(s.taps, h, w, cfg.repeats)
+        fixed = (fixed_seconds(s.method, views.depth[name], views.K[name], views.radius[name], cfg.repeats)
+                 if s.method in ssao_torch.METHODS else None)
         fused = ["-", "-", "-"]
         if cfg.compiled and s.method in ssao_torch.METHODS:
             result = probe(s.method, h, w, {}, cfg.repeats, warmup=True, compile=True, scene=name,
@@ -508,7 +522,8 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
             else:
                 fused[2] = "failed: " + result["error"][:60]
             log(f"floor {s.method}: eager {s.seconds:.3f} s, fused {fused[0]} ms, first call {fused[2]} s")
-        table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}", *fused])
+        table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}", *fused,
+                           *(("-", "-") if fixed is None else (_ms(fixed), f"{fixed / floor:.1f}"))])
     worst = max(fused_ratios, key=fused_ratios.get) if fused_ratios else None
     met = _all_within(fused_ratios, 5.0, untimed=slow)
     table.bars.append(("every method's fused hard forward within 5 x its sampling floor at its defaults"
@@ -521,6 +536,11 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
                        "the denoise blur), not only the taps. Default: `ssao` without a flag, which for "
                        f"{', '.join(NATIVE_METHODS)} (hard, no gradient) runs their native C kernels, for the others "
                        "their eager tensor code; row 9 times those native kernels against their tensor code.")
+    table.notes.append("Fixed: the parts of the call that are not the method's taps, `ssao_torch.api.prepare` (the "
+                       "checks, the background fill, the points and the normals reconstructed from depth, for the "
+                       "methods that read normals) and `ssao_torch.api.finish` (the denoise blur, the clamp, the "
+                       "background rule), timed alone: a method whose 'fixed x floor' is near or above 5 cannot "
+                       "meet the bar whatever its taps cost.")
     if cfg.compiled:
         table.notes.append(f"Fused: `ssao(..., compile=True)` in a fresh `python -m benchmarks.probe --compile` "
                            f"process with an empty inductor cache of its own, median of {cfg.repeats} runs after "
