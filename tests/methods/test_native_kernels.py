@@ -246,3 +246,19 @@ def test_build_is_cached_by_source_and_written_whole(monkeypatch, tmp_path):
 def test_pointer_needs_contiguous_cpu_tensors():
     with pytest.raises(ValueError, match="contiguous CPU tensors"):
         native.pointer(torch.zeros(4, 4).t())
+
+
+@pytest.mark.parametrize("method", MODULES)
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (7, 1), (2, 3), (5, 4)])
+def test_tiny_images_equal_the_tensor_code(monkeypatch, method, shape):
+    from ssao_torch.camera import intrinsics_from_fov
+
+    h, w = shape
+    depth = 2.0 + torch.rand(1, 1, h, w, generator=torch.Generator().manual_seed(h * 10 + w))
+    if h * w > 2:
+        depth[0, 0, 0, 0] = 0.0  # a background pixel
+    K = intrinsics_from_fov(60.0, h, w)
+    calls = _spy(monkeypatch, method)
+    got = ssao(depth, K, method=method, radius=0.5)
+    assert calls and torch.isfinite(got).all()
+    torch.testing.assert_close(got, _tensor_code(depth, K, method=method, radius=0.5), atol=1e-5, rtol=0.0)
