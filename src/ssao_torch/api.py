@@ -94,10 +94,11 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
             on disk by inductor), and so does every new image shape, dtype, device or
             mode; it needs a C++ compiler on the CPU (without one it warns and runs eager).
             False leaves the process-wide switch (:func:`ssao_torch.sampling.set_compile`)
-            as it is. Either way, a hard call of ``"gtao"``, ``"bitmask"`` or ``"hbao"``
-            without a gradient on the CPU runs the method's native C kernel where it has one
-            (:mod:`ssao_torch.native`: built on first use with the system's C compiler,
-            the tensor code's values within float rounding).
+            as it is. Either way (unless :func:`ssao_torch.native.set_native` turned the
+            default off, or ``SSAO_TORCH_NATIVE=0``), a float32 hard call of ``"gtao"``,
+            ``"bitmask"`` or ``"hbao"`` without a gradient on the CPU runs the method's
+            native C kernel where it applies (:mod:`ssao_torch.native`: built on first use
+            with the system's C compiler, the tensor code's values within float rounding).
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:
@@ -241,7 +242,8 @@ def gtao_bent_normals(depth: Tensor, K: Tensor, *, radius: float | Tensor, soft:
     are fields of :class:`~ssao_torch.methods.gtao.GTAOSettings`.
 
     Returns:
-        ``(B, 1, H, W)`` visibility (exactly :func:`ssao`'s) and ``(B, 3, H, W)`` unit bent
+        ``(B, 1, H, W)`` visibility (:func:`ssao`'s, by the tensor code: where :func:`ssao`
+        runs gtao's native kernel the two agree within float rounding) and ``(B, 3, H, W)`` unit bent
         normals in view space (the cosine-weighted mean unoccluded direction; the frame's
         normal on background pixels), both in depth's dtype.
 

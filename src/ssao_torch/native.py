@@ -27,6 +27,7 @@ import hashlib
 import math
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -43,9 +44,10 @@ __all__ = ["cache_dir", "compiler", "get_native", "layout_params", "load", "para
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
 #: into fused multiply-adds (the tensor code rounds each product, so must the kernel). The
-#: kernels compute on finite numbers only (their inputs are the validated frame's), so the
-#: compiler may assume no NaN, infinity, signed zero or floating-point trap: that turns their
-#: selects and minima into vector instructions and changes no finite value.
+#: kernels compute on finite numbers for any sane camera, so the compiler may assume no NaN,
+#: infinity, signed zero or floating-point trap: that turns their selects and minima into
+#: vector instructions and changes no finite value (a degenerate camera may give NaN values;
+#: the kernels clamp every index as an integer, so it never reads outside the view).
 FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
          "-ffinite-math-only", "-fno-signed-zeros")
 
@@ -60,6 +62,9 @@ def vector_flags() -> tuple[str, ...]:
                                                                                                          "AVX512"):
         return ("-mavx2",)
     return ()
+
+#: seconds a kernel's build may take before it counts as failed
+BUILD_TIMEOUT_S = 120
 
 _loaded: dict[str, ctypes.CDLL | None] = {}
 _errors: dict[str, str] = {}  # kernel source -> why it could not be built or loaded
@@ -118,13 +123,14 @@ def cache_dir() -> Path:
     return Path(base) / "ssao_torch" / "native"
 
 
-def compiler() -> str | None:
-    """The C compiler: ``$CC`` if set, else the first of ``cc``, ``gcc``, ``clang`` on the
-    ``PATH``; None if there is none."""
-    named = os.environ.get("CC")
+def compiler() -> list[str] | None:
+    """The C compiler's command: ``$CC`` if set (split as a shell would, so ``"ccache gcc"``
+    works), else the first of ``cc``, ``gcc``, ``clang`` on the ``PATH``; None if there is none."""
+    named = shlex.split(os.environ.get("CC", ""))
     if named:
-        return shutil.which(named) or None
-    return next((found for name in ("cc", "gcc", "clang") if (found := shutil.which(name))), None)
+        found = shutil.which(named[0])
+        return None if found is None else [found, *named[1:]]
+    return next(([found] for name in ("cc", "gcc", "clang") if (found := shutil.which(name))), None)
 
 
 def _build(source: Path) -> Path:
@@ -138,7 +144,12 @@ def _build(source: Path) -> Path:
         raise RuntimeError("no C compiler found (set CC, or install cc, gcc or clang)")
     text = b"".join(path.read_bytes() for path in (source, *sorted(source.parent.glob("*.h"))))  # and its headers
     flags = (*FLAGS, *vector_flags())
-    key = hashlib.sha256(text + "\0".join((cc, *flags)).encode()).hexdigest()[:16]
+    # the machine and the compiler binary too: a cache shared by machines of two kinds, or
+    # kept across a compiler upgrade, then holds one library per kind
+    binary = os.path.realpath(cc[0])
+    made = str(os.stat(binary).st_mtime_ns) if os.path.exists(binary) else ""
+    identity = "\0".join((platform.machine(), *cc, binary, made, *flags))
+    key = hashlib.sha256(text + identity.encode()).hexdigest()[:16]
     folder = cache_dir()
     target = folder / f"{source.stem}-{key}.so"
     if target.exists():
@@ -147,10 +158,18 @@ def _build(source: Path) -> Path:
     fd, partial = tempfile.mkstemp(prefix=f".{source.stem}-", suffix=".so", dir=folder)
     os.close(fd)
     try:
-        result = subprocess.run([cc, *flags, "-o", partial, str(source), "-lm"], capture_output=True, text=True)
+        try:
+            result = subprocess.run([*cc, *flags, "-o", partial, str(source), "-lm"], capture_output=True, text=True,
+                                    timeout=BUILD_TIMEOUT_S)
+        except (OSError, subprocess.TimeoutExpired) as error:
+            raise RuntimeError(f"{' '.join(cc)} could not build {source.name}: {error}") from None
         if result.returncode != 0:
             message = (result.stderr or result.stdout).strip().splitlines()
-            raise RuntimeError(f"{cc} failed: {message[0] if message else 'exit status ' + str(result.returncode)}")
+            raise RuntimeError(f"{' '.join(cc)} failed: "
+                               f"{message[0] if message else 'exit status ' + str(result.returncode)}")
+        if os.path.getsize(partial) == 0:  # a "compiler" that exits 0 and writes nothing
+            raise RuntimeError(f"{' '.join(cc)} wrote no library for {source.name}")
+        os.chmod(partial, 0o755)  # readable by the other users of a shared cache
         os.replace(partial, target)  # atomic: another process sees the whole file or none
     finally:
         if os.path.exists(partial):

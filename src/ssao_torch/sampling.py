@@ -571,8 +571,9 @@ def set_compile(enabled: bool) -> None:
     methods (``"auerbach"``, ``"crytek"``, ``"hemisphere"``, ``"sao"``, ``"learned"``) per
     chunk of rows, through :func:`fused`; ``auerbach_occlusion`` without a gradient has its
     own phase-plane kernel. The first call per shape, dtype, device and mode compiles
-    (seconds to minutes). (The hard forward of the slice methods without a gradient runs
-    their native C kernels instead, with or without this switch: :mod:`ssao_torch.native`.)
+    (seconds to minutes). (A float32 hard forward of the slice methods without a gradient
+    on the CPU runs their native C kernels instead, with this switch on, and without it
+    unless :func:`ssao_torch.native.set_native` turned that default off: :mod:`ssao_torch.native`.)
     Example: ``set_compile(True)`` before a loop of
     ``auerbach_occlusion`` calls; :func:`compiling` or ``ssao(..., compile=True)`` for one
     block or call.

@@ -262,3 +262,43 @@ def test_tiny_images_equal_the_tensor_code(monkeypatch, method, shape):
     got = ssao(depth, K, method=method, radius=0.5)
     assert calls and torch.isfinite(got).all()
     torch.testing.assert_close(got, _tensor_code(depth, K, method=method, radius=0.5), atol=1e-5, rtol=0.0)
+
+
+@pytest.mark.parametrize("method", MODULES)
+def test_non_contiguous_depth(monkeypatch, method):
+    depth, K, radius = _view("contact")
+    transposed = depth.transpose(2, 3).contiguous().transpose(2, 3)  # the same values, column-major storage
+    assert not transposed.is_contiguous()
+    calls = _spy(monkeypatch, method)
+    got = ssao(transposed, K, method=method, radius=radius)
+    assert calls and got.is_contiguous()
+    assert torch.equal(got, ssao(depth, K, method=method, radius=radius))
+
+
+def test_views_beyond_the_kernels_limits_run_the_tensor_code(monkeypatch):
+    from ssao_torch.methods import slice_native
+
+    depth, K, radius = _view("contact")
+    calls = _spy(monkeypatch, "gtao")
+    monkeypatch.setattr(slice_native, "MAX_SIDE", W - 1)
+    ssao(depth, K, method="gtao", radius=radius)
+    monkeypatch.setattr(slice_native, "MAX_SIDE", W)
+    monkeypatch.setattr(slice_native, "MAX_PIXELS", H * W)
+    ssao(depth, K, method="gtao", radius=radius)
+    assert not calls
+    monkeypatch.setattr(slice_native, "MAX_PIXELS", H * W + 1)
+    ssao(depth, K, method="gtao", radius=radius)
+    assert len(calls) == 1
+
+
+def test_compiler_command_with_arguments_and_one_that_writes_nothing(monkeypatch, tmp_path):
+    import shutil
+
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", f"{shutil.which('cc') or shutil.which('gcc')} -DSSAO_TORCH_TEST=1")
+    built = native._build(gtao_native._SOURCE)  # a command, not only a program
+    assert built.stat().st_size > 0 and built.stat().st_mode & 0o044  # readable by a shared cache's other users
+    monkeypatch.setenv("CC", shutil.which("true"))
+    with pytest.raises(RuntimeError, match="wrote no library"):
+        native._build(gtao_native._SOURCE)
+    assert sorted(p.name for p in (tmp_path / "native").iterdir()) == [built.name]  # nothing empty kept

@@ -49,8 +49,8 @@ class Job:
         max_depth: depths greater than this (scene units, finite and > 0) are background,
             set to 0 before the method runs: a sky stored as a large constant. None = none.
         compile: run the method's fused path (``ssao(..., compile=True)``, ``torch.compile``'s
-            kernels; ``gtao``, ``bitmask`` and ``hbao`` run their native C kernels with or
-            without it): the same images within float rounding. Default False.
+            kernels; on the CPU ``gtao``, ``bitmask`` and ``hbao`` run their native C kernels
+            with or without it, unless ``SSAO_TORCH_NATIVE=0``): the same images within float rounding. Default False.
 
     Raises:
         ValueError, TypeError: a bad option, naming it, the expected and the actual value.

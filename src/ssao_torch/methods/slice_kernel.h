@@ -14,7 +14,9 @@
 #include <math.h>
 #include <stdlib.h>
 
-/* min, max and floor without a call into the C library; the operands are never NaN. */
+/* min, max and floor without a call into the C library. The kernels compute on finite
+ * numbers for any sane camera; a degenerate one (a principal point at 1e38 pixels) may give
+ * NaN values, but every index is clamped as an integer, so never a read outside the view. */
 static inline float min_f(float a, float b) { return a < b ? a : b; }
 static inline float max_f(float a, float b) { return a > b ? a : b; }
 static inline int min_i(int a, int b) { return a < b ? a : b; }
@@ -243,7 +245,9 @@ static inline Tap read_tap(float *const *a, const float *restrict tap, const Lay
     /* The bilinear read of (depth, mask), clamp-to-edge, as grid_sample's. */
     const float x = min_f((float)(w - 1), max_f((float)u + dist * su, 0.0f));
     const float y = min_f((float)(h - 1), max_f((float)v + dist * sv, 0.0f));
-    const int x0 = (int)x, y0 = (int)y;  /* x, y >= 0: truncation is the floor */
+    /* x, y >= 0: truncation is the floor; clamped again as integers, so that no rounding of
+     * the bound (or a NaN from a degenerate camera) can index outside the view */
+    const int x0 = max_i(0, min_i((int)x, w - 1)), y0 = max_i(0, min_i((int)y, h - 1));
     const float wx = x - (float)x0, wy = y - (float)y0;
     const int x1 = min_i(x0 + 1, w - 1), y1 = min_i(y0 + 1, h - 1);
     const float nw = (1.0f - wx) * (1.0f - wy), ne = wx * (1.0f - wy);

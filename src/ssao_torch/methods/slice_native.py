@@ -30,17 +30,25 @@ from .taps import step_jitter
 
 __all__ = ["usable", "run_rows"]
 
+#: a kernel's largest view: pixels (its reads are indexed by 32-bit ints) and side (pixel
+#: coordinates are float32, exact up to 2^24); larger views run the tensor code
+MAX_PIXELS, MAX_SIDE = 2 ** 31, 2 ** 24
+
 _P, _I = ctypes.c_void_p, ctypes.c_int
 _ARGTYPES = [_P, _P, _P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _I, _I, _I, _I, _P]
 
 
 def usable(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
     """Whether a slice kernel may compute this call: hard mode, nothing recorded by
-    autograd, float32 CPU tensors, a perspective camera, no ``mip``, and no setting given as
-    a tensor or a per-pixel map. A method adds its own conditions."""
+    autograd, float32 CPU tensors, a perspective camera, no ``mip``, no setting given as a
+    tensor or a per-pixel map, and a view under :data:`MAX_PIXELS` pixels and
+    :data:`MAX_SIDE` on a side. A method adds its own conditions."""
     if ops.soft or frame.orthographic or settings.mip or setting_tensors(settings):
         return False
     if frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu" or frame.normals is None:
+        return False
+    h, w = frame.shape[2:]
+    if h * w >= MAX_PIXELS or max(h, w) > MAX_SIDE:  # the kernels index a view with 32-bit ints and floats
         return False
     inputs = (frame.depth, frame.points, frame.normals, frame.K, radius)
     return not (torch.is_grad_enabled() and any(t.requires_grad for t in inputs))
@@ -73,7 +81,7 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
     points, normals = frame.points.contiguous(), frame.normals.contiguous()
     cameras = torch.cat((frame.k_inv.reshape(b, 9), frame.K[:, 0, 0:2], frame.K[:, 1, 1:2]), dim=1)
     cameras = cameras.to(torch.float32).contiguous()  # (B, 12): K^-1 row-major, fx, skew, fy
-    out = torch.empty_like(frame.depth)
+    out = torch.empty(frame.depth.shape, dtype=torch.float32)  # contiguous, whatever the input's strides
     radii = radius.to(torch.float32).reshape(b).tolist()
     for n in range(b):
         args = (native.pointer(tap[n]), native.pointer(points[n]), native.pointer(normals[n]), native.pointer(xi),
