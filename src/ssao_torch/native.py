@@ -39,6 +39,8 @@ from typing import Callable, Iterator
 
 import torch
 
+from .sampling import get_compile
+
 __all__ = ["cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows", "pointer", "set_native",
            "using", "wanted"]
 
@@ -108,8 +110,6 @@ def using(enabled: bool) -> Iterator[None]:
 def wanted() -> bool:
     """Whether a method with a native kernel should try it now: ``compile=True``
     (:func:`ssao_torch.sampling.get_compile`) or :func:`get_native`."""
-    from .sampling import get_compile
-
     return get_compile() or get_native()
 
 
@@ -186,8 +186,6 @@ def load(source: Path, declare: Callable[[ctypes.CDLL], None]) -> ctypes.CDLL | 
         source: the C file.
         declare: sets the library's functions' ``argtypes`` and ``restype``.
     """
-    from .sampling import get_compile
-
     name = str(source)
     if name not in _loaded:
         try:
@@ -224,16 +222,21 @@ def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
     return ctypes.c_void_p(tensor.data_ptr())
 
 
-def parallel_rows(height: int, run: Callable[[int, int], None], threads: int | None = None) -> None:
-    """``run(start, stop)`` over bands of ``height`` rows that cover it, on ``threads``
-    threads (default ``torch.get_num_threads()``): about four bands per thread, so that a
-    thread finishing early takes another."""
+def parallel_rows(height: int, run: Callable[[int, int, int], None], views: int = 1,
+                  threads: int | None = None) -> None:
+    """``run(view, start, stop)`` over bands of ``height`` rows that cover each of ``views``
+    views, on ``threads`` threads (default ``torch.get_num_threads()``), one pool for all the
+    views: about four bands per thread in all, so that a thread finishing early takes
+    another."""
     threads = max(1, torch.get_num_threads() if threads is None else threads)
-    if threads == 1 or height < 2:
-        run(0, height)
+    if threads == 1 or height * views < 2:
+        for view in range(views):
+            run(view, 0, height)
         return
-    count = min(height, 4 * threads)
+    count = min(height, max(1, -(-4 * threads // views)))  # bands per view
     bounds = [round(i * height / count) for i in range(count + 1)]
     with ThreadPoolExecutor(max_workers=threads) as pool:
-        for future in [pool.submit(run, a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
+        futures = [pool.submit(run, view, a, b) for view in range(views)
+                   for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        for future in futures:
             future.result()

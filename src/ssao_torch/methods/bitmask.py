@@ -308,7 +308,7 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     (:mod:`~ssao_torch.methods.bitmask_native`) where it applies (by default and under
     ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
-    if bits is None and native.wanted() and applies(frame, radius, settings, ops):
+    if bits is None and native.wanted() and _uses_bits(settings, ops) and applies(frame, radius, settings, ops):
         vis = native_visibility(frame, radius, settings)  # the integer-word path, fused in C
         if vis is not None:
             return vis

@@ -7,12 +7,13 @@ It computes what the tensor code's integer-word path computes (:mod:`ssao_torch.
 few ulp, so that the tap loop vectorises; a tap angle within rounding of a sector's centre
 may mark that sector differently; tests/methods/test_native_kernels.py).
 
-It runs where :func:`applies` (hard mode with ``falloff`` 0 and at most 62 sectors, the
-integer words; no autograd recording, float32 on the CPU, a perspective camera, no
-``mip``, a uniform ``thickness``, every setting a plain number), by default and under
-``compile=True`` (:func:`ssao_torch.native.wanted`). Elsewhere, or where no C compiler is
-found, the method runs its tensor code (under ``compile=True`` after one warning, compiled
-by ``torch.compile``).
+It runs where bitmask.py's integer words apply (``_uses_bits``: hard mode, ``falloff`` 0,
+at most 62 sectors) and :func:`applies`, the slice kernels' conditions
+(:func:`~ssao_torch.methods.slice_native.usable`: no autograd recording, float32 on the
+CPU, a perspective camera, no ``mip``, a uniform ``thickness``, every setting a plain
+number), by default and under ``compile=True`` (:func:`ssao_torch.native.wanted`).
+Elsewhere, or where no C compiler is found, the method runs its tensor code (under
+``compile=True`` after one warning, compiled by ``torch.compile``).
 """
 
 from __future__ import annotations
@@ -23,20 +24,11 @@ from pathlib import Path
 from torch import Tensor
 
 from ..frame import Frame
-from ..ops import Ops
-from ..settings import is_plain
-from .slice_native import run_rows, usable
+from .slice_native import run_rows, usable as applies
 
 __all__ = ["applies", "native_visibility"]
 
 _SOURCE = Path(__file__).with_name("bitmask_kernel.c")
-_MAX_BITS = 62  # as bitmask.py's integer words
-
-
-def applies(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
-    """Whether the native kernel computes this call (see the module)."""
-    return (is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
-            and usable(frame, radius, settings, ops))
 
 
 def native_visibility(frame: Frame, radius: Tensor, settings) -> Tensor | None:

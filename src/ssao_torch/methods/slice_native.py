@@ -26,7 +26,7 @@ from ..noise import interleaved_gradient_noise
 from ..ops import Ops
 from ..settings import setting_tensors
 from .slices import SliceSampling
-from .taps import step_jitter
+from .taps import recorded, step_jitter
 
 __all__ = ["usable", "run_rows"]
 
@@ -50,8 +50,7 @@ def usable(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
     h, w = frame.shape[2:]
     if h * w >= MAX_PIXELS or max(h, w) > MAX_SIDE:  # the kernels index a view with 32-bit ints and floats
         return False
-    inputs = (frame.depth, frame.points, frame.normals, frame.K, radius)
-    return not (torch.is_grad_enabled() and any(t.requires_grad for t in inputs))
+    return not recorded(frame.depth, frame.points, frame.normals, frame.K, radius)
 
 
 def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: SliceSampling,
@@ -83,14 +82,14 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
     cameras = cameras.to(torch.float32).contiguous()  # (B, 12): K^-1 row-major, fx, skew, fy
     out = torch.empty(frame.depth.shape, dtype=torch.float32)  # contiguous, whatever the input's strides
     radii = radius.to(torch.float32).reshape(b).tolist()
-    for n in range(b):
-        args = (native.pointer(tap[n]), native.pointer(points[n]), native.pointer(normals[n]), native.pointer(xi),
-                native.pointer(jitter), h, w, native.pointer(cameras[n]), radii[n], native.pointer(params),
-                sampling.slice_count, sampling.step_count, int(sampling.nearest_texel))
 
-        def rows(start: int, stop: int, args=args, n=n) -> None:
-            if kernel(*args, start, stop, native.pointer(out[n])) != 0:
-                raise MemoryError(f"{source.name} could not allocate its arrays for a row of {w} pixels")
+    def rows(n: int, start: int, stop: int) -> None:
+        status = kernel(native.pointer(tap[n]), native.pointer(points[n]), native.pointer(normals[n]),
+                        native.pointer(xi), native.pointer(jitter), h, w, native.pointer(cameras[n]), radii[n],
+                        native.pointer(params), sampling.slice_count, sampling.step_count,
+                        int(sampling.nearest_texel), start, stop, native.pointer(out[n]))
+        if status != 0:
+            raise MemoryError(f"{source.name} could not allocate its arrays for a row of {w} pixels")
 
-        native.parallel_rows(h, rows)
+    native.parallel_rows(h, rows, views=b)
     return out
