@@ -108,12 +108,11 @@ SLICE_KERNEL(bitmask_rows) {
     const int sectors = (int)params[9];
     const float sector_angle = params[10];
     float *a[BITMASK_ARRAYS];
-    uint64_t *words = malloc(sizeof(uint64_t) * (size_t)w);  /* per pixel, the slice's mask */
-    float *store = words == NULL ? NULL : row_arrays(a, BITMASK_ARRAYS, w);
-    if (store == NULL) {
-        free(words);
+    void *more;  /* per pixel, the slice's mask */
+    float *store = row_arrays(a, BITMASK_ARRAYS, w, sizeof(uint64_t) * (size_t)w, &more);
+    if (store == NULL)
         return 1;
-    }
+    uint64_t *words = more;
     for (int v = r0; v < r1; ++v) {
         frame_row(a, points, normals, &l, v);
         for (int s = 0; s < slices; ++s) {
@@ -150,6 +149,5 @@ SLICE_KERNEL(bitmask_rows) {
         finish_row(a, tap, &l, v, intensity, out);
     }
     free(store);
-    free(words);
     return 0;
 }

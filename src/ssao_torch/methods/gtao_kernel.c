@@ -60,7 +60,7 @@ SLICE_KERNEL(gtao_rows) {
     const Layout l = make_layout(h, w, slices, steps, radius, params, k);
     const float falloff = params[7], intensity = params[8], thin = params[9], lim = params[10];
     float *a[GTAO_ARRAYS];
-    float *store = row_arrays(a, GTAO_ARRAYS, w);
+    float *store = row_arrays(a, GTAO_ARRAYS, w, 0, NULL);
     if (store == NULL)
         return 1;
     for (int v = r0; v < r1; ++v) {

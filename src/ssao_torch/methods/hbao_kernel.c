@@ -72,12 +72,11 @@ SLICE_KERNEL(hbao_rows) {
     const int cosine = params[11] != 0.0f;
     float *a[HBAO_ARRAYS];
     /* per side and step, each pixel's horizon after the step and the step's attenuation */
-    float *history = malloc(sizeof(float) * (size_t)4 * (size_t)steps * (size_t)w);
-    float *store = history == NULL ? NULL : row_arrays(a, HBAO_ARRAYS, w);
-    if (store == NULL) {
-        free(history);
+    void *more;
+    float *store = row_arrays(a, HBAO_ARRAYS, w, sizeof(float) * (size_t)4 * (size_t)steps * (size_t)w, &more);
+    if (store == NULL)
         return 1;
-    }
+    float *history = more;
     for (int v = r0; v < r1; ++v) {
         frame_row(a, points, normals, &l, v);
         for (int s = 0; s < slices; ++s) {
@@ -128,6 +127,5 @@ SLICE_KERNEL(hbao_rows) {
         }
     }
     free(store);
-    free(history);
     return 0;
 }

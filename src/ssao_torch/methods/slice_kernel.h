@@ -123,11 +123,16 @@ static inline Layout make_layout(int h, int w, int slices, int steps, float radi
     return l;
 }
 
-/* The row's arrays, ``count`` of them in one allocation (NULL where refused). */
-static inline float *row_arrays(float **a, int count, int w) {
-    float *store = malloc(sizeof(float) * (size_t)count * (size_t)w);
+/* The row's arrays, count of them, then `extra` bytes more for a kernel's own buffer (at
+ * *more, 8-byte aligned; none where extra is 0), in one allocation to free: NULL where
+ * refused. */
+static inline float *row_arrays(float **a, int count, int w, size_t extra, void **more) {
+    const size_t floats = ((size_t)count * (size_t)w + 1) & ~(size_t)1;  /* even: the extra part 8-aligned */
+    float *store = malloc(sizeof(float) * floats + extra);
     for (int i = 0; store != NULL && i < count; ++i)
         a[i] = store + (size_t)i * w;
+    if (store != NULL && more != NULL)
+        *more = store + floats;
     return store;
 }
 
