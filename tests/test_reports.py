@@ -122,16 +122,12 @@ def _table(text: str, first_header: str) -> dict[str, list[str]]:
 
 def _default_times(text: str) -> dict[str, str]:
     """``{method: ms}`` of docs/BENCHMARKS.md's row 5 at each method's defaults, as printed."""
+    from benchmarks.markdown import table_at
+
     lines = text.splitlines()
-    start = lines.index("## 5. Accuracy against time")
-    out = {}
-    for line in lines[start + 1:]:
-        if line.startswith("## "):
-            break
-        cells = [c.strip() for c in line.strip("|").split("|")] if line.startswith("|") else []
-        if len(cells) == 6 and (cells[1] == "defaults" or cells[1].endswith("(defaults)")):
-            out[cells[0]] = cells[3]
-    return out
+    header, rows = table_at(lines, lines.index("## 5. Accuracy against time") + 1)
+    preset, ms = header.index("preset"), header.index("ms")
+    return {row[0]: row[ms] for row in rows if row[preset] == "defaults" or row[preset].endswith("(defaults)")}
 
 
 def test_readme_method_table_quotes_the_reports():

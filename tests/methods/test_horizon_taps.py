@@ -5,6 +5,7 @@ import torch
 
 import analytic
 import ssao_torch
+from ssao_torch import native
 from ssao_torch.api import prepare
 from ssao_torch.methods.falloff import falloff_weight, tap_weight
 from ssao_torch.methods.slices import slices
@@ -41,12 +42,11 @@ def test_tap_weight_is_falloff_times_taps_weight(mode, falloff):
 
 @pytest.mark.parametrize("method", ["gtao", "hbao", "bitmask"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_taps_and_visibility_outside_autograd_equal_the_recorded_ones(monkeypatch, method, dtype):
+def test_taps_and_visibility_outside_autograd_equal_the_recorded_ones(method, dtype):
     """The tensor code's in-place chains run when autograd records nothing give exactly the
     values of the recorded (out-of-place) chains: taps (with the nearest-texel candidate) and
     visibility. (Its native kernel, which the call without a gradient runs by default, agrees
     within float rounding: tests/methods/test_native_kernels.py.)"""
-    monkeypatch.setattr("ssao_torch.native._enabled", [False])
     depth, K, _ = analytic.crease(12, 16)
     depth = depth.to(dtype)
 
@@ -63,7 +63,8 @@ def test_taps_and_visibility_outside_autograd_equal_the_recorded_ones(monkeypatc
         out.append(ssao_torch.ssao(d, K.to(dtype), method=method, radius=1.5))
         return [t.detach() for t in out]
 
-    recorded, in_place = run(True), run(False)
+    with native.using(False):
+        recorded, in_place = run(True), run(False)
     assert len(recorded) == len(in_place)
     for a, b in zip(recorded, in_place):
         assert torch.equal(a, b)
