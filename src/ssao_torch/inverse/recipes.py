@@ -43,16 +43,16 @@ What a method needs is its soft-mode temperature, for one of three reasons, or m
   go on along the same path, and the other four shapes keep or improve their ratio.
 
 The temperatures and the iteration count of :data:`RECIPES` were chosen on that benchmark,
-each a value that recovered every shape standing on the plane there (docs/RECOVERY_BEHIND.md,
-the recipe rows; ``bitmask``'s in docs/RECOVERY_BITMASK.md); ``auerbach``'s, ``hemisphere``'s
-and ``bitmask``'s temperatures and ``hbao``'s count were chosen where a neighbouring value on
-each side (for the count, ten iterations fewer and more; for ``bitmask``, 0.2 and 0.3 at its
-learning rate and count) does so too, not at one lucky value. The temperatures are a property of the fit, not
-of the image, so
-the target must be rendered at the same temperature for the truth to be an exact minimum of
-the data term (as the benchmark renders it); a soft image at a wider temperature departs
-further from the hard one, so a target that is a hard image, or another renderer's, does
-not match it, and with such a target the benchmark's numbers do not apply.
+each a value that recovered every shape standing on the plane there
+(docs/RECOVERY_BEHIND.md, the recipe rows; ``bitmask``'s in docs/RECOVERY_BITMASK.md);
+``auerbach``'s, ``hemisphere``'s and ``bitmask``'s temperatures and ``hbao``'s count were
+chosen where a neighbouring value on each side (for the count, ten iterations fewer and
+more; for ``bitmask``, 0.2 and 0.3 at its learning rate and count) does so too, not at one
+lucky value. The temperatures are a property of the fit, not of the image, so the target
+must be rendered at the same temperature for the truth to be an exact minimum of the data
+term (as the benchmark renders it); a soft image at a wider temperature departs further from
+the hard one, so a target that is a hard image, or another renderer's, does not match it,
+and with such a target the benchmark's numbers do not apply.
 
 The penalty on depth behind the start assumes the start lies at or behind the truth (the
 bare ground a shape stands on, a flattened estimate of it); where the truth lies behind the

@@ -40,18 +40,18 @@ The pipeline, read top to bottom:
    weights, as it gained less than the spread between training seeds), one output layer: a correction
    to the logit of the prior's occlusion, then a sigmoid stretched by :data:`STRETCH` on
    either side: the network's occlusion ``1 - v``.
-3. **Gate**: the correction is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2 /
-   GATE_SCALE^2)``, the evidence that some sample lies behind the visible surface, and the
+3. **Gate**: the correction is scaled by ``g = 1 - exp(-sum_k relu(tanh(a_k) - GATE_BIAS)^2
+   / GATE_SCALE^2)``, the evidence that some sample lies behind the visible surface, and the
    result clamped to [0, 1]. With no sample behind the surface (a plane with nothing around
    it) ``g = 0`` and the visibility is the prior's, which is 1 there as the ground truth
-   says (to within its soft mode's sigmoids, a fraction of a percent below); a correction learned on the features alone would give the training set's mean
-   over such pixels, slightly below 1 (occluders the kernel misses). The gate's own
-   gradient is zero there, but the prior's is not (its occlusion is squeezed, not clamped,
-   before the logit: :data:`PRIOR_MARGIN`), so a depth fit that starts from a bare plane
-   still moves. ``GATE_BIAS`` is the
-   depth tolerance of the hemisphere method, for the same reason: clamped reads off screen
-   and reconstructed normals. SiLU activations and a squared hinge: the output has
-   continuous derivatives wherever it is not clamped.
+   says (to within its soft mode's sigmoids, a fraction of a percent below); a correction
+   learned on the features alone would give the training set's mean over such pixels,
+   slightly below 1 (occluders the kernel misses). The gate's own gradient is zero there,
+   but the prior's is not (its occlusion is squeezed, not clamped, before the logit:
+   :data:`PRIOR_MARGIN`), so a depth fit that starts from a bare plane still moves.
+   ``GATE_BIAS`` is the depth tolerance of the hemisphere method, for the same reason:
+   clamped reads off screen and reconstructed normals. SiLU activations and a squared hinge:
+   the output has continuous derivatives wherever it is not clamped.
 
 Hard and soft mode are the same (the network is smooth; ``temperature`` has no effect).
 The weights (:data:`WEIGHTS_FILE`, a ``state_dict`` shipped inside the package) are read
