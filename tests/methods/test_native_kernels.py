@@ -75,6 +75,9 @@ SETTINGS = [("gtao", s) for s in (
      "search_scale": 1.3},
     {"quality": "fast", "seed": 7, "denoise": 0},
     {"slices": 3, "steps": 5, "max_radius_fraction": 0.1},
+    {"soft": True},  # soft mode: its sigmoids, softplus and smooth maxima
+    {"soft": True, "temperature": 0.1, "falloff": 0.3, "thin_occluder_compensation": 0.5, "sample_power": 2.0},
+    {"soft": True, "quality": "fast", "max_radius_fraction": 0.05, "denoise": 0},  # the soft search radius
 )] + [("bitmask", s) for s in (
     {},
     {"nearest_texel": False},
@@ -128,10 +131,14 @@ def test_rows_split_over_threads_change_nothing(method):
 
 #: calls a kernel does not take: (method, case, settings)
 NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
-    ("gradient", {}), ("soft", {"soft": True}),
+    ("gradient", {}), ("soft_gradient", {"soft": True}),
     ("tensor_setting", {"strength" if m == "hbao" else "intensity": torch.tensor(1.0)}),
     ("float64", {}), ("orthographic", {}), ("mip", {"mip": True}))] + [
     ("gtao", "solid_behind", {"solid_behind": True}),
+    ("gtao", "soft_nearest_texel", {"soft": True, "nearest_texel": True}),
+    ("gtao", "straight_through", {"soft": True, "straight_through": True}),
+    ("gtao", "temperature_with_grad", {"soft": True, "temperature": torch.tensor(0.02, requires_grad=True)}),
+    ("bitmask", "soft", {"soft": True}), ("hbao", "soft", {"soft": True}),
     ("bitmask", "falloff", {"falloff": 0.2}), ("bitmask", "sectors", {"sectors": 63}),
     ("bitmask", "thickness_map", {"thickness": torch.full((1, 1, H, W), 0.5)}),
     ("hbao", "per_sample", {"form": "per_sample"})]
@@ -148,14 +155,14 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
             tensor_code = getattr(module, name)
             monkeypatch.setattr(module, name, lambda *args, code=tensor_code, **kw: ran.append(True) or code(*args, **kw))
     kwargs = dict(kwargs)
-    if case == "gradient":
+    if case in ("gradient", "soft_gradient"):
         depth = depth.clone().requires_grad_(True)
     if case == "float64":
         depth = depth.double()
     if case == "orthographic":
         K = torch.tensor([[40.0, 0.0, W / 2], [0.0, 40.0, H / 2], [0.0, 0.0, 1.0]])
         kwargs["orthographic"] = True
-    with torch.no_grad() if case != "gradient" else torch.enable_grad():
+    with torch.enable_grad() if case in ("gradient", "soft_gradient", "temperature_with_grad") else torch.no_grad():
         with pytest.MonkeyPatch.context() as eager:  # the tensor code eager: no minutes of compiling
             eager.setattr("ssao_torch.sampling.fused", lambda fn, *args: fn(*args))
             eager.setattr("ssao_torch.methods.bands.fused", lambda fn, *args: fn(*args))
@@ -302,3 +309,17 @@ def test_compiler_command_with_arguments_and_one_that_writes_nothing(monkeypatch
     with pytest.raises(RuntimeError, match="wrote no library"):
         native._build(gtao_native._SOURCE)
     assert sorted(p.name for p in (tmp_path / "native").iterdir()) == [built.name]  # nothing empty kept
+
+
+def test_learned_prior_runs_the_soft_kernel(monkeypatch):
+    """Method ``"learned"``'s prior is gtao in soft mode: without a gradient the soft kernel
+    computes it, with the same result as the tensor code; with one, the tensor code does."""
+    depth, K, radius = _view("overhang")
+    reference = _tensor_code(depth, K, method="learned", radius=radius)
+    calls = _spy(monkeypatch, "gtao")
+    got = ssao(depth, K, method="learned", radius=radius)
+    assert len(calls) == 1 and calls[0][3].soft
+    _agrees(got, reference)
+    depth = depth.clone().requires_grad_(True)
+    ssao(depth, K, method="learned", radius=radius).sum().backward()
+    assert len(calls) == 1 and depth.grad.abs().sum() > 0

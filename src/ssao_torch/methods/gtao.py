@@ -259,12 +259,12 @@ def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: O
     Returns:
         ``(B, 1, H, W)`` visibility (background not yet set to 1; clamped by the caller).
 
-    A call without a gradient in hard mode runs the fused native kernel
-    (:mod:`~ssao_torch.methods.gtao_native`) where it applies (by default and under
+    A call without a gradient (hard mode, or soft mode without straight-through) runs the
+    fused native kernel (:mod:`~ssao_torch.methods.gtao_native`) where it applies (by default and under
     ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
     if native.wanted() and applies(frame, radius, settings, ops):
-        vis = native_visibility(frame, radius, settings)
+        vis = native_visibility(frame, radius, settings, ops)
         if vis is not None:
             return vis
     return _gtao_bands(frame, radius, settings, ops, bent=False)[0]

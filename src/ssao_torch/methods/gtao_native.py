@@ -10,9 +10,12 @@ before the blur, operation for operation in float32 (its sin, cos, acos and atan
 polynomials within a few ulp, so that its loops vectorise): the same values up to float
 rounding (tests/methods/test_native_kernels.py).
 
-It runs where :func:`applies` (hard mode, no autograd recording, float32 on the CPU, a
-perspective camera, the default taps: ``solid_behind`` off, no ``mip``; every setting a
-plain number), by default and under ``compile=True`` (:func:`ssao_torch.native.wanted`).
+It runs where :func:`applies` (no autograd recording, float32 on the CPU, a perspective
+camera, the default taps: ``solid_behind`` off, no ``mip``; every setting a plain number;
+hard mode, or soft mode without straight-through at a temperature that needs no gradient
+and without ``nearest_texel``), by default and under ``compile=True``
+(:func:`ssao_torch.native.wanted`). Soft mode without a gradient is what method
+``"learned"`` computes for its prior (:func:`ssao_torch.methods.learned.prior_visibility`).
 Elsewhere, or where no C compiler is found, the method runs its tensor code (under
 ``compile=True`` after one warning, compiled by ``torch.compile``).
 """
@@ -35,19 +38,23 @@ _SOURCE = Path(__file__).with_name("gtao_kernel.c")
 
 def applies(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
     """Whether the native kernel computes this call (see the module)."""
-    return not settings.solid_behind and usable(frame, radius, settings, ops)
+    if ops.soft and settings.nearest_texel:  # the soft kernel has no nearest texel's smooth snap
+        return False
+    return not settings.solid_behind and usable(frame, radius, settings, ops, soft=True)
 
 
-def native_visibility(frame: Frame, radius: Tensor, settings) -> Tensor | None:
+def native_visibility(frame: Frame, radius: Tensor, settings, ops: Ops = Ops()) -> Tensor | None:
     """``(B, 1, H, W)`` visibility before the blur (1 on background pixels), or None where the
     kernel cannot be built (the caller then runs the tensor code).
 
     Args:
         frame: the validated views (float32, CPU, perspective); radius: ``(B,)`` world
             radius (scene units); settings: :class:`~ssao_torch.methods.gtao.GTAOSettings`
-            for which :func:`applies` holds.
+            and ops the operator set (default hard), for which :func:`applies` holds.
     """
     c = float(settings.thin_occluder_compensation)
     lim = 1.0 - 16.0 * torch.finfo(torch.float32).eps  # the acos guard of gtao.py
-    return run_rows(_SOURCE, "gtao_rows", frame, radius, settings.sampling,
-                    [float(settings.falloff), float(settings.intensity), 2.0 * c + c * c, lim])
+    params = [float(settings.falloff), float(settings.intensity), 2.0 * c + c * c, lim]
+    if ops.soft:
+        return run_rows(_SOURCE, "gtao_soft_rows", frame, radius, settings.sampling, [*params, float(ops.temperature)])
+    return run_rows(_SOURCE, "gtao_rows", frame, radius, settings.sampling, params)

@@ -13,6 +13,7 @@
 
 #include <math.h>
 #include <stdlib.h>
+#include <string.h>
 
 /* min, max and floor without a call into the C library. The kernels compute on finite
  * numbers for any sane camera; a degenerate one (a principal point at 1e38 pixels) may give
@@ -95,10 +96,66 @@ static inline float atan2_f(float y, float x) {
     return y < 0.0f ? -a : a;
 }
 
+/* A float's bits and back (memcpy: the one cast C defines; it compiles to nothing). */
+static inline int bits_of(float x) {
+    int i;
+    memcpy(&i, &x, sizeof i);
+    return i;
+}
+static inline float float_of(int i) {
+    float x;
+    memcpy(&x, &i, sizeof x);
+    return x;
+}
+
+/* exp(x) without a call: Cephes' expf (S. Moshier): x = k ln 2 + r, |r| <= ln 2 / 2, a
+ * polynomial in r, 2^k from its exponent bits. x is clamped to [-87, 87], where 2^k is a
+ * normal float: exp(-87) = 1.6e-38 stands for every smaller value (a sigmoid's or a sum's
+ * term that rounds away beside 1 anyway). */
+static inline float exp_f(float x) {
+    x = min_f(max_f(x, -87.0f), 87.0f);
+    const float k = floor_f(x * 1.44269504088896341f + 0.5f);
+    const float r = (x - k * 0.693359375f) - k * -2.12194440e-4f;
+    const float z = r * r;
+    const float p = (((((1.9875691500e-4f * r + 1.3981999507e-3f) * r + 8.3334519073e-3f) * r + 4.1665795894e-2f) * r
+                      + 1.6666665459e-1f) * r + 5.0000001201e-1f) * z + r + 1.0f;
+    return p * float_of(((int)k + 127) << 23);
+}
+
+/* log(x) for a positive normal float x, without a call: Cephes' logf (S. Moshier): the
+ * exponent from the bits, the mantissa moved into [sqrt(1/2), sqrt(2)), a polynomial. */
+static inline float log_f(float x) {
+    const int bits = bits_of(x);
+    const int exponent = ((bits >> 23) & 0xff) - 126;
+    const float mantissa = float_of((bits & 0x007fffff) | 0x3f000000);  /* in [1/2, 1) */
+    const int low = mantissa < 0.707106781186547524f;
+    const float e = (float)(low ? exponent - 1 : exponent);
+    const float m = low ? (mantissa + mantissa) - 1.0f : mantissa - 1.0f;
+    const float z = m * m;
+    float y = ((((((((7.0376836292e-2f * m - 1.1514610310e-1f) * m + 1.1676998740e-1f) * m - 1.2420140846e-1f) * m
+                   + 1.4249322787e-1f) * m - 1.6668057665e-1f) * m + 2.0000714765e-1f) * m - 2.4999993993e-1f) * m
+               + 3.3333331174e-1f) * m * z;
+    y = y + -2.12194440e-4f * e;
+    y = y + -0.5f * z;
+    return (m + y) + 0.693359375f * e;
+}
+
+/* torch's softplus, log(1 + exp(x)), and x itself above 20 (its threshold); log1p of the
+ * exponential by Goldberg's u = 1 + y, log(u) y / (u - 1), exact to rounding for small y. */
+static inline float softplus_f(float x) {
+    const float y = exp_f(min_f(x, 20.0f));
+    const float u = 1.0f + y;
+    const float log1p = u == 1.0f ? y : log_f(u) * (y / (u - 1.0f));
+    return x > 20.0f ? x : log1p;
+}
+
+/* torch's sigmoid, 1 / (1 + exp(-x)). */
+static inline float sigmoid_f(float x) { return 1.0f / (1.0f + exp_f(-x)); }
+
 /* Per-pixel arrays of one row (W floats each): the frame, the slice, the step. A kernel
  * numbers its own arrays from SLICE_ARRAYS on. */
 enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX, DY, DZ, SU, SV, DRX, DRY,
-       EXIT_POS, EXIT_NEG, CENTRE, REACH_PX, FRAC, ANGLE, SIN_N, LENGTH, OCCLUSION, SLICE_ARRAYS };
+       EXIT_POS, EXIT_NEG, CENTRE, OVER, REACH_PX, FRAC, ANGLE, SIN_N, LENGTH, OCCLUSION, SLICE_ARRAYS };
 
 /* A slice kernel's entry point, one signature for every method (its arguments are documented
  * in ssao_torch.methods.slice_native): rows [r0, r1) of one view into out. */
@@ -165,7 +222,9 @@ static inline void frame_row(float *const *a, const float *restrict points, cons
 
 /* Slice s of row v: its direction d, screen direction and search radius in pixels, the
  * texel-centre exits on both sides, the projected normal's angle, sine and length (slices.py
- * and taps.py's line_geometry). noise: the row's interleaved gradient noise. */
+ * and taps.py's line_geometry). noise: the row's interleaved gradient noise. The search
+ * radius is hard mode's min(wanted, max_px) = max_px - relu(max_px - wanted); OVER keeps
+ * max_px - wanted for soft mode's (soft_reach_row). */
 static inline void slice_row(float *const *a, const float *restrict noise, const Layout *l, int v, int s) {
     const float fv = (float)v, last_u = (float)(l->w - 1), last_v = (float)(l->h - 1);
     const float scaled_radius = l->search_scale * l->radius;
@@ -195,12 +254,20 @@ static inline void slice_row(float *const *a, const float *restrict noise, const
         a[EXIT_POS][u] = min_f(su > 0.0f ? up_u : down_u, sv > 0.0f ? up_v : down_v);
         a[EXIT_NEG][u] = min_f(su > 0.0f ? down_u : up_u, sv > 0.0f ? down_v : up_v);
         a[CENTRE][u] = 0.5f / max_f(fabsf(su), fabsf(sv));
-        a[REACH_PX][u] = l->max_px - max_f(l->max_px - wanted, 0.0f);
+        const float over = l->max_px - wanted;
+        a[OVER][u] = over, a[REACH_PX][u] = l->max_px - max_f(over, 0.0f);
         float sin_n, cos_n;
         sin_cos(n, &sin_n, &cos_n);
         a[ANGLE][u] = n, a[SIN_N][u] = sin_n;
         a[LENGTH][u] = sqrtf(max_f(n_v * n_v + n_d * n_d, 1e-30f));
     }
+}
+
+/* Soft mode's search radius of the slice: max_px - tau_px softplus((max_px - wanted) / tau_px)
+ * (ops.py's relu with tau_px = temperature * max_px), after slice_row. */
+static inline void soft_reach_row(float *const *a, const Layout *l, float tau_px) {
+    for (int u = 0; u < l->w; ++u)
+        a[REACH_PX][u] = l->max_px - tau_px * softplus_f(a[OVER][u] / tau_px);
 }
 
 /* Step j of slice s: each pixel's stratified, jittered fraction of the search radius,

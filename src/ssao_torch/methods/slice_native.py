@@ -38,12 +38,15 @@ _P, _I = ctypes.c_void_p, ctypes.c_int
 _ARGTYPES = [_P, _P, _P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _I, _I, _I, _I, _P]
 
 
-def usable(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
-    """Whether a slice kernel may compute this call: hard mode, nothing recorded by
-    autograd, float32 CPU tensors, a perspective camera, no ``mip``, no setting given as a
-    tensor or a per-pixel map, and a view under :data:`MAX_PIXELS` pixels and
-    :data:`MAX_SIDE` on a side. A method adds its own conditions."""
-    if ops.soft or frame.orthographic or settings.mip or setting_tensors(settings):
+def usable(frame: Frame, radius: Tensor, settings, ops: Ops, soft: bool = False) -> bool:
+    """Whether a slice kernel may compute this call: hard mode (or, where the method's
+    kernel has it, ``soft``, the plain soft mode: :attr:`~ssao_torch.ops.Ops.plain_soft`),
+    nothing recorded by autograd, float32 CPU tensors, a perspective camera, no ``mip``, no
+    setting given as a tensor or a per-pixel map, and a view under :data:`MAX_PIXELS` pixels
+    and :data:`MAX_SIDE` on a side. A method adds its own conditions."""
+    if ops.soft and not (soft and ops.plain_soft):
+        return False
+    if frame.orthographic or settings.mip or setting_tensors(settings):
         return False
     if frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu" or frame.normals is None:
         return False
@@ -64,14 +67,11 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
             method's numbers after the layout's.
     """
 
-    def declare(library: ctypes.CDLL) -> None:
-        function = getattr(library, name)
-        function.argtypes, function.restype = _ARGTYPES, ctypes.c_int
-
-    library = native.load(source, declare)
+    library = native.load(source, lambda _: None)  # a file may hold several entry points: each declared here
     if library is None:
         return None
     kernel = getattr(library, name)
+    kernel.argtypes, kernel.restype = _ARGTYPES, ctypes.c_int
     b, _, h, w = frame.shape
     params = torch.tensor([*native.layout_params(sampling, h, w), *method_params], dtype=torch.float32)
     xi = interleaved_gradient_noise(h, w, seed=sampling.seed, dtype=torch.float32).contiguous()  # (1, H, W)
