@@ -186,3 +186,23 @@ def test_beats_its_prior_on_unseen_generated_scenes():
                for m, kw in (("learned", {}), ("gtao", {"quality": learned.PRIOR.quality, "soft": True}))}
         gains.append(10.0 * torch.log10(torch.tensor(err["gtao"] / err["learned"])))
     assert float(torch.stack(gains).mean()) > 0.5
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 6), (2, 2), (2, 7), (7, 9)])
+def test_layers_equal_the_modules_they_run(shape):
+    """:class:`LearnedNet` runs its layers with in-place SiLUs and a replicate-padded 3 x 3
+    convolution without a padded copy: the same values and gradients as the modules' own
+    ``nn.Sequential``, at every size down to one pixel (the border strips overlap there)."""
+    net = _trained_like(0)
+    g = torch.Generator().manual_seed(2)
+    x = torch.rand(2, FEATURES, *shape, generator=g, dtype=torch.float64, requires_grad=True)
+    weights = torch.rand(2, 1, *shape, generator=g, dtype=torch.float64)
+    modules = net.body(x)
+    layers = learned._layers(net.body, x.contiguous(memory_format=torch.channels_last))
+    torch.testing.assert_close(layers, modules, rtol=0.0, atol=1e-12)
+    wanted = torch.autograd.grad((modules * weights).sum(), (x, net.body[4].weight))
+    got = torch.autograd.grad((layers * weights).sum(), (x, net.body[4].weight))
+    for a, b in zip(got, wanted):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    with torch.no_grad():  # in place outside autograd: the same values
+        torch.testing.assert_close(learned._layers(net.body, x), modules, rtol=0.0, atol=1e-12)

@@ -297,16 +297,59 @@ class LearnedNet(nn.Module):
     def forward(self, features: Tensor) -> Tensor:
         occlusion = (1.0 - features[:, -1:]).clamp(0.0, 1.0)  # (B, 1, H, W): the prior's (in [0, 1] already)
         prior = PRIOR_MARGIN + (1.0 - 2.0 * PRIOR_MARGIN) * occlusion
-        pixel = self.body[:4](features)  # (B, hidden, H, W)
-        local = self.body[4:7](pixel)  # (B, context, H, W), before the last SiLU
+        # Channels-last: the convolutions' fast layout on a CPU (the same function).
+        x = features.contiguous(memory_format=torch.channels_last)
+        pixel = _layers(self.body[:4], x)  # (B, hidden, H, W)
+        local = _layers(self.body[4:7], pixel)  # (B, context, H, W), before the last SiLU
         if self.wide is not None:
             height, width = features.shape[-2:]
             cells = F.avg_pool2d(pixel, COARSE_POOL, ceil_mode=True)  # (B, hidden, ceil(H / 4), ceil(W / 4))
-            up = F.interpolate(self.wide(cells), scale_factor=COARSE_POOL, mode="bilinear", align_corners=False)
+            up = F.interpolate(_layers(self.wide, cells), scale_factor=COARSE_POOL, mode="bilinear",
+                               align_corners=False)
             local = local + up[..., :height, :width]  # (B, context, H, W)
-        correction = self.body[7:](local)  # (B, 1, H, W)
+        correction = _layers(self.body[7:], local)  # (B, 1, H, W)
         logit = torch.log(prior) - torch.log1p(-prior) + occlusion_gate(features) * correction
         return 1.0 - ((1.0 + 2.0 * STRETCH) * torch.sigmoid(logit) - STRETCH)
+
+
+def _layers(layers: nn.Sequential, x: Tensor) -> Tensor:
+    """``layers(x)`` for :class:`LearnedNet`'s convolutions and SiLUs, the same function
+    computed with fewer passes over memory: a SiLU in place where autograd records nothing
+    (each layer's output is new), a replicate-padded 3 x 3 convolution without a padded copy
+    of its input (:func:`_replicate_conv`). ``x``: ``(B, C, H, W)``."""
+    for layer in layers:
+        if isinstance(layer, nn.SiLU):
+            x = F.silu(x, inplace=not (torch.is_grad_enabled() and x.requires_grad))
+        elif isinstance(layer, nn.Conv2d) and layer.padding_mode == "replicate":
+            x = _replicate_conv(layer, x)
+        else:
+            x = layer(x)
+    return x
+
+
+def _replicate_conv(conv: nn.Conv2d, x: Tensor) -> Tensor:
+    """A 3 x 3 convolution with replicate padding, ``(B, C, H, W) -> (B, C', H, W)``: zero
+    padding inside the convolution (no padded copy of ``x``, a pass over memory of its
+    size), then the border rows and columns, where the two paddings differ, again from
+    strips of ``x`` padded by replication (two rows or columns each)."""
+    height, width = x.shape[-2:]
+    if height < 2 or width < 2:
+        return conv(x)
+    out = F.conv2d(x, conv.weight, conv.bias, padding=1)  # (B, C', H, W)
+
+    def strip(rows: tuple[int, int], cols: tuple[int, int], pad: tuple[int, int, int, int]) -> Tensor:
+        part = x[..., rows[0]:rows[1], cols[0]:cols[1]]
+        return F.conv2d(F.pad(part, pad, mode="replicate"), conv.weight, conv.bias)
+
+    edges = [  # output rows, columns, from the input strip and its padding (left, right, top, bottom)
+        (slice(0, 1), slice(None), strip((0, 2), (0, width), (1, 1, 1, 0))),
+        (slice(height - 1, height), slice(None), strip((height - 2, height), (0, width), (1, 1, 0, 1))),
+        (slice(None), slice(0, 1), strip((0, height), (0, 2), (1, 0, 1, 1))),
+        (slice(None), slice(width - 1, width), strip((0, height), (width - 2, width), (0, 1, 1, 1))),
+    ]
+    for rows, cols, value in edges:  # in place: the convolution's backward does not read its output
+        out[..., rows, cols] = value
+    return out
 
 
 @lru_cache(maxsize=8)
