@@ -16,15 +16,19 @@
 
 enum { HORIZON_POS = SLICE_ARRAYS, HORIZON_NEG, SUM_POS, SUM_NEG, GTAO_ARRAYS };
 
+/* The modes, each a copy of the tap loop: hard; soft with falloff 0 (the radius a sigmoid);
+ * soft with a falloff (its soft clamp: two softplus more per tap). */
+enum { HARD = 0, SOFT_STEP = 1, SOFT_FADE = 2 };
+
 /* torch.lerp's formula (exact at weight 0 and 1). */
 static inline float lerp_f(float start, float end, float weight) {
     return weight < 0.5f ? start + weight * (end - start) : end - (end - start) * (1.0f - weight);
 }
 
 /* A candidate's cosine from v, pulled towards the hemisphere's edge by its weight (on
- * screen, on the foreground, and the falloff with distance). soft: 0 for hard mode's steps
- * and clamp, 1 for the sigmoids and softplus clamp of ops.py at temperature tau, in the
- * order of taps.py and falloff.py's products. */
+ * screen, on the foreground, and the falloff with distance). soft: HARD for hard mode's
+ * steps and clamp, else the sigmoids and softplus clamp of ops.py at temperature tau, in
+ * the order of taps.py and falloff.py's products. */
 static inline float pulled(float *const *a, int u, float z, float fg, const Tap *t, float radius, float falloff,
                            float thin, float edge, const int soft, const float tau) {
     const float dx = -a[PX][u] + z * t->trx, dy = -a[PY][u] + z * t->try_, dz = z + -a[PZ][u];
@@ -41,10 +45,11 @@ static inline float pulled(float *const *a, int u, float z, float fg, const Tap 
         weight = ((t->margin > 0.0f) & (fg > 0.5f)) ? fade : 0.0f;
     } else {
         const float seen = sigmoid_f(t->margin / (tau * a[REACH_PX][u])) * sigmoid_f((fg - 0.5f) / tau);
-        const float step = seen * sigmoid_f((radius - distance) / (tau * radius));
-        const float ramp = ((0.0f + tau * softplus_f(inside / tau)) - tau * softplus_f((inside - falloff) / tau))
-                           / falloff * seen;
-        weight = falloff == 0.0f ? step : ramp;
+        if (soft == SOFT_STEP)  /* falloff 0: a sigmoid at the radius */
+            weight = seen * sigmoid_f((radius - distance) / (tau * radius));
+        else  /* the linear fade's soft clamp */
+            weight = ((0.0f + tau * softplus_f(inside / tau)) - tau * softplus_f((inside - falloff) / tau)) / falloff
+                     * seen;
     }
     return lerp_f(edge, cosine, weight);
 }
@@ -76,7 +81,7 @@ static inline void tap_row(float *const *a, float *restrict horizon, float *rest
     }
 }
 
-/* The kernel of both modes (soft, a constant in each entry point: tau is the soft
+/* The kernel of both modes (soft: 0 or 1, a constant in each entry point; tau is the soft
  * temperature; nearest only in hard mode). */
 static inline int gtao_core(const float *restrict tap, const float *restrict points, const float *restrict normals,
                             const float *restrict xi, const float *restrict jitter, int h, int w,
@@ -108,10 +113,14 @@ static inline int gtao_core(const float *restrict tap, const float *restrict poi
                     const float sign = side == 0 ? 1.0f : -1.0f;
                     float *horizon = a[side == 0 ? HORIZON_POS : HORIZON_NEG];
                     float *sum = a[side == 0 ? SUM_POS : SUM_NEG];
-                    if (nearest)  /* two copies of the loop, each without a branch */
-                        tap_row(a, horizon, sum, tap, l, v, sign, falloff, thin, 1, soft, tau);
+                    if (soft && falloff == 0.0f)  /* copies of the loop, each without a branch */
+                        tap_row(a, horizon, sum, tap, l, v, sign, falloff, thin, 0, SOFT_STEP, tau);
+                    else if (soft)
+                        tap_row(a, horizon, sum, tap, l, v, sign, falloff, thin, 0, SOFT_FADE, tau);
+                    else if (nearest)
+                        tap_row(a, horizon, sum, tap, l, v, sign, falloff, thin, 1, HARD, tau);
                     else
-                        tap_row(a, horizon, sum, tap, l, v, sign, falloff, thin, 0, soft, tau);
+                        tap_row(a, horizon, sum, tap, l, v, sign, falloff, thin, 0, HARD, tau);
                 }
             }
             for (int u = 0; u < w; ++u) {  /* the occluded arcs (eq. 10) */

@@ -74,11 +74,11 @@ from ..camera import orthonormal_basis
 from ..denoise import depth_aware_blur
 from ..frame import Frame
 from ..ops import Ops
-from ..sampling import fused, get_compile, join_rows
+from ..sampling import fused, get_compile, get_memory_budget, join_rows, row_chunks
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
 from .gtao import GTAOSettings, gtao_visibility
-from .point_taps import depth_at, pixel_rows, sample_chunks
+from .point_taps import CHUNK, VALUES_PER_TAP, depth_at, pixel_rows, sample_chunks
 
 __all__ = ["LearnedSettings", "LearnedNet", "learned_visibility", "learned_features", "learned_kernel", "prior_visibility",
            "load_net", "occlusion_gate", "SAMPLES", "STRETCH", "GATE_BIAS", "GATE_SCALE", "FEATURES", "PRIOR",
@@ -108,6 +108,14 @@ GATE_SCALE = 0.05
 COARSE_POOL = 4
 #: the shipped weights, written by ``python -m benchmarks.train_learned``
 WEIGHTS_FILE = Path(__file__).with_name("learned_weights.pt")
+
+#: rows of context on either side of a band (:func:`learned_visibility`): the two 3 x 3 layers read one each
+_HALO = 2
+#: floats per pixel a band of the network holds at its peak: the features, the layers' outputs, the gate
+_NET_FLOATS = FEATURES + 256
+#: bytes of one band of rows at most: every temporary a few MiB at 512 pixels a row, so
+#: the allocator reuses them from band to band instead of mapping fresh pages each time
+_BAND_BYTES = 64 * 2 ** 20
 
 _GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 _LENGTH_STRIDE = 7  # coprime to SAMPLES: the k-th direction gets the (7k mod N)-th length
@@ -181,33 +189,43 @@ def _tap_features(depth: Tensor, K: Tensor, orthographic: bool, p: Tensor, z_p: 
     return torch.cat(parts, dim=1).flatten(1, 2)
 
 
-def learned_features(frame: Frame, radius: Tensor) -> Tensor:
+def learned_features(frame: Frame, radius: Tensor, prior: Tensor | None = None,
+                     rows: tuple[int, int] | None = None) -> Tensor:
     """The network's inputs (see the module docstring, step 1).
 
     Args:
         frame: the validated views, with normals.
         radius: ``(B,)`` radius in scene units (may require grad).
+        prior: ``(B, 1, H, W)`` the frame's :func:`prior_visibility`, or None to compute it here.
+        rows: ``(start, stop)``: the features of these rows only (the taps still read the
+            whole depth buffer), in one chunk of taps; None: every row, in chunks of rows
+            that fit the memory budget.
 
     Returns:
-        ``(B, FEATURES, H, W)``, finite, every value in [-1, 1]: per sample ``tanh(4 a)``,
-        ``tanh(a)``, ``tanh(b)`` (sample-major), then the normal ``(3)``, the cosine
-        between the normal and the direction to the eye, and :func:`prior_visibility`.
+        ``(B, FEATURES, h, W)`` for ``h`` rows, finite, every value in [-1, 1]: per sample
+        ``tanh(4 a)``, ``tanh(a)``, ``tanh(b)`` (sample-major), then the normal ``(3)``, the
+        cosine between the normal and the direction to the eye, and :func:`prior_visibility`.
     """
     dtype, device = frame.depth.dtype, frame.depth.device
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     kernel = learned_kernel(dtype=dtype, device=device)  # (S, 3)
-    t, b = orthonormal_basis(frame.normals)  # (B, 3, H, W) each
-    basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
-    rows = []
-    chunks = pixel_rows(frame, SAMPLES, equal=get_compile())
+    r0, r1 = (0, frame.shape[2]) if rows is None else rows
+    normals, points = frame.normals[:, :, r0:r1], frame.points[:, :, r0:r1]  # (B, 3, h, W) each
+    t, b = orthonormal_basis(normals)  # (B, 3, h, W) each
+    basis = torch.stack((t, b, normals), dim=1)  # (B, 3, 3, h, W): rows t, b, n
+    parts = []
+    chunks = [(r0, r1)] if rows is not None else pixel_rows(frame, SAMPLES, equal=get_compile())
     for start, stop in chunks:
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
-                frame.depth[:, :, start:stop], basis[..., start:stop, :], r, kernel)
-        rows.append(fused(_tap_features, *args, None) if get_compile() else _tap_features(*args, (start, stop)))
-    taps = join_rows(rows, chunks)  # (B, 3S, H, W)
-    to_eye = -frame.points / frame.points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, H, W)
-    facing = (frame.normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, H, W)
-    return torch.cat((taps, frame.normals, facing, prior_visibility(frame, radius)), dim=1)
+                frame.depth[:, :, start:stop], basis[..., start - r0:stop - r0, :], r, kernel)
+        fuse = get_compile() and rows is None  # a band's own height would compile once more
+        parts.append(fused(_tap_features, *args, None) if fuse else _tap_features(*args, (start, stop)))
+    taps = parts[0] if rows is not None else join_rows(parts, chunks)  # (B, 3S, h, W)
+    to_eye = -points / points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, h, W)
+    facing = (normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, h, W)
+    if prior is None:
+        prior = prior_visibility(frame, radius)
+    return torch.cat((taps, normals, facing, prior[:, :, r0:r1]), dim=1)
 
 
 def prior_visibility(frame: Frame, radius: Tensor) -> Tensor:
@@ -394,4 +412,17 @@ def learned_visibility(frame: Frame, radius: Tensor, settings: LearnedSettings, 
         ((1, 1, 24, 32), True)
     """
     net = load_net(frame.depth.dtype, str(frame.depth.device))
-    return torch.clamp(net(learned_features(frame, radius)), 0.0, 1.0)
+    b, _, h, w = frame.shape
+    if net.wide is not None or get_compile() or h <= 2 * _HALO:
+        return torch.clamp(net(learned_features(frame, radius)), 0.0, 1.0)
+    # In bands of rows, each with the _HALO rows its two 3 x 3 layers read on either side:
+    # the same result to float rounding (the band's own padding reaches only the halo it drops), with every
+    # temporary a band's size, reused from band to band instead of a whole image's each.
+    prior = prior_visibility(frame, radius)  # (B, 1, H, W): the blur reads the whole image
+    per_row = b * w * frame.depth.element_size() * (_NET_FLOATS + min(CHUNK, SAMPLES) * VALUES_PER_TAP)
+    out = []
+    for start, stop in row_chunks(h, per_row, min(get_memory_budget(), _BAND_BYTES)):
+        lo, hi = max(0, start - _HALO), min(h, stop + _HALO)
+        band = net(learned_features(frame, radius, prior, rows=(lo, hi)))  # (B, 1, hi - lo, W)
+        out.append(band[:, :, start - lo:stop - lo])
+    return torch.clamp(out[0] if len(out) == 1 else torch.cat(out, dim=2), 0.0, 1.0)
