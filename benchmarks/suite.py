@@ -27,6 +27,7 @@ disk), averaged over the scenes; times are on one scene view.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -36,7 +37,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -642,8 +643,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     for method in cfg.method_names:
         x = depth.clone().requires_grad_(True)
 
-        def forward():
-            with torch.no_grad():
+        def forward():  # the tensor code the backward differentiates (gtao's soft native kernel has no backward)
+            with torch.no_grad(), native.using(False):
                 ssao(depth, K, method=method, radius=radius, soft=True)
 
         def step():
@@ -662,7 +663,10 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     table.bars.append(("bitmask's forward + backward peak under 1 GiB",
                        None if "bitmask" not in peaks else peaks["bitmask"] < 1024))
     table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; medians of {repeats} runs, the "
-                       "forward and the forward + backward run in turn. "
+                       "forward and the forward + backward run in turn. The soft forward is the tensor code "
+                       "without a gradient (`ssao_torch.native.using(False)`), the computation the backward "
+                       "differentiates: `gtao`'s soft forward without a gradient (and `learned`'s prior) runs a "
+                       "native kernel by default, which computes no gradient (row 9 times it). "
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
                        "default memory budget (256 MiB): the slice methods checkpoint bands of rows when the "
@@ -748,6 +752,23 @@ def row_scaling(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
 FUSED_METHODS = ("crytek", "gtao")
 #: the methods whose hard forward without a gradient has a native kernel (row 9's native rows)
 NATIVE_METHODS = ("gtao", "bitmask", "hbao")
+#: the methods whose native kernel also computes the soft forward without a gradient
+SOFT_NATIVE_METHODS = ("gtao",)
+
+
+@contextlib.contextmanager
+def _soft_native(enabled: bool) -> Iterator[None]:
+    """Within: ``gtao``'s native kernel takes a soft forward only if ``enabled`` (so that row
+    9's fused soft forward is torch.compile's graph, as its backward is)."""
+    from ssao_torch.methods import gtao
+
+    real = gtao.applies  # the name gtao_visibility calls
+    if not enabled:
+        gtao.applies = lambda frame, radius, settings, ops: not ops.soft and real(frame, radius, settings, ops)
+    try:
+        yield
+    finally:
+        gtao.applies = real
 
 
 def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Table:
@@ -763,6 +784,7 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
     runs = [(m, mode) for m in FUSED_METHODS if m in cfg.method_names
             for mode in ("hard forward", "soft forward", "soft forward + backward")]
     runs += [(m, "hard forward, native") for m in NATIVE_METHODS if m in cfg.method_names and m not in FUSED_METHODS]
+    runs += [(m, "soft forward, native") for m in SOFT_NATIVE_METHODS if m in cfg.method_names]
     fused_s: dict[str, dict[str, float]] = {}
     for method, mode in runs:
         soft, backward = mode.startswith("soft"), mode.endswith("backward")
@@ -771,8 +793,10 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
         def call(compile: bool) -> torch.Tensor:
             x = depth.clone().requires_grad_(backward)
             # eager: the tensor code, native kernels off; fused: compile=True (a hard
-            # forward of a method with a native kernel runs that kernel)
-            with torch.set_grad_enabled(backward), native.using(compile):
+            # forward of a method with a native kernel runs that kernel; a soft forward is
+            # torch.compile's unless its mode is the native row)
+            native_soft = mode == "soft forward, native" or not (soft and compile)
+            with torch.set_grad_enabled(backward), native.using(compile), _soft_native(native_soft):
                 vis = ssao(x, K, method=method, radius=radius, soft=soft, compile=compile)
                 if backward:
                     vis.sum().backward()
@@ -802,7 +826,10 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
         "tensor code (the native kernels off, `ssao_torch.native.using(False)`). The hard forward without a "
         f"gradient of {', '.join(NATIVE_METHODS)} is their native C kernel, not a `torch.compile` graph: what "
         "`ssao` runs for them by default, with or without `compile=True` ('hard forward, native' rows; 'first "
-        "fused call s' includes the kernel's C build unless an earlier run cached it).",
+        "fused call s' includes the kernel's C build unless an earlier run cached it). So is the soft forward "
+        f"without a gradient of {', '.join(SOFT_NATIVE_METHODS)} ('soft forward, native' rows); its 'soft "
+        "forward' row is the torch.compile graph (the kernel switched off for it), the forward whose backward "
+        "the next row times.",
         "max diff: the largest |fused - eager| of the visibility (float rounding: the fused loops reorder sums; "
         "in hard mode a tap within rounding of a threshold may flip). tests/test_compile.py and "
         "tests/test_compile_points.py check values and depth gradients on small images.",

@@ -20,6 +20,7 @@ from .camera import (
     valid_mask,
     view_directions,
 )
+from . import native, normals_native
 from .sampling import fast_row_chunks
 
 __all__ = ["Frame", "build_frame"]
@@ -67,7 +68,8 @@ def _normals_in_bands(points: Tensor, valid: Tensor, orthographic: bool) -> Tens
 
     Each band is computed with two rows of its neighbours on either side (the choice of a
     one-sided difference reads two rows each way), so the result is the whole image's, with
-    the temporaries of one band at a time.
+    the temporaries of one band at a time. Without a gradient the native kernel computes
+    them where it applies (:mod:`ssao_torch.normals_native`: the same normals, to float rounding).
 
     Args:
         points: ``(B, 3, H, W)``; valid: ``(B, 1, H, W)`` bool.
@@ -77,6 +79,10 @@ def _normals_in_bands(points: Tensor, valid: Tensor, orthographic: bool) -> Tens
     """
     b, _, h, w = points.shape
     far = points.detach().abs().amax() * 1e3 + 1.0
+    if native.wanted() and normals_native.applies(points, valid):
+        n = normals_native.native_normals(points, valid, orthographic, far)
+        if n is not None:
+            return n
     bands = fast_row_chunks(h, b * w * _NORMAL_FLOATS * points.element_size())
     parts = []
     for start, stop in bands:
