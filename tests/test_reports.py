@@ -202,9 +202,9 @@ def _time_ratio(method: str, ms: dict[str, float]) -> tuple[float, str]:
 
 
 KNOWN_MISS_LEARNED_TIME = pytest.mark.xfail(strict=True, reason=(
-    "gtao's default hard forward runs its native C kernel; learned's prior (gtao's soft mode) and "
-    "its network are tensor code, so learned takes about 4.8x gtao's default (docs/LEARNED.md, 'Time'; "
-    "1.6x against gtao's tensor code before)"))
+    "learned's prior alone is gtao's default in soft mode (its native kernel takes about twice gtao's "
+    "hard one), then come its features and a network of about 9 GFLOP per megapixel: learned takes "
+    "about 4.7x gtao's default (docs/LEARNED.md, 'Time')"))
 
 
 @KNOWN_MISS_LEARNED_TIME
