@@ -534,12 +534,13 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
                        "arithmetic overhead around the reads (methods that read more channels per tap pay more than "
                        "the floor: the slice methods read depth and mask, 2 channels, and with nearest_texel a "
                        "second, nearest read). Every time includes the whole `ssao` call (the frame, the noise, "
-                       "the denoise blur), not only the taps. Default: `ssao` without a flag, which for "
+                       "the denoise blur), not only the taps; the normals reconstructed from depth are a native "
+                       "kernel without a gradient. Default: `ssao` without a flag, which for "
                        f"{', '.join(NATIVE_METHODS)} (hard, no gradient) runs their native C kernels, for the others "
                        "their eager tensor code; row 9 times those native kernels against their tensor code.")
     table.notes.append("Fixed: the parts of the call that are not the method's taps, `ssao_torch.api.prepare` (the "
                        "checks, the background fill, the points and the normals reconstructed from depth, for the "
-                       "methods that read normals) and `ssao_torch.api.finish` (the denoise blur, the clamp, the "
+                       "methods that read normals: a native kernel) and `ssao_torch.api.finish` (the denoise blur, the clamp, the "
                        "background rule), timed alone: a method whose 'fixed x floor' is near or above 5 cannot "
                        "meet the bar whatever its taps cost.")
     if cfg.compiled:
@@ -751,7 +752,7 @@ def row_scaling(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
 #: the methods of row 9 (each compiles three graphs, for minutes on a CPU; see the row's notes)
 FUSED_METHODS = ("crytek", "gtao")
 #: the methods whose hard forward without a gradient has a native kernel (row 9's native rows)
-NATIVE_METHODS = ("gtao", "bitmask", "hbao")
+NATIVE_METHODS = ("gtao", "bitmask", "hbao", "hemisphere", "crytek")
 #: the methods whose native kernel also computes the soft forward without a gradient
 SOFT_NATIVE_METHODS = ("gtao",)
 

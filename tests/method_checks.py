@@ -15,6 +15,20 @@ from ssao_torch.methods.point_taps import VALUES_PER_TAP
 from ssao_torch.sampling import memory_budget
 
 
+#: each method kernel's switch, ``module.name``: whether its native kernel computes a call
+NATIVE_SWITCHES = ("ssao_torch.methods.gtao.applies", "ssao_torch.methods.bitmask.applies",
+                   "ssao_torch.methods.hbao.applies", "ssao_torch.methods.hemisphere.applies",
+                   "ssao_torch.methods.crytek.applies",
+                   "ssao_torch.methods.learned_native.applies")
+
+
+def native_kernels_off(monkeypatch) -> None:
+    """Every method's native kernel off (a test of the tensor code, fused or eager), whatever
+    the call; the normals' kernel, outside the methods, stays."""
+    for switch in NATIVE_SWITCHES:
+        monkeypatch.setattr(switch, lambda *args: False)
+
+
 def bilinear_pixels(img: list[list[float]], x: float, y: float) -> float:
     """Bilinear read at pixel coordinates (centres at integers), clamp-to-edge."""
     h, w = len(img), len(img[0])

@@ -17,6 +17,7 @@ import warnings
 import pytest
 import torch
 
+from method_checks import native_kernels_off
 from ssao_torch import SSAO, ssao
 from ssao_torch.api import gtao_bent_normals
 from ssao_torch import sampling
@@ -42,9 +43,7 @@ K = intrinsics_from_fov(60.0, H, W)
 @pytest.fixture(autouse=True)
 def tensor_code_only(monkeypatch):
     """The native kernels off: every call here runs the tensor code (fused or eager)."""
-    monkeypatch.setattr("ssao_torch.methods.gtao.applies", lambda *args: False)
-    monkeypatch.setattr("ssao_torch.methods.bitmask.applies", lambda *args: False)
-    monkeypatch.setattr("ssao_torch.methods.hbao.applies", lambda *args: False)
+    native_kernels_off(monkeypatch)
 
 
 class TestArgument:

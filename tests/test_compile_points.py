@@ -23,6 +23,7 @@ import warnings
 import pytest
 import torch
 
+from method_checks import native_kernels_off
 from ssao_torch import ssao, sampling
 from ssao_torch.camera import intrinsics_from_fov
 
@@ -37,6 +38,12 @@ def _depth(h: int = H, w: int = W) -> tuple[torch.Tensor, torch.Tensor]:
     u = torch.linspace(0.0, 1.0, w).view(1, w)
     depth = 3.0 + 2.0 * v + 0.2 * torch.sin(20.0 * u) * torch.cos(13.0 * v) + 0.5 * (u > 0.6)
     return depth.view(1, 1, h, w).float(), intrinsics_from_fov(60.0, h, w)
+
+
+@pytest.fixture(autouse=True)
+def tensor_code_only(monkeypatch):
+    """The native kernels off: every call here runs the tensor code (fused or eager)."""
+    native_kernels_off(monkeypatch)
 
 
 @pytest.fixture

@@ -18,7 +18,8 @@ import pytest
 import torch
 
 from ssao_torch import native, ssao
-from ssao_torch.methods import bitmask, bitmask_native, gtao, gtao_native, hbao, hbao_native
+from ssao_torch.methods import (bitmask, bitmask_native, crytek, crytek_native, gtao, gtao_native, hbao,
+                                hbao_native, hemisphere, hemisphere_native)
 from ssao_torch.truth.scenes import load_scene, scene_views
 
 H, W = 48, 64
@@ -32,7 +33,10 @@ def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
 
 
 #: method -> (its module, its native module)
-MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native), "hbao": (hbao, hbao_native)}
+MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native), "hbao": (hbao, hbao_native),
+           "hemisphere": (hemisphere, hemisphere_native), "crytek": (crytek, crytek_native)}
+#: the slice methods among them
+SLICES = ("gtao", "bitmask", "hbao")
 
 
 def _spy(monkeypatch, method: str = "gtao") -> list:
@@ -89,6 +93,14 @@ SETTINGS = [("gtao", s) for s in (
     {"weighting": "uniform"},
     {"bias": 0.2, "falloff": 0.5, "strength": 1.5, "power": 2.0, "search": 1.3},
     {"directions": 3, "steps": 5, "seed": 5, "denoise": 0},
+)] + [("hemisphere", s) for s in (
+    {},
+    {"samples": 32, "kernel": "cosine", "lengths": "centre", "seed": 4},
+    {"bias": 0.1, "strength": 1.3, "power": 2.0, "denoise": 0},
+)] + [("crytek", s) for s in (
+    {},
+    {"samples": 32, "seed": 3, "bias": 0.05},
+    {"strength": 0.7, "denoise": 0},
 )]
 
 
@@ -132,8 +144,9 @@ def test_rows_split_over_threads_change_nothing(method):
 #: calls a kernel does not take: (method, case, settings)
 NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
     ("gradient", {}), ("soft_gradient", {"soft": True}),
-    ("tensor_setting", {"strength" if m == "hbao" else "intensity": torch.tensor(1.0)}),
-    ("float64", {}), ("orthographic", {}), ("mip", {"mip": True}))] + [
+    ("tensor_setting", {"intensity" if m in ("gtao", "bitmask") else "strength": torch.tensor(1.0)}),
+    ("float64", {}), ("orthographic", {}))] + [(m, "mip", {"mip": True}) for m in SLICES] + [
+    ("hemisphere", "soft", {"soft": True}), ("crytek", "soft", {"soft": True}),
     ("gtao", "solid_behind", {"solid_behind": True}),
     ("gtao", "soft_nearest_texel", {"soft": True, "nearest_texel": True}),
     ("gtao", "straight_through", {"soft": True, "straight_through": True}),
@@ -150,7 +163,8 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
     calls = _spy(monkeypatch, method)
     ran = []
     module = MODULES[method][0]
-    for name in ("over_bands", "row_chunks"):  # the slice forms' bands, hbao's per-sample rows
+    for name in ("over_bands", "row_chunks", "_occlusion", "_access"):  # the slice forms' bands, hbao's
+        # per-sample rows, hemisphere's and crytek's samples
         if hasattr(module, name):
             tensor_code = getattr(module, name)
             monkeypatch.setattr(module, name, lambda *args, code=tensor_code, **kw: ran.append(True) or code(*args, **kw))
@@ -323,3 +337,38 @@ def test_learned_prior_runs_the_soft_kernel(monkeypatch):
     depth = depth.clone().requires_grad_(True)
     ssao(depth, K, method="learned", radius=radius).sum().backward()
     assert len(calls) == 1 and depth.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("name", ["contact", "thin", "depth_range"])
+def test_learned_features_equal_the_tensor_code(name):
+    """``learned``'s per-sample features (``learned_kernel.c``) against its tensor code: float
+    rounding, which the ``tanh(4 a)`` of a read on a silhouette (the bilinear depth jumps
+    there) magnifies for a few pixels; its gate and prior features are the tensor code's."""
+    from ssao_torch.api import prepare
+    from ssao_torch.methods import learned, learned_native
+
+    depth, K, radius = _view(name)
+    call = prepare(depth, K, method="learned", radius=radius)
+    prior = learned.prior_visibility(call.frame, call.radius)
+    assert learned_native.applies(call.frame, call.radius)
+    with native.using(False):
+        want = learned.learned_features(call.frame, call.radius, prior)
+    for rows in (None, (5, 17)):  # every row, and a band
+        got = learned.learned_features(call.frame, call.radius, prior, rows=rows)
+        diff = (got - (want if rows is None else want[:, :, rows[0]:rows[1]])).abs()
+        assert (diff > 1e-4).float().mean() <= 0.002 and diff.max() < 0.01, diff.max()
+
+
+def test_learned_features_kernel_does_not_apply(monkeypatch):
+    from ssao_torch.api import prepare
+    from ssao_torch.methods import learned_native
+
+    monkeypatch.setattr(learned_native, "native_taps", lambda *args: pytest.fail("the kernel ran"))
+    depth, K, radius = _view("contact")
+    with torch.enable_grad():
+        ssao(depth.clone().requires_grad_(True), K, method="learned", radius=radius).sum().backward()
+    ssao(depth.double(), K.double(), method="learned", radius=radius)
+    ortho = torch.tensor([[40.0, 0.0, W / 2], [0.0, 40.0, H / 2], [0.0, 0.0, 1.0]])
+    ssao(depth, ortho, method="learned", radius=radius, orthographic=True)
+    assert not learned_native.applies(prepare(depth.double(), K.double(), method="learned", radius=radius).frame,
+                                      torch.tensor([radius], dtype=torch.float64))

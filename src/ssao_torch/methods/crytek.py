@@ -68,7 +68,9 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
+from .. import native
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .crytek_native import applies, native_visibility
 from .point_taps import KERNEL_SEED, depth_at, pixel_rows, sample_chunks
 
 __all__ = ["CrytekSettings", "crytek_visibility", "sphere_kernel"]
@@ -193,6 +195,10 @@ def crytek_visibility(frame: Frame, radius: Tensor, settings: CrytekSettings, op
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
 
+    A call without a gradient in hard mode runs the fused native kernel
+    (:mod:`~ssao_torch.methods.crytek_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
+
     Example:
         >>> from ssao_torch import ssao
         >>> from ssao_torch.camera import intrinsics_from_fov
@@ -204,6 +210,10 @@ def crytek_visibility(frame: Frame, radius: Tensor, settings: CrytekSettings, op
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     kernel = sphere_kernel(settings.samples, dtype=dtype, device=device)  # (S, 3)
     mirror = reflection_vectors(frame, settings.seed)  # (1, 3, H, W)
+    if native.wanted() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, radius, settings, kernel, mirror)
+        if vis is not None:
+            return vis
     parts = []
     chunks = pixel_rows(frame, settings.samples, equal=get_compile())
     for start, stop in chunks:

@@ -63,6 +63,8 @@ from ..ops import Ops
 from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .. import native
+from .hemisphere_native import applies, native_visibility
 from .point_taps import KERNEL_SEED, depth_at, pixel_rows, sample_chunks
 
 __all__ = ["HemisphereSettings", "hemisphere_visibility", "hemisphere_kernel", "KERNELS", "LENGTHS"]
@@ -206,6 +208,10 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
 
+    A call without a gradient in hard mode runs the fused native kernel
+    (:mod:`~ssao_torch.methods.hemisphere_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
+
     Example:
         >>> from ssao_torch import SSAO
         >>> from ssao_torch.camera import intrinsics_from_fov
@@ -222,6 +228,10 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     kernel = hemisphere_kernel(settings.samples, settings.kernel, settings.lengths, dtype=dtype,
                                device=device)  # (S, 3)
+    if native.wanted() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, radius, settings, kernel)
+        if vis is not None:
+            return vis
     angle = 2.0 * math.pi * pixel_noise(h, w, seed=settings.seed, dtype=dtype, device=device)  # (1, H, W)
     t, b = tangent_frames(frame.normals, angle)  # (B, 3, H, W) each
     basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n

@@ -26,6 +26,8 @@ The pipeline, read top to bottom:
    trained at a smaller resolution than it is scored at, and such an input would be
    extrapolated). Background pixels are filled far behind the scene by the frame
    (:func:`ssao_torch.camera.fill_background`), so their reads are finite and open.
+   Without a gradient these per-sample features come from a native kernel
+   (:mod:`~ssao_torch.methods.learned_native`), the same to float rounding.
    The last feature is a hand-made prior (:func:`prior_visibility`): ``gtao`` (Jimenez,
    Wu, Pesce, Jarabo, 2016) at quality :data:`PRIOR`, in its soft mode and blurred as
    ``gtao`` blurs by default. Its horizon search marches pixels along screen lines, so it
@@ -74,9 +76,11 @@ from ..camera import orthonormal_basis
 from ..denoise import depth_aware_blur
 from ..frame import Frame
 from ..ops import Ops
+from .. import native
 from ..sampling import fused, get_compile, get_memory_budget, join_rows, row_chunks
 from ..settings import setting
 from .common import DENOISE_RANGE, CommonSettings
+from . import learned_native
 from .gtao import GTAOSettings, gtao_visibility
 from .point_taps import CHUNK, VALUES_PER_TAP, depth_at, pixel_rows, sample_chunks
 
@@ -215,12 +219,16 @@ def learned_features(frame: Frame, radius: Tensor, prior: Tensor | None = None,
     basis = torch.stack((t, b, normals), dim=1)  # (B, 3, 3, h, W): rows t, b, n
     parts = []
     chunks = [(r0, r1)] if rows is not None else pixel_rows(frame, SAMPLES, equal=get_compile())
+    if native.wanted() and learned_native.applies(frame, radius):
+        taps = learned_native.native_taps(frame, radius, kernel, (r0, r1))  # (B, 3S, h, W), or None
+        chunks = [] if taps is not None else chunks
+        parts = [taps] if taps is not None else parts
     for start, stop in chunks:
         args = (frame.depth, frame.K, frame.orthographic, frame.points[:, :, start:stop].unsqueeze(1),
                 frame.depth[:, :, start:stop], basis[..., start - r0:stop - r0, :], r, kernel)
         fuse = get_compile() and rows is None  # a band's own height would compile once more
         parts.append(fused(_tap_features, *args, None) if fuse else _tap_features(*args, (start, stop)))
-    taps = parts[0] if rows is not None else join_rows(parts, chunks)  # (B, 3S, h, W)
+    taps = parts[0] if rows is not None or not chunks else join_rows(parts, chunks)  # (B, 3S, h, W)
     to_eye = -points / points.norm(dim=1, keepdim=True).clamp_min(1e-30)  # (B, 3, h, W)
     facing = (normals * to_eye).sum(dim=1, keepdim=True)  # (B, 1, h, W)
     if prior is None:

@@ -1,0 +1,69 @@
+"""``"crytek"``'s fused native kernel: every sample of every pixel in one pass of C
+(``crytek_kernel.c`` on ``point_kernel.h``, built by :mod:`ssao_torch.native`), for the calls
+that need no gradient.
+
+It computes what :mod:`ssao_torch.methods.crytek` computes before the blur, operation for
+operation in float32: the same values up to float rounding
+(tests/methods/test_native_kernels.py). It runs where :func:`applies` (hard mode, no autograd
+recording, float32 on the CPU, a perspective camera, ``bias`` and ``strength`` plain numbers,
+a view under 2^31 pixels), by default and under ``compile=True``
+(:func:`ssao_torch.native.wanted`); elsewhere, or where no C compiler is found, the method
+runs its tensor code.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .. import native
+from ..frame import Frame
+from .point_native import point_applies, point_cameras
+
+__all__ = ["applies", "native_visibility"]
+
+_SOURCE = Path(__file__).with_name("crytek_kernel.c")
+_P, _I = ctypes.c_void_p, ctypes.c_int
+_ARGTYPES = [_P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _P, _I, _I, _P]
+
+applies = point_applies
+
+
+def _declare(library: ctypes.CDLL) -> None:
+    library.crytek_rows.argtypes, library.crytek_rows.restype = _ARGTYPES, ctypes.c_int
+
+
+def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, mirror: Tensor) -> Tensor | None:
+    """``(B, 1, H, W)`` visibility before the blur, or None where the kernel cannot be built
+    (the caller then runs the tensor code).
+
+    Args:
+        frame: the validated views (float32, CPU, perspective); radius: ``(B,)`` scene units;
+            settings: :class:`~ssao_torch.methods.crytek.CrytekSettings` for which
+            :func:`applies` holds; kernel: ``(S, 3)`` its samples; mirror: ``(1, 3, H, W)``
+            the reflection vectors.
+    """
+    library = native.load(_SOURCE, _declare)
+    if library is None:
+        return None
+    b, _, h, w = frame.shape
+    depth, points = frame.depth.contiguous(), frame.points.contiguous()
+    mirror = mirror[0].to(torch.float32).contiguous()  # (3, H, W)
+    cameras = point_cameras(frame)  # (B, 5)
+    samples = kernel.to(torch.float32).contiguous()
+    params = torch.tensor([float(settings.bias), float(settings.strength)], dtype=torch.float32)
+    radii = radius.to(torch.float32).reshape(b).tolist()
+    out = torch.empty((b, 1, h, w), dtype=torch.float32)
+
+    def rows(n: int, start: int, stop: int) -> None:
+        status = library.crytek_rows(native.pointer(depth[n, 0]), native.pointer(points[n]), native.pointer(mirror),
+                                     h, w, native.pointer(cameras[n]), radii[n], native.pointer(samples),
+                                     samples.shape[0], native.pointer(params), start, stop, native.pointer(out[n, 0]))
+        if status != 0:
+            raise MemoryError(f"crytek_kernel.c could not allocate a row of {w} pixels")
+
+    native.parallel_rows(h, rows, views=b)
+    return out
