@@ -19,7 +19,7 @@ import torch
 
 from ssao_torch import native, ssao
 from ssao_torch.methods import (bitmask, bitmask_native, crytek, crytek_native, gtao, gtao_native, hbao,
-                                hbao_native, hemisphere, hemisphere_native)
+                                hbao_native, hemisphere, hemisphere_native, sao, sao_native)
 from ssao_torch.truth.scenes import load_scene, scene_views
 
 H, W = 48, 64
@@ -34,7 +34,7 @@ def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
 
 #: method -> (its module, its native module)
 MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native), "hbao": (hbao, hbao_native),
-           "hemisphere": (hemisphere, hemisphere_native), "crytek": (crytek, crytek_native)}
+           "hemisphere": (hemisphere, hemisphere_native), "crytek": (crytek, crytek_native), "sao": (sao, sao_native)}
 #: the slice methods among them
 SLICES = ("gtao", "bitmask", "hbao")
 
@@ -101,6 +101,10 @@ SETTINGS = [("gtao", s) for s in (
     {},
     {"samples": 32, "seed": 3, "bias": 0.05},
     {"strength": 0.7, "denoise": 0},
+)] + [("sao", s) for s in (
+    {},
+    {"samples": 24, "turns": 5, "bias": 0.01, "epsilon": 0.05, "seed": 4},
+    {"intensity": 1.1, "power": 2.0, "denoise": 0},
 )]
 
 
@@ -144,8 +148,9 @@ def test_rows_split_over_threads_change_nothing(method):
 #: calls a kernel does not take: (method, case, settings)
 NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
     ("gradient", {}), ("soft_gradient", {"soft": True}),
-    ("tensor_setting", {"intensity" if m in ("gtao", "bitmask") else "strength": torch.tensor(1.0)}),
-    ("float64", {}), ("orthographic", {}))] + [(m, "mip", {"mip": True}) for m in SLICES] + [
+    ("tensor_setting", {"intensity" if m in ("gtao", "bitmask", "sao") else "strength": torch.tensor(1.0)}),
+    ("float64", {}), ("orthographic", {}))] + [(m, "mip", {"mip": True}) for m in (*SLICES, "sao")] + [
+    ("sao", "soft", {"soft": True}),
     ("hemisphere", "soft", {"soft": True}), ("crytek", "soft", {"soft": True}),
     ("gtao", "solid_behind", {"solid_behind": True}),
     ("gtao", "soft_nearest_texel", {"soft": True, "nearest_texel": True}),
@@ -163,8 +168,8 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
     calls = _spy(monkeypatch, method)
     ran = []
     module = MODULES[method][0]
-    for name in ("over_bands", "row_chunks", "_occlusion", "_access"):  # the slice forms' bands, hbao's
-        # per-sample rows, hemisphere's and crytek's samples
+    for name in ("over_bands", "row_chunks", "_occlusion", "_access", "_tap_sum", "_fused_tap_sum",
+                 "_fused_tap_sum_reads"):  # the slice forms' bands, hbao's per-sample rows, the point methods' samples
         if hasattr(module, name):
             tensor_code = getattr(module, name)
             monkeypatch.setattr(module, name, lambda *args, code=tensor_code, **kw: ran.append(True) or code(*args, **kw))
@@ -180,6 +185,8 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
         with pytest.MonkeyPatch.context() as eager:  # the tensor code eager: no minutes of compiling
             eager.setattr("ssao_torch.sampling.fused", lambda fn, *args: fn(*args))
             eager.setattr("ssao_torch.methods.bands.fused", lambda fn, *args: fn(*args))
+            if hasattr(module, "fused"):  # a point method's own name for it
+                eager.setattr(module, "fused", lambda fn, *args: fn(*args))
             ssao(depth, K, method=method, radius=radius, compile=True, **kwargs)
     assert not calls and ran
 

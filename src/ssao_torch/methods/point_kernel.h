@@ -1,5 +1,5 @@
 /* What the point-tap methods' native kernels share ("learned": learned_kernel.c,
- * "hemisphere": hemisphere_kernel.c): a normal's tangent frame (camera.py's
+ * "hemisphere": hemisphere_kernel.c, "crytek": crytek_kernel.c, "sao": sao_kernel.c): a normal's tangent frame (camera.py's
  * orthonormal_basis, Duff et al. 2017) and the projection of a view-space point with K and
  * the bilinear, clamp-to-edge read of the depth buffer there (point_taps.py's depth_at), in
  * the tensor code's order of float32 operations. The helpers of slice_kernel.h (min_f,

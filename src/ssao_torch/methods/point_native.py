@@ -1,6 +1,6 @@
 """What the point-tap native kernels share on the Python side (``hemisphere_kernel.c``,
-``crytek_kernel.c`` and ``learned_kernel.c`` on ``point_kernel.h``): when a method's kernel
-applies, and their camera argument."""
+``crytek_kernel.c``, ``sao_kernel.c`` and ``learned_kernel.c`` on ``point_kernel.h``): when a
+method's kernel applies, and their camera argument."""
 
 from __future__ import annotations
 

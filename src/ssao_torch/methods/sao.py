@@ -69,7 +69,9 @@ from ..noise import pixel_noise
 from ..ops import Ops
 from ..sampling import fused, get_compile, sample_offsets
 from ..settings import setting
+from .. import native
 from .common import DENOISE_RANGE, SEED_RANGE, CommonSettings
+from .sao_native import applies, native_visibility
 from .screen_taps import on_screen
 from .point_taps import read_interleaved, read_pixels
 from .shaping import safe_power
@@ -306,6 +308,10 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
 
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
+
+    A call without a gradient in hard mode and without ``mip`` runs the fused native kernel
+    (:mod:`~ssao_torch.methods.sao_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
     b, _, h, w = frame.shape
     dtype, device = frame.depth.dtype, frame.depth.device
@@ -318,6 +324,10 @@ def sao_visibility(frame: Frame, radius: Tensor, settings: SAOSettings, ops: Ops
     n = frame.normals
     bias = settings.bias * frame.depth  # (B, 1, H, W): beta z, scene units
     eps = settings.epsilon * r2
+    if native.wanted() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, radius, settings, radius_px, rotation)
+        if vis is not None:
+            return vis
     source = point_pyramid(c, settings.mip_levels).flatten(1, 2) if settings.mip else None  # (B, 3 (L+1), H, W)
     if get_compile() and source is None and not torch.is_grad_enabled():
         texels = c.permute(0, 2, 3, 1).contiguous()  # (B, H, W, 3): no copy if stored interleaved
