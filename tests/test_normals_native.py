@@ -92,7 +92,7 @@ def test_missing_compiler_runs_the_tensor_code(monkeypatch, tmp_path):
 def test_bands_on_threads_change_nothing(monkeypatch):
     depth, K = _view("thin", 40, 52)
     serial = build_frame(depth, K).normals
-    monkeypatch.setattr(normals_native, "SERIAL_PIXELS", 0)  # bands of rows on threads at any size
+    monkeypatch.setattr(native, "PARALLEL_WORK", 0)  # bands of rows on threads at any size
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(3)

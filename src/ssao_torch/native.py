@@ -41,7 +41,8 @@ import torch
 
 from .sampling import get_compile
 
-__all__ = ["cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows", "pointer", "set_native",
+__all__ = ["PARALLEL_WORK", "cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows", "pointer",
+           "set_native",
            "using", "wanted"]
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
@@ -222,13 +223,21 @@ def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
     return ctypes.c_void_p(tensor.data_ptr())
 
 
+#: work (taps times pixels, all views) below which :func:`parallel_rows` runs in the calling
+#: thread: a few milliseconds of a kernel, about what handing bands to threads costs
+PARALLEL_WORK = 2 ** 21
+
+
 def parallel_rows(height: int, run: Callable[[int, int, int], None], views: int = 1,
-                  threads: int | None = None) -> None:
+                  threads: int | None = None, work: int | None = None) -> None:
     """``run(view, start, stop)`` over bands of ``height`` rows that cover each of ``views``
     views, on ``threads`` threads (default ``torch.get_num_threads()``), one pool for all the
     views: about four bands per thread in all, so that a thread finishing early takes
-    another."""
+    another. ``work``: the call's taps times pixels (all views); below :data:`PARALLEL_WORK`
+    the bands run in the calling thread (None: on threads whatever the work)."""
     threads = max(1, torch.get_num_threads() if threads is None else threads)
+    if work is not None and work < PARALLEL_WORK:
+        threads = 1
     if threads == 1 or height * views < 2:
         for view in range(views):
             run(view, 0, height)

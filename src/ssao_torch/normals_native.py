@@ -27,8 +27,6 @@ _P, _I = ctypes.c_void_p, ctypes.c_int
 _ARGTYPES = [_P, _P, _I, _I, ctypes.c_float, _I, _I, _I, _P]
 #: the kernel indexes a view with 32-bit row offsets times the width: larger views run the tensor code
 MAX_PIXELS = 2 ** 31
-#: pixels (all views) below which the kernel runs in the calling thread only
-SERIAL_PIXELS = 2 ** 20
 
 
 def applies(points: Tensor, valid: Tensor) -> bool:
@@ -67,6 +65,5 @@ def native_normals(points: Tensor, valid: Tensor, orthographic: bool, far: Tenso
         library.normals_rows(native.pointer(points[n]), native.pointer(mask[n]), h, w, distance, int(orthographic),
                              start, stop, native.pointer(out[n]))
 
-    # A few nanoseconds a pixel: below a megapixel handing bands to threads costs more than it saves.
-    native.parallel_rows(h, rows, views=b, threads=1 if b * h * w < SERIAL_PIXELS else None)
+    native.parallel_rows(h, rows, views=b, work=b * h * w)  # a few nanoseconds a pixel, about a tap's
     return out

@@ -132,8 +132,9 @@ def test_batch_with_a_camera_and_a_radius_per_view(monkeypatch, method):
 
 
 @pytest.mark.parametrize("method", MODULES)
-def test_rows_split_over_threads_change_nothing(method):
+def test_rows_split_over_threads_change_nothing(monkeypatch, method):
     depth, K, radius = _view("stairs")
+    monkeypatch.setattr(native, "PARALLEL_WORK", 0)  # bands of rows on threads at any size
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
@@ -379,3 +380,21 @@ def test_learned_features_kernel_does_not_apply(monkeypatch):
     ssao(depth, ortho, method="learned", radius=radius, orthographic=True)
     assert not learned_native.applies(prepare(depth.double(), K.double(), method="learned", radius=radius).frame,
                                       torch.tensor([radius], dtype=torch.float64))
+
+
+def test_small_work_runs_in_the_calling_thread():
+    import threading
+
+    seen = []
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        native.parallel_rows(64, lambda view, a, b: seen.append(threading.get_ident()), views=2,
+                             work=native.PARALLEL_WORK - 1)
+        assert set(seen) == {threading.get_ident()} and len(seen) == 2  # one band per view, here
+        seen.clear()
+        native.parallel_rows(64, lambda view, a, b: seen.append(threading.get_ident()), views=2,
+                             work=native.PARALLEL_WORK)
+        assert threading.get_ident() not in seen and len(seen) == 8  # four bands per thread, on the pool
+    finally:
+        torch.set_num_threads(previous)

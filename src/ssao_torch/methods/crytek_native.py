@@ -65,5 +65,5 @@ def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, mi
         if status != 0:
             raise MemoryError(f"crytek_kernel.c could not allocate a row of {w} pixels")
 
-    native.parallel_rows(h, rows, views=b)
+    native.parallel_rows(h, rows, views=b, work=b * h * w * samples.shape[0])
     return out

@@ -69,5 +69,5 @@ def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor) ->
         if status != 0:
             raise MemoryError(f"hemisphere_kernel.c could not allocate a row of {w} pixels")
 
-    native.parallel_rows(h, rows, views=b)
+    native.parallel_rows(h, rows, views=b, work=b * h * w * samples.shape[0])
     return out

@@ -67,5 +67,5 @@ def native_taps(frame: Frame, radius: Tensor, kernel: Tensor, rows: tuple[int, i
                                   h, w, native.pointer(cameras[n]), radii[n], native.pointer(samples),
                                   samples.shape[0], start + r0, start + r1, start, stop - start, native.pointer(out[n]))
 
-    native.parallel_rows(stop - start, band, views=b)
+    native.parallel_rows(stop - start, band, views=b, work=b * (stop - start) * w * samples.shape[0])
     return out

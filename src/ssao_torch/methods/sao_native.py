@@ -71,5 +71,5 @@ def native_visibility(frame: Frame, radius: Tensor, settings, radius_px: Tensor,
         if status != 0:
             raise MemoryError(f"sao_kernel.c could not allocate a row of {w} pixels")
 
-    native.parallel_rows(h, rows, views=b)
+    native.parallel_rows(h, rows, views=b, work=b * h * w * settings.samples)
     return out

@@ -91,5 +91,5 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
         if status != 0:
             raise MemoryError(f"{source.name} could not allocate its arrays for a row of {w} pixels")
 
-    native.parallel_rows(h, rows, views=b)
+    native.parallel_rows(h, rows, views=b, work=b * h * w * sampling.slice_count * sampling.step_count * 2)
     return out
