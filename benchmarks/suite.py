@@ -752,7 +752,7 @@ def row_scaling(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
 #: the methods of row 9 (each compiles three graphs, for minutes on a CPU; see the row's notes)
 FUSED_METHODS = ("crytek", "gtao")
 #: the methods whose hard forward without a gradient has a native kernel (row 9's native rows)
-NATIVE_METHODS = ("gtao", "bitmask", "hbao", "hemisphere", "crytek", "sao")
+NATIVE_METHODS = ("gtao", "bitmask", "hbao", "hemisphere", "crytek", "sao", "auerbach")
 #: the methods whose native kernel also computes the soft forward without a gradient
 SOFT_NATIVE_METHODS = ("gtao",)
 

@@ -19,6 +19,7 @@ from ssao_torch.sampling import memory_budget
 NATIVE_SWITCHES = ("ssao_torch.methods.gtao.applies", "ssao_torch.methods.bitmask.applies",
                    "ssao_torch.methods.hbao.applies", "ssao_torch.methods.hemisphere.applies",
                    "ssao_torch.methods.crytek.applies", "ssao_torch.methods.sao.applies",
+                   "ssao_torch.methods.auerbach.applies",
                    "ssao_torch.methods.learned_native.applies")
 
 

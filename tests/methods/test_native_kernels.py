@@ -18,8 +18,8 @@ import pytest
 import torch
 
 from ssao_torch import native, ssao
-from ssao_torch.methods import (bitmask, bitmask_native, crytek, crytek_native, gtao, gtao_native, hbao,
-                                hbao_native, hemisphere, hemisphere_native, sao, sao_native)
+from ssao_torch.methods import (auerbach, auerbach_native, bitmask, bitmask_native, crytek, crytek_native, gtao,
+                                gtao_native, hbao, hbao_native, hemisphere, hemisphere_native, sao, sao_native)
 from ssao_torch.truth.scenes import load_scene, scene_views
 
 H, W = 48, 64
@@ -34,7 +34,8 @@ def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
 
 #: method -> (its module, its native module)
 MODULES = {"gtao": (gtao, gtao_native), "bitmask": (bitmask, bitmask_native), "hbao": (hbao, hbao_native),
-           "hemisphere": (hemisphere, hemisphere_native), "crytek": (crytek, crytek_native), "sao": (sao, sao_native)}
+           "hemisphere": (hemisphere, hemisphere_native), "crytek": (crytek, crytek_native), "sao": (sao, sao_native),
+           "auerbach": (auerbach, auerbach_native)}
 #: the slice methods among them
 SLICES = ("gtao", "bitmask", "hbao")
 
@@ -105,6 +106,10 @@ SETTINGS = [("gtao", s) for s in (
     {},
     {"samples": 24, "turns": 5, "bias": 0.01, "epsilon": 0.05, "seed": 4},
     {"intensity": 1.1, "power": 2.0, "denoise": 0},
+)] + [("auerbach", s) for s in (
+    {},
+    {"angles": "even", "strength": 1.4},
+    {"denoise": 0},
 )]
 
 
@@ -150,7 +155,9 @@ def test_rows_split_over_threads_change_nothing(monkeypatch, method):
 NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
     ("gradient", {}), ("soft_gradient", {"soft": True}),
     ("tensor_setting", {"intensity" if m in ("gtao", "bitmask", "sao") else "strength": torch.tensor(1.0)}),
-    ("float64", {}), ("orthographic", {}))] + [(m, "mip", {"mip": True}) for m in (*SLICES, "sao")] + [
+    ("float64", {}))] + [(m, "orthographic", {}) for m in MODULES if m != "auerbach"] + [
+    (m, "mip", {"mip": True}) for m in (*SLICES, "sao")] + [
+    ("auerbach", "soft", {"soft": True}), ("auerbach", "no_radius", {"radius": None}),
     ("sao", "soft", {"soft": True}),
     ("hemisphere", "soft", {"soft": True}), ("crytek", "soft", {"soft": True}),
     ("gtao", "solid_behind", {"solid_behind": True}),
@@ -170,7 +177,8 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
     ran = []
     module = MODULES[method][0]
     for name in ("over_bands", "row_chunks", "_occlusion", "_access", "_tap_sum", "_fused_tap_sum",
-                 "_fused_tap_sum_reads"):  # the slice forms' bands, hbao's per-sample rows, the point methods' samples
+                 "_fused_tap_sum_reads", "depth_ratio_occlusion"):  # the slice forms' bands, hbao's per-sample
+        # rows, the point methods' samples
         if hasattr(module, name):
             tensor_code = getattr(module, name)
             monkeypatch.setattr(module, name, lambda *args, code=tensor_code, **kw: ran.append(True) or code(*args, **kw))
@@ -188,7 +196,7 @@ def test_tensor_code_where_the_kernel_does_not_apply(monkeypatch, method, case, 
             eager.setattr("ssao_torch.methods.bands.fused", lambda fn, *args: fn(*args))
             if hasattr(module, "fused"):  # a point method's own name for it
                 eager.setattr(module, "fused", lambda fn, *args: fn(*args))
-            ssao(depth, K, method=method, radius=radius, compile=True, **kwargs)
+            ssao(depth, K, method=method, **{"radius": radius, **kwargs}, compile=True)
     assert not calls and ran
 
 
@@ -398,3 +406,13 @@ def test_small_work_runs_in_the_calling_thread():
         assert threading.get_ident() not in seen and len(seen) == 8  # four bands per thread, on the pool
     finally:
         torch.set_num_threads(previous)
+
+
+def test_auerbach_kernel_with_an_orthographic_camera(monkeypatch):
+    """auerbach reads no camera but its pixels per unit: the kernel takes orthographic views too."""
+    depth, _, radius = _view("stairs")
+    K = torch.tensor([[40.0, 0.0, W / 2], [0.0, 40.0, H / 2], [0.0, 0.0, 1.0]])
+    calls = _spy(monkeypatch, "auerbach")
+    got = ssao(depth, K, method="auerbach", radius=radius, orthographic=True)
+    assert len(calls) == 1
+    _agrees(got, _tensor_code(depth, K, method="auerbach", radius=radius, orthographic=True))

@@ -41,7 +41,9 @@ cases (a gradient, or ``scale``) run :func:`_fused_kernel` per row chunk through
 :func:`~ssao_torch.sampling.fused`, forward and backward: the taps are
 read from the whole buffer as the other point-tap methods read theirs
 (:func:`~ssao_torch.methods.point_taps.read_pixels`), one ``grid_sample`` whose backward
-AOTAutograd compiles with the rest; the phase kernel stays the no-gradient path.
+AOTAutograd compiles with the rest; the phase kernel stays the no-gradient path. As a method
+with a radius, a hard call without a gradient runs a native kernel instead
+(:mod:`~ssao_torch.methods.auerbach_native`), by default.
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ from ..phases import PhaseLayout, bilinear, whole_axes, windows
 from ..sampling import (compiled, equal_row_chunks, fast_row_chunks, fused, get_compile, join_rows, row_chunks,
                         sample_periodic, sample_planes)
 from ..settings import setting
+from .. import native
+from .auerbach_native import applies, native_visibility
 from .common import DENOISE_RANGE, CommonSettings
 from .point_taps import read_pixels
 
@@ -355,9 +359,17 @@ def auerbach_visibility(frame: Frame, radius: Tensor | None, settings: AuerbachS
 
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
+
+    A call with a radius, without a gradient, in hard mode runs the fused native kernel
+    (:mod:`~ssao_torch.methods.auerbach_native`) where it applies (by default and under
+    ``compile=True``; :func:`ssao_torch.native.set_native`).
     """
     scale = None
     if radius is not None:
         scale = radius.view(-1, 1, 1, 1) * frame.pixels_per_unit / _LARGEST_TAP_PIXELS
+    if native.wanted() and applies(frame, radius, settings, ops):
+        vis = native_visibility(frame, settings, scale, _unit(settings.angles, frame.depth.dtype, frame.depth.device))
+        if vis is not None:
+            return vis
     occ = depth_ratio_occlusion(frame.depth, ops, angles=settings.angles, scale=scale)
     return (1.0 - settings.strength * occ / 16.0).clamp(0.0, 1.0)

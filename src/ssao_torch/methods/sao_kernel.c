@@ -44,17 +44,8 @@ int sao_rows(const float *restrict points, const float *restrict normals, const 
                 const float reach = alpha * radius_px[c];
                 const float tu = (float)u + reach * cs, tv = fv + reach * sn;
                 const int inside = (tu > -0.5f) & (tu < last_u) & (tv > -0.5f) & (tv < last_v);
-                /* the bilinear read of the three coordinates, clamp-to-edge */
-                const float x = min_f((float)(w - 1), max_f(tu, 0.0f)), y = min_f((float)(h - 1), max_f(tv, 0.0f));
-                const int x0 = max_i(0, min_i((int)x, w - 1)), y0 = max_i(0, min_i((int)y, h - 1));
-                const float wx = x - (float)x0, wy = y - (float)y0;
-                const int x1 = min_i(x0 + 1, w - 1), y1 = min_i(y0 + 1, h - 1);
-                const float nw = (1.0f - wx) * (1.0f - wy), ne = wx * (1.0f - wy), sw = (1.0f - wx) * wy;
-                const float se = wx * wy;
-                const int a = y0 * w + x0, b = y0 * w + x1, d = y1 * w + x0, e = y1 * w + x1;
-                const float qx = ((px[a] * nw + px[b] * ne) + px[d] * sw) + px[e] * se;
-                const float qy = ((py[a] * nw + py[b] * ne) + py[d] * sw) + py[e] * se;
-                const float qz = ((pz[a] * nw + pz[b] * ne) + pz[d] * sw) + pz[e] * se;
+                const Bilinear t = bilinear_at(h, w, tu, tv);  /* the three coordinates, one set of weights */
+                const float qx = bilinear_read(px, &t), qy = bilinear_read(py, &t), qz = bilinear_read(pz, &t);
                 const float vx = qx - px[c], vy = qy - py[c], vz = qz - pz[c];
                 const float vv = (vx * vx + vy * vy) + vz * vz;
                 const float vn = (vx * normals[c] + vy * normals[plane + c]) + vz * normals[2 * plane + c];
