@@ -17,7 +17,8 @@ tested equal to the tensor code within float rounding and run several times fast
 (docs/BENCHMARKS.md, row 3).
 
 The kernels are called through :mod:`ctypes`, which releases the GIL during the call, so
-that :func:`parallel_rows` runs bands of rows on several threads.
+that :func:`parallel_rows` runs bands of rows on several threads. :func:`run` is every
+kernel's call (load, declare, bands of rows); :func:`accepts` the tensors every kernel needs.
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ import torch
 
 from .sampling import get_compile
 
-__all__ = ["PARALLEL_WORK", "cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows", "pointer",
-           "set_native",
+__all__ = ["PARALLEL_WORK", "accepts", "cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows",
+           "pointer", "run", "set_native",
            "using", "wanted"]
 
 #: Compiler flags: optimised, position-independent, and no contraction of ``a * b + c``
@@ -178,28 +179,57 @@ def _build(source: Path) -> Path:
     return target
 
 
-def load(source: Path, declare: Callable[[ctypes.CDLL], None]) -> ctypes.CDLL | None:
-    """The kernel library built from ``source``, or None where it cannot be built or loaded:
-    under ``compile=True`` (which asked for it) after one warning naming the reason, on the
-    default path (:func:`get_native`) silently, since the tensor code gives the same values.
-
-    Args:
-        source: the C file.
-        declare: sets the library's functions' ``argtypes`` and ``restype``.
-    """
+def load(source: Path) -> ctypes.CDLL | None:
+    """The kernel library built from the C file ``source``, or None where it cannot be built
+    or loaded: under ``compile=True`` (which asked for it) after one warning naming the
+    reason, on the default path (:func:`get_native`) silently, since the tensor code gives
+    the same values. :func:`run` declares and calls its functions."""
     name = str(source)
     if name not in _loaded:
         try:
-            library = ctypes.CDLL(str(_build(source)))
-            declare(library)
-            _loaded[name] = library
-        except (OSError, RuntimeError, AttributeError) as error:
+            _loaded[name] = ctypes.CDLL(str(_build(source)))
+        except (OSError, RuntimeError) as error:
             _loaded[name], _errors[name] = None, str(error)
     if _loaded[name] is None and get_compile() and name not in _warned:
         _warned.add(name)
         warnings.warn(f"the native kernel {source.name} is not available ({_errors[name]}); the tensor code runs "
                       "instead, with the same values", RuntimeWarning, stacklevel=3)
     return _loaded[name]
+
+
+def run(source: Path, name: str, argtypes: list, height: int, views: int,
+        args: Callable[[int, int, int], tuple], work: int | None = None) -> bool:
+    """Call the C function ``name`` of ``source`` (arguments ``argtypes``, an int status
+    returned) once per band of rows, ``name(*args(view, start, stop))``, over
+    :func:`parallel_rows`; False where the library cannot be built or loaded (:func:`load`:
+    the caller then runs its tensor code).
+
+    Raises:
+        MemoryError: the function returned a status other than 0 (memory for a row's
+            arrays refused).
+    """
+    library = load(source)
+    if library is None:
+        return False
+    function = getattr(library, name)  # a file may hold several functions: each declared at its call
+    function.argtypes, function.restype = argtypes, ctypes.c_int
+
+    def rows(view: int, start: int, stop: int) -> None:
+        if function(*args(view, start, stop)) != 0:
+            raise MemoryError(f"{source.name} could not allocate its arrays for a row of a view")
+
+    parallel_rows(height, rows, views=views, work=work)
+    return True
+
+
+def accepts(*tensors: torch.Tensor | None, pixels: int) -> bool:
+    """Whether a native kernel may read these tensors: float32 on the CPU (None skipped),
+    none recorded by autograd, a view under 2^31 ``pixels`` (the kernels index a view with
+    32-bit ints)."""
+    given = [t for t in tensors if t is not None]
+    if any(t.dtype != torch.float32 or t.device.type != "cpu" for t in given):
+        return False
+    return pixels < 2 ** 31 and not (torch.is_grad_enabled() and any(t.requires_grad for t in given))
 
 
 def layout_params(sampling, height: int, width: int) -> list[float]:

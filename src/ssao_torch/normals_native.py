@@ -25,22 +25,12 @@ __all__ = ["applies", "native_normals"]
 _SOURCE = Path(__file__).with_name("normals_kernel.c")
 _P, _I = ctypes.c_void_p, ctypes.c_int
 _ARGTYPES = [_P, _P, _I, _I, ctypes.c_float, _I, _I, _I, _P]
-#: the kernel indexes a view with 32-bit row offsets times the width: larger views run the tensor code
-MAX_PIXELS = 2 ** 31
 
 
 def applies(points: Tensor, valid: Tensor) -> bool:
     """Whether the kernel computes these normals: float32 CPU tensors, nothing recorded by
-    autograd, a view under :data:`MAX_PIXELS` pixels."""
-    if points.dtype != torch.float32 or points.device.type != "cpu":
-        return False
-    if torch.is_grad_enabled() and points.requires_grad:
-        return False
-    return points.shape[2] * points.shape[3] < MAX_PIXELS
-
-
-def _declare(library: ctypes.CDLL) -> None:
-    library.normals_rows.argtypes, library.normals_rows.restype = _ARGTYPES, ctypes.c_int
+    autograd, a view under 2^31 pixels (:func:`ssao_torch.native.accepts`)."""
+    return native.accepts(points, pixels=points.shape[2] * points.shape[3])
 
 
 def native_normals(points: Tensor, valid: Tensor, orthographic: bool, far: Tensor) -> Tensor | None:
@@ -52,18 +42,15 @@ def native_normals(points: Tensor, valid: Tensor, orthographic: bool, far: Tenso
             holds; valid: ``(B, 1, H, W)`` bool; far: the scalar tensor background points
             are moved to.
     """
-    library = native.load(_SOURCE, _declare)
-    if library is None:
-        return None
     b, _, h, w = points.shape
     points = points.contiguous()
     mask = valid[:, 0].to(torch.int32).contiguous()  # (B, H, W): 1 on the foreground
     out = torch.empty((b, 3, h, w), dtype=torch.float32)
     distance = float(far)
 
-    def rows(n: int, start: int, stop: int) -> None:
-        library.normals_rows(native.pointer(points[n]), native.pointer(mask[n]), h, w, distance, int(orthographic),
-                             start, stop, native.pointer(out[n]))
+    def args(n: int, start: int, stop: int) -> tuple:
+        return (native.pointer(points[n]), native.pointer(mask[n]), h, w, distance, int(orthographic), start, stop,
+                native.pointer(out[n]))
 
-    native.parallel_rows(h, rows, views=b, work=b * h * w)  # a few nanoseconds a pixel, about a tap's
-    return out
+    # work: a few nanoseconds a pixel, about a tap's
+    return out if native.run(_SOURCE, "normals_rows", _ARGTYPES, h, b, args, work=b * h * w) else None

@@ -24,7 +24,6 @@ from .. import native
 from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting_tensors
-from .taps import recorded
 
 __all__ = ["applies", "native_visibility"]
 
@@ -37,14 +36,8 @@ def applies(frame: Frame, radius: Tensor | None, settings, ops: Ops) -> bool:
     """Whether the native kernel computes this call (see the module)."""
     if radius is None or ops.soft or setting_tensors(settings):
         return False
-    if frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu":
-        return False
     h, w = frame.shape[2:]
-    return h * w < 2 ** 31 and not recorded(frame.depth, frame.pixels_per_unit, radius)
-
-
-def _declare(library: ctypes.CDLL) -> None:
-    library.auerbach_rows.argtypes, library.auerbach_rows.restype = _ARGTYPES, ctypes.c_int
+    return native.accepts(frame.depth, frame.pixels_per_unit, radius, pixels=h * w)
 
 
 def native_visibility(frame: Frame, settings, scale: Tensor, unit: Tensor) -> Tensor | None:
@@ -57,20 +50,14 @@ def native_visibility(frame: Frame, settings, scale: Tensor, unit: Tensor) -> Te
             holds; scale: ``(B, 1, H, W)`` each pixel's offset factor; unit: ``(16, 2)`` the
             offsets per pixel of jitter.
     """
-    library = native.load(_SOURCE, _declare)
-    if library is None:
-        return None
     b, _, h, w = frame.shape
     depth, scale = frame.depth.contiguous(), scale.to(torch.float32).expand(b, 1, h, w).contiguous()
     unit = unit.to(torch.float32).contiguous()
     strength = float(settings.strength)
     out = torch.empty((b, 1, h, w), dtype=torch.float32)
 
-    def rows(n: int, start: int, stop: int) -> None:
-        status = library.auerbach_rows(native.pointer(depth[n, 0]), native.pointer(scale[n, 0]), native.pointer(unit),
-                                       h, w, strength, start, stop, native.pointer(out[n, 0]))
-        if status != 0:
-            raise MemoryError(f"auerbach_kernel.c could not allocate a row of {w} pixels")
+    def args(n: int, start: int, stop: int) -> tuple:
+        return (native.pointer(depth[n, 0]), native.pointer(scale[n, 0]), native.pointer(unit), h, w, strength,
+                start, stop, native.pointer(out[n, 0]))
 
-    native.parallel_rows(h, rows, views=b, work=b * h * w * 16)
-    return out
+    return out if native.run(_SOURCE, "auerbach_rows", _ARGTYPES, h, b, args, b * h * w * 16) else None

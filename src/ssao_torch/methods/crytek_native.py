@@ -32,10 +32,6 @@ _ARGTYPES = [_P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _P, _I, _I, _P]
 applies = point_applies
 
 
-def _declare(library: ctypes.CDLL) -> None:
-    library.crytek_rows.argtypes, library.crytek_rows.restype = _ARGTYPES, ctypes.c_int
-
-
 def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, mirror: Tensor) -> Tensor | None:
     """``(B, 1, H, W)`` visibility before the blur, or None where the kernel cannot be built
     (the caller then runs the tensor code).
@@ -46,9 +42,6 @@ def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, mi
             :func:`applies` holds; kernel: ``(S, 3)`` its samples; mirror: ``(1, 3, H, W)``
             the reflection vectors.
     """
-    library = native.load(_SOURCE, _declare)
-    if library is None:
-        return None
     b, _, h, w = frame.shape
     depth, points = frame.depth.contiguous(), frame.points.contiguous()
     mirror = mirror[0].to(torch.float32).contiguous()  # (3, H, W)
@@ -58,12 +51,10 @@ def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, mi
     radii = radius.to(torch.float32).reshape(b).tolist()
     out = torch.empty((b, 1, h, w), dtype=torch.float32)
 
-    def rows(n: int, start: int, stop: int) -> None:
-        status = library.crytek_rows(native.pointer(depth[n, 0]), native.pointer(points[n]), native.pointer(mirror),
-                                     h, w, native.pointer(cameras[n]), radii[n], native.pointer(samples),
-                                     samples.shape[0], native.pointer(params), start, stop, native.pointer(out[n, 0]))
-        if status != 0:
-            raise MemoryError(f"crytek_kernel.c could not allocate a row of {w} pixels")
+    def args(n: int, start: int, stop: int) -> tuple:
+        return (native.pointer(depth[n, 0]), native.pointer(points[n]), native.pointer(mirror), h, w,
+                native.pointer(cameras[n]), radii[n], native.pointer(samples), samples.shape[0],
+                native.pointer(params), start, stop, native.pointer(out[n, 0]))
 
-    native.parallel_rows(h, rows, views=b, work=b * h * w * samples.shape[0])
-    return out
+    work = b * h * w * samples.shape[0]
+    return out if native.run(_SOURCE, "crytek_rows", _ARGTYPES, h, b, args, work) else None

@@ -228,11 +228,11 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
     r = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     kernel = hemisphere_kernel(settings.samples, settings.kernel, settings.lengths, dtype=dtype,
                                device=device)  # (S, 3)
+    angle = 2.0 * math.pi * pixel_noise(h, w, seed=settings.seed, dtype=dtype, device=device)  # (1, H, W)
     if native.wanted() and applies(frame, radius, settings, ops):
-        vis = native_visibility(frame, radius, settings, kernel)
+        vis = native_visibility(frame, radius, settings, kernel, angle)
         if vis is not None:
             return vis
-    angle = 2.0 * math.pi * pixel_noise(h, w, seed=settings.seed, dtype=dtype, device=device)  # (1, H, W)
     t, b = tangent_frames(frame.normals, angle)  # (B, 3, H, W) each
     basis = torch.stack((t, b, frame.normals), dim=1)  # (B, 3, 3, H, W): rows t, b, n
     parts = []

@@ -14,7 +14,6 @@ runs its tensor code.
 from __future__ import annotations
 
 import ctypes
-import math
 from pathlib import Path
 
 import torch
@@ -23,7 +22,6 @@ from torch import Tensor
 from .. import native
 from ..frame import Frame
 from .point_native import point_applies, point_cameras
-from ..noise import pixel_noise
 
 __all__ = ["applies", "native_visibility"]
 
@@ -34,24 +32,17 @@ _ARGTYPES = [_P, _P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _P, _I, _I, _P]
 applies = point_applies
 
 
-def _declare(library: ctypes.CDLL) -> None:
-    library.hemisphere_rows.argtypes, library.hemisphere_rows.restype = _ARGTYPES, ctypes.c_int
-
-
-def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor) -> Tensor | None:
+def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, angle: Tensor) -> Tensor | None:
     """``(B, 1, H, W)`` visibility before the blur, or None where the kernel cannot be built
     (the caller then runs the tensor code).
 
     Args:
         frame: the validated views (float32, CPU, perspective); radius: ``(B,)`` scene units;
             settings: :class:`~ssao_torch.methods.hemisphere.HemisphereSettings` for which
-            :func:`applies` holds; kernel: ``(S, 3)`` its samples.
+            :func:`applies` holds; kernel: ``(S, 3)`` its samples; angle: ``(1, H, W)`` each
+            pixel's turn of its tangent frame.
     """
-    library = native.load(_SOURCE, _declare)
-    if library is None:
-        return None
     b, _, h, w = frame.shape
-    angle = 2.0 * math.pi * pixel_noise(h, w, seed=settings.seed, dtype=torch.float32)  # (1, H, W), as the tensor code
     turn = torch.cat((torch.cos(angle), torch.sin(angle))).contiguous()  # (2, H, W)
     depth, points, normals = (t.contiguous() for t in (frame.depth, frame.points, frame.normals))
     cameras = point_cameras(frame)  # (B, 5)
@@ -60,14 +51,10 @@ def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor) ->
     radii = radius.to(torch.float32).reshape(b).tolist()
     out = torch.empty((b, 1, h, w), dtype=torch.float32)
 
-    def rows(n: int, start: int, stop: int) -> None:
-        status = library.hemisphere_rows(native.pointer(depth[n, 0]), native.pointer(points[n]),
-                                         native.pointer(normals[n]), native.pointer(turn), h, w,
-                                         native.pointer(cameras[n]), radii[n], native.pointer(samples),
-                                         samples.shape[0], native.pointer(params), start, stop,
-                                         native.pointer(out[n, 0]))
-        if status != 0:
-            raise MemoryError(f"hemisphere_kernel.c could not allocate a row of {w} pixels")
+    def args(n: int, start: int, stop: int) -> tuple:
+        return (native.pointer(depth[n, 0]), native.pointer(points[n]), native.pointer(normals[n]),
+                native.pointer(turn), h, w, native.pointer(cameras[n]), radii[n], native.pointer(samples),
+                samples.shape[0], native.pointer(params), start, stop, native.pointer(out[n, 0]))
 
-    native.parallel_rows(h, rows, views=b, work=b * h * w * samples.shape[0])
-    return out
+    work = b * h * w * samples.shape[0]
+    return out if native.run(_SOURCE, "hemisphere_rows", _ARGTYPES, h, b, args, work) else None

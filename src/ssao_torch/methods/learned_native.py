@@ -22,7 +22,6 @@ from torch import Tensor
 from .. import native
 from ..frame import Frame
 from .point_native import point_cameras
-from .taps import recorded
 
 __all__ = ["applies", "native_taps"]
 
@@ -33,14 +32,9 @@ _ARGTYPES = [_P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _I, _I, _I, _I, _P]
 
 def applies(frame: Frame, radius: Tensor) -> bool:
     """Whether the kernel computes this call's features (see the module)."""
-    if frame.orthographic or frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu":
-        return False
     h, w = frame.shape[2:]
-    return h * w < 2 ** 31 and not recorded(frame.depth, frame.points, frame.normals, frame.K, radius)
-
-
-def _declare(library: ctypes.CDLL) -> None:
-    library.learned_taps_rows.argtypes, library.learned_taps_rows.restype = _ARGTYPES, ctypes.c_int
+    return not frame.orthographic and native.accepts(frame.depth, frame.points, frame.normals, frame.K, radius,
+                                                     pixels=h * w)
 
 
 def native_taps(frame: Frame, radius: Tensor, kernel: Tensor, rows: tuple[int, int]) -> Tensor | None:
@@ -51,9 +45,6 @@ def native_taps(frame: Frame, radius: Tensor, kernel: Tensor, rows: tuple[int, i
         frame: the validated views, with normals, for which :func:`applies` holds; radius:
             ``(B,)`` scene units; kernel: ``(S, 3)`` the samples; rows: ``(start, stop)``.
     """
-    library = native.load(_SOURCE, _declare)
-    if library is None:
-        return None
     b, _, h, w = frame.shape
     start, stop = rows
     depth, points, normals = (t.contiguous() for t in (frame.depth, frame.points, frame.normals))
@@ -62,10 +53,10 @@ def native_taps(frame: Frame, radius: Tensor, kernel: Tensor, rows: tuple[int, i
     radii = radius.to(torch.float32).reshape(b).tolist()
     out = torch.empty((b, 3 * samples.shape[0], stop - start, w), dtype=torch.float32)
 
-    def band(n: int, r0: int, r1: int) -> None:  # rows [start + r0, start + r1), written in place
-        library.learned_taps_rows(native.pointer(depth[n, 0]), native.pointer(points[n]), native.pointer(normals[n]),
-                                  h, w, native.pointer(cameras[n]), radii[n], native.pointer(samples),
-                                  samples.shape[0], start + r0, start + r1, start, stop - start, native.pointer(out[n]))
+    def args(n: int, r0: int, r1: int) -> tuple:  # rows [start + r0, start + r1), written in place
+        return (native.pointer(depth[n, 0]), native.pointer(points[n]), native.pointer(normals[n]), h, w,
+                native.pointer(cameras[n]), radii[n], native.pointer(samples), samples.shape[0], start + r0,
+                start + r1, start, stop - start, native.pointer(out[n]))
 
-    native.parallel_rows(stop - start, band, views=b, work=b * (stop - start) * w * samples.shape[0])
-    return out
+    work = b * (stop - start) * w * samples.shape[0]
+    return out if native.run(_SOURCE, "learned_taps_rows", _ARGTYPES, stop - start, b, args, work) else None

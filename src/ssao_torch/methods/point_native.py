@@ -7,10 +7,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .. import native
 from ..frame import Frame
 from ..ops import Ops
 from ..settings import setting_tensors
-from .taps import recorded
 
 __all__ = ["point_applies", "point_cameras"]
 
@@ -21,10 +21,8 @@ def point_applies(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
     view under 2^31 pixels."""
     if ops.soft or frame.orthographic or setting_tensors(settings):
         return False
-    if frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu":
-        return False
     h, w = frame.shape[2:]
-    return h * w < 2 ** 31 and not recorded(frame.depth, frame.points, frame.normals, frame.K, radius)
+    return native.accepts(frame.depth, frame.points, frame.normals, frame.K, radius, pixels=h * w)
 
 
 def point_cameras(frame: Frame) -> Tensor:

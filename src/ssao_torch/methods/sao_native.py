@@ -36,10 +36,6 @@ def applies(frame: Frame, radius: Tensor, settings, ops: Ops) -> bool:
     return not settings.mip and point_applies(frame, radius, settings, ops)
 
 
-def _declare(library: ctypes.CDLL) -> None:
-    library.sao_rows.argtypes, library.sao_rows.restype = _ARGTYPES, ctypes.c_int
-
-
 def native_visibility(frame: Frame, radius: Tensor, settings, radius_px: Tensor, rotation: Tensor) -> Tensor | None:
     """``(B, 1, H, W)`` visibility before the blur, or None where the kernel cannot be built
     (the caller then runs the tensor code).
@@ -50,26 +46,22 @@ def native_visibility(frame: Frame, radius: Tensor, settings, radius_px: Tensor,
             holds; radius_px: ``(B, 1, H, W)`` the radius in pixels; rotation: ``(H, W)`` the
             spiral's per-pixel angle.
     """
-    library = native.load(_SOURCE, _declare)
-    if library is None:
-        return None
     b, _, h, w = frame.shape
     points, normals, depth = (t.contiguous() for t in (frame.points, frame.normals, frame.depth))
     radius_px, rotation = radius_px.to(torch.float32).contiguous(), rotation.to(torch.float32).contiguous()
     radii = radius.to(torch.float32).reshape(b)
     out = torch.empty((b, 1, h, w), dtype=torch.float32)
 
-    def rows(n: int, start: int, stop: int) -> None:
-        r = radii[n]
-        eps = float(settings.epsilon * (r * r))  # the tensor code's eps R^2, in float32
-        params = torch.tensor([settings.samples, settings.turns, float(settings.bias), eps,
-                               2.0 * float(settings.intensity) / settings.samples, float(settings.power)],
-                              dtype=torch.float32)
-        status = library.sao_rows(native.pointer(points[n]), native.pointer(normals[n]), native.pointer(depth[n, 0]),
-                                  native.pointer(radius_px[n, 0]), native.pointer(rotation), h, w, float(r),
-                                  native.pointer(params), start, stop, native.pointer(out[n, 0]))
-        if status != 0:
-            raise MemoryError(f"sao_kernel.c could not allocate a row of {w} pixels")
+    # per view: samples, turns, bias, eps R^2 (the tensor code's, in float32), 2 sigma / s, power
+    params = torch.stack([torch.tensor([settings.samples, settings.turns, float(settings.bias),
+                                        float(settings.epsilon * (r * r)),
+                                        2.0 * float(settings.intensity) / settings.samples, float(settings.power)],
+                                       dtype=torch.float32) for r in radii])  # (B, 6)
 
-    native.parallel_rows(h, rows, views=b, work=b * h * w * settings.samples)
-    return out
+    def args(n: int, start: int, stop: int) -> tuple:
+        return (native.pointer(points[n]), native.pointer(normals[n]), native.pointer(depth[n, 0]),
+                native.pointer(radius_px[n, 0]), native.pointer(rotation), h, w, float(radii[n]),
+                native.pointer(params[n]), start, stop, native.pointer(out[n, 0]))
+
+    work = b * h * w * settings.samples
+    return out if native.run(_SOURCE, "sao_rows", _ARGTYPES, h, b, args, work) else None

@@ -26,7 +26,7 @@ from ..noise import interleaved_gradient_noise
 from ..ops import Ops
 from ..settings import setting_tensors
 from .slices import SliceSampling
-from .taps import recorded, step_jitter
+from .taps import step_jitter
 
 __all__ = ["usable", "run_rows"]
 
@@ -48,12 +48,10 @@ def usable(frame: Frame, radius: Tensor, settings, ops: Ops, soft: bool = False)
         return False
     if frame.orthographic or settings.mip or setting_tensors(settings):
         return False
-    if frame.depth.dtype != torch.float32 or frame.depth.device.type != "cpu" or frame.normals is None:
-        return False
     h, w = frame.shape[2:]
-    if h * w >= MAX_PIXELS or max(h, w) > MAX_SIDE:  # the kernels index a view with 32-bit ints and floats
+    if frame.normals is None or h * w >= MAX_PIXELS or max(h, w) > MAX_SIDE:  # 32-bit ints and floats index a view
         return False
-    return not recorded(frame.depth, frame.points, frame.normals, frame.K, radius)
+    return native.accepts(frame.depth, frame.points, frame.normals, frame.K, radius, pixels=h * w)
 
 
 def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: SliceSampling,
@@ -66,12 +64,6 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
         sampling: the method's slice layout (plain-number settings); method_params: the
             method's numbers after the layout's.
     """
-
-    library = native.load(source, lambda _: None)  # a file may hold several entry points: each declared here
-    if library is None:
-        return None
-    kernel = getattr(library, name)
-    kernel.argtypes, kernel.restype = _ARGTYPES, ctypes.c_int
     b, _, h, w = frame.shape
     params = torch.tensor([*native.layout_params(sampling, h, w), *method_params], dtype=torch.float32)
     xi = interleaved_gradient_noise(h, w, seed=sampling.seed, dtype=torch.float32).contiguous()  # (1, H, W)
@@ -83,13 +75,11 @@ def run_rows(source: Path, name: str, frame: Frame, radius: Tensor, sampling: Sl
     out = torch.empty(frame.depth.shape, dtype=torch.float32)  # contiguous, whatever the input's strides
     radii = radius.to(torch.float32).reshape(b).tolist()
 
-    def rows(n: int, start: int, stop: int) -> None:
-        status = kernel(native.pointer(tap[n]), native.pointer(points[n]), native.pointer(normals[n]),
-                        native.pointer(xi), native.pointer(jitter), h, w, native.pointer(cameras[n]), radii[n],
-                        native.pointer(params), sampling.slice_count, sampling.step_count,
-                        int(sampling.nearest_texel), start, stop, native.pointer(out[n]))
-        if status != 0:
-            raise MemoryError(f"{source.name} could not allocate its arrays for a row of {w} pixels")
+    def args(n: int, start: int, stop: int) -> tuple:
+        return (native.pointer(tap[n]), native.pointer(points[n]), native.pointer(normals[n]), native.pointer(xi),
+                native.pointer(jitter), h, w, native.pointer(cameras[n]), radii[n], native.pointer(params),
+                sampling.slice_count, sampling.step_count, int(sampling.nearest_texel), start, stop,
+                native.pointer(out[n]))
 
-    native.parallel_rows(h, rows, views=b, work=b * h * w * sampling.slice_count * sampling.step_count * 2)
-    return out
+    work = b * h * w * sampling.slice_count * sampling.step_count * 2
+    return out if native.run(source, name, _ARGTYPES, h, b, args, work) else None
