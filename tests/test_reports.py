@@ -202,9 +202,9 @@ def _time_ratio(method: str, ms: dict[str, float]) -> tuple[float, str]:
 
 
 KNOWN_MISS_LEARNED_TIME = pytest.mark.xfail(strict=True, reason=(
-    "learned's prior alone is gtao's default in soft mode (its native kernel takes about twice gtao's "
-    "hard one), then come its features and a network of about 35 thousand multiply-adds per pixel: learned takes "
-    "several times gtao's default (docs/LEARNED.md, 'Time')"))
+    "learned's prior alone is gtao's default in soft mode (every tap of gtao plus its sigmoids and smooth "
+    "maximum), then come its features and a network of about 35 thousand multiply-adds per pixel: learned "
+    "takes several times gtao's default (docs/LEARNED.md, 'Time')"))
 
 
 @KNOWN_MISS_LEARNED_TIME

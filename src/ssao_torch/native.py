@@ -254,7 +254,7 @@ def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
 
 
 #: work (taps times pixels, all views) below which :func:`parallel_rows` runs in the calling
-#: thread: a few milliseconds of a kernel, about what handing bands to threads costs
+#: thread: below it, handing bands to threads costs about as much as it saves
 PARALLEL_WORK = 2 ** 21
 
 

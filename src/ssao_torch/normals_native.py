@@ -52,5 +52,5 @@ def native_normals(points: Tensor, valid: Tensor, orthographic: bool, far: Tenso
         return (native.pointer(points[n]), native.pointer(mask[n]), h, w, distance, int(orthographic), start, stop,
                 native.pointer(out[n]))
 
-    # work: a few nanoseconds a pixel, about a tap's
+    # work: one unit per pixel, a pixel's normal costing about one tap
     return out if native.run(_SOURCE, "normals_rows", _ARGTYPES, h, b, args, work=b * h * w) else None
