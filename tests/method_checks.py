@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 import analytic
-from ssao_torch import SSAO, ssao
+from ssao_torch import SSAO, native, ssao
 from ssao_torch.methods.point_taps import VALUES_PER_TAP
 from ssao_torch.sampling import memory_budget
 
@@ -28,6 +29,24 @@ def native_kernels_off(monkeypatch) -> None:
     the call; the normals' kernel, outside the methods, stays."""
     for switch in NATIVE_SWITCHES:
         monkeypatch.setattr(switch, lambda *args: False)
+
+
+def kernel_and_tensor_code(module, name: str, compute):
+    """``compute()`` with the native kernel ``module.name`` (checked to have run once) and
+    with the tensor code (:func:`ssao_torch.native.using` False): the two results."""
+    calls = []
+    real = getattr(module, name)
+
+    def recording(*args):
+        calls.append(args)
+        return real(*args)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(module, name, recording)
+        got = compute()
+    assert len(calls) == 1  # the kernel ran
+    with native.using(False):
+        return got, compute()
 
 
 def bilinear_pixels(img: list[list[float]], x: float, y: float) -> float:

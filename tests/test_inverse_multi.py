@@ -58,7 +58,9 @@ def test_several_radii_sum_their_losses_and_the_truth_costs_nothing():
     targets = _targets(case, "crytek")
     at_truth = recover_depth(torch.cat(targets, dim=1), case.true, case.K, method="crytek", radius=RADII,
                              iterations=1, smoothness=0.0, free=case.free)
-    assert float(at_truth.data_losses[0]) == 0.0
+    # the targets (no gradient) are blurred by the native kernel, the recovery's forward by the
+    # tensor code: equal to float rounding, so the truth's loss is rounding's (about 1e-14)
+    assert float(at_truth.data_losses[0]) < 1e-12
     half = recover_depth(targets, case.half, case.K, method="crytek", radius=RADII, iterations=1,
                          smoothness=0.0, free=case.free)
     each = [float(recover_depth(t, case.half, case.K, method="crytek", radius=r, iterations=1, smoothness=0.0,

@@ -11,6 +11,7 @@ import functools
 import pytest
 import torch
 
+from method_checks import kernel_and_tensor_code
 from ssao_torch import native, normals_native
 from ssao_torch.frame import build_frame
 from ssao_torch.truth.scenes import SCENES, load_scene, scene_views
@@ -24,19 +25,7 @@ def _view(name: str, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _both(depth, K, **kwargs) -> tuple[torch.Tensor, torch.Tensor]:
     """The normals of ``build_frame`` by the kernel and by the tensor code."""
-    calls = []
-    real = normals_native.native_normals
-
-    def recording(*args):
-        calls.append(args)
-        return real(*args)
-
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(normals_native, "native_normals", recording)
-        got = build_frame(depth, K, **kwargs).normals
-    assert len(calls) == 1  # the kernel ran
-    with native.using(False):
-        return got, build_frame(depth, K, **kwargs).normals
+    return kernel_and_tensor_code(normals_native, "native_normals", lambda: build_frame(depth, K, **kwargs).normals)
 
 
 @pytest.mark.parametrize("name", SCENES)

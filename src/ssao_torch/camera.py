@@ -131,7 +131,8 @@ def depth_to_points(depth: Tensor, K: Tensor, *, orthographic: bool = False) -> 
 
     Args:
         depth: ``(B, 1, H, W)`` linear view-space z (finite: fill the background first).
-        K: ``(B, 3, 3)`` intrinsics in pixels.
+        K: ``(B, 3, 3)`` intrinsics in pixels, ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``
+            (a skew ``s`` allowed; the entries below the diagonal and ``K[2, 2]`` are not read).
         orthographic: treat K as an orthographic camera (fx, fy in pixels per scene unit).
 
     Returns:
@@ -143,15 +144,16 @@ def depth_to_points(depth: Tensor, K: Tensor, *, orthographic: bool = False) -> 
         [-1.0, -1.0, 2.0]
     """
     _, _, h, w = depth.shape
-    uv = pixel_grid(h, w, dtype=depth.dtype, device=depth.device)  # (2, H, W)
-    ones = torch.ones_like(uv[:1])
-    pix = torch.cat((uv, ones)).flatten(1)  # (3, H*W)
-    rays = torch.linalg.solve(K, pix.expand(K.shape[0], 3, h * w)).view(-1, 3, h, w)  # (B, 3, H, W)
+    fx, skew, cx, fy, cy = (K[:, i, j].view(-1, 1, 1, 1) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2)))
+    u = torch.arange(w, dtype=depth.dtype, device=depth.device).view(1, 1, 1, w)
+    v = torch.arange(h, dtype=depth.dtype, device=depth.device).view(1, 1, h, 1)
+    # K^-1 (u, v, 1) by back substitution (K is upper triangular): no 3 x 3 solve per pixel
+    y = ((v - cy) / fy).expand(-1, -1, h, w)  # (B, 1, H, W)
+    x = (u - cx - skew * y) / fx
     if orthographic:
-        return torch.cat((rays[:, :2], depth), dim=1)
-    # kornia.geometry.depth.depth_to_3d_v2 computes the same product; it is written out
-    # here because it takes K per batch item and the orthographic branch shares `rays`.
-    return rays * depth
+        return torch.cat((x, y, depth), dim=1)
+    # kornia.geometry.depth.depth_to_3d_v2 computes the same product with a general solve.
+    return torch.cat((x * depth, y * depth, depth), dim=1)
 
 
 def _one_sided(points: Tensor, dim: int, orthographic: bool = False, valid: Tensor | None = None) -> Tensor:

@@ -20,17 +20,24 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from . import denoise_native, native
 from .sampling import fast_row_chunks
 
 __all__ = ["depth_aware_blur"]
+
+
+def _spatial(radius: int, depth: Tensor) -> list[float]:
+    """The ``2 radius + 1`` spatial weights, a gaussian of deviation ``radius / 2`` pixels
+    (at least 1/2), computed in depth's dtype."""
+    offsets = torch.arange(-radius, radius + 1, dtype=depth.dtype, device=depth.device)
+    return torch.exp(-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()
 
 
 def _pass(values: Tensor, depth: Tensor, valid: Tensor, radius: int, sigma: float, dim: int) -> Tensor:
     """One 1-D pass along ``dim`` (3 = columns, 2 = rows), edge-clamped, in bands of rows
     (:func:`~ssao_torch.sampling.fast_row_chunks`: a 4K frame's temporaries stay bounded)."""
     b, c, h, w = values.shape
-    offsets = torch.arange(-radius, radius + 1, dtype=depth.dtype, device=depth.device)
-    spatial = torch.exp(-0.5 * (offsets / max(radius / 2.0, 0.5)) ** 2).tolist()  # (2r+1,) weights
+    spatial = _spatial(radius, depth)  # (2r+1,) weights
     pad = (radius, radius, 0, 0) if dim == 3 else (0, 0, radius, radius)
     log_mask = torch.zeros_like(depth).masked_fill_(~valid, -math.inf)  # exp(-inf) = 0: no weight on background
     padded = [F.pad(x, pad, mode="replicate") for x in (values, depth, log_mask)]
@@ -71,7 +78,9 @@ def depth_aware_blur(values: Tensor, depth: Tensor, valid: Tensor, radius: int, 
             changes depth by less than that per pixel at our resolutions, a silhouette by more.
 
     Returns:
-        ``(B, C, H, W)`` filtered values; differentiable in values and depth.
+        ``(B, C, H, W)`` filtered values; differentiable in values and depth. Without a
+        gradient, float32 on the CPU, a native kernel computes them
+        (:mod:`ssao_torch.denoise_native`: the same values within float rounding).
 
     Example:
         >>> vis = torch.tensor([[[[1.0, 1.0, 0.0, 0.0]]]])
@@ -81,5 +90,9 @@ def depth_aware_blur(values: Tensor, depth: Tensor, valid: Tensor, radius: int, 
     """
     if radius <= 0:
         return values
+    if native.wanted() and denoise_native.applies(values, depth):
+        out = denoise_native.native_blur(values, depth, valid, radius, depth_sigma, _spatial(radius, depth))
+        if out is not None:
+            return out
     out = _pass(values, depth, valid, radius, depth_sigma, 3)
     return _pass(out, depth, valid, radius, depth_sigma, 2)

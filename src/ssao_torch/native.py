@@ -28,6 +28,7 @@ import hashlib
 import math
 import os
 import platform
+import re
 import shlex
 import shutil
 import subprocess
@@ -56,16 +57,25 @@ FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno", "-fn
          "-ffinite-math-only", "-fno-signed-zeros")
 
 
+#: the instruction sets torch's "AVX512" capability implies (AVX-512 F, BW, DQ, VL, and FMA
+#: and the bit-manipulation sets of every such CPU): masked vector selects, 64-bit lanes
+#: for the bitmask words, wider gathers. FMA is only enabled, never used for ``a * b + c``
+#: (``-ffp-contract=off``), so the values are those of the AVX2 build.
+AVX512_FLAGS = ("-mavx2", "-mfma", "-mbmi", "-mbmi2", "-mlzcnt", "-mavx512f", "-mavx512bw", "-mavx512dq",
+                "-mavx512vl")
+
+
 def vector_flags() -> tuple[str, ...]:
     """Flags for the widest vector instructions torch itself uses on this CPU
-    (``torch.backends.cpu.get_cpu_capability()``): ``-mavx2`` on an x86-64 CPU with AVX2
-    (gathers for the kernels' depth reads), none elsewhere (the baseline target's
-    vectors, SSE2 or NEON). Kept in the cache key, so a library is never loaded on a CPU
-    it was not built for."""
-    if platform.machine().lower() in ("x86_64", "amd64") and torch.backends.cpu.get_cpu_capability() in ("AVX2",
-                                                                                                         "AVX512"):
-        return ("-mavx2",)
-    return ()
+    (``torch.backends.cpu.get_cpu_capability()``): :data:`AVX512_FLAGS` on an x86-64 CPU
+    with AVX-512 (faster than the AVX2 build, most for the slice kernels' 64-bit words and
+    selects; docs/BENCHMARKS.md times the default), ``-mavx2`` on one with AVX2 (gathers for the kernels' depth reads),
+    none elsewhere (the baseline target's vectors, SSE2 or NEON). Kept in the cache key, so
+    a library is never loaded on a CPU it was not built for."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return ()
+    capability = torch.backends.cpu.get_cpu_capability()
+    return AVX512_FLAGS if capability == "AVX512" else ("-mavx2",) if capability == "AVX2" else ()
 
 #: seconds a kernel's build may take before it counts as failed
 BUILD_TIMEOUT_S = 120
@@ -135,6 +145,15 @@ def compiler() -> list[str] | None:
     return next(([found] for name in ("cc", "gcc", "clang") if (found := shutil.which(name))), None)
 
 
+def _headers(source: Path) -> list[Path]:
+    """The headers whose text is part of ``source``'s cache key: those beside it and those it
+    includes by a quoted relative path (``#include "methods/slice_kernel.h"``)."""
+    named = re.findall(r'^\s*#\s*include\s+"([^"]+)"', source.read_text(), flags=re.MULTILINE)
+    found = {path.resolve() for path in source.parent.glob("*.h")}
+    found |= {(source.parent / name).resolve() for name in named if (source.parent / name).is_file()}
+    return sorted(found)
+
+
 def _build(source: Path) -> Path:
     """Compile ``source`` into the cache (if not there yet) and return the library's path.
 
@@ -144,7 +163,7 @@ def _build(source: Path) -> Path:
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC, or install cc, gcc or clang)")
-    text = b"".join(path.read_bytes() for path in (source, *sorted(source.parent.glob("*.h"))))  # and its headers
+    text = b"".join(path.read_bytes() for path in (source, *_headers(source)))
     flags = (*FLAGS, *vector_flags())
     # the machine and the compiler binary too: a cache shared by machines of two kinds, or
     # kept across a compiler upgrade, then holds one library per kind

@@ -6,12 +6,43 @@ Same seed, same pixel, same channel: same number, on every device and batch size
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from typing import Callable, Hashable
+
 import torch
 from torch import Tensor
 
-__all__ = ["pixel_noise", "interleaved_gradient_noise"]
+__all__ = ["pixel_noise", "interleaved_gradient_noise", "remembered"]
 
 _MASK32 = 0xFFFFFFFF
+
+#: elements (all kept tensors together) :func:`remembered` keeps, about 16 MiB of float32:
+#: every frame size up to about 1024 x 1024 a method calls repeatedly
+REMEMBERED_ELEMENTS = 2 ** 22
+
+_kept: OrderedDict[Hashable, Tensor] = OrderedDict()
+_kept_lock = threading.Lock()
+
+
+def remembered(key: Hashable, make: Callable[[], Tensor]) -> Tensor:
+    """``make()``, computed once per ``key`` and kept (least recently used first out, at most
+    :data:`REMEMBERED_ELEMENTS` elements in all); a copy is returned, so that a caller may
+    change it in place. For a deterministic tensor that depends only on ``key`` (which must
+    name its shape, dtype and device) and no gradient: the per-pixel noise every call of a
+    method recomputes otherwise, whose hashes cost as much as a small frame's taps."""
+    with _kept_lock:
+        if key in _kept:
+            _kept.move_to_end(key)
+            return _kept[key].clone()
+    value = make()
+    if value.numel() <= REMEMBERED_ELEMENTS and not value.requires_grad:
+        with _kept_lock:
+            _kept[key] = value
+            while sum(t.numel() for t in _kept.values()) > REMEMBERED_ELEMENTS:
+                _kept.popitem(last=False)
+        return value.clone()
+    return value
 
 
 def _hash32(x: Tensor) -> Tensor:
@@ -50,13 +81,17 @@ def pixel_noise(height: int, width: int, *, channels: int = 1, seed: int = 0,
         >>> bool((a >= 0).all() and (a < 1).all())
         True
     """
-    c = torch.arange(channels, device=device, dtype=torch.int64).view(-1, 1, 1)
-    v = _row_range(height, rows, device).view(1, -1, 1)
-    u = torch.arange(width, device=device, dtype=torch.int64).view(1, 1, -1)
-    key = _hash32(torch.full((), int(seed), dtype=torch.int64, device=device) * 0x9E3779B1 + c)
-    key = _hash32(key ^ (v * 0x85EBCA6B))
-    key = _hash32(key ^ (u * 0xC2B2AE35))
-    return (key >> 8).to(dtype) / float(1 << 24)
+    v = _row_range(height, rows, device)  # checks rows
+
+    def make() -> Tensor:
+        c = torch.arange(channels, device=device, dtype=torch.int64).view(-1, 1, 1)
+        u = torch.arange(width, device=device, dtype=torch.int64).view(1, 1, -1)
+        key = _hash32(torch.full((), int(seed), dtype=torch.int64, device=device) * 0x9E3779B1 + c)
+        key = _hash32(key ^ (v.view(1, -1, 1) * 0x85EBCA6B))
+        key = _hash32(key ^ (u * 0xC2B2AE35))
+        return (key >> 8).to(dtype) / float(1 << 24)
+
+    return remembered(("pixel_noise", height, width, channels, int(seed), dtype, str(v.device), rows), make)
 
 
 def interleaved_gradient_noise(height: int, width: int, *, seed: int = 0,

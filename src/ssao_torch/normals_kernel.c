@@ -12,6 +12,7 @@
  * -ffp-contract=off), so that the two agree to float rounding.
  */
 #include <math.h>
+#include <stdlib.h>
 
 /* Inlined into each loop copy, so that the loops hold no call (GCC and clang). */
 #define INLINE static inline __attribute__((always_inline))
@@ -54,7 +55,8 @@ INLINE V3 point_at(const float *restrict px, const float *restrict py, const flo
 /* The one-sided difference at c from its neighbours m2, m1 (before) and p1, p2 (after);
  * around: all four are foreground. Reads beyond the view are clamped by the caller and
  * unused by the rules that have no neighbour there. */
-INLINE V3 one_sided(V3 m2, V3 m1, V3 c, V3 p1, V3 p2, int around, const int rule, int ortho) {
+INLINE V3 one_sided(V3 m1, V3 c, V3 p1, float wm2, float wm1, float wc, float wp1, float wp2, int around,
+                    const int rule) {
     const V3 forward = sub3(p1, c), backward = sub3(c, m1);
     if (rule == ZERO) {
         V3 zero = {0.0f, 0.0f, 0.0f};
@@ -66,19 +68,17 @@ INLINE V3 one_sided(V3 m2, V3 m1, V3 c, V3 p1, V3 p2, int around, const int rule
         return backward;
     int pick = fabsf(forward.z) <= fabsf(backward.z);
     if (rule == PREDICT) {
-        const float wm2 = ortho ? m2.z : 1.0f / m2.z, wm1 = ortho ? m1.z : 1.0f / m1.z;
-        const float wc = ortho ? c.z : 1.0f / c.z;
-        const float wp1 = ortho ? p1.z : 1.0f / p1.z, wp2 = ortho ? p2.z : 1.0f / p2.z;
         const float ahead = fabsf((2.0f * wp1 - wp2) - wc), behind = fabsf((2.0f * wm1 - wm2) - wc);
         pick = around ? ahead <= behind : pick;
     }
     return pick ? forward : backward;
 }
 
-/* Pixel (v, u)'s normal into out (3, H, W), its axes' rules given. */
-INLINE void pixel_normal(const float *restrict points, const int *restrict valid, int h, int w,
-                                float far, int ortho, int v, int u, const int row_rule, const int col_rule,
-                                float *restrict out) {
+/* Pixel (v, u)'s normal into out (3, H, W), its axes' rules given; wz: 1 / z (z for an
+ * orthographic camera) of every point (background moved to far) of rows base / w on. */
+INLINE void pixel_normal(const float *restrict points, const int *restrict valid, const float *restrict wz,
+                         long base, int h, int w, float far, int ortho, int v, int u, const int row_rule,
+                         const int col_rule, float *restrict out) {
     const long plane = (long)h * w;
     const float *restrict px = points, *restrict py = points + plane, *restrict pz = points + 2 * plane;
     const int i = v * w + u;  /* a view has fewer than 2^31 pixels */
@@ -90,12 +90,12 @@ INLINE void pixel_normal(const float *restrict points, const int *restrict valid
     const V3 c = point_at(px, py, pz, valid, i, far);
     const int col_around = (valid[um2] != 0) & (valid[um1] != 0) & (valid[up1] != 0) & (valid[up2] != 0);
     const int row_around = (valid[vm2] != 0) & (valid[vm1] != 0) & (valid[vp1] != 0) & (valid[vp2] != 0);
-    const V3 du = one_sided(point_at(px, py, pz, valid, um2, far), point_at(px, py, pz, valid, um1, far), c,
-                            point_at(px, py, pz, valid, up1, far), point_at(px, py, pz, valid, up2, far),
-                            col_around, col_rule, ortho);
-    const V3 dv = one_sided(point_at(px, py, pz, valid, vm2, far), point_at(px, py, pz, valid, vm1, far), c,
-                            point_at(px, py, pz, valid, vp1, far), point_at(px, py, pz, valid, vp2, far),
-                            row_around, row_rule, ortho);
+    const V3 du = one_sided(point_at(px, py, pz, valid, um1, far), c, point_at(px, py, pz, valid, up1, far),
+                            wz[um2 - base], wz[um1 - base], wz[i - base], wz[up1 - base], wz[up2 - base], col_around,
+                            col_rule);
+    const V3 dv = one_sided(point_at(px, py, pz, valid, vm1, far), c, point_at(px, py, pz, valid, vp1, far),
+                            wz[vm2 - base], wz[vm1 - base], wz[i - base], wz[vp1 - base], wz[vp2 - base], row_around,
+                            row_rule);
     const V3 n = {dv.y * du.z - dv.z * du.y, dv.z * du.x - dv.x * du.z, dv.x * du.y - dv.y * du.x};
     /* orient_normals: a zero vector faces the eye; normalised; flipped to face the camera */
     const V3 view = {ortho ? 0.0f : c.x, ortho ? 0.0f : c.y, ortho ? 1.0f : c.z};
@@ -114,31 +114,45 @@ INLINE void pixel_normal(const float *restrict points, const int *restrict valid
 
 /* One row, its row rule a constant (the caller's copy): the interior columns with one rule
  * in a loop without a branch on it, the two columns at either end by their own. */
-INLINE void normal_row(const float *restrict points, const int *restrict valid, int h, int w, float far, int ortho,
-                       int v, const int row_rule, float *restrict out) {
+INLINE void normal_row(const float *restrict points, const int *restrict valid, const float *restrict wz, long base,
+                       int h, int w, float far, int ortho, int v, const int row_rule, float *restrict out) {
     const int inner = w >= 5 ? w - 2 : 2;  /* columns [2, w - 2) predict, when there are five or more */
     for (int u = 0; u < w && u < 2; ++u)
-        pixel_normal(points, valid, h, w, far, ortho, v, u, row_rule, axis_rule(u, w), out);
+        pixel_normal(points, valid, wz, base, h, w, far, ortho, v, u, row_rule, axis_rule(u, w), out);
     for (int u = 2; u < inner; ++u)
-        pixel_normal(points, valid, h, w, far, ortho, v, u, row_rule, PREDICT, out);
+        pixel_normal(points, valid, wz, base, h, w, far, ortho, v, u, row_rule, PREDICT, out);
     for (int u = inner > 2 ? inner : 2; u < w; ++u)
-        pixel_normal(points, valid, h, w, far, ortho, v, u, row_rule, axis_rule(u, w), out);
+        pixel_normal(points, valid, wz, base, h, w, far, ortho, v, u, row_rule, axis_rule(u, w), out);
 }
 
 /* Rows [r0, r1) of one view. points: (3, H, W) view-space positions; valid: (H, W) the
  * foreground mask, ints 0 or 1 (a float loop vectorises with int lanes, not with bytes);
  * far: where background points are moved; ortho: 1 for an orthographic camera (extrapolate
- * z; the view direction +z); out: (3, H, W) unit normals. */
+ * z; the view direction +z); out: (3, H, W) unit normals. Returns 0, or 1 where memory for
+ * the band's 1 / z was refused. */
 int normals_rows(const float *restrict points, const int *restrict valid, int h, int w, float far,
                  int ortho, int r0, int r1, float *restrict out) {
+    /* 1 / z (z orthographic) of the rows the band reads, two beyond it each way: one division
+     * per point instead of one per point and neighbour */
+    const int lo = r0 >= 2 ? r0 - 2 : 0, hi = r1 + 2 < h ? r1 + 2 : h;
+    const long base = (long)lo * w, count = (long)(hi - lo) * w;
+    float *wz = malloc(sizeof(float) * (size_t)(count > 0 ? count : 1));
+    if (wz == NULL)
+        return 1;
+    const float *restrict pz = points + 2 * (long)h * w;
+    for (long j = 0; j < count; ++j) {
+        const float z = valid[base + j] != 0 ? pz[base + j] : far;
+        wz[j] = ortho ? z : 1.0f / z;
+    }
     for (int v = r0; v < r1; ++v) {
         switch (axis_rule(v, h)) {
-        case ZERO: normal_row(points, valid, h, w, far, ortho, v, ZERO, out); break;
-        case FORWARD: normal_row(points, valid, h, w, far, ortho, v, FORWARD, out); break;
-        case BACKWARD: normal_row(points, valid, h, w, far, ortho, v, BACKWARD, out); break;
-        case SMALLER: normal_row(points, valid, h, w, far, ortho, v, SMALLER, out); break;
-        default: normal_row(points, valid, h, w, far, ortho, v, PREDICT, out); break;
+        case ZERO: normal_row(points, valid, wz, base, h, w, far, ortho, v, ZERO, out); break;
+        case FORWARD: normal_row(points, valid, wz, base, h, w, far, ortho, v, FORWARD, out); break;
+        case BACKWARD: normal_row(points, valid, wz, base, h, w, far, ortho, v, BACKWARD, out); break;
+        case SMALLER: normal_row(points, valid, wz, base, h, w, far, ortho, v, SMALLER, out); break;
+        default: normal_row(points, valid, wz, base, h, w, far, ortho, v, PREDICT, out); break;
         }
     }
+    free(wz);
     return 0;
 }

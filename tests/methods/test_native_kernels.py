@@ -280,6 +280,18 @@ def test_build_is_cached_by_source_and_written_whole(monkeypatch, tmp_path):
     assert native._build(copy / "gtao_kernel.c") != first  # a header is part of the source
 
 
+def test_a_header_included_from_another_folder_is_part_of_the_key(monkeypatch, tmp_path):
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "methods").mkdir()
+    header = gtao_native._SOURCE.with_name("slice_kernel.h")
+    (tmp_path / "methods" / header.name).write_text(header.read_text())
+    kernel = tmp_path / "kernel.c"
+    kernel.write_text('#include "methods/slice_kernel.h"\nint one(void) { return 1; }\n')
+    first = native._build(kernel)
+    (tmp_path / "methods" / header.name).write_text(header.read_text() + "\n/* changed */\n")
+    assert native._build(kernel) != first
+
+
 def test_pointer_needs_contiguous_cpu_tensors():
     with pytest.raises(ValueError, match="contiguous CPU tensors"):
         native.pointer(torch.zeros(4, 4).t())

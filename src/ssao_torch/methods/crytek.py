@@ -64,7 +64,7 @@ import torch
 from torch import Tensor
 
 from ..frame import Frame
-from ..noise import pixel_noise
+from ..noise import pixel_noise, remembered
 from ..ops import Ops
 from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
@@ -149,11 +149,16 @@ def reflection_vectors(frame: Frame, seed: int) -> Tensor:
         ``(1, 3, H, W)`` (the same for every batch item).
     """
     _, _, h, w = frame.shape
-    a, b = pixel_noise(h, w, channels=2, seed=seed, dtype=frame.depth.dtype, device=frame.depth.device)
-    z = 2.0 * a - 1.0
-    ring = torch.sqrt((1.0 - z * z).clamp_min(0.0))
-    phi = 2.0 * math.pi * b
-    return torch.stack((ring * torch.cos(phi), ring * torch.sin(phi), z)).unsqueeze(0)
+    dtype, device = frame.depth.dtype, frame.depth.device
+
+    def make() -> Tensor:
+        a, b = pixel_noise(h, w, channels=2, seed=seed, dtype=dtype, device=device)
+        z = 2.0 * a - 1.0
+        ring = torch.sqrt((1.0 - z * z).clamp_min(0.0))
+        phi = 2.0 * math.pi * b
+        return torch.stack((ring * torch.cos(phi), ring * torch.sin(phi), z)).unsqueeze(0)
+
+    return remembered(("crytek reflections", h, w, int(seed), dtype, str(device)), make)
 
 
 def _access(depth: Tensor, K: Tensor, orthographic: bool, p: Tensor, z_p: Tensor, m: Tensor, r: Tensor,
