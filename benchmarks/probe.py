@@ -3,7 +3,8 @@
 Run as ``python -m benchmarks.probe --method gtao --height 2160 --width 3840`` from the
 repository root; prints one JSON line ``{"seconds", "min_seconds", "first_seconds", "peak_rss",
 "import_rss"}`` (seconds; bytes). ``--compile`` runs ``ssao(..., compile=True)``: then
-``first_seconds``, the untimed first call, includes the compilation.
+``first_seconds``, the untimed first call, includes the compilation; ``--floor-taps N`` adds
+``floor_seconds``, the sampling floor of N taps per pixel timed in turn with the call.
 The depth is synthetic (a tilted plane with bumps and a step, 3 to 6 scene units away) so
 that no mesh is loaded or rendered in the measured process; ``--scene NAME`` renders a
 built-in scene's view instead (before ``import_rss`` is read; its radius unless ``--radius``). ``peak_rss`` is
@@ -50,6 +51,19 @@ def synthetic_depth(h: int, w: int):
     return depth.view(1, 1, h, w).float(), intrinsics_from_fov(60.0, h, w)
 
 
+def floor_call(taps: int, h: int, w: int):
+    """The sampling floor of ``taps`` taps per pixel at ``h x w``: a function running one
+    ``grid_sample`` (bilinear, border, 1 channel) of that many random taps per pixel, the
+    taps in the batch (the cost of the reads alone, row 3 of docs/BENCHMARKS.md)."""
+    import torch
+    import torch.nn.functional as F
+
+    image = torch.rand(1, 1, h, w)
+    grid = torch.rand(taps, h, w, 2) * 2.0 - 1.0
+    src = image.expand(taps, 1, h, w)
+    return lambda: F.grid_sample(src, grid, padding_mode="border", align_corners=False)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--method", required=True)
@@ -66,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backward", action="store_true",
                         help="time and measure the soft mode's forward + backward (gradient w.r.t. depth)")
     parser.add_argument("--compile", action="store_true", help="ssao(..., compile=True): the fused kernels")
+    parser.add_argument("--floor-taps", type=int, default=None, metavar="TAPS",
+                        help="also time the sampling floor of TAPS taps per pixel, in turn with each timed run "
+                             "(printed as floor_seconds, the median)")
     args = parser.parse_args(argv)
 
     import torch
@@ -101,12 +118,23 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         call()
         first = time.perf_counter() - start
+    floor = None if args.floor_taps is None else floor_call(args.floor_taps, args.height, args.width)
+    floor_times = []
+    if floor is not None:
+        floor()  # its warm-up
     for _ in range(max(1, args.repeats)):
         start = time.perf_counter()
         call()
         times.append(time.perf_counter() - start)
-    print(json.dumps({"seconds": statistics.median(times), "min_seconds": min(times), "first_seconds": first,
-                      "peak_rss": _rss(), "import_rss": import_rss}))
+        if floor is not None:  # in turn, so that a change of load hits both alike
+            start = time.perf_counter()
+            floor()
+            floor_times.append(time.perf_counter() - start)
+    result = {"seconds": statistics.median(times), "min_seconds": min(times), "first_seconds": first,
+              "peak_rss": _rss(), "import_rss": import_rss}
+    if floor_times:
+        result["floor_seconds"] = statistics.median(floor_times)
+    print(json.dumps(result))
     return 0
 
 

@@ -41,12 +41,12 @@ from typing import Callable, Iterator
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 import ssao_torch
 from ssao_torch import auerbach_occlusion, native, ssao
 from ssao_torch.camera import fill_background, valid_mask
 
+from .probe import floor_call
 from .tutorial import tutorial_ssao
 
 __all__ = ["BenchConfig", "Table", "config", "run_suite", "taps_per_pixel", "PRESETS", "ROWS", "preset_label"]
@@ -469,12 +469,9 @@ def row_tutorial(cfg: BenchConfig, views: Views, scores: list[Score]) -> Table:
     return table
 
 
-def sampling_floor_seconds(taps: int, h: int, w: int, repeats: int) -> float:
-    """One ``grid_sample`` of ``taps`` 1-channel bilinear taps per pixel, taps in the batch."""
-    image = torch.rand(1, 1, h, w)
-    grid = torch.rand(taps, h, w, 2) * 2.0 - 1.0
-    src = image.expand(taps, 1, h, w)
-    return median_seconds(lambda: F.grid_sample(src, grid, padding_mode="border", align_corners=False), repeats)
+#: row 3 times each method and its floor in turn this many times as often as cfg.repeats:
+#: a small frame's calls take milliseconds, where a machine's load varies by tens of percent
+_ROW3_REPEATS = 7
 
 
 #: the longest first fused call (compilation from an empty cache included) row 3 waits for,
@@ -500,30 +497,40 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
     h, w = cfg.eval_size
     name = views.names[0]
     table = Table("3. Against the sampling floor",
-                  ["method", "taps / pixel", "default ms", "floor ms", "default x floor", "fused ms", "fused x floor",
-                   "first fused call s", "fixed ms", "fixed x floor"])
+                  ["method", "taps / pixel", "default ms", "floor ms", "default x floor", "fused ms",
+                   "floor ms beside it", "fused x floor", "first fused call s", "fixed ms", "fixed x floor"])
     fused_ratios: dict[str, float] = {}
     slow: list[str] = []
+    repeats = _ROW3_REPEATS * cfg.repeats
+    depth, K, radius = views.depth[name], views.K[name], views.radius[name]
     for s in _defaults(scores):
         if s.taps is None:
             continue
-        floor = sampling_floor_seconds(s.taps, h, w, cfg.repeats)
-        fixed = (fixed_seconds(s.method, views.depth[name], views.K[name], views.radius[name], cfg.repeats)
-                 if s.method in ssao_torch.METHODS else None)
-        fused = ["-", "-", "-"]
+        floor_fn = floor_call(s.taps, h, w)
+        if s.method in ssao_torch.METHODS:
+            def default() -> None:
+                with torch.no_grad():
+                    ssao(depth, K, method=s.method, radius=radius)
+
+            default_s, floor = interleaved_medians([default, floor_fn], repeats)
+            fixed = fixed_seconds(s.method, depth, K, radius, repeats)
+        else:  # the tutorial: row 4's time
+            default_s, floor, fixed = s.seconds, median_seconds(floor_fn, repeats), None
+        fused = ["-", "-", "-", "-"]
         if cfg.compiled and s.method in ssao_torch.METHODS:
-            result = probe(s.method, h, w, {}, cfg.repeats, warmup=True, compile=True, scene=name,
-                           timeout=COMPILE_LIMIT_S)
+            result = probe(s.method, h, w, {}, repeats, warmup=True, compile=True, scene=name,
+                           timeout=COMPILE_LIMIT_S, floor_taps=s.taps)
             if "seconds" in result:
-                fused_ratios[s.method] = result["seconds"] / floor
-                fused = [_ms(result["seconds"]), f"{fused_ratios[s.method]:.1f}", f"{result['first_seconds']:.1f}"]
+                fused_ratios[s.method] = result["seconds"] / result["floor_seconds"]
+                fused = [_ms(result["seconds"]), _ms(result["floor_seconds"]), f"{fused_ratios[s.method]:.1f}",
+                         f"{result['first_seconds']:.1f}"]
             elif result.get("timed_out"):
-                fused[2] = f"> {COMPILE_LIMIT_S:.0f}"
+                fused[3] = f"> {COMPILE_LIMIT_S:.0f}"
                 slow.append(s.method)
             else:
-                fused[2] = "failed: " + result["error"][:60]
-            log(f"floor {s.method}: eager {s.seconds:.3f} s, fused {fused[0]} ms, first call {fused[2]} s")
-        table.rows.append([s.method, str(s.taps), _ms(s.seconds), _ms(floor), f"{s.seconds / floor:.1f}", *fused,
+                fused[3] = "failed: " + result["error"][:60]
+            log(f"floor {s.method}: eager {default_s:.3f} s, fused {fused[0]} ms, first call {fused[3]} s")
+        table.rows.append([s.method, str(s.taps), _ms(default_s), _ms(floor), f"{default_s / floor:.1f}", *fused,
                            *(("-", "-") if fixed is None else (_ms(fixed), f"{fixed / floor:.1f}"))])
     worst = max(fused_ratios, key=fused_ratios.get) if fused_ratios else None
     met = _all_within(fused_ratios, 5.0, untimed=slow)
@@ -535,7 +542,9 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
                        "the floor: the slice methods read depth and mask, 2 channels, and with nearest_texel a "
                        "second, nearest read). Every time includes the whole `ssao` call (the frame, the noise, "
                        "the denoise blur), not only the taps; the normals reconstructed from depth are a native "
-                       "kernel without a gradient. Default: `ssao` without a flag, which for "
+                       "kernel without a gradient. Default: `ssao` without a flag, timed in turn with its floor "
+                       f"(medians of {_ROW3_REPEATS} x {cfg.repeats} runs each, so that a change of the machine's "
+                       "load hits both alike), which for "
                        f"{', '.join(NATIVE_METHODS)} (hard, no gradient) runs their native C kernels, for the others "
                        "their eager tensor code; row 9 times those native kernels against their tensor code.")
     table.notes.append("Fixed: the parts of the call that are not the method's taps, `ssao_torch.api.prepare` (the "
@@ -545,8 +554,10 @@ def row_floor(cfg: BenchConfig, views: Views, scores: list[Score], log: Callable
                        "meet the bar whatever its taps cost.")
     if cfg.compiled:
         table.notes.append(f"Fused: `ssao(..., compile=True)` in a fresh `python -m benchmarks.probe --compile` "
-                           f"process with an empty inductor cache of its own, median of {cfg.repeats} runs after "
-                           "the first call; 'first fused call s' is that first call, compiling every kernel from "
+                           f"process with an empty inductor cache of its own, median of {_ROW3_REPEATS} x "
+                           f"{cfg.repeats} runs after the first call, each in turn with the floor in that process "
+                           "('floor ms beside it', against which 'fused x floor' is taken); 'first fused call s' is "
+                           "that first call, compiling every kernel from "
                            "scratch (a later process finds them in inductor's on-disk cache). The fused hard forward of "
                            f"{', '.join(NATIVE_METHODS)} is their native C kernel (as on the default path; "
                            "`src/ssao_torch/methods/*_kernel.c`, built by the system's C compiler in that first "
@@ -686,17 +697,20 @@ _PROBE_TIMEOUT_S = 900  # one scaling point; keeps the full run bounded if a met
 
 
 def probe(method: str, h: int, w: int, settings: dict, repeats: int, warmup: bool, backward: bool = False,
-          compile: bool = False, scene: str | None = None, timeout: float = _PROBE_TIMEOUT_S) -> dict:
+          compile: bool = False, scene: str | None = None, timeout: float = _PROBE_TIMEOUT_S,
+          floor_taps: int | None = None) -> dict:
     """One point of row 7 (or row 6's memory, row 3's fused path) in a fresh Python process
     (:mod:`benchmarks.probe`). ``compile``: the fused path, compiled from scratch (an empty
     inductor cache of its own, so the first call's time is the whole compilation whatever
-    earlier runs cached); ``scene``: that scene's view instead of the synthetic depth."""
+    earlier runs cached); ``scene``: that scene's view instead of the synthetic depth;
+    ``floor_taps``: also the sampling floor of that many taps, timed in turn with the call."""
     import tempfile
 
     cmd = [sys.executable, "-m", "benchmarks.probe", "--method", method, "--height", str(h), "--width", str(w),
            "--settings", json.dumps(settings), "--repeats", str(repeats)] + ([] if warmup else ["--no-warmup"])
     cmd += (["--backward"] if backward else []) + (["--compile"] if compile else [])
     cmd += [] if scene is None else ["--scene", scene]
+    cmd += [] if floor_taps is None else ["--floor-taps", str(floor_taps)]
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with tempfile.TemporaryDirectory(prefix="inductor-") as cache:
         if compile:  # and native kernels (gtao's) built from scratch as well

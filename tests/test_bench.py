@@ -90,6 +90,11 @@ def test_probe_runs_in_a_fresh_process():
     assert point["peak_rss"] >= point["import_rss"] > 0 and point["seconds"] > 0
 
 
+def test_probe_times_the_floor_in_turn_with_the_call():
+    point = probe("crytek", 16, 24, {}, repeats=2, warmup=True, floor_taps=8)
+    assert point["floor_seconds"] > 0 and point["seconds"] > 0
+
+
 def test_probe_measures_the_backward_pass():
     point = probe("gtao", 12, 16, {"slices": 2, "steps": 2}, repeats=1, warmup=False, backward=True)
     assert set(point) == {"seconds", "min_seconds", "first_seconds", "peak_rss", "import_rss"}, point
