@@ -14,7 +14,7 @@
  */
 #include "methods/slice_kernel.h"
 
-/* |relative depth difference| beyond which the weight is exp(-87) anyway: keeps rel^2 finite */
+/* |relative depth difference| beyond which the weight is 0 anyway: keeps rel^2 finite */
 #define REL_LIMIT 1e4f
 
 /* Adds tap k of one output row: per pixel, scale = 1 / (sigma z) and offset = -z scale of
@@ -27,7 +27,8 @@ static inline void add_tap(float *restrict num, float *restrict den, const float
     float *restrict weight = den + w;  /* scratch after den */
     for (int u = 0; u < w; ++u) {
         const float rel = min_f(max_f(offset[u] + nz[u] * scale[u], -REL_LIMIT), REL_LIMIT);
-        weight[u] = nm[u] * exp_f(-0.5f * (rel * rel));
+        const float arg = -0.5f * (rel * rel);  /* exp_f stops at exp(-87): below, the weight is 0 */
+        weight[u] = nm[u] * (arg < -87.0f ? 0.0f : exp_f(arg));
         den[u] = den[u] + spatial * weight[u];
     }
     for (int c = 0; c < channels; ++c) {
@@ -55,7 +56,7 @@ static inline void finish_blur_row(const float *restrict num, const float *restr
  * sigma: the relative depth difference of weight exp(-1/2); columns: 1 blurs along rows of
  * the image (neighbours in the same row), 0 along columns; out: (channels, H, W), not
  * values. Returns 0, or 1 where the row arrays could not be allocated. */
-int blur_rows(const float *restrict values, int channels, const float *restrict depth, const float *restrict mask,
+static int blur_rows_band(const float *restrict values, int channels, const float *restrict depth, const float *restrict mask,
               int h, int w, int radius, const float *restrict spatial, float sigma, int columns, int r0, int r1,
               float *restrict out) {
     const long plane = (long)h * w;
@@ -93,4 +94,13 @@ int blur_rows(const float *restrict values, int channels, const float *restrict 
     }
     free(arrays);
     return 0;
+}
+
+/* blur_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
+int blur_rows(const float *restrict values, int channels, const float *restrict depth, const float *restrict mask,
+              int h, int w, int radius, const float *restrict spatial, float sigma, int columns, int r0, int r1,
+              float *restrict out, int threads) {
+    int status;
+    OVER_BANDS(status, r0, r1, threads, blur_rows_band(values, channels, depth, mask, h, w, radius, spatial, sigma, columns, band_r0, band_r1, out));
+    return status;
 }

@@ -16,9 +16,12 @@ in the environment turns the default off, ``compile=True`` still asks for them):
 tested equal to the tensor code within float rounding and run several times faster
 (docs/BENCHMARKS.md, row 3).
 
-The kernels are called through :mod:`ctypes`, which releases the GIL during the call, so
-that :func:`parallel_rows` runs bands of rows on several threads. :func:`run` is every
-kernel's call (load, declare, bands of rows); :func:`accepts` the tensors every kernel needs.
+A kernel is built with OpenMP where the compiler has it (:data:`OPENMP_FLAGS`): its bands
+of rows then run on the threads of torch's own OpenMP runtime, as many as
+``torch.get_num_threads()``. Without OpenMP they run on Python threads
+(:func:`parallel_rows`: :mod:`ctypes` releases the GIL during the call). Either way the
+rows are computed independently, so the values do not depend on the threads. :func:`run` is
+every kernel's call (load, declare, bands of rows); :func:`accepts` the tensors every kernel needs.
 """
 
 from __future__ import annotations
@@ -43,7 +46,8 @@ import torch
 
 from .sampling import get_compile
 
-__all__ = ["PARALLEL_WORK", "accepts", "cache_dir", "compiler", "get_native", "layout_params", "load", "parallel_rows",
+__all__ = ["OPENMP_FLAGS", "PARALLEL_WORK", "THREAD_WORK", "accepts", "cache_dir", "compiler", "get_native",
+           "layout_params", "load", "parallel_rows",
            "pointer", "run", "set_native",
            "using", "wanted"]
 
@@ -82,6 +86,7 @@ BUILD_TIMEOUT_S = 120
 
 _loaded: dict[str, ctypes.CDLL | None] = {}
 _errors: dict[str, str] = {}  # kernel source -> why it could not be built or loaded
+_openmp: dict[str, bool] = {}  # kernel source -> built with OpenMP
 _warned: set[str] = set()
 _enabled = [os.environ.get("SSAO_TORCH_NATIVE", "1") != "0"]
 
@@ -154,8 +159,9 @@ def _headers(source: Path) -> list[Path]:
     return sorted(found)
 
 
-def _build(source: Path) -> Path:
-    """Compile ``source`` into the cache (if not there yet) and return the library's path.
+def _build(source: Path, extra: tuple[str, ...] = ()) -> Path:
+    """Compile ``source`` with the flags ``extra`` beside :data:`FLAGS` into the cache (if
+    not there yet) and return the library's path.
 
     Raises:
         RuntimeError: no compiler, or the compiler failed (its message included).
@@ -164,7 +170,7 @@ def _build(source: Path) -> Path:
     if cc is None:
         raise RuntimeError("no C compiler found (set CC, or install cc, gcc or clang)")
     text = b"".join(path.read_bytes() for path in (source, *_headers(source)))
-    flags = (*FLAGS, *vector_flags())
+    flags = (*FLAGS, *vector_flags(), *extra)
     # the machine and the compiler binary too: a cache shared by machines of two kinds, or
     # kept across a compiler upgrade, then holds one library per kind
     binary = os.path.realpath(cc[0])
@@ -173,8 +179,11 @@ def _build(source: Path) -> Path:
     key = hashlib.sha256(text + identity.encode()).hexdigest()[:16]
     folder = cache_dir()
     target = folder / f"{source.stem}-{key}.so"
+    failed = target.with_suffix(".failed")  # a build that failed with these flags: not tried again
     if target.exists():
         return target
+    if failed.exists():
+        raise RuntimeError(failed.read_text())
     folder.mkdir(parents=True, exist_ok=True)
     fd, partial = tempfile.mkstemp(prefix=f".{source.stem}-", suffix=".so", dir=folder)
     os.close(fd)
@@ -186,8 +195,10 @@ def _build(source: Path) -> Path:
             raise RuntimeError(f"{' '.join(cc)} could not build {source.name}: {error}") from None
         if result.returncode != 0:
             message = (result.stderr or result.stdout).strip().splitlines()
-            raise RuntimeError(f"{' '.join(cc)} failed: "
-                               f"{message[0] if message else 'exit status ' + str(result.returncode)}")
+            reason = f"{' '.join(cc)} failed: {message[0] if message else 'exit status ' + str(result.returncode)}"
+            if extra:  # remembered, so that the build without them does not wait for it each time
+                failed.write_text(reason)
+            raise RuntimeError(reason)
         if os.path.getsize(partial) == 0:  # a "compiler" that exits 0 and writes nothing
             raise RuntimeError(f"{' '.join(cc)} wrote no library for {source.name}")
         os.chmod(partial, 0o755)  # readable by the other users of a shared cache
@@ -198,17 +209,29 @@ def _build(source: Path) -> Path:
     return target
 
 
+#: the flags of an OpenMP build, tried first: its bands of rows run on the threads of
+#: torch's own OpenMP runtime (the ``libgomp.so.1`` torch loaded, which the dynamic loader
+#: gives the kernel too), workers that a torch operation has just used; without OpenMP (a
+#: compiler without it), the bands run on Python threads (:func:`parallel_rows`)
+OPENMP_FLAGS = ("-fopenmp",)
+
+
 def load(source: Path) -> ctypes.CDLL | None:
-    """The kernel library built from the C file ``source``, or None where it cannot be built
-    or loaded: under ``compile=True`` (which asked for it) after one warning naming the
-    reason, on the default path (:func:`get_native`) silently, since the tensor code gives
-    the same values. :func:`run` declares and calls its functions."""
+    """The kernel library built from the C file ``source`` (with OpenMP where the compiler
+    has it: :data:`OPENMP_FLAGS`), or None where it cannot be built or loaded: under
+    ``compile=True`` (which asked for it) after one warning naming the reason, on the
+    default path (:func:`get_native`) silently, since the tensor code gives the same values.
+    :func:`run` declares and calls its functions."""
     name = str(source)
     if name not in _loaded:
-        try:
-            _loaded[name] = ctypes.CDLL(str(_build(source)))
-        except (OSError, RuntimeError) as error:
-            _loaded[name], _errors[name] = None, str(error)
+        _loaded[name] = None
+        for extra in (OPENMP_FLAGS, ()):
+            try:
+                _loaded[name] = ctypes.CDLL(str(_build(source, extra)))
+                _openmp[name] = bool(extra)
+                break
+            except (OSError, RuntimeError) as error:
+                _errors[name] = str(error)
     if _loaded[name] is None and get_compile() and name not in _warned:
         _warned.add(name)
         warnings.warn(f"the native kernel {source.name} is not available ({_errors[name]}); the tensor code runs "
@@ -218,10 +241,14 @@ def load(source: Path) -> ctypes.CDLL | None:
 
 def run(source: Path, name: str, argtypes: list, height: int, views: int,
         args: Callable[[int, int, int], tuple], work: int | None = None) -> bool:
-    """Call the C function ``name`` of ``source`` (arguments ``argtypes``, an int status
-    returned) once per band of rows, ``name(*args(view, start, stop))``, over
-    :func:`parallel_rows`; False where the library cannot be built or loaded (:func:`load`:
-    the caller then runs its tensor code).
+    """Call the C function ``name`` of ``source`` (arguments ``argtypes`` and a last int, the
+    threads; an int status returned) over the rows of each view,
+    ``name(*args(view, start, stop), threads)``; False where the library cannot be built or
+    loaded (:func:`load`: the caller then runs its tensor code).
+
+    Built with OpenMP, one call per view covers all its rows on ``torch.get_num_threads()``
+    threads (one below :data:`PARALLEL_WORK` of ``work``, the call's taps times pixels);
+    without, :func:`parallel_rows` calls it per band of rows, on one thread each.
 
     Raises:
         MemoryError: the function returned a status other than 0 (memory for a row's
@@ -231,13 +258,18 @@ def run(source: Path, name: str, argtypes: list, height: int, views: int,
     if library is None:
         return False
     function = getattr(library, name)  # a file may hold several functions: each declared at its call
-    function.argtypes, function.restype = argtypes, ctypes.c_int
+    function.argtypes, function.restype = [*argtypes, ctypes.c_int], ctypes.c_int
 
-    def rows(view: int, start: int, stop: int) -> None:
-        if function(*args(view, start, stop)) != 0:
+    def rows(view: int, start: int, stop: int, threads: int = 1) -> None:
+        if function(*args(view, start, stop), threads) != 0:
             raise MemoryError(f"{source.name} could not allocate its arrays for a row of a view")
 
-    parallel_rows(height, rows, views=views, work=work)
+    if _openmp[str(source)]:
+        threads = 1 if work is not None and work < PARALLEL_WORK else max(1, torch.get_num_threads())
+        for view in range(views):
+            rows(view, 0, height, threads)
+    else:
+        parallel_rows(height, rows, views=views, work=work)
     return True
 
 
@@ -272,9 +304,14 @@ def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
     return ctypes.c_void_p(tensor.data_ptr())
 
 
-#: work (taps times pixels, all views) below which :func:`parallel_rows` runs in the calling
-#: thread: below it, handing bands to threads costs about as much as it saves
-PARALLEL_WORK = 2 ** 21
+#: work (taps times pixels, all views) below which a kernel runs in the calling thread: an
+#: OpenMP kernel's bands (:func:`run`) below it take tens of microseconds, about what handing
+#: them to threads costs
+PARALLEL_WORK = 2 ** 15
+
+#: the same for :func:`parallel_rows`'s Python threads (a build without OpenMP), which cost
+#: far more to hand work to
+THREAD_WORK = 2 ** 21
 
 
 def parallel_rows(height: int, run: Callable[[int, int, int], None], views: int = 1,
@@ -282,10 +319,10 @@ def parallel_rows(height: int, run: Callable[[int, int, int], None], views: int 
     """``run(view, start, stop)`` over bands of ``height`` rows that cover each of ``views``
     views, on ``threads`` threads (default ``torch.get_num_threads()``), one pool for all the
     views: about four bands per thread in all, so that a thread finishing early takes
-    another. ``work``: the call's taps times pixels (all views); below :data:`PARALLEL_WORK`
+    another. ``work``: the call's taps times pixels (all views); below :data:`THREAD_WORK`
     the bands run in the calling thread (None: on threads whatever the work)."""
     threads = max(1, torch.get_num_threads() if threads is None else threads)
-    if work is not None and work < PARALLEL_WORK:
+    if work is not None and work < THREAD_WORK:
         threads = 1
     if threads == 1 or height * views < 2:
         for view in range(views):

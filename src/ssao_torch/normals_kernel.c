@@ -11,8 +11,7 @@
  * operation follows the tensor code's order of float32 operations (no fused multiply-adds:
  * -ffp-contract=off), so that the two agree to float rounding.
  */
-#include <math.h>
-#include <stdlib.h>
+#include "methods/slice_kernel.h"  /* OVER_BANDS, and math.h, stdlib.h */
 
 /* Inlined into each loop copy, so that the loops hold no call (GCC and clang). */
 #define INLINE static inline __attribute__((always_inline))
@@ -130,7 +129,7 @@ INLINE void normal_row(const float *restrict points, const int *restrict valid, 
  * far: where background points are moved; ortho: 1 for an orthographic camera (extrapolate
  * z; the view direction +z); out: (3, H, W) unit normals. Returns 0, or 1 where memory for
  * the band's 1 / z was refused. */
-int normals_rows(const float *restrict points, const int *restrict valid, int h, int w, float far,
+static int normals_rows_band(const float *restrict points, const int *restrict valid, int h, int w, float far,
                  int ortho, int r0, int r1, float *restrict out) {
     /* 1 / z (z orthographic) of the rows the band reads, two beyond it each way: one division
      * per point instead of one per point and neighbour */
@@ -155,4 +154,12 @@ int normals_rows(const float *restrict points, const int *restrict valid, int h,
     }
     free(wz);
     return 0;
+}
+
+/* normals_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
+int normals_rows(const float *restrict points, const int *restrict valid, int h, int w, float far,
+                 int ortho, int r0, int r1, float *restrict out, int threads) {
+    int status;
+    OVER_BANDS(status, r0, r1, threads, normals_rows_band(points, valid, h, w, far, ortho, band_r0, band_r1, out));
+    return status;
 }

@@ -12,6 +12,7 @@ warning where ``compile=True`` asked for the kernel); the default can be switche
 from __future__ import annotations
 
 import functools
+import subprocess
 import warnings
 
 import pytest
@@ -410,14 +411,43 @@ def test_small_work_runs_in_the_calling_thread():
     try:
         torch.set_num_threads(2)
         native.parallel_rows(64, lambda view, a, b: seen.append(threading.get_ident()), views=2,
-                             work=native.PARALLEL_WORK - 1)
+                             work=native.THREAD_WORK - 1)
         assert set(seen) == {threading.get_ident()} and len(seen) == 2  # one band per view, here
         seen.clear()
         native.parallel_rows(64, lambda view, a, b: seen.append(threading.get_ident()), views=2,
-                             work=native.PARALLEL_WORK)
+                             work=native.THREAD_WORK)
         assert threading.get_ident() not in seen and len(seen) == 8  # four bands per thread, on the pool
     finally:
         torch.set_num_threads(previous)
+
+
+def test_kernels_build_with_openmp_where_the_compiler_has_it(tmp_path):
+    probe = tmp_path / "probe.c"
+    probe.write_text("#include <omp.h>\nint threads(void) { return omp_get_max_threads(); }\n")
+    has_openmp = subprocess.run([*native.compiler(), "-fopenmp", "-shared", "-fPIC", "-o", str(tmp_path / "p.so"),
+                                 str(probe)], capture_output=True).returncode == 0
+    depth, K, radius = _view("stairs")
+    ssao(depth, K, method="gtao", radius=radius)
+    assert native._openmp[str(gtao_native._SOURCE)] is has_openmp
+
+
+def test_a_build_without_openmp_runs_its_bands_on_python_threads(monkeypatch, tmp_path):
+    depth, K, radius = _view("stairs")
+    want = ssao(depth, K, method="gtao", radius=radius)  # the library already loaded (OpenMP here)
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_openmp", {})
+    monkeypatch.setattr(native, "OPENMP_FLAGS", ("-fno-such-flag-ssao-torch",))  # the OpenMP build fails
+    monkeypatch.setattr(native, "THREAD_WORK", 0)  # bands on Python threads at any size
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(3)
+        got = ssao(depth, K, method="gtao", radius=radius)
+    finally:
+        torch.set_num_threads(previous)
+    assert native._openmp[str(gtao_native._SOURCE)] is False
+    assert torch.equal(got, want)
+    assert list(tmp_path.rglob("gtao_kernel-*.failed"))  # the failed flags are not tried again
 
 
 def test_auerbach_kernel_with_an_orthographic_camera(monkeypatch):

@@ -17,7 +17,7 @@
  * frame's unit; kernel: (samples, 3); params: bias (a fraction of R), strength, power; rows
  * [r0, r1) of out (H, W), the visibility before the blur. Returns 0, or 1 where memory for
  * a row was refused. */
-int hemisphere_rows(const float *restrict depth, const float *restrict points, const float *restrict normals,
+static int hemisphere_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
                     const float *restrict turn, int h, int w, const float *restrict k, float radius,
                     const float *restrict kernel, int samples, const float *restrict params, int r0, int r1,
                     float *restrict out) {
@@ -65,4 +65,14 @@ int hemisphere_rows(const float *restrict depth, const float *restrict points, c
     }
     free(occlusion);
     return 0;
+}
+
+/* hemisphere_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
+int hemisphere_rows(const float *restrict depth, const float *restrict points, const float *restrict normals,
+                    const float *restrict turn, int h, int w, const float *restrict k, float radius,
+                    const float *restrict kernel, int samples, const float *restrict params, int r0, int r1,
+                    float *restrict out, int threads) {
+    int status;
+    OVER_BANDS(status, r0, r1, threads, hemisphere_rows_band(depth, points, normals, turn, h, w, k, radius, kernel, samples, params, band_r0, band_r1, out));
+    return status;
 }

@@ -157,13 +157,46 @@ static inline float sigmoid_f(float x) { return 1.0f / (1.0f + exp_f(-x)); }
 enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX, DY, DZ, SU, SV, DRX, DRY,
        EXIT_POS, EXIT_NEG, CENTRE, OVER, REACH_PX, FRAC, ANGLE, SIN_N, LENGTH, OCCLUSION, SLICE_ARRAYS };
 
-/* A slice kernel's entry point, one signature for every method (its arguments are documented
- * in ssao_torch.methods.slice_native): rows [r0, r1) of one view into out. */
-#define SLICE_KERNEL(name)                                                                                   \
-    int name(const float *restrict tap, const float *restrict points, const float *restrict normals,        \
-             const float *restrict xi, const float *restrict jitter, int h, int w, const float *restrict k, \
-             float radius, const float *restrict params, int slices, int steps, int nearest, int r0, int r1,  \
-             float *restrict out)
+/* Rows [r0, r1) in bands, `status = band_call` for each band (an int, 0 for success; the
+ * band's rows are band_r0 .. band_r1 in it), the bands shared among `threads` OpenMP threads
+ * (built with -fopenmp by ssao_torch.native: the threads of torch's own OpenMP runtime, the
+ * library it already loaded; without OpenMP, or with threads <= 1, in the calling thread).
+ * Rows are computed independently, so the result is the same on any number of threads.
+ * status: the OR of the bands' statuses. */
+#define OVER_BANDS(status, r0, r1, threads, band_call)                                                   \
+    do {                                                                                                 \
+        const int rows_ = (r1) - (r0), threads_ = (threads) > 1 ? (threads) : 1;                        \
+        const int count_ = threads_ > 1 ? min_i(rows_, 8 * threads_) : 1; /* a few bands per thread */  \
+        int status_ = 0;                                                                                 \
+        _Pragma("omp parallel for schedule(dynamic, 1) num_threads(threads_) reduction(| : status_)")    \
+        for (int i_ = 0; i_ < count_; ++i_) {                                                            \
+            const int band_r0 = (r0) + (int)((long)rows_ * i_ / count_);                                 \
+            const int band_r1 = (r0) + (int)((long)rows_ * (i_ + 1) / count_);                           \
+            status_ |= (band_call);                                                                      \
+        }                                                                                                \
+        (status) = status_;                                                                              \
+    } while (0)
+
+/* A slice kernel's arguments, one signature for every method (documented in
+ * ssao_torch.methods.slice_native): rows [r0, r1) of one view into out. */
+#define SLICE_ARGS                                                                                        \
+    const float *restrict tap, const float *restrict points, const float *restrict normals,              \
+        const float *restrict xi, const float *restrict jitter, int h, int w, const float *restrict k,   \
+        float radius, const float *restrict params, int slices, int steps, int nearest, int r0, int r1, \
+        float *restrict out
+
+/* A slice kernel: the exported `name(SLICE_ARGS, threads)` runs the band function that
+ * follows the macro, `name_band(SLICE_ARGS)`, over bands of its rows (OVER_BANDS). */
+#define SLICE_KERNEL(name)                                                                                \
+    static int name##_band(SLICE_ARGS);                                                                   \
+    int name(SLICE_ARGS, int threads) {                                                                   \
+        int status;                                                                                       \
+        OVER_BANDS(status, r0, r1, threads, name##_band(tap, points, normals, xi, jitter, h, w, k, radius, \
+                                                         params, slices, steps, nearest, band_r0, band_r1, \
+                                                         out));                                           \
+        return status;                                                                                    \
+    }                                                                                                     \
+    static int name##_band(SLICE_ARGS)
 
 /* The layout of one image's slices and taps. */
 typedef struct {
