@@ -14,6 +14,12 @@
  */
 #include "methods/slice_kernel.h"
 
+/* The exponent below which a weight is 0: exp(-40) = 4e-18 times the spatial weights, summed
+ * over at most 129 taps, is below half an ulp of a foreground pixel's sum of weights (at
+ * least 1, its own), so no float32 result changes, and no weight, product or sum becomes a
+ * subnormal number (whose arithmetic is many times slower). */
+#define WEIGHT_CUT -40.0f
+
 /* |relative depth difference| beyond which the weight is 0 anyway: keeps rel^2 finite */
 #define REL_LIMIT 1e4f
 
@@ -27,8 +33,8 @@ static inline void add_tap(float *restrict num, float *restrict den, const float
     float *restrict weight = den + w;  /* scratch after den */
     for (int u = 0; u < w; ++u) {
         const float rel = min_f(max_f(offset[u] + nz[u] * scale[u], -REL_LIMIT), REL_LIMIT);
-        const float arg = -0.5f * (rel * rel);  /* exp_f stops at exp(-87): below, the weight is 0 */
-        weight[u] = nm[u] * (arg < -87.0f ? 0.0f : exp_f(arg));
+        const float arg = -0.5f * (rel * rel), e = exp_f(arg);  /* computed, then selected: it vectorises */
+        weight[u] = nm[u] * (arg < WEIGHT_CUT ? 0.0f : e);
         den[u] = den[u] + spatial * weight[u];
     }
     for (int c = 0; c < channels; ++c) {
@@ -56,7 +62,7 @@ static inline void finish_blur_row(const float *restrict num, const float *restr
  * sigma: the relative depth difference of weight exp(-1/2); columns: 1 blurs along rows of
  * the image (neighbours in the same row), 0 along columns; out: (channels, H, W), not
  * values. Returns 0, or 1 where the row arrays could not be allocated. */
-static int blur_rows_band(const float *restrict values, int channels, const float *restrict depth, const float *restrict mask,
+BAND_FUNCTION blur_rows_band(const float *restrict values, int channels, const float *restrict depth, const float *restrict mask,
               int h, int w, int radius, const float *restrict spatial, float sigma, int columns, int r0, int r1,
               float *restrict out) {
     const long plane = (long)h * w;

@@ -129,7 +129,7 @@ INLINE void normal_row(const float *restrict points, const int *restrict valid, 
  * far: where background points are moved; ortho: 1 for an orthographic camera (extrapolate
  * z; the view direction +z); out: (3, H, W) unit normals. Returns 0, or 1 where memory for
  * the band's 1 / z was refused. */
-static int normals_rows_band(const float *restrict points, const int *restrict valid, int h, int w, float far,
+BAND_FUNCTION normals_rows_band(const float *restrict points, const int *restrict valid, int h, int w, float far,
                  int ortho, int r0, int r1, float *restrict out) {
     /* 1 / z (z orthographic) of the rows the band reads, two beyond it each way: one division
      * per point instead of one per point and neighbour */

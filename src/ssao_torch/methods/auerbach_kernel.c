@@ -23,7 +23,7 @@ static inline float read_buffer(const float *restrict depth, int h, int w, float
  * unit: (16, 2) the offsets per pixel of jitter, the q+ taps then the q- taps; strength;
  * rows [r0, r1) of out (H, W), the visibility before the blur. Returns 0, or 1 where
  * memory for a row was refused. */
-static int auerbach_rows_band(const float *restrict depth, const float *restrict scale, const float *restrict unit, int h, int w,
+BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restrict scale, const float *restrict unit, int h, int w,
                   float strength, int r0, int r1, float *restrict out) {
     float *occ = malloc(sizeof(float) * (size_t)w);
     if (occ == NULL)

@@ -16,7 +16,7 @@
  * reflection vectors; k: K's fx, skew, cx, fy, cy; radius: R in the frame's unit; kernel:
  * (samples, 3); params: bias (a fraction of R), strength; rows [r0, r1) of out (H, W), the
  * visibility before the blur. Returns 0, or 1 where memory for a row was refused. */
-static int crytek_rows_band(const float *restrict depth, const float *restrict points, const float *restrict mirror, int h,
+BAND_FUNCTION crytek_rows_band(const float *restrict depth, const float *restrict points, const float *restrict mirror, int h,
                 int w, const float *restrict k, float radius, const float *restrict kernel, int samples,
                 const float *restrict params, int r0, int r1, float *restrict out) {
     const long plane = (long)h * w;

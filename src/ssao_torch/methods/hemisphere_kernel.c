@@ -17,7 +17,7 @@
  * frame's unit; kernel: (samples, 3); params: bias (a fraction of R), strength, power; rows
  * [r0, r1) of out (H, W), the visibility before the blur. Returns 0, or 1 where memory for
  * a row was refused. */
-static int hemisphere_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
+BAND_FUNCTION hemisphere_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
                     const float *restrict turn, int h, int w, const float *restrict k, float radius,
                     const float *restrict kernel, int samples, const float *restrict params, int r0, int r1,
                     float *restrict out) {

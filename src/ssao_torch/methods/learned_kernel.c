@@ -27,7 +27,7 @@ static inline float tanh_f(float x) {
  * cx, fy, cy; radius: R in the frame's unit; kernel: (samples, 3); rows [r0, r1) of out:
  * (3 samples, rows, W), sample-major, holding the image's rows [first, first + rows).
  * Returns 0. */
-static int learned_taps_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
+BAND_FUNCTION learned_taps_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
                       int h, int w, const float *restrict k, float radius, const float *restrict kernel, int samples,
                       int r0, int r1, int first, int rows, float *restrict out) {
     const long plane = (long)h * w, band = (long)rows * w;

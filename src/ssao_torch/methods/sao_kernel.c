@@ -17,7 +17,7 @@
  * pixels at each pixel; rotation: (H, W) phi; radius: R in the frame's unit; params:
  * samples, turns, bias, eps R^2, 2 sigma / s, power; rows [r0, r1) of out (H, W), the
  * visibility before the blur. Returns 0, or 1 where memory for a row was refused. */
-static int sao_rows_band(const float *restrict points, const float *restrict normals, const float *restrict depth,
+BAND_FUNCTION sao_rows_band(const float *restrict points, const float *restrict normals, const float *restrict depth,
              const float *restrict radius_px, const float *restrict rotation, int h, int w, float radius,
              const float *restrict params, int r0, int r1, float *restrict out) {
     const long plane = (long)h * w;

@@ -177,6 +177,10 @@ enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX
         (status) = status_;                                                                              \
     } while (0)
 
+/* A kernel's band function, called by OVER_BANDS: never inlined into the OpenMP region
+ * (compiled there, its pointers would lose their restrict and its loops their vectors). */
+#define BAND_FUNCTION static __attribute__((noinline)) int
+
 /* A slice kernel's arguments, one signature for every method (documented in
  * ssao_torch.methods.slice_native): rows [r0, r1) of one view into out. */
 #define SLICE_ARGS                                                                                        \
@@ -188,7 +192,7 @@ enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX
 /* A slice kernel: the exported `name(SLICE_ARGS, threads)` runs the band function that
  * follows the macro, `name_band(SLICE_ARGS)`, over bands of its rows (OVER_BANDS). */
 #define SLICE_KERNEL(name)                                                                                \
-    static int name##_band(SLICE_ARGS);                                                                   \
+    BAND_FUNCTION name##_band(SLICE_ARGS);                                                                \
     int name(SLICE_ARGS, int threads) {                                                                   \
         int status;                                                                                       \
         OVER_BANDS(status, r0, r1, threads, name##_band(tap, points, normals, xi, jitter, h, w, k, radius, \
@@ -196,7 +200,7 @@ enum { PX, PY, PZ, RX, RY, VX, VY, VZ, NV, NT1, NT2, T1X, T1Y, T1Z, T2Y, T2Z, DX
                                                          out));                                           \
         return status;                                                                                    \
     }                                                                                                     \
-    static int name##_band(SLICE_ARGS)
+    BAND_FUNCTION name##_band(SLICE_ARGS)
 
 /* The layout of one image's slices and taps. */
 typedef struct {
