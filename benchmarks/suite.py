@@ -323,7 +323,7 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
     from .shader import ShaderKernel, shader_available
 
     table = Table("1. The seed kernel against a compiled shader",
-                  ["size", "shader ms", "torch eager ms", "eager / shader", "torch.compile ms", "compiled / shader",
+                  ["size", "shader ms", "torch default ms", "default / shader", "torch.compile ms", "compiled / shader",
                    "compile s", "pixels differing > 1e-3", "max diff elsewhere"])
     ok, renderer = shader_available()
     if not ok:
@@ -373,12 +373,13 @@ def row_shader(cfg: BenchConfig, log: Callable[[str], None]) -> Table:
         "timed in turn with the torch call it is compared with; "
         f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset (llvmpipe uses every core)')}.",
         f"Torch: `ssao_torch.auerbach_occlusion` (float32, {torch.get_num_threads()} threads) on the depth "
-        "of the `stairs` scene with its background filled, the same buffer as the shader's. Eager: the "
-        "default path (no gradient: the 8 x 8 phase planes in bands of plane rows). Compiled: "
+        "of the `stairs` scene with its background filled, the same buffer as the shader's. Default: no "
+        "flag (no gradient: the native C kernel, `methods/auerbach_kernel.c`; with the native kernels off, "
+        "the 8 x 8 phase planes in bands of plane rows). Compiled: "
         "`ssao_torch.sampling.set_compile(True)`, one fused `torch.compile` kernel over the buffer's 8 x 8 "
         "phase planes, where each tap of a phase is a contiguous read (`ssao_torch.phases`; the 'compile s' "
         "column is its first call, compilation included; later calls of that size reuse it).",
-        "Agreement (worse of eager and compiled against the shader): a pixel differs when one tap's ratio "
+        "Agreement (worse of default and compiled against the shader): a pixel differs when one tap's ratio "
         "r lies within float rounding of the window's ends (0.001, 0.05): the two sides then disagree by "
         "up to 30 * 0.05 = 1.5 on that pixel.",
     ]

@@ -158,7 +158,7 @@ NOT_PORTED = [(m, case, kw) for m in MODULES for case, kw in (
     ("tensor_setting", {"intensity" if m in ("gtao", "bitmask", "sao") else "strength": torch.tensor(1.0)}),
     ("float64", {}))] + [(m, "orthographic", {}) for m in MODULES if m != "auerbach"] + [
     (m, "mip", {"mip": True}) for m in (*SLICES, "sao")] + [
-    ("auerbach", "soft", {"soft": True}), ("auerbach", "no_radius", {"radius": None}),
+    ("auerbach", "soft", {"soft": True}),
     ("sao", "soft", {"soft": True}),
     ("hemisphere", "soft", {"soft": True}), ("crytek", "soft", {"soft": True}),
     ("gtao", "solid_behind", {"solid_behind": True}),
@@ -448,6 +448,39 @@ def test_a_build_without_openmp_runs_its_bands_on_python_threads(monkeypatch, tm
     assert native._openmp[str(gtao_native._SOURCE)] is False
     assert torch.equal(got, want)
     assert list(tmp_path.rglob("gtao_kernel-*.failed"))  # the failed flags are not tried again
+
+
+@pytest.mark.parametrize("angles", ["original", "even"])
+def test_auerbach_kernel_without_a_radius(monkeypatch, angles):
+    """The 2008 shader's own pixel radii: the kernel with a scale of 1."""
+    (d1, k1, _), (d2, k2, _) = _view("contact"), _view("stairs")
+    depth, K = torch.cat((d1, d2)), torch.stack((k1, k2))
+    calls = _spy(monkeypatch, "auerbach")
+    got = ssao(depth, K, method="auerbach", radius=None, angles=angles)
+    assert len(calls) == 1
+    _agrees(got, _tensor_code(depth, K, method="auerbach", radius=None, angles=angles))
+    assert got.min() < 0.9  # it occludes somewhere
+
+
+def test_the_raw_seed_kernel_is_native_on_the_default_path(monkeypatch):
+    from ssao_torch import auerbach_occlusion
+
+    calls = []
+    real = auerbach_native.native_occlusion
+    monkeypatch.setattr(auerbach, "native_occlusion", lambda *args: calls.append(args) or real(*args))
+    buffer = torch.cat((_view("stairs")[0], _view("corner")[0])) + 0.0
+    buffer[0, 0, :4, :6] = 0.0  # background: no occlusion there
+    got = auerbach_occlusion(buffer)
+    assert len(calls) == 1
+    with native.using(False):
+        want = auerbach_occlusion(buffer)
+    assert len(calls) == 1  # the switch off: the phase planes
+    diff = (got - want).abs()  # occlusion in [0, 24]: a ratio within rounding of the window's ends moves 1.5
+    assert (diff > 1e-3).float().mean() <= 0.002 and diff.max() <= 1.5
+    assert got.max() > 1.0 and torch.equal(got[0, 0, :4, :6], torch.zeros(4, 6))
+    auerbach_occlusion(buffer, soft=True)  # soft: the tensor code
+    auerbach_occlusion(buffer.double())  # float64: the tensor code
+    assert len(calls) == 1
 
 
 def test_auerbach_kernel_with_an_orthographic_camera(monkeypatch):

@@ -41,9 +41,11 @@ cases (a gradient, or ``scale``) run :func:`_fused_kernel` per row chunk through
 :func:`~ssao_torch.sampling.fused`, forward and backward: the taps are
 read from the whole buffer as the other point-tap methods read theirs
 (:func:`~ssao_torch.methods.point_taps.read_pixels`), one ``grid_sample`` whose backward
-AOTAutograd compiles with the rest; the phase kernel stays the no-gradient path. As a method
-with a radius, a hard call without a gradient runs a native kernel instead
-(:mod:`~ssao_torch.methods.auerbach_native`), by default.
+AOTAutograd compiles with the rest; the phase kernel stays the no-gradient path. By default
+a hard call without a gradient in float32 on the CPU runs a native kernel instead
+(:mod:`~ssao_torch.methods.auerbach_native`): the method with or without a radius, and the
+raw kernel of :func:`ssao_torch.auerbach_occlusion` (whose ``set_compile`` path stays the
+compiled phase kernel, row 1's fused column).
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ from ..sampling import (compiled, equal_row_chunks, fast_row_chunks, fused, get_
                         sample_periodic, sample_planes)
 from ..settings import setting
 from .. import native
-from .auerbach_native import applies, native_visibility
+from .auerbach_native import applies, native_occlusion, native_visibility
 from .common import DENOISE_RANGE, CommonSettings
 from .point_taps import read_pixels
 
@@ -305,7 +307,9 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
     gradient is needed the taps use :func:`~ssao_torch.sampling.sample_periodic`, otherwise
     the kernel reads the buffer's phase planes (:func:`_phase_occlusion`; with
     :func:`ssao_torch.sampling.set_compile` on, one fused compiled kernel, after its first,
-    compiling, call). With ``scale`` the per-pixel offsets of each chunk go through
+    compiling, call), or, in hard mode in float32 on the CPU with the native kernels on
+    (:func:`ssao_torch.native.get_native`, the default) and the switch off, the native
+    kernel (:func:`~ssao_torch.methods.auerbach_native.native_occlusion`). With ``scale`` the per-pixel offsets of each chunk go through
     :func:`~ssao_torch.sampling.sample_planes`. With the switch on, a gradient or ``scale``
     runs the compiled :func:`_fused_kernel` per chunk instead (equal within float rounding).
 
@@ -321,6 +325,10 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
     b, _, h, w = buffer.shape
     dtype, device = buffer.dtype, buffer.device
     if scale is None and not (torch.is_grad_enabled() and buffer.requires_grad):
+        if native.get_native() and not get_compile() and not ops.soft and native.accepts(buffer, pixels=h * w):
+            occ = native_occlusion(buffer, _unit(angles, dtype, device))
+            if occ is not None:
+                return occ
         return _phase_occlusion(buffer, ops, angles)
     unit = _unit(angles, dtype, device)  # (16, 2)
     root = torch.sqrt(buffer)  # (B, 1, H, W): p
@@ -360,7 +368,7 @@ def auerbach_visibility(frame: Frame, radius: Tensor | None, settings: AuerbachS
     Returns:
         ``(B, 1, H, W)`` visibility in [0, 1] (background not yet set to 1).
 
-    A call with a radius, without a gradient, in hard mode runs the fused native kernel
+    A call without a gradient in hard mode runs the fused native kernel
     (:mod:`~ssao_torch.methods.auerbach_native`) where it applies (by default and under
     ``compile=True``; :func:`ssao_torch.native.set_native`).
     """

@@ -1,10 +1,10 @@
 /* Method "auerbach" (M. Auerbach 2008, the depth-ratio kernel), hard mode, float32, with a
- * world radius: auerbach.py's sixteen taps in one pass of C per row, for the calls that need
- * no gradient (built and loaded by ssao_torch.native; called by
- * ssao_torch.methods.auerbach_native).
+ * world radius or the 2008 shader's pixel radii: auerbach.py's sixteen taps in one pass of C
+ * per row, for the calls that need no gradient (built and loaded by ssao_torch.native;
+ * called by ssao_torch.methods.auerbach_native).
  *
  * Per pixel (u, v) of stored depth D: the jitter d = ((u + 1/2) mod 8) + ((v + 1/2) mod 8) + 1
- * times the pixel's scale (the radius in pixels over 32); for each of the 8 offsets
+ * times the pixel's scale (the radius in pixels over 32, or 1 without a radius); for each of the 8 offsets
  * o = j (cos a, sin a) d, the opposite taps q+ = sqrt(D(t + o)), q- = sqrt(D(t - o)) (the
  * buffer read bilinearly, clamp-to-edge, then the root) and the ratio r = p / q+ - q- / p,
  * p = sqrt(D(t)); 30 r where 0.001 < r < 0.05; the visibility is 1 - strength occ / 16,
@@ -19,12 +19,14 @@ static inline float read_buffer(const float *restrict depth, int h, int w, float
     return bilinear_read(depth, &t);
 }
 
-/* depth: (H, W) the stored depth (finite, > 0); scale: (H, W) each pixel's offset factor;
- * unit: (16, 2) the offsets per pixel of jitter, the q+ taps then the q- taps; strength;
- * rows [r0, r1) of out (H, W), the visibility before the blur. Returns 0, or 1 where
- * memory for a row was refused. */
-BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restrict scale, const float *restrict unit, int h, int w,
-                  float strength, int r0, int r1, float *restrict out) {
+/* depth: (H, W) the stored depth (finite, > 0); scale: (H, W) each pixel's offset factor
+ * (1: the 2008 shader's pixel radii); unit: (16, 2) the offsets per pixel of jitter, the q+
+ * taps then the q- taps; strength; raw: 1 for the accumulated occlusion occ itself
+ * (api.py's auerbach_occlusion), 0 for the visibility; rows [r0, r1) of out (H, W), before
+ * the blur. Returns 0, or 1 where memory for a row was refused. */
+BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restrict scale,
+                                 const float *restrict unit, int h, int w, float strength, int raw, int r0, int r1,
+                                 float *restrict out) {
     float *occ = malloc(sizeof(float) * (size_t)w);
     if (occ == NULL)
         return 1;
@@ -50,7 +52,7 @@ BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restr
             }
         }
         for (int u = 0; u < w; ++u)
-            out[row + u] = min_f(max_f(1.0f - strength * occ[u] / 16.0f, 0.0f), 1.0f);
+            out[row + u] = raw ? occ[u] : min_f(max_f(1.0f - strength * occ[u] / 16.0f, 0.0f), 1.0f);
     }
     free(occ);
     return 0;
@@ -58,8 +60,9 @@ BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restr
 
 /* auerbach_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
 int auerbach_rows(const float *restrict depth, const float *restrict scale, const float *restrict unit, int h, int w,
-                  float strength, int r0, int r1, float *restrict out, int threads) {
+                  float strength, int raw, int r0, int r1, float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, auerbach_rows_band(depth, scale, unit, h, w, strength, band_r0, band_r1, out));
+    OVER_BANDS(status, r0, r1, threads,
+               auerbach_rows_band(depth, scale, unit, h, w, strength, raw, band_r0, band_r1, out));
     return status;
 }
