@@ -62,9 +62,9 @@ static inline void finish_blur_row(const float *restrict num, const float *restr
  * sigma: the relative depth difference of weight exp(-1/2); columns: 1 blurs along rows of
  * the image (neighbours in the same row), 0 along columns; out: (channels, H, W), not
  * values. Returns 0, or 1 where the row arrays could not be allocated. */
-BAND_FUNCTION blur_rows_band(const float *restrict values, int channels, const float *restrict depth, const float *restrict mask,
-              int h, int w, int radius, const float *restrict spatial, float sigma, int columns, int r0, int r1,
-              float *restrict out) {
+BAND_FUNCTION blur_rows_band(const float *restrict values, int channels, const float *restrict depth,
+                             const float *restrict mask, int h, int w, int radius, const float *restrict spatial,
+                             float sigma, int columns, int r0, int r1, float *restrict out) {
     const long plane = (long)h * w;
     const int padded = w + 2 * radius;
     /* num (channels rows), den, weight, scale, offset; a padded copy of the row's values, depth, mask */
@@ -107,6 +107,8 @@ int blur_rows(const float *restrict values, int channels, const float *restrict 
               int h, int w, int radius, const float *restrict spatial, float sigma, int columns, int r0, int r1,
               float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, blur_rows_band(values, channels, depth, mask, h, w, radius, spatial, sigma, columns, band_r0, band_r1, out));
+    OVER_BANDS(status, r0, r1, threads,
+               blur_rows_band(values, channels, depth, mask, h, w, radius, spatial, sigma, columns, band_r0, band_r1,
+                              out));
     return status;
 }

@@ -73,9 +73,9 @@ def vector_flags() -> tuple[str, ...]:
     """Flags for the widest vector instructions torch itself uses on this CPU
     (``torch.backends.cpu.get_cpu_capability()``): :data:`AVX512_FLAGS` on an x86-64 CPU
     with AVX-512 (faster than the AVX2 build, most for the slice kernels' 64-bit words and
-    selects; docs/BENCHMARKS.md times the default), ``-mavx2`` on one with AVX2 (gathers for the kernels' depth reads),
-    none elsewhere (the baseline target's vectors, SSE2 or NEON). Kept in the cache key, so
-    a library is never loaded on a CPU it was not built for."""
+    selects; docs/BENCHMARKS.md times the default), ``-mavx2`` on one with AVX2 (gathers for
+    the kernels' depth reads), none elsewhere (the baseline target's vectors, SSE2 or NEON).
+    Kept in the cache key, so a library is never loaded on a CPU it was not built for."""
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return ()
     capability = torch.backends.cpu.get_cpu_capability()
@@ -229,6 +229,7 @@ def load(source: Path) -> ctypes.CDLL | None:
             try:
                 _loaded[name] = ctypes.CDLL(str(_build(source, extra)))
                 _openmp[name] = bool(extra)
+                _errors.pop(name, None)  # an OpenMP build's failure, where the plain build succeeded
                 break
             except (OSError, RuntimeError) as error:
                 _errors[name] = str(error)

@@ -130,7 +130,7 @@ INLINE void normal_row(const float *restrict points, const int *restrict valid, 
  * z; the view direction +z); out: (3, H, W) unit normals. Returns 0, or 1 where memory for
  * the band's 1 / z was refused. */
 BAND_FUNCTION normals_rows_band(const float *restrict points, const int *restrict valid, int h, int w, float far,
-                 int ortho, int r0, int r1, float *restrict out) {
+                                int ortho, int r0, int r1, float *restrict out) {
     /* 1 / z (z orthographic) of the rows the band reads, two beyond it each way: one division
      * per point instead of one per point and neighbour */
     const int lo = r0 >= 2 ? r0 - 2 : 0, hi = r1 + 2 < h ? r1 + 2 : h;
@@ -157,9 +157,10 @@ BAND_FUNCTION normals_rows_band(const float *restrict points, const int *restric
 }
 
 /* normals_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
-int normals_rows(const float *restrict points, const int *restrict valid, int h, int w, float far,
-                 int ortho, int r0, int r1, float *restrict out, int threads) {
+int normals_rows(const float *restrict points, const int *restrict valid, int h, int w, float far, int ortho, int r0,
+                 int r1, float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, normals_rows_band(points, valid, h, w, far, ortho, band_r0, band_r1, out));
+    OVER_BANDS(status, r0, r1, threads,
+               normals_rows_band(points, valid, h, w, far, ortho, band_r0, band_r1, out));
     return status;
 }

@@ -309,9 +309,10 @@ def depth_ratio_occlusion(buffer: Tensor, ops: Ops, *, angles: str = "original",
     :func:`ssao_torch.sampling.set_compile` on, one fused compiled kernel, after its first,
     compiling, call), or, in hard mode in float32 on the CPU with the native kernels on
     (:func:`ssao_torch.native.get_native`, the default) and the switch off, the native
-    kernel (:func:`~ssao_torch.methods.auerbach_native.native_occlusion`). With ``scale`` the per-pixel offsets of each chunk go through
-    :func:`~ssao_torch.sampling.sample_planes`. With the switch on, a gradient or ``scale``
-    runs the compiled :func:`_fused_kernel` per chunk instead (equal within float rounding).
+    kernel (:func:`~ssao_torch.methods.auerbach_native.native_occlusion`). With ``scale``
+    the per-pixel offsets of each chunk go through :func:`~ssao_torch.sampling.sample_planes`.
+    With the switch on, a gradient or ``scale`` runs the compiled :func:`_fused_kernel` per
+    chunk instead (equal within float rounding).
 
     Args:
         buffer: ``(B, 1, H, W)`` stored depth ``D``, finite and > 0 (fill background first).

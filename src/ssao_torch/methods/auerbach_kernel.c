@@ -24,9 +24,8 @@ static inline float read_buffer(const float *restrict depth, int h, int w, float
  * taps then the q- taps; strength; raw: 1 for the accumulated occlusion occ itself
  * (api.py's auerbach_occlusion), 0 for the visibility; rows [r0, r1) of out (H, W), before
  * the blur. Returns 0, or 1 where memory for a row was refused. */
-BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restrict scale,
-                                 const float *restrict unit, int h, int w, float strength, int raw, int r0, int r1,
-                                 float *restrict out) {
+BAND_FUNCTION auerbach_rows_band(const float *restrict depth, const float *restrict scale, const float *restrict unit,
+                                 int h, int w, float strength, int raw, int r0, int r1, float *restrict out) {
     float *occ = malloc(sizeof(float) * (size_t)w);
     if (occ == NULL)
         return 1;

@@ -16,9 +16,10 @@
  * reflection vectors; k: K's fx, skew, cx, fy, cy; radius: R in the frame's unit; kernel:
  * (samples, 3); params: bias (a fraction of R), strength; rows [r0, r1) of out (H, W), the
  * visibility before the blur. Returns 0, or 1 where memory for a row was refused. */
-BAND_FUNCTION crytek_rows_band(const float *restrict depth, const float *restrict points, const float *restrict mirror, int h,
-                int w, const float *restrict k, float radius, const float *restrict kernel, int samples,
-                const float *restrict params, int r0, int r1, float *restrict out) {
+BAND_FUNCTION crytek_rows_band(const float *restrict depth, const float *restrict points,
+                               const float *restrict mirror, int h, int w, const float *restrict k, float radius,
+                               const float *restrict kernel, int samples, const float *restrict params, int r0,
+                               int r1, float *restrict out) {
     const long plane = (long)h * w;
     const Camera camera = make_camera(k);
     const float bias_r = params[0] * radius, strength = params[1];
@@ -56,10 +57,12 @@ BAND_FUNCTION crytek_rows_band(const float *restrict depth, const float *restric
 }
 
 /* crytek_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
-int crytek_rows(const float *restrict depth, const float *restrict points, const float *restrict mirror, int h,
-                int w, const float *restrict k, float radius, const float *restrict kernel, int samples,
+int crytek_rows(const float *restrict depth, const float *restrict points, const float *restrict mirror, int h, int w,
+                const float *restrict k, float radius, const float *restrict kernel, int samples,
                 const float *restrict params, int r0, int r1, float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, crytek_rows_band(depth, points, mirror, h, w, k, radius, kernel, samples, params, band_r0, band_r1, out));
+    OVER_BANDS(status, r0, r1, threads,
+               crytek_rows_band(depth, points, mirror, h, w, k, radius, kernel, samples, params, band_r0, band_r1,
+                                out));
     return status;
 }

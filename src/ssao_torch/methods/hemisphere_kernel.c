@@ -17,10 +17,10 @@
  * frame's unit; kernel: (samples, 3); params: bias (a fraction of R), strength, power; rows
  * [r0, r1) of out (H, W), the visibility before the blur. Returns 0, or 1 where memory for
  * a row was refused. */
-BAND_FUNCTION hemisphere_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
-                    const float *restrict turn, int h, int w, const float *restrict k, float radius,
-                    const float *restrict kernel, int samples, const float *restrict params, int r0, int r1,
-                    float *restrict out) {
+BAND_FUNCTION hemisphere_rows_band(const float *restrict depth, const float *restrict points,
+                                   const float *restrict normals, const float *restrict turn, int h, int w,
+                                   const float *restrict k, float radius, const float *restrict kernel, int samples,
+                                   const float *restrict params, int r0, int r1, float *restrict out) {
     const long plane = (long)h * w;
     const Camera camera = make_camera(k);
     const float bias_r = params[0] * radius, strength = params[1], power = params[2];
@@ -73,6 +73,8 @@ int hemisphere_rows(const float *restrict depth, const float *restrict points, c
                     const float *restrict kernel, int samples, const float *restrict params, int r0, int r1,
                     float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, hemisphere_rows_band(depth, points, normals, turn, h, w, k, radius, kernel, samples, params, band_r0, band_r1, out));
+    OVER_BANDS(status, r0, r1, threads,
+               hemisphere_rows_band(depth, points, normals, turn, h, w, k, radius, kernel, samples, params, band_r0,
+                                    band_r1, out));
     return status;
 }

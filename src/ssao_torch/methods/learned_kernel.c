@@ -27,9 +27,10 @@ static inline float tanh_f(float x) {
  * cx, fy, cy; radius: R in the frame's unit; kernel: (samples, 3); rows [r0, r1) of out:
  * (3 samples, rows, W), sample-major, holding the image's rows [first, first + rows).
  * Returns 0. */
-BAND_FUNCTION learned_taps_rows_band(const float *restrict depth, const float *restrict points, const float *restrict normals,
-                      int h, int w, const float *restrict k, float radius, const float *restrict kernel, int samples,
-                      int r0, int r1, int first, int rows, float *restrict out) {
+BAND_FUNCTION learned_taps_rows_band(const float *restrict depth, const float *restrict points,
+                                     const float *restrict normals, int h, int w, const float *restrict k,
+                                     float radius, const float *restrict kernel, int samples, int r0, int r1,
+                                     int first, int rows, float *restrict out) {
     const long plane = (long)h * w, band = (long)rows * w;
     const Camera camera = make_camera(k);
     for (int v = r0; v < r1; ++v) {
@@ -60,10 +61,12 @@ BAND_FUNCTION learned_taps_rows_band(const float *restrict depth, const float *r
 }
 
 /* learned_taps_rows_band over bands of rows [r0, r1) on `threads` threads (OVER_BANDS). */
-int learned_taps_rows(const float *restrict depth, const float *restrict points, const float *restrict normals,
-                      int h, int w, const float *restrict k, float radius, const float *restrict kernel, int samples,
-                      int r0, int r1, int first, int rows, float *restrict out, int threads) {
+int learned_taps_rows(const float *restrict depth, const float *restrict points, const float *restrict normals, int h,
+                      int w, const float *restrict k, float radius, const float *restrict kernel, int samples, int r0,
+                      int r1, int first, int rows, float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, learned_taps_rows_band(depth, points, normals, h, w, k, radius, kernel, samples, band_r0, band_r1, first, rows, out));
+    OVER_BANDS(status, r0, r1, threads,
+               learned_taps_rows_band(depth, points, normals, h, w, k, radius, kernel, samples, band_r0, band_r1,
+                                      first, rows, out));
     return status;
 }

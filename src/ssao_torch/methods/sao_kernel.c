@@ -18,8 +18,8 @@
  * samples, turns, bias, eps R^2, 2 sigma / s, power; rows [r0, r1) of out (H, W), the
  * visibility before the blur. Returns 0, or 1 where memory for a row was refused. */
 BAND_FUNCTION sao_rows_band(const float *restrict points, const float *restrict normals, const float *restrict depth,
-             const float *restrict radius_px, const float *restrict rotation, int h, int w, float radius,
-             const float *restrict params, int r0, int r1, float *restrict out) {
+                            const float *restrict radius_px, const float *restrict rotation, int h, int w,
+                            float radius, const float *restrict params, int r0, int r1, float *restrict out) {
     const long plane = (long)h * w;
     const int samples = (int)params[0];
     const float turns = params[1], bias = params[2], eps = params[3], scale = params[4], power = params[5];
@@ -69,6 +69,7 @@ int sao_rows(const float *restrict points, const float *restrict normals, const 
              const float *restrict radius_px, const float *restrict rotation, int h, int w, float radius,
              const float *restrict params, int r0, int r1, float *restrict out, int threads) {
     int status;
-    OVER_BANDS(status, r0, r1, threads, sao_rows_band(points, normals, depth, radius_px, rotation, h, w, radius, params, band_r0, band_r1, out));
+    OVER_BANDS(status, r0, r1, threads,
+               sao_rows_band(points, normals, depth, radius_px, rotation, h, w, radius, params, band_r0, band_r1, out));
     return status;
 }
