@@ -774,17 +774,21 @@ SOFT_NATIVE_METHODS = ("gtao",)
 
 @contextlib.contextmanager
 def _soft_native(enabled: bool) -> Iterator[None]:
-    """Within: ``gtao``'s native kernel takes a soft forward only if ``enabled`` (so that row
-    9's fused soft forward is torch.compile's graph, as its backward is)."""
+    """Within: ``gtao``'s native kernel takes a soft forward, and the native blur and normals
+    run, only if ``enabled`` (so that row 9's fused soft forward is torch.compile's graph and
+    the tensor code's blur and normals, as its backward is: with a gradient none of the
+    native kernels applies)."""
+    from ssao_torch import denoise_native, normals_native
     from ssao_torch.methods import gtao
 
-    real = gtao.applies  # the name gtao_visibility calls
+    real = gtao.applies, denoise_native.applies, normals_native.applies  # the names their callers call
     if not enabled:
-        gtao.applies = lambda frame, radius, settings, ops: not ops.soft and real(frame, radius, settings, ops)
+        gtao.applies = lambda frame, radius, settings, ops: not ops.soft and real[0](frame, radius, settings, ops)
+        denoise_native.applies = normals_native.applies = lambda *args: False
     try:
         yield
     finally:
-        gtao.applies = real
+        gtao.applies, denoise_native.applies, normals_native.applies = real
 
 
 def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Table:
@@ -845,7 +849,8 @@ def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Tab
         "fused call s' includes the kernel's C build unless an earlier run cached it). So is the soft forward "
         f"without a gradient of {', '.join(SOFT_NATIVE_METHODS)} ('soft forward, native' rows); its 'soft "
         "forward' row is the torch.compile graph (the kernel switched off for it), the forward whose backward "
-        "the next row times.",
+        "the next row times; for both soft rows the blur and the normals are the tensor code's too (their "
+        "native kernels take no gradient, so the backward's forward cannot use them).",
         "max diff: the largest |fused - eager| of the visibility (float rounding: the fused loops reorder sums; "
         "in hard mode a tap within rounding of a threshold may flip). tests/test_compile.py and "
         "tests/test_compile_points.py check values and depth gradients on small images.",
