@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import subprocess
+from pathlib import Path
 import warnings
 
 import pytest
@@ -429,6 +430,29 @@ def test_kernels_build_with_openmp_where_the_compiler_has_it(tmp_path):
     depth, K, radius = _view("stairs")
     ssao(depth, K, method="gtao", radius=radius)
     assert native._openmp[str(gtao_native._SOURCE)] is has_openmp
+
+
+def _vectorised_loops(source, extra: tuple[str, ...], out) -> int:
+    """The loops GCC reports vectorised (``-fopt-info-vec-optimized``) in a build of ``source``."""
+    cc = native.compiler()
+    result = subprocess.run([*cc, *native.FLAGS, *native.vector_flags(), *extra, "-fopt-info-vec-optimized", "-o",
+                             str(out), str(source), "-lm"], capture_output=True, text=True, check=True)
+    return result.stderr.count("loop vectorized")
+
+
+@pytest.mark.parametrize("source", sorted({*Path(native.__file__).parent.glob("*_kernel.c"),
+                                           *Path(native.__file__).parent.glob("methods/*_kernel.c")}),
+                         ids=lambda p: p.name)
+def test_the_openmp_build_vectorises_the_loops_the_plain_build_does(source, tmp_path):
+    """OpenMP outlines the parallel region into a function of its own; a band function compiled
+    into it loses its pointers' restrict and its loops their vectors (BAND_FUNCTION keeps it
+    out). GCC says which loops it vectorised: the same number in both builds."""
+    version = subprocess.run([*native.compiler(), "--version"], capture_output=True, text=True).stdout
+    if "gcc" not in version.lower() and "free software foundation" not in version.lower():
+        pytest.skip("the vectorisation report checked here is GCC's (-fopt-info-vec)")
+    plain = _vectorised_loops(source, (), tmp_path / "plain.so")
+    assert plain > 0
+    assert _vectorised_loops(source, native.OPENMP_FLAGS, tmp_path / "openmp.so") == plain
 
 
 def test_a_build_without_openmp_runs_its_bands_on_python_threads(monkeypatch, tmp_path):
