@@ -95,10 +95,12 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
             mode; it needs a C++ compiler on the CPU (without one it warns and runs eager).
             False leaves the process-wide switch (:func:`ssao_torch.sampling.set_compile`)
             as it is. Either way (unless :func:`ssao_torch.native.set_native` turned the
-            default off, or ``SSAO_TORCH_NATIVE=0``), a float32 hard call of ``"gtao"``,
-            ``"bitmask"`` or ``"hbao"`` without a gradient on the CPU runs the method's
-            native C kernel where it applies (:mod:`ssao_torch.native`: built on first use
-            with the system's C compiler, the tensor code's values within float rounding).
+            default off, or ``SSAO_TORCH_NATIVE=0``), a float32 call without a gradient on
+            the CPU runs native C kernels where they apply: the hard forward of every
+            method but ``"learned"`` at its defaults, ``"gtao"``'s soft forward, the
+            normals reconstructed from depth and the ``denoise`` blur
+            (:mod:`ssao_torch.native`: built on first use with the system's C compiler, run
+            on torch's OpenMP threads, the tensor code's values within float rounding).
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).
 
     Returns:

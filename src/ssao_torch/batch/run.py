@@ -214,9 +214,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "ssao-torch command does, else 1; 1 per Ray actor, and each actor reserves N CPUs); "
                           "see docs/BATCH.md, Threads")
     run.add_argument("--compile", action="store_true",
-                     help="the method's fused torch.compile path (on the CPU gtao, bitmask and hbao run their "
-                          "native C kernels without it too, unless SSAO_TORCH_NATIVE=0): the same images within "
-                          "float rounding")
+                     help="the method's fused torch.compile path (on the CPU every method but learned runs its "
+                          "native C kernel at its defaults without it too, unless SSAO_TORCH_NATIVE=0): the same "
+                          "images within float rounding")
     run.add_argument("--device", default="auto", help="torch device (default: cuda if available, else cpu)")
     run.add_argument("--shard", default="0/1", metavar="I/N",
                      help="process shard I (0-based) of N of the sorted inputs")
