@@ -306,12 +306,11 @@ def pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
 
 
 #: work (taps times pixels, all views) below which a kernel runs in the calling thread: an
-#: OpenMP kernel's bands (:func:`run`) below it take tens of microseconds, about what handing
-#: them to threads costs
+#: OpenMP kernel's (:func:`run`) whole work is then about what handing bands to threads costs
 PARALLEL_WORK = 2 ** 15
 
 #: the same for :func:`parallel_rows`'s Python threads (a build without OpenMP), which cost
-#: far more to hand work to
+#: more to hand work to than OpenMP's
 THREAD_WORK = 2 ** 21
 
 

@@ -58,7 +58,7 @@ from torch import Tensor
 
 from ..camera import orthonormal_basis
 from ..frame import Frame
-from ..noise import pixel_noise
+from ..noise import pixel_noise, remembered
 from ..ops import Ops
 from ..sampling import fused, get_compile, join_rows
 from ..settings import setting
@@ -230,7 +230,10 @@ def hemisphere_visibility(frame: Frame, radius: Tensor, settings: HemisphereSett
                                device=device)  # (S, 3)
     angle = 2.0 * math.pi * pixel_noise(h, w, seed=settings.seed, dtype=dtype, device=device)  # (1, H, W)
     if native.wanted() and applies(frame, radius, settings, ops):
-        vis = native_visibility(frame, radius, settings, kernel, angle)
+        # the cosine and sine of the angles, (2, H, W), kept per size like the noise itself
+        turn = remembered(("hemisphere turn", h, w, int(settings.seed), dtype, str(device)),
+                          lambda: torch.cat((torch.cos(angle), torch.sin(angle))))
+        vis = native_visibility(frame, radius, settings, kernel, turn)
         if vis is not None:
             return vis
     t, b = tangent_frames(frame.normals, angle)  # (B, 3, H, W) each

@@ -32,18 +32,18 @@ _ARGTYPES = [_P, _P, _P, _P, _I, _I, _P, ctypes.c_float, _P, _I, _P, _I, _I, _P]
 applies = point_applies
 
 
-def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, angle: Tensor) -> Tensor | None:
+def native_visibility(frame: Frame, radius: Tensor, settings, kernel: Tensor, turn: Tensor) -> Tensor | None:
     """``(B, 1, H, W)`` visibility before the blur, or None where the kernel cannot be built
     (the caller then runs the tensor code).
 
     Args:
         frame: the validated views (float32, CPU, perspective); radius: ``(B,)`` scene units;
             settings: :class:`~ssao_torch.methods.hemisphere.HemisphereSettings` for which
-            :func:`applies` holds; kernel: ``(S, 3)`` its samples; angle: ``(1, H, W)`` each
-            pixel's turn of its tangent frame.
+            :func:`applies` holds; kernel: ``(S, 3)`` its samples; turn: ``(2, H, W)`` the
+            cosine and sine of each pixel's turn of its tangent frame.
     """
     b, _, h, w = frame.shape
-    turn = torch.cat((torch.cos(angle), torch.sin(angle))).contiguous()  # (2, H, W)
+    turn = turn.to(torch.float32).contiguous()
     depth, points, normals = (t.contiguous() for t in (frame.depth, frame.points, frame.normals))
     cameras = point_cameras(frame)  # (B, 5)
     samples = kernel.to(torch.float32).contiguous()
