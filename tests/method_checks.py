@@ -5,6 +5,7 @@ method name and its settings (the point-tap methods crytek, hemisphere, hbao and
 
 from __future__ import annotations
 
+import functools
 import math
 
 import pytest
@@ -22,6 +23,16 @@ NATIVE_SWITCHES = ("ssao_torch.methods.gtao.applies", "ssao_torch.methods.bitmas
                    "ssao_torch.methods.crytek.applies", "ssao_torch.methods.sao.applies",
                    "ssao_torch.methods.auerbach.applies",
                    "ssao_torch.methods.learned_native.applies")
+
+
+@functools.lru_cache(maxsize=None)
+def scene_view(name: str, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """A built-in scene's depth ``(1, 1, height, width)``, ``K`` and radius (rendered once per size)."""
+    from ssao_torch.truth.scenes import load_scene, scene_views
+
+    scene = load_scene(name)
+    depth, K, _ = scene_views(scene, height, width)
+    return depth, K, scene.radius
 
 
 def native_kernels_off(monkeypatch) -> None:

@@ -11,7 +11,6 @@ warning where ``compile=True`` asked for the kernel); the default can be switche
 
 from __future__ import annotations
 
-import functools
 import subprocess
 from pathlib import Path
 import warnings
@@ -22,16 +21,13 @@ import torch
 from ssao_torch import native, ssao
 from ssao_torch.methods import (auerbach, auerbach_native, bitmask, bitmask_native, crytek, crytek_native, gtao,
                                 gtao_native, hbao, hbao_native, hemisphere, hemisphere_native, sao, sao_native)
-from ssao_torch.truth.scenes import load_scene, scene_views
+from method_checks import scene_view
 
 H, W = 48, 64
 
 
-@functools.lru_cache(maxsize=None)
 def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
-    scene = load_scene(name)
-    depth, K, _ = scene_views(scene, H, W)
-    return depth, K, scene.radius
+    return scene_view(name, H, W)
 
 
 #: method -> (its module, its native module)

@@ -78,6 +78,7 @@ from ..ops import Ops
 from ..sampling import get_compile, get_memory_budget, memory_budget
 from ..settings import setting
 from ..settings import is_map, is_plain, setting_tensors
+from . import bitmask_ranges
 from .bitmask_native import applies, native_visibility
 from .bands import over_bands, over_slice, slice_indices
 from .falloff import tap_weight
@@ -185,8 +186,13 @@ def _tap_ranges(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Op
     per_tap = is_map(settings.thickness)  # each tap reads its occluder's thickness
     thickness = None if per_tap else settings.thickness * r  # (B, 1, 1, 1) scene units of z
     start = sl.normal_angle - 0.5 * math.pi  # (B, 1, h, W): the hemisphere's edge on the negative side
+    kernel = not bits and bitmask_ranges.applies(frame, settings, ops)
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
                            per_pixel=_per_pixel(settings, ops, bits)):
+        ranges = bitmask_ranges.tap_ranges(taps, sl, radius, settings.thickness, ops) if kernel else None
+        if ranges is not None:  # the same chain in C, with its hand-written backward
+            yield ranges
+            continue
         # The occluder's part inside the ball; the nearest point decides whether it
         # reaches into the ball at all, and its falloff.
         occluder_depth = taps.extra[:, :, :, 0] * r if per_tap else thickness  # (C, B, T, h, W) z
