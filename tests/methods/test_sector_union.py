@@ -1,4 +1,6 @@
-"""sector_union (the recomputing backward of bitmask's float mask) against its autograd form."""
+"""sector_union (the recomputing backward of bitmask's float mask) against its autograd form:
+the tensor code (the native kernels off, as in every test here but the native kernel's own,
+at the end), and the native kernel (``sector_union_kernel.c``) within float rounding."""
 
 from __future__ import annotations
 
@@ -7,11 +9,19 @@ import math
 import pytest
 import torch
 
-from ssao_torch.methods import sector_union as sector_union_module
+from ssao_torch import native
+from ssao_torch.methods import sector_union as sector_union_module, sector_union_native
 from ssao_torch.methods.sector_union import runs_in_blocks, sector_union, sector_union_graph
 from ssao_torch.ops import Ops
 
 SCALE = 1.0 / math.pi
+
+
+@pytest.fixture(autouse=True)
+def _tensor_code(request):
+    """The tensor code, but in the tests of the native kernel (named ``test_native_*``)."""
+    with native.using(request.node.name.startswith("test_native_")):
+        yield
 
 
 def _case(dtype=torch.float64, c=2, b=2, t=3, k=8, h=2, w=3, seed=0):
@@ -166,3 +176,69 @@ def test_runs_in_blocks_only_for_the_plain_soft_window():
     assert not runs_in_blocks(Ops(soft=True, temperature=0.05, straight_through=True))
     assert not runs_in_blocks(Ops(soft=True, temperature=tau))
     assert not runs_in_blocks(Ops(soft=False))
+
+
+def _native_calls(monkeypatch) -> list[str]:
+    """Records each forward and backward call of the native kernel (the real one runs)."""
+    calls = []
+    for name in ("native_union", "native_union_backward"):
+        real = getattr(sector_union_native, name)
+
+        def recording(*args, real=real, name=name):
+            out = real(*args)
+            calls.append(name if out is not None else "none")
+            return out
+
+        monkeypatch.setattr(sector_union_native, name, recording)
+    return calls
+
+
+@pytest.mark.parametrize("case", ["two", "one", "broadcast", "blocks", "saturated"])
+def test_native_kernel_equals_the_autograd_form(case, monkeypatch):
+    """float32: one and two candidates, a weight broadcast over taps and pixels, pixels in
+    several of the kernel's blocks (64 pixels each) and two views, a tap whose window
+    covers every sector (a factor exactly 0)."""
+    size = {"blocks": (2, 5, 3, 8, 7, 30)}.get(case, (2, 2, 3, 8, 2, 3))
+    c, b, t, k, h, w = size
+    unoccluded, lo, hi, weight, centres = _case(torch.float32, c=1 if case == "one" else c, b=b, t=t, k=k, h=h, w=w)
+    if case == "broadcast":
+        weight = torch.full((2, 1, 1, 1, 1), 0.6)
+    ops = Ops(soft=True, temperature=0.05)
+    if case == "saturated":
+        lo[:, :, 1], hi[:, :, 1], weight[:, :, 1] = -10.0, 10.0, 1.0
+        ops = Ops(soft=True, temperature=1e-3)
+    inputs = (unoccluded, lo, hi, weight)
+    calls = _native_calls(monkeypatch)
+    got, got_grads = _grads(sector_union, inputs, ops, centres)
+    assert calls == ["native_union", "native_union_backward"]
+    with native.using(False):
+        want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    for g, wanted in zip(got_grads, want_grads):
+        assert g.shape == wanted.shape and torch.isfinite(g).all()
+        torch.testing.assert_close(g, wanted, rtol=1e-4, atol=1e-4 * max(1.0, float(wanted.abs().max())))
+
+
+@pytest.mark.parametrize("case", ["float64", "three", "straight_through", "hard", "off"])
+def test_native_kernel_only_where_it_applies(case, monkeypatch):
+    unoccluded, lo, hi, weight, centres = _case(torch.float64 if case == "float64" else torch.float32,
+                                                c=3 if case == "three" else 2)
+    ops = {"straight_through": Ops(soft=True, temperature=0.05, straight_through=True),
+           "hard": Ops(soft=False)}.get(case, Ops(soft=True, temperature=0.05))
+    calls = _native_calls(monkeypatch)
+    with native.using(case != "off"):
+        _grads(sector_union, (unoccluded, lo, hi, weight), ops, centres)
+    assert calls == []
+
+
+def test_native_kernel_missing_leaves_the_tensor_code(monkeypatch):
+    unoccluded, lo, hi, weight, centres = _case(torch.float32)
+    ops = Ops(soft=True, temperature=0.05)
+    real = native.load
+    monkeypatch.setattr(native, "load", lambda source: None if source == sector_union_native._SOURCE else real(source))
+    got, got_grads = _grads(sector_union, (unoccluded, lo, hi, weight), ops, centres)
+    with native.using(False):
+        want, want_grads = _grads(sector_union, (unoccluded, lo, hi, weight), ops, centres)
+    assert torch.equal(got, want)
+    for g, wanted in zip(got_grads, want_grads):
+        assert torch.equal(g, wanted)

@@ -45,6 +45,7 @@ import torch
 from torch import Tensor
 
 from ..ops import Ops
+from . import sector_union_native
 
 __all__ = ["BLOCK_ELEMENTS", "runs_in_blocks", "sector_union", "sector_union_graph"]
 
@@ -317,6 +318,10 @@ class _SectorUnion(torch.autograd.Function):
     def forward(ctx, unoccluded, lo, hi, weight, temperature, centres, ops, scale):
         ctx.save_for_backward(unoccluded, lo, hi, weight, temperature)
         ctx.centres, ctx.ops, ctx.scale = centres, ops, scale
+        if sector_union_native.applies(unoccluded, lo, ops):
+            out = sector_union_native.native_union(unoccluded, lo, hi, weight, centres, float(ops.temperature * scale))
+            if out is not None:
+                return out
         if runs_in_blocks(ops) and lo.shape[2] > 0:
             return _in_blocks(_union_in_place, unoccluded, lo, hi, weight, centres, ops, scale)
         return sector_union_graph(unoccluded, lo, hi, weight, centres, ops, scale)
@@ -326,6 +331,13 @@ class _SectorUnion(torch.autograd.Function):
         unoccluded, lo, hi, weight, temperature = ctx.saved_tensors
         ops, x, scale = ctx.ops, ctx.centres, ctx.scale
         want = ctx.needs_input_grad
+        if sector_union_native.applies(unoccluded, lo, ops):
+            grads = sector_union_native.native_union_backward(unoccluded, lo, hi, weight, x,
+                                                               float(ops.temperature * scale), grad)
+            if grads is not None:
+                fitted = [_fit(g, like) if wanted else None
+                          for g, like, wanted in zip(grads, (unoccluded, lo, hi, weight), want)]
+                return (*fitted, None, None, None, None)
         if runs_in_blocks(ops) and lo.shape[2] > 0:
             grads = _soft_backward_in_blocks(unoccluded, lo, hi, weight, x, ops.temperature * scale, grad, want[:4])
             return (*grads, None, None, None, None)
