@@ -656,8 +656,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     for method in cfg.method_names:
         x = depth.clone().requires_grad_(True)
 
-        def forward():  # the tensor code the backward differentiates (gtao's soft native kernel has no backward)
-            with torch.no_grad(), native.using(False):
+        def forward():  # what the backward differentiates: no kernel that computes no gradient
+            with torch.no_grad(), _soft_native(False):
                 ssao(depth, K, method=method, radius=radius, soft=True)
 
         def step():
@@ -676,10 +676,12 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
     table.bars.append(("bitmask's forward + backward peak under 1 GiB",
                        None if "bitmask" not in peaks else peaks["bitmask"] < 1024))
     table.notes.append(f"At {w}x{h} on `{name}`, gradient with respect to depth; medians of {repeats} runs, the "
-                       "forward and the forward + backward run in turn. The soft forward is the tensor code "
-                       "without a gradient (`ssao_torch.native.using(False)`), the computation the backward "
-                       "differentiates: `gtao`'s soft forward without a gradient (and `learned`'s prior) runs a "
-                       "native kernel by default, which computes no gradient (row 9 times it). "
+                       "forward and the forward + backward run in turn. The soft forward is the computation the "
+                       "backward differentiates, without a gradient: the native kernels that compute no gradient "
+                       "are off for it (`gtao`'s soft forward, which `learned`'s prior runs too, the blur, the "
+                       "normals, `learned`'s features; row 9 times gtao's), those with a backward on in both "
+                       "(`bitmask`'s soft tap ranges and sector union, `methods/bitmask_ranges_kernel.c` and "
+                       "`methods/sector_union_kernel.c`); for every other method that is its tensor code. "
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
                        "default memory budget (256 MiB): the slice methods checkpoint bands of rows when the "
@@ -774,21 +776,22 @@ SOFT_NATIVE_METHODS = ("gtao",)
 
 @contextlib.contextmanager
 def _soft_native(enabled: bool) -> Iterator[None]:
-    """Within: ``gtao``'s native kernel takes a soft forward, and the native blur and normals
-    run, only if ``enabled`` (so that row 9's fused soft forward is torch.compile's graph and
-    the tensor code's blur and normals, as its backward is: with a gradient none of the
-    native kernels applies)."""
+    """Within: the native kernels that compute no gradient (``gtao``'s soft forward, the blur,
+    the normals, ``learned``'s features) run only if ``enabled``, so that a soft forward
+    without a gradient computes what the same call with one computes, the forward its backward
+    differentiates (rows 6 and 9). The kernels with a backward (``bitmask``'s tap ranges and
+    sector union) run either way."""
     from ssao_torch import denoise_native, normals_native
-    from ssao_torch.methods import gtao
+    from ssao_torch.methods import gtao, learned_native
 
-    real = gtao.applies, denoise_native.applies, normals_native.applies  # the names their callers call
+    real = gtao.applies, denoise_native.applies, normals_native.applies, learned_native.applies  # as called
     if not enabled:
         gtao.applies = lambda frame, radius, settings, ops: not ops.soft and real[0](frame, radius, settings, ops)
-        denoise_native.applies = normals_native.applies = lambda *args: False
+        denoise_native.applies = normals_native.applies = learned_native.applies = lambda *args: False
     try:
         yield
     finally:
-        gtao.applies, denoise_native.applies, normals_native.applies = real
+        gtao.applies, denoise_native.applies, normals_native.applies, learned_native.applies = real
 
 
 def row_fused(cfg: BenchConfig, views: Views, log: Callable[[str], None]) -> Table:

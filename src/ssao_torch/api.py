@@ -98,7 +98,9 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
             default off, or ``SSAO_TORCH_NATIVE=0``), a float32 call without a gradient on
             the CPU runs native C kernels where they apply: the hard forward of every
             method but ``"learned"`` at its defaults, ``"gtao"``'s soft forward, the
-            normals reconstructed from depth and the ``denoise`` blur
+            normals reconstructed from depth and the ``denoise`` blur; ``"bitmask"``'s soft
+            tap ranges and sector union run native kernels with or without a gradient
+            (they have hand-written backwards)
             (:mod:`ssao_torch.native`: built on first use with the system's C compiler, run
             on torch's OpenMP threads, the tensor code's values within float rounding).
         **settings: fields of the method's settings dataclass (e.g. ``AuerbachSettings``).

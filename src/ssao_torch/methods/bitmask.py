@@ -47,7 +47,10 @@ Departures from the paper, with reasons:
   coverage of every tap, and the taps' reads and angles behind those ranges and the
   sectors' weights are checkpointed per slice (:func:`_slice_occlusion`): the same values,
   gradients equal to autograd's up to rounding, a graph of three floats per tap candidate
-  and the ``K`` of the slice's mask per pixel;
+  and the ``K`` of the slice's mask per pixel. In the plain soft mode (float32 CPU, not
+  compiled) the chain from a tap's offset to its ``(lo, hi, weight)`` and the union are
+  native kernels with hand-written backwards (:mod:`~ssao_torch.methods.bitmask_ranges`,
+  :mod:`~ssao_torch.methods.sector_union_native`), the same to float rounding;
 * ``thickness`` is in units of ``radius`` so that scaling the scene and the radius together
   changes nothing;
 * ``thickness`` may be a per-pixel map (learnable, as a fitted or predicted image): each

@@ -35,6 +35,10 @@ memory instead of over freshly allocated tensors of the whole chunk, and a chunk
 no longer needs to fit its ``K``-wide coverage in the memory budget. The other modes hold
 one chunk's coverage at a time in the forward, as the autograd form does, and about three
 times that in the backward. Nothing per sector outlives the call.
+
+In the plain soft mode with one or two candidates, float32 on the CPU, the forward and the
+backward are a native kernel's (:mod:`~ssao_torch.methods.sector_union_native`), the same
+computation to float rounding; the blocked tensor code above is what runs elsewhere.
 """
 
 from __future__ import annotations
