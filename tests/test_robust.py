@@ -87,6 +87,22 @@ def test_huge_finite_sky_is_background(method, sky):
     assert torch.equal(ssao(d, K, method=method, radius=0.5, max_depth=100.0), vis)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("method", ["hbao", "crytek", "gtao"])
+def test_a_float_max_sky_is_background_beside_a_huge_radius(method, dtype):
+    """At a radius of 5e29, 2**32 radii reach past float32's largest value: a sky written as
+    that value is still background (within SKY_FACTOR of it), with finite soft gradients."""
+    scale = 1e30
+    d = (2.0 + 0.5 * torch.rand(1, 1, 10, 12, generator=torch.Generator().manual_seed(3), dtype=dtype)) * scale
+    d[..., :3, :] = torch.finfo(dtype).max
+    d.requires_grad_(True)
+    K = torch.tensor([[100.0, 0.0, 5.5], [0.0, 100.0, 4.5], [0.0, 0.0, 1.0]], dtype=dtype)
+    vis = ssao(d, K, method=method, radius=0.5 * scale, soft=True)
+    assert torch.isfinite(vis).all() and (vis[..., :3, :] == 1).all()
+    (grad,) = torch.autograd.grad(vis.sum(), d)
+    assert torch.isfinite(grad).all()
+
+
 def test_max_depth_marks_far_pixels_as_background():
     d0, K = _scene()
     d = d0.clone()

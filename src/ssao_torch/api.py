@@ -62,8 +62,9 @@ def ssao(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | None
     Args:
         depth: ``(B, 1, H, W)`` linear view-space z in scene units; float32/float64
             (float16/bfloat16 computed in float32). Background: ``<= 0``, NaN, inf, above
-            ``max_depth``, or outside ``2**-32 .. 2**32`` times the radius (a huge finite
-            sky constant, a subnormal depth; see :mod:`ssao_torch.units`).
+            ``max_depth``, outside ``2**-32 .. 2**32`` times the radius (a huge finite
+            sky constant, a subnormal depth), or within a factor 2 of the dtype's largest
+            finite value (see :mod:`ssao_torch.units`).
         K: ``(B, 3, 3)`` or ``(3, 3)`` intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in
             pixels (OpenCV camera); no skew. Off-pattern entries within round-off
             (:data:`~ssao_torch.checks.K_TOLERANCE`) read as the pattern; ``fx, fy`` in :data:`~ssao_torch.checks.FOCAL_RANGE`.
@@ -213,7 +214,8 @@ def prepare(depth: Tensor, K: Tensor, *, method: str, radius: float | Tensor | N
     limit = check_max_depth(max_depth)
     d, K3, r, _ = to_units(depth.to(dtype), K3, r, max_depth=limit, orthographic=orthographic)
     check_focal(K3, orthographic)
-    frame = build_frame(d, K3, normals, orthographic=orthographic, with_normals=entry.uses_normals)
+    # to_units leaves every depth finite, background exactly 0: the valid mask is d > 0
+    frame = build_frame(d, K3, normals, orthographic=orthographic, with_normals=entry.uses_normals, valid=d > 0)
     return Call(frame=frame, radius=r, settings=config, ops=ops, method=entry)
 
 

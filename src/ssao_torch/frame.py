@@ -93,7 +93,7 @@ def _normals_in_bands(points: Tensor, valid: Tensor, orthographic: bool) -> Tens
 
 
 def build_frame(depth: Tensor, K: Tensor, normals: Tensor | None = None, *,
-                orthographic: bool = False, with_normals: bool = True) -> Frame:
+                orthographic: bool = False, with_normals: bool = True, valid: Tensor | None = None) -> Frame:
     """Mask, fill, unproject and (if not given) reconstruct normals.
 
     Args:
@@ -102,11 +102,13 @@ def build_frame(depth: Tensor, K: Tensor, normals: Tensor | None = None, *,
         normals: optional ``(B, 3, H, W)``; renormalised and flipped towards the camera.
         with_normals: False leaves ``Frame.normals`` None (given normals are ignored): the
             normals are a dozen full-frame temporaries that a method without them need not pay.
+        valid: ``(B, 1, H, W)`` bool, :func:`~ssao_torch.camera.valid_mask` of ``depth``
+            where the caller has it already (None: computed here).
 
     Returns:
         A :class:`Frame`.
     """
-    valid = valid_mask(depth)
+    valid = valid_mask(depth) if valid is None else valid
     filled = fill_background(depth, valid)
     points = depth_to_points(filled, K, orthographic=orthographic)
     if not with_normals:

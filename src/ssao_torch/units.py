@@ -13,7 +13,10 @@ depth lies in ``[2**-DEPTH_EXPONENT, 2**DEPTH_EXPONENT]`` (about ``2.3e-10`` to 
 radii). Beyond the upper bound a radius covers far less than a pixel and squared distances
 would overflow float32; below the lower bound (subnormal depths among them) the pixel
 footprint ``f / z`` overflows. A sky stored as a huge finite constant (``FLT_MAX``,
-``1e30``) is therefore background without ``max_depth``.
+``1e30``) is therefore background without ``max_depth``; so is, at any radius, a depth
+within a factor :data:`SKY_FACTOR` of its dtype's largest finite value (a sky written as
+``FLT_MAX`` beside a scene whose radius is itself huge, where ``2**DEPTH_EXPONENT`` radii
+reach past it).
 """
 
 from __future__ import annotations
@@ -23,10 +26,13 @@ from torch import Tensor
 
 from .camera import valid_mask
 
-__all__ = ["DEPTH_EXPONENT", "unit_scale", "usable", "to_units"]
+__all__ = ["DEPTH_EXPONENT", "SKY_FACTOR", "unit_scale", "usable", "to_units"]
 
 #: a depth is valid within ``2**-DEPTH_EXPONENT .. 2**DEPTH_EXPONENT`` times the view's scale.
 DEPTH_EXPONENT = 32
+
+#: a depth above its dtype's largest finite value over this factor is background (a sky sentinel)
+SKY_FACTOR = 2.0
 
 
 def _nearest_power_of_two(x: Tensor) -> Tensor:
@@ -59,9 +65,15 @@ def unit_scale(depth: Tensor, valid: Tensor, radius: Tensor | None) -> Tensor:
 
 
 def usable(depth_in_units: Tensor) -> Tensor:
-    """``(B, 1, H, W)`` bool: finite and within ``2**-DEPTH_EXPONENT .. 2**DEPTH_EXPONENT``."""
+    """``(B, 1, H, W)`` bool: finite and within ``2**-DEPTH_EXPONENT .. 2**DEPTH_EXPONENT``
+    (two comparisons: NaN fails both, an infinity one).
+
+    Example:
+        >>> usable(torch.tensor([1.0, 0.0, -1.0, float("nan"), float("inf"), 2.0 ** 40])).tolist()
+        [True, False, False, False, False, False]
+    """
     lo, hi = 2.0 ** -DEPTH_EXPONENT, 2.0 ** DEPTH_EXPONENT
-    return valid_mask(depth_in_units) & (depth_in_units >= lo) & (depth_in_units <= hi)
+    return (depth_in_units >= lo) & (depth_in_units <= hi)
 
 
 def to_units(depth: Tensor, K: Tensor | None, radius: Tensor | None, *, max_depth: float | None = None,
@@ -79,7 +91,7 @@ def to_units(depth: Tensor, K: Tensor | None, radius: Tensor | None, *, max_dept
         no gradient into it), K ``(B, 3, 3)``, radius ``(B,)`` or None, scale ``(B,)``.
         Gradients flow to the inputs through every returned value.
     """
-    valid = valid_mask(depth)
+    valid = valid_mask(depth) & (depth <= torch.finfo(depth.dtype).max / SKY_FACTOR)
     if max_depth is not None:
         valid = valid & (depth <= max_depth)
     scale = unit_scale(depth, valid, radius)
