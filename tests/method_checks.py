@@ -22,7 +22,8 @@ NATIVE_SWITCHES = ("ssao_torch.methods.gtao.applies", "ssao_torch.methods.bitmas
                    "ssao_torch.methods.hbao.applies", "ssao_torch.methods.hemisphere.applies",
                    "ssao_torch.methods.crytek.applies", "ssao_torch.methods.sao.applies",
                    "ssao_torch.methods.auerbach.applies",
-                   "ssao_torch.methods.learned_native.applies")
+                   "ssao_torch.methods.learned_native.applies", "ssao_torch.methods.bitmask_ranges.applies",
+                   "ssao_torch.methods.sector_union_native.applies")
 
 
 @functools.lru_cache(maxsize=None)
@@ -42,18 +43,26 @@ def native_kernels_off(monkeypatch) -> None:
         monkeypatch.setattr(switch, lambda *args: False)
 
 
-def kernel_and_tensor_code(module, name: str, compute):
-    """``compute()`` with the native kernel ``module.name`` (checked to have run once) and
-    with the tensor code (:func:`ssao_torch.native.using` False): the two results."""
-    calls = []
+def recorded_outputs(patch, module, name: str) -> list:
+    """Patches ``module.name`` (through the monkeypatch ``patch``) to record what each call
+    returns (the real function runs): the list of outputs, in call order."""
+    outputs = []
     real = getattr(module, name)
 
     def recording(*args):
-        calls.append(args)
-        return real(*args)
+        out = real(*args)
+        outputs.append(out)
+        return out
 
+    patch.setattr(module, name, recording)
+    return outputs
+
+
+def kernel_and_tensor_code(module, name: str, compute):
+    """``compute()`` with the native kernel ``module.name`` (checked to have run once) and
+    with the tensor code (:func:`ssao_torch.native.using` False): the two results."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(module, name, recording)
+        calls = recorded_outputs(patch, module, name)
         got = compute()
     assert len(calls) == 1  # the kernel ran
     with native.using(False):

@@ -274,6 +274,20 @@ def run(source: Path, name: str, argtypes: list, height: int, views: int,
     return True
 
 
+def run_pixels(source: Path, name: str, argtypes: list, pixels: int, views: int,
+               head: Callable[[int], tuple], tail: tuple[torch.Tensor, ...], work: int) -> bool:
+    """:func:`run` for a kernel over ranges of a view's flattened pixels:
+    ``name(*head(view), start, stop, *tail's pointers, threads)`` over ``[0, pixels)`` of
+    each of ``views`` views (``head``: the view's leading arguments, pointers and sizes;
+    ``tail``: the contiguous tensors after the range, usually the outputs)."""
+    pointers = [pointer(x) for x in tail]
+
+    def args(view: int, start: int, stop: int) -> tuple:
+        return (*head(view), start, stop, *pointers)
+
+    return run(source, name, argtypes, pixels, views, args, work=work)
+
+
 def accepts(*tensors: torch.Tensor | None, pixels: int) -> bool:
     """Whether a native kernel may read these tensors: float32 on the CPU (None skipped),
     none recorded by autograd, a view under 2^31 ``pixels`` (the kernels index a view with

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from method_checks import scene_view
+from method_checks import recorded_outputs, scene_view
 from ssao_torch import native, ssao
 from ssao_torch.methods import bitmask, bitmask_ranges
 
@@ -18,18 +18,9 @@ def _view(name: str) -> tuple[torch.Tensor, torch.Tensor, float]:
     return scene_view(name, H, W)
 
 
-def _counted(monkeypatch) -> list[bool]:
-    """Records whether each chunk's ranges came from the kernel (the real one runs)."""
-    calls = []
-    real = bitmask_ranges.tap_ranges
-
-    def recording(*args):
-        out = real(*args)
-        calls.append(out is not None)
-        return out
-
-    monkeypatch.setattr(bitmask_ranges, "tap_ranges", recording)
-    return calls
+def _counted(monkeypatch) -> list:
+    """What each chunk's ``tap_ranges`` returned (None: the kernel did not run; the real one runs)."""
+    return recorded_outputs(monkeypatch, bitmask_ranges, "tap_ranges")
 
 
 def _fit(depth, K, radius, kernel: bool, monkeypatch, **settings):
@@ -59,7 +50,7 @@ def test_values_and_gradients_equal_the_tensor_code(name, settings, monkeypatch)
     depth, K, radius = _view(name)
     calls = _counted(monkeypatch)
     got = _fit(depth, K, radius, True, monkeypatch, **dict(settings))
-    assert calls and all(calls)  # every chunk by the kernel
+    assert calls and all(out is not None for out in calls)  # every chunk by the kernel
     calls.clear()
     want = _fit(depth, K, radius, False, monkeypatch, **dict(settings))
     assert not calls
@@ -96,7 +87,7 @@ def test_a_soft_call_without_a_gradient_runs_the_kernel_too(monkeypatch):
     calls = _counted(monkeypatch)
     with torch.no_grad():
         got = ssao(depth, K, method="bitmask", radius=radius, soft=True)
-    assert calls and all(calls)
+    assert calls and all(out is not None for out in calls)
     with native.using(False):
         want = ssao(depth, K, method="bitmask", radius=radius, soft=True)
     torch.testing.assert_close(got, want, rtol=0, atol=2e-5)
@@ -127,7 +118,7 @@ def test_without_a_compiler_the_tensor_code_gives_the_same_values(monkeypatch):
     monkeypatch.setattr(native, "load", lambda source: None if source == bitmask_ranges._SOURCE else real(source))
     calls = _counted(monkeypatch)
     got = _fit(depth, K, radius, True, monkeypatch)
-    assert calls and not any(calls)  # asked, and fell back
+    assert calls and all(out is None for out in calls)  # asked, and fell back
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=0, atol=0)
 

@@ -9,6 +9,7 @@ import math
 import pytest
 import torch
 
+from method_checks import recorded_outputs
 from ssao_torch import native
 from ssao_torch.methods import sector_union as sector_union_module, sector_union_native
 from ssao_torch.methods.sector_union import runs_in_blocks, sector_union, sector_union_graph
@@ -178,19 +179,10 @@ def test_runs_in_blocks_only_for_the_plain_soft_window():
     assert not runs_in_blocks(Ops(soft=False))
 
 
-def _native_calls(monkeypatch) -> list[str]:
-    """Records each forward and backward call of the native kernel (the real one runs)."""
-    calls = []
-    for name in ("native_union", "native_union_backward"):
-        real = getattr(sector_union_native, name)
-
-        def recording(*args, real=real, name=name):
-            out = real(*args)
-            calls.append(name if out is not None else "none")
-            return out
-
-        monkeypatch.setattr(sector_union_native, name, recording)
-    return calls
+def _native_calls(monkeypatch) -> tuple[list, list]:
+    """What each forward and each backward call of the native kernel returned (the real one runs)."""
+    return (recorded_outputs(monkeypatch, sector_union_native, "native_union"),
+            recorded_outputs(monkeypatch, sector_union_native, "native_union_backward"))
 
 
 @pytest.mark.parametrize("case", ["two", "one", "broadcast", "blocks", "saturated"])
@@ -208,9 +200,9 @@ def test_native_kernel_equals_the_autograd_form(case, monkeypatch):
         lo[:, :, 1], hi[:, :, 1], weight[:, :, 1] = -10.0, 10.0, 1.0
         ops = Ops(soft=True, temperature=1e-3)
     inputs = (unoccluded, lo, hi, weight)
-    calls = _native_calls(monkeypatch)
+    forward, backward = _native_calls(monkeypatch)
     got, got_grads = _grads(sector_union, inputs, ops, centres)
-    assert calls == ["native_union", "native_union_backward"]
+    assert len(forward) == len(backward) == 1 and forward[0] is not None and backward[0] is not None
     with native.using(False):
         want, want_grads = _grads(sector_union_graph, inputs, ops, centres)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
@@ -225,10 +217,10 @@ def test_native_kernel_only_where_it_applies(case, monkeypatch):
                                                 c=3 if case == "three" else 2)
     ops = {"straight_through": Ops(soft=True, temperature=0.05, straight_through=True),
            "hard": Ops(soft=False)}.get(case, Ops(soft=True, temperature=0.05))
-    calls = _native_calls(monkeypatch)
+    forward, backward = _native_calls(monkeypatch)
     with native.using(case != "off"):
         _grads(sector_union, (unoccluded, lo, hi, weight), ops, centres)
-    assert calls == []
+    assert forward == [] and backward == []
 
 
 def test_native_kernel_missing_leaves_the_tensor_code(monkeypatch):

@@ -189,7 +189,7 @@ def _tap_ranges(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Op
     per_tap = is_map(settings.thickness)  # each tap reads its occluder's thickness
     thickness = None if per_tap else settings.thickness * r  # (B, 1, 1, 1) scene units of z
     start = sl.normal_angle - 0.5 * math.pi  # (B, 1, h, W): the hemisphere's edge on the negative side
-    kernel = not bits and bitmask_ranges.applies(frame, settings, ops)
+    kernel = bitmask_ranges.applies(frame, settings, ops)  # the plain soft mode: never with bits
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
                            per_pixel=_per_pixel(settings, ops, bits)):
         ranges = bitmask_ranges.tap_ranges(taps, sl, radius, settings.thickness, ops) if kernel else None

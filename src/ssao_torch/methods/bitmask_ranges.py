@@ -84,17 +84,22 @@ def _inputs(taps: SliceTaps, sl: Slice, radius: Tensor, thickness: Tensor | floa
             sl.view.contiguous(), _flat(sl.normal_angle - 0.5 * math.pi, pixel), views)
 
 
-def _run(name: str, argtypes: list, inputs: tuple[Tensor, ...], tau: float, outputs: tuple[Tensor, ...],
-         more: tuple[Tensor, ...] = ()) -> bool:
-    """The kernel ``name`` over every view's pixels; False where it cannot be built."""
+def _run(name: str, argtypes: list, inputs: tuple[Tensor, ...], tau: float, tail: tuple[Tensor, ...]) -> bool:
+    """The kernel ``name`` over every view's pixels (``tail``: the tensors after the inputs
+    and the range); False where it cannot be built."""
     c, b, t = inputs[0].shape[:3]
     pixels = inputs[0].shape[3] * inputs[0].shape[4]
     pointers = [native.pointer(x) for x in inputs]
+    return native.run_pixels(_SOURCE, name, argtypes, pixels, b, lambda view: (*pointers, c, view, t, pixels, tau, b),
+                             tail, work=c * b * t * pixels)
 
-    def args(view: int, start: int, stop: int) -> tuple:
-        return (*pointers, c, view, t, pixels, tau, b, start, stop, *(native.pointer(x) for x in (*more, *outputs)))
 
-    return native.run(_SOURCE, name, argtypes, pixels, b, args, work=c * b * t * pixels)
+def _forward(inputs: tuple[Tensor, ...], tau: float) -> tuple[Tensor, Tensor, Tensor]:
+    """``(lo, hi, weight)`` by the kernel (loaded already)."""
+    lo, hi, weight = (torch.empty_like(inputs[0]) for _ in range(3))
+    if not _run("ranges_rows", _FORWARD, inputs, tau, (lo, hi, weight)):
+        raise RuntimeError("the bitmask ranges kernel was loaded before and is not now")
+    return lo, hi, weight
 
 
 class _Ranges(torch.autograd.Function):
@@ -102,12 +107,9 @@ class _Ranges(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, tau, *inputs):
-        lo, hi, weight = (torch.empty_like(inputs[0]) for _ in range(3))
-        if not _run("ranges_rows", _FORWARD, inputs, tau, (lo, hi, weight)):
-            raise RuntimeError("the bitmask ranges kernel was loaded before and is not now")
         ctx.tau = tau
         ctx.save_for_backward(*inputs)
-        return lo, hi, weight
+        return _forward(inputs, tau)
 
     @staticmethod
     def backward(ctx, g_lo, g_hi, g_weight):
@@ -117,7 +119,7 @@ class _Ranges(torch.autograd.Function):
         b, pixels = tap.shape[0], tap.shape[2] * tap.shape[3]
         pixel = torch.empty((b, 10, *tap.shape[2:]), dtype=tap.dtype)  # rpx, d, v, start, r, thickness
         wanted = tuple(torch.zeros_like(candidate) if g is None else g.contiguous() for g in (g_lo, g_hi, g_weight))
-        if not _run("ranges_backward_rows", _BACKWARD, inputs, ctx.tau, (*grads, pixel), more=wanted):
+        if not _run("ranges_backward_rows", _BACKWARD, inputs, ctx.tau, (*wanted, *grads, pixel)):
             raise RuntimeError("the bitmask ranges kernel was loaded before and is not now")
         views = pixel[:, 8:10].reshape(b, 2, pixels).sum(dim=2)  # (B, 2)
         return (None, *grads, pixel[:, 0:1], pixel[:, 1:4], pixel[:, 4:7], pixel[:, 7:8], views)
@@ -139,7 +141,5 @@ def tap_ranges(taps: SliceTaps, sl: Slice, radius: Tensor, thickness: Tensor | f
     inputs = _inputs(taps, sl, radius, thickness)
     tau = float(ops.temperature)
     if not (torch.is_grad_enabled() and any(x.requires_grad for x in inputs)):
-        lo, hi, weight = (torch.empty_like(inputs[0]) for _ in range(3))
-        _run("ranges_rows", _FORWARD, inputs, tau, (lo, hi, weight))
-        return lo, hi, weight
+        return _forward(inputs, tau)
     return _Ranges.apply(tau, *inputs)

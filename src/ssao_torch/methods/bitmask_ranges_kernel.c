@@ -28,15 +28,6 @@
  */
 #include "slice_kernel.h"
 
-/* softplus and its derivative (torch's: x above 20 is x itself, slope 1) */
-static inline float softplus_slope(float x, float *slope) {
-    const float y = exp_f(min_f(x, 20.0f));
-    const float u = 1.0f + y;
-    const float log1p = u == 1.0f ? y : log_f(u) * (y / (u - 1.0f));
-    *slope = x > 20.0f ? 1.0f : y / u;
-    return x > 20.0f ? x : log1p;
-}
-
 /* The forward chain's values of one tap candidate, the backward pass's inputs. */
 typedef struct {
     float len, inv, ux, uy, uz, along, dist2, a1, z1, sp1, sg1, disc, root;

@@ -53,14 +53,15 @@ def _inputs(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres:
 
 
 def _run(name: str, argtypes: list, inputs: tuple[Tensor, ...], tau: float, tail: tuple[Tensor, ...]) -> bool:
+    """The kernel ``name`` over every view's pixels (``tail``: the tensors after the inputs
+    and the range)."""
     mask, lo = inputs[0], inputs[1]
     c, b, t, pixels = lo.shape
+    k_count = mask.shape[1]
     pointers = [native.pointer(x) for x in inputs]
-
-    def args(view: int, start: int, stop: int) -> tuple:
-        return (*pointers, c, view, b, t, mask.shape[1], pixels, tau, start, stop, *(native.pointer(x) for x in tail))
-
-    return native.run(_SOURCE, name, argtypes, pixels, b, args, work=c * b * t * mask.shape[1] * pixels)
+    return native.run_pixels(_SOURCE, name, argtypes, pixels, b,
+                             lambda view: (*pointers, c, view, b, t, k_count, pixels, tau), tail,
+                             work=c * b * t * k_count * pixels)
 
 
 def native_union(unoccluded: Tensor, lo: Tensor, hi: Tensor, weight: Tensor, centres: Tensor,

@@ -141,12 +141,19 @@ static inline float log_f(float x) {
 }
 
 /* torch's softplus, log(1 + exp(x)), and x itself above 20 (its threshold); log1p of the
- * exponential by Goldberg's u = 1 + y, log(u) y / (u - 1), exact to rounding for small y. */
-static inline float softplus_f(float x) {
+ * exponential by Goldberg's u = 1 + y, log(u) y / (u - 1), exact to rounding for small y.
+ * Its slope (torch's softplus backward: 1 above the threshold, else y / (1 + y)) into *slope. */
+static inline float softplus_slope(float x, float *slope) {
     const float y = exp_f(min_f(x, 20.0f));
     const float u = 1.0f + y;
     const float log1p = u == 1.0f ? y : log_f(u) * (y / (u - 1.0f));
+    *slope = x > 20.0f ? 1.0f : y / u;
     return x > 20.0f ? x : log1p;
+}
+
+static inline float softplus_f(float x) {
+    float slope;  /* unused: the compiler drops it */
+    return softplus_slope(x, &slope);
 }
 
 /* torch's sigmoid, 1 / (1 + exp(-x)). */
