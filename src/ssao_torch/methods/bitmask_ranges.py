@@ -5,7 +5,7 @@ vector-Jacobian product, for the calls that differentiate the soft mode.
 The tensor code (:mod:`ssao_torch.methods.bitmask`'s ``_tap_ranges``:
 :func:`~ssao_torch.methods.occluders.occluder_in_ball`,
 :func:`~ssao_torch.methods.falloff.tap_weight`,
-:func:`~ssao_torch.methods.slice_integrals.horizon_angle`) computes them in about eighty
+:func:`~ssao_torch.methods.slice_integrals.horizon_angle`) computes them in dozens of
 eager operations on tap-sized tensors, and autograd records each of them, so that the
 backward pass streams several times as many tap-sized tensors again. The kernel
 (``bitmask_ranges_kernel.c``, built by :mod:`ssao_torch.native`) computes the chain in one
