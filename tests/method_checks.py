@@ -23,7 +23,7 @@ NATIVE_SWITCHES = ("ssao_torch.methods.gtao.applies", "ssao_torch.methods.bitmas
                    "ssao_torch.methods.crytek.applies", "ssao_torch.methods.sao.applies",
                    "ssao_torch.methods.auerbach.applies",
                    "ssao_torch.methods.learned_native.applies", "ssao_torch.methods.bitmask_ranges.applies",
-                   "ssao_torch.methods.sector_union_native.applies")
+                   "ssao_torch.methods.sector_union_native.applies", "ssao_torch.methods.taps_native.applies")
 
 
 @functools.lru_cache(maxsize=None)

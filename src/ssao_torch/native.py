@@ -47,7 +47,7 @@ import torch
 from .sampling import get_compile
 
 __all__ = ["OPENMP_FLAGS", "PARALLEL_WORK", "THREAD_WORK", "accepts", "cache_dir", "compiler", "get_native",
-           "layout_params", "load", "parallel_rows",
+           "layout_params", "load", "openmp", "parallel_rows",
            "pointer", "run", "set_native",
            "using", "wanted"]
 
@@ -238,6 +238,12 @@ def load(source: Path) -> ctypes.CDLL | None:
         warnings.warn(f"the native kernel {source.name} is not available ({_errors[name]}); the tensor code runs "
                       "instead, with the same values", RuntimeWarning, stacklevel=3)
     return _loaded[name]
+
+
+def openmp(source: Path) -> bool:
+    """Whether the kernel of the C file ``source``, loaded by :func:`load`, was built with
+    OpenMP (its bands then run on torch's threads, each knowing its thread's index)."""
+    return _openmp.get(str(source), False)
 
 
 def run(source: Path, name: str, argtypes: list, height: int, views: int,

@@ -88,7 +88,8 @@ def test_a_soft_call_without_a_gradient_runs_the_kernel_too(monkeypatch):
     with torch.no_grad():
         got = ssao(depth, K, method="bitmask", radius=radius, soft=True)
     assert calls and all(out is not None for out in calls)
-    with native.using(False):
+    monkeypatch.setattr(bitmask_ranges, "applies", lambda *args: False)  # the same call, the ranges by the tensor code
+    with torch.no_grad():
         want = ssao(depth, K, method="bitmask", radius=radius, soft=True)
     torch.testing.assert_close(got, want, rtol=0, atol=2e-5)
 

@@ -22,6 +22,7 @@ from ..ops import Ops
 from ..sampling import get_memory_budget, sample_lines, sample_offsets
 from ..settings import is_plain
 from .depth_mip import depth_atlas, read_levels, snap_weight
+from . import taps_native
 from .slices import Slice, SliceSampling
 
 __all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded", "dot_view",
@@ -224,6 +225,10 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     exits = torch.cat((exit_pos, exit_neg), dim=1).unsqueeze(2)  # (B, 2, 1, h, W): per side
     sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
     full = image
+    native_planes = None
+    if taps_native.applies(frame, sampling, ops, image):  # the chunks by the native kernel (taps_native)
+        native_planes = taps_native.pixel_planes(*line, sl.radius_px, (rx0, ry0), (drx, dry), (neg_px, neg_py, neg_pz),
+                                                 (exit_pos, exit_neg), centre, b)
     if sampling.mip:  # level 0 of the atlas, and the band's pixel coordinates
         full = image[:, :, :h, :w]
         u = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
@@ -231,7 +236,15 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     for start in range(0, count, chunk):
         steps = range(start, min(count, start + chunk))
         frac = _step_fractions(sampling, s, steps, jitter)  # (1, k, h, W)
-        reach = (frac if is_plain(sampling.sample_power, 1.0) else frac ** sampling.sample_power) * sl.radius_px  # (B, k, h, W)
+        fractions = frac if is_plain(sampling.sample_power, 1.0) else frac ** sampling.sample_power  # (1 or B, k, h, W)
+        if native_planes is not None:
+            out = taps_native.native_taps(image, native_planes, fractions, radius, (r0, r1), candidates, ops)
+            if out is not None:
+                dx, dy, dz, fg, margin, rx, ry = out
+                yield SliceTaps(parts=(dx, dy, dz), terms=((margin, 0.0, sl.radius_px), (fg, 0.5, 1.0)), ops=ops,
+                                rays=(rx, ry))
+                continue
+        reach = fractions * sl.radius_px  # (B, k, h, W)
         dist = (sides * reach.unsqueeze(1)).flatten(1, 2)  # (B, T, h, W) signed pixels along the line
         if sampling.mip:  # each tap from the level its distance picks
             taps = read_levels(image, (h, w), sampling.mip_levels, sampling.mip_offset, u + line[0] * dist,
