@@ -16,6 +16,7 @@ from ..heap import release_free_heap
 from ..ops import Ops
 from ..sampling import fast_row_chunks, fused, get_compile, get_memory_budget, memory_budget, row_chunks
 from .slices import Slice, SliceSampling
+from . import taps_native
 from .taps import tap_floats
 
 __all__ = ["GRAPH_FACTOR", "band_bytes", "over_bands", "slice_indices", "over_slice"]
@@ -26,17 +27,19 @@ GRAPH_FACTOR = 16
 _SLICE_FLOATS = 48  # floats per pixel a slice keeps besides its taps (frame, angles, screen)
 
 
-def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph: bool = False) -> int:
+def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph: bool = False,
+               native: bool = False) -> int:
     """Estimated bytes per output row of one band: a slice and all its taps (forward), or
     every slice's (``graph``: what autograd keeps for the backward pass).
 
     Args:
         frame: the views; sampling: the slice layout; per_pixel: as
-            :func:`~ssao_torch.methods.taps.slice_taps`'.
+            :func:`~ssao_torch.methods.taps.slice_taps`'; native: the native kernel
+            computes the taps (:func:`~ssao_torch.methods.taps.tap_floats`).
     """
     b, _, _, w = frame.shape
     candidates = sampling.candidate_count
-    floats = _SLICE_FLOATS + 2 * candidates * sampling.step_count * (tap_floats(sampling) + per_pixel)
+    floats = _SLICE_FLOATS + 2 * candidates * sampling.step_count * (tap_floats(sampling, native) + per_pixel)
     if graph:
         floats *= sampling.slice_count
     return b * w * floats * frame.depth.element_size()
@@ -44,7 +47,7 @@ def band_bytes(frame: Frame, sampling: SliceSampling, per_pixel: int = 3, graph:
 
 def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, band, args: tuple = (),
                per_pixel: int = 3, tensors: tuple[Tensor, ...] = (), kept: int | None = None,
-               release_heap: bool = False):
+               release_heap: bool = False, image: Tensor | None = None):
     """Run ``band(*args, rows)`` over bands of output rows sized to the memory budget and join them.
 
     The bands' results are those of the whole image (every band reads the whole frame), so
@@ -84,6 +87,9 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         tensors: every tensor of the method's settings (its learnable settings given as
             tensors), so that a graph recorded for them alone is checkpointed too.
         release_heap: give the C heap's free memory back after each recorded band (above).
+        image: the tap image the bands' taps read, where the band sizes should know whether
+            the native kernel computes them (:func:`~ssao_torch.methods.taps_native.applies`:
+            fewer floats per tap, larger bands); None: the tensor code's sizes.
 
     Returns:
         ``band``'s results for all rows, joined along the rows: ``(B, C, H, W)`` each.
@@ -94,7 +100,8 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
     release = recorded and release_heap
-    graph_rows = band_bytes(frame, sampling, per_pixel if kept is None else kept, graph=True)
+    native = image is not None and taps_native.applies(frame, sampling, ops, image)
+    graph_rows = band_bytes(frame, sampling, per_pixel if kept is None else kept, graph=True, native=native)
     budget = get_memory_budget()
     if recorded and graph_rows * h > GRAPH_FACTOR * budget:
         chunks = row_chunks(h, graph_rows, budget)
@@ -108,7 +115,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
         parts = [torch.utils.checkpoint.checkpoint(pinned, rows, use_reentrant=False) for rows in chunks]
         parts = [_trimmed(part, budget) for part in parts] if release else parts
     else:
-        chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel))
+        chunks = fast_row_chunks(h, band_bytes(frame, sampling, per_pixel, native=native))
         # Nothing recorded (no input requires grad): grad mode off inside, so that a band
         # takes its no-grad path (no checkpoint, in-place chains) even under enable_grad.
         with torch.set_grad_enabled(recorded):

@@ -141,7 +141,7 @@ def _uses_bits(settings: BitmaskSettings, ops: Ops) -> bool:
     return not ops.soft and is_plain(settings.falloff, 0.0) and settings.sectors <= _MAX_BITS
 
 
-def _per_pixel(settings: BitmaskSettings, ops: Ops, bits: bool) -> int:
+def _per_pixel(frame: Frame, settings: BitmaskSettings, ops: Ops, bits: bool) -> int:
     """Tensors of a tap candidate's size held per tap candidate (the taps' ranges and
     weights; the sectors' coverage where it is made per chunk, or with ``bits`` the int64
     bounds and words, each two floats' size; a thickness map adds its read and the tap's
@@ -150,9 +150,13 @@ def _per_pixel(settings: BitmaskSettings, ops: Ops, bits: bool) -> int:
     blocks of pixels (:func:`~ssao_torch.methods.sector_union.runs_in_blocks`: the soft
     mode, eager) the coverage is not of the chunk's size: its few blocks' temporaries are
     bounded by :data:`~ssao_torch.methods.sector_union.BLOCK_ELEMENTS`, and the bands are
-    sized by the taps alone (larger bands, fewer eager ops)."""
+    sized by the taps alone (larger bands, fewer eager ops). Where the soft kernels compute
+    the ranges and their union (:func:`~ssao_torch.methods.bitmask_ranges.applies`), a tap
+    candidate holds its ``(lo, hi, weight)`` and no more."""
     if bits:
         held = 28
+    elif bitmask_ranges.applies(frame, settings, ops):
+        held = 3
     elif not get_compile() and runs_in_blocks(ops):
         held = 16
     else:
@@ -191,7 +195,7 @@ def _tap_ranges(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Op
     start = sl.normal_angle - 0.5 * math.pi  # (B, 1, h, W): the hemisphere's edge on the negative side
     kernel = bitmask_ranges.applies(frame, settings, ops)  # the plain soft mode: never with bits
     for taps in slice_taps(frame, sl, s, radius, settings.sampling, ops, image, jitter,
-                           per_pixel=_per_pixel(settings, ops, bits)):
+                           per_pixel=_per_pixel(frame, settings, ops, bits)):
         ranges = bitmask_ranges.tap_ranges(taps, sl, radius, settings.thickness, ops) if kernel else None
         if ranges is not None:  # the same chain in C, with its hand-written backward
             yield ranges
@@ -331,6 +335,6 @@ def bitmask_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, 
     bits = usable if bits is None else bits
     image = tap_source(image, radius, settings.sampling)  # or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _band_visibility,
-                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(settings, ops, bits),
+                      (frame, radius, settings, ops, image, bits), per_pixel=_per_pixel(frame, settings, ops, bits),
                       tensors=setting_tensors(settings), kept=None if get_compile() else _KEPT_PER_PIXEL,
-                      release_heap=True)
+                      release_heap=True, image=image)

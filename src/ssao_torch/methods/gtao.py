@@ -246,7 +246,7 @@ def _gtao_bands(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops, 
     """:func:`_gtao` over the whole image, in bands of rows (:func:`over_bands`)."""
     image = tap_source(tap_image(frame), radius, settings.sampling)  # (B, 2, H, W), or its MIP atlas
     return over_bands(frame, radius, settings.sampling, ops, _gtao, (frame, radius, settings, ops, bent, image),
-                      tensors=setting_tensors(settings))
+                      tensors=setting_tensors(settings), image=image)
 
 
 def gtao_visibility(frame: Frame, radius: Tensor, settings: GTAOSettings, ops: Ops) -> Tensor:

@@ -216,7 +216,7 @@ def _horizon_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops
     sampling = _sampling(settings)
     image = tap_source(tap_image(frame), radius, sampling)  # (B, 2, H, W), or its MIP atlas
     return over_bands(frame, radius, sampling, ops, _horizon_band, (frame, radius, settings, ops, sampling, image),
-                      tensors=setting_tensors(settings))
+                      tensors=setting_tensors(settings), image=image)
 
 
 def _per_sample_occlusion(frame: Frame, radius: Tensor, settings: HBAOSettings, ops: Ops) -> Tensor:

@@ -25,12 +25,15 @@ from .depth_mip import depth_atlas, read_levels, snap_weight
 from . import taps_native
 from .slices import Slice, SliceSampling
 
-__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "recorded", "dot_view",
+__all__ = ["SliceTaps", "slice_taps", "line_geometry", "tap_image", "step_jitter", "TAP_FLOATS", "NATIVE_TAP_FLOATS", "recorded", "dot_view",
            "squared_length", "tap_source", "tap_floats", "MIP_FLOATS"]
 
 _GOLDEN = 0.6180339887498949  # R1 sequence step (Roberts 2018), decorrelates step jitter
 #: floats per tap candidate inside slice_taps (screen offsets, reads, rays, view-space offsets, masks)
 TAP_FLOATS = 16
+#: floats per tap candidate that the native kernel's outputs hold (:mod:`~ssao_torch.methods.taps_native`:
+#: the offsets and the mask read per candidate, the margin and the ray per tap)
+NATIVE_TAP_FLOATS = 6
 #: floats more per tap candidate with ``mip`` (the taps' pixel coordinates, level, level
 #: geometry and texel coordinates, and the second level's read in soft mode)
 MIP_FLOATS = 12
@@ -216,7 +219,8 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     count = sampling.step_count
     candidates = sampling.candidate_count
     radius = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
-    per_step = 2 * candidates * b * (r1 - r0) * w * (tap_floats(sampling) + per_pixel) * image.element_size()
+    native_taps = taps_native.applies(frame, sampling, ops, image)  # the chunks by the native kernel (taps_native)
+    per_step = 2 * candidates * b * (r1 - r0) * w * (tap_floats(sampling, native_taps) + per_pixel) * image.element_size()
     chunk = max(1, get_memory_budget() // per_step)
     rx0, ry0 = sl.rays
     drx, dry, exit_pos, exit_neg, centre = line_geometry(frame, sl)
@@ -226,7 +230,7 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     sides = torch.tensor([1.0, -1.0], dtype=image.dtype, device=image.device).view(1, 2, 1, 1, 1)
     full = image
     native_planes = None
-    if taps_native.applies(frame, sampling, ops, image):  # the chunks by the native kernel (taps_native)
+    if native_taps:
         native_planes = taps_native.pixel_planes(*line, sl.radius_px, (rx0, ry0), (drx, dry), (neg_px, neg_py, neg_pz),
                                                  (exit_pos, exit_neg), centre, b)
     if sampling.mip:  # level 0 of the atlas, and the band's pixel coordinates
@@ -313,9 +317,13 @@ def _channels(taps: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
     return taps[:, :, 0], taps[:, :, 1], taps[:, :, 2:]
 
 
-def tap_floats(sampling: SliceSampling) -> int:
+def tap_floats(sampling: SliceSampling, native: bool = False) -> int:
     """Floats :func:`slice_taps` holds per tap candidate (chunk and band sizing):
-    :data:`TAP_FLOATS`, plus :data:`MIP_FLOATS` with ``sampling.mip``."""
+    :data:`NATIVE_TAP_FLOATS` where the native kernel computes the taps (``native``: its
+    :func:`~ssao_torch.methods.taps_native.applies`), else :data:`TAP_FLOATS`, plus
+    :data:`MIP_FLOATS` with ``sampling.mip``."""
+    if native:
+        return NATIVE_TAP_FLOATS
     return TAP_FLOATS + (MIP_FLOATS if sampling.mip else 0)
 
 
