@@ -680,7 +680,8 @@ def row_backward(cfg: BenchConfig, views: Views) -> Table:
                        "backward differentiates, without a gradient: the native kernels that compute no gradient "
                        "are off for it (`gtao`'s soft forward, which `learned`'s prior runs too, the blur, the "
                        "normals, `learned`'s features; row 9 times gtao's), those with a backward on in both "
-                       "(`bitmask`'s soft tap ranges and sector union, `methods/bitmask_ranges_kernel.c` and "
+                       "(the taps of `gtao`, `hbao` and `bitmask`, `methods/taps_kernel.c`; `bitmask`'s soft tap "
+                       "ranges and sector union, `methods/bitmask_ranges_kernel.c` and "
                        "`methods/sector_union_kernel.c`); for every other method that is its tensor code. "
                        "Peak RSS: one soft forward + backward in a fresh `python -m benchmarks.probe --backward` "
                        "process on row 7's synthetic depth at the same size (`VmHWM`, torch included), at the "
@@ -779,8 +780,8 @@ def _soft_native(enabled: bool) -> Iterator[None]:
     """Within: the native kernels that compute no gradient (``gtao``'s soft forward, the blur,
     the normals, ``learned``'s features) run only if ``enabled``, so that a soft forward
     without a gradient computes what the same call with one computes, the forward its backward
-    differentiates (rows 6 and 9). The kernels with a backward (``bitmask``'s tap ranges and
-    sector union) run either way."""
+    differentiates (rows 6 and 9). The kernels with a backward (the slice methods' taps,
+    ``bitmask``'s tap ranges and sector union) run either way."""
     from ssao_torch import denoise_native, normals_native
     from ssao_torch.methods import gtao, learned_native
 

@@ -41,6 +41,8 @@ static inline Chain chain(float x, float y, float z, float fg, float rx, float r
                           float tau, float side) {
     Chain c;
     const float tau_r = tau * r, tau_rr = tau * (r * r);
+    /* constants of the call: a multiplication by their reciprocals instead of a division per candidate */
+    const float inv_tau_r = 1.0f / tau_r, inv_tau_rr = 1.0f / tau_rr, inv_tau = 1.0f / tau, inv_pi = 1.0f / PI_F;
     c.len = sqrtf((rx * rx + ry * ry) + 1.0f);
     c.inv = 1.0f / c.len;
     c.ux = rx * c.inv;
@@ -49,27 +51,27 @@ static inline Chain chain(float x, float y, float z, float fg, float rx, float r
     c.along = (x * c.ux + y * c.uy) + z * c.uz;
     c.dist2 = (x * x + y * y) + z * z;
     c.a1 = (c.along * c.along - c.dist2) + r * r;
-    c.z1 = c.a1 / tau_rr;
+    c.z1 = c.a1 * inv_tau_rr;
     c.sp1 = softplus_slope(c.z1, &c.sg1);
     c.disc = tau_rr * c.sp1;
     c.root = sqrtf(max_f(c.disc, 1e-30f));
-    c.z_e0 = (c.root - c.along) / tau_r;
+    c.z_e0 = (c.root - c.along) * inv_tau_r;
     c.sp_e0 = softplus_slope(c.z_e0, &c.sg_e0);
     c.e0 = tau_r * c.sp_e0;
-    c.z_n0 = -c.along / tau_r;
+    c.z_n0 = -c.along * inv_tau_r;
     c.sp_n0 = softplus_slope(c.z_n0, &c.sg_n0);
     c.n0 = tau_r * c.sp_n0;
     c.length = thick * c.len;
-    c.z_e = (c.length - c.e0) / tau_r;
+    c.z_e = (c.length - c.e0) * inv_tau_r;
     c.sp_e = softplus_slope(c.z_e, &c.sg_e);
     c.end = c.length - tau_r * c.sp_e;
-    c.z_nt = (c.length - c.n0) / tau_r;
+    c.z_nt = (c.length - c.n0) * inv_tau_r;
     c.sp_nt = softplus_slope(c.z_nt, &c.sg_nt);
     c.near_t = c.length - tau_r * c.sp_nt;
-    c.z_b0 = (-c.along - c.root) / tau_r;
+    c.z_b0 = (-c.along - c.root) * inv_tau_r;
     c.sp_b0 = softplus_slope(c.z_b0, &c.sg_b0);
     c.b0 = tau_r * c.sp_b0;
-    c.z_bg = (c.end - c.b0) / tau_r;
+    c.z_bg = (c.end - c.b0) * inv_tau_r;
     c.sp_bg = softplus_slope(c.z_bg, &c.sg_bg);
     c.begin = c.end - tau_r * c.sp_bg;
     c.dd = (x * d0 + y * d1) + z * d2;
@@ -83,10 +85,10 @@ static inline Chain chain(float x, float y, float z, float fg, float rx, float r
     c.nd2 = c.dist2 + c.near_t * (2.0f * c.along + c.near_t);
     c.near = sqrtf(max_f(c.nd2, 1e-30f));
     c.sm = sigmoid_f(margin / (tau * rpx));
-    c.sg = sigmoid_f((fg - 0.5f) / tau);
-    c.sn = sigmoid_f((r - c.near) / tau_r);
-    c.x_front = (side * atan2_upper(fabsf(c.fd), c.fv) - start) / PI_F;
-    c.x_back = (side * atan2_upper(fabsf(c.bd), c.bv) - start) / PI_F;
+    c.sg = sigmoid_f((fg - 0.5f) * inv_tau);
+    c.sn = sigmoid_f((r - c.near) * inv_tau_r);
+    c.x_front = (side * atan2_upper(fabsf(c.fd), c.fv) - start) * inv_pi;
+    c.x_back = (side * atan2_upper(fabsf(c.bd), c.bv) - start) * inv_pi;
     return c;
 }
 
@@ -154,8 +156,9 @@ static inline Grads chain_backward(float x, float y, float z, float fg, float rx
     const float positive = side > 0.0f ? 1.0f : 0.0f;
     const float g_xf = positive * g_lo + (1.0f - positive) * g_hi;
     const float g_xb = positive * g_hi + (1.0f - positive) * g_lo;
-    const float g_af = side * g_xf / PI_F, g_ab = side * g_xb / PI_F;
-    out.start = -(g_xf + g_xb) / PI_F; /* start */
+    const float inv_pi = 1.0f / PI_F, inv_tau = 1.0f / tau, inv_tau_r = 1.0f / tau_r;
+    const float g_af = side * g_xf * inv_pi, g_ab = side * g_xb * inv_pi;
+    out.start = -(g_xf + g_xb) * inv_pi; /* start */
     /* atan2(|f_d|, f_v): d/dy = x / (x^2 + y^2), d/dx = -y / (x^2 + y^2) */
     const float afd = fabsf(k.fd), abd = fabsf(k.bd);
     const float den_f = max_f(afd * afd + k.fv * k.fv, 1e-30f), den_b = max_f(abd * abd + k.bv * k.bv, 1e-30f);
@@ -168,9 +171,9 @@ static inline Grads chain_backward(float x, float y, float z, float fg, float rx
     const float g_sm = g_w * k.sg * k.sn, g_sg = g_w * k.sm * k.sn, g_sn = g_w * k.sm * k.sg;
     out.margin = g_sm * dsm / (tau * rpx);                          /* margin */
     out.rpx = -g_sm * dsm * margin / (tau * rpx * rpx);          /* rpx */
-    out.fg = g_sg * dsg / tau;                                  /* fg */
-    const float g_near = -g_sn * dsn / tau_r;
-    float g_r = g_sn * dsn * k.near / (tau_r * r);
+    out.fg = g_sg * dsg * inv_tau;                              /* fg */
+    const float g_near = -g_sn * dsn * inv_tau_r;
+    float g_r = g_sn * dsn * k.near * (inv_tau_r / r);
     /* near = sqrt(max(nd2, 1e-30)), nd2 = dist2 + near_t (2 along + near_t) */
     const float g_nd2 = k.nd2 > 1e-30f ? g_near / (2.0f * k.near) : 0.0f;
     float g_dist2 = g_nd2;

@@ -127,7 +127,7 @@ int union_rows(UNION_INPUTS, int p0, int p1, float *restrict out, int threads) {
 /* One tap's gradients over a block: d lo, d hi, d weight of each candidate added, from
  * dh = dL/dH (the tap's hidden fraction) and its candidates' sigmoids. */
 static inline void tap_backward(const float *restrict dh, const float *restrict s1, const float *restrict s2,
-                                const float *restrict w0, const float *restrict w1, int two, float tau, int n,
+                                const float *restrict w0, const float *restrict w1, int two, float inv_tau, int n,
                                 float *restrict gl0, float *restrict gh0, float *restrict gw0, float *restrict gl1,
                                 float *restrict gh1, float *restrict gw1) {
     for (int p = 0; p < n; ++p) {
@@ -135,16 +135,16 @@ static inline void tap_backward(const float *restrict dh, const float *restrict 
         const float other = two ? (s1[BLOCK + p] * s2[BLOCK + p]) * w1[p] : 1.0f;  /* the other candidate's cover */
         const float d0 = dh[p] * other;
         gw0[p] += d0 * window0;
-        gl0[p] -= d0 * w0[p] * ((s1[p] * (1.0f - s1[p])) * s2[p]) / tau;
-        gh0[p] += d0 * w0[p] * (window0 * (1.0f - s2[p])) / tau;
+        gl0[p] -= d0 * w0[p] * ((s1[p] * (1.0f - s1[p])) * s2[p]) * inv_tau;
+        gh0[p] += d0 * w0[p] * (window0 * (1.0f - s2[p])) * inv_tau;
     }
     if (two)
         for (int p = 0; p < n; ++p) {
             const float window1 = s1[BLOCK + p] * s2[BLOCK + p];
             const float d1 = dh[p] * ((s1[p] * s2[p]) * w0[p]);
             gw1[p] += d1 * window1;
-            gl1[p] -= d1 * w1[p] * ((s1[BLOCK + p] * (1.0f - s1[BLOCK + p])) * s2[BLOCK + p]) / tau;
-            gh1[p] += d1 * w1[p] * (window1 * (1.0f - s2[BLOCK + p])) / tau;
+            gl1[p] -= d1 * w1[p] * ((s1[BLOCK + p] * (1.0f - s1[BLOCK + p])) * s2[BLOCK + p]) * inv_tau;
+            gh1[p] += d1 * w1[p] * (window1 * (1.0f - s2[BLOCK + p])) * inv_tau;
         }
 }
 
@@ -181,7 +181,7 @@ BAND_FUNCTION union_backward_band(UNION_INPUTS, int p0, int p1, const float *res
                     dh[p] = -(b_t[p] * later[p]);
                     later[p] = later[p] * k_t[p];
                 }
-                tap_backward(dh, s1 + 2L * t * BLOCK, s2 + 2L * t * BLOCK, weight + a0, weight + a1, two, tau, n,
+                tap_backward(dh, s1 + 2L * t * BLOCK, s2 + 2L * t * BLOCK, weight + a0, weight + a1, two, inv_tau, n,
                              g_lo + a0, g_hi + a0, g_weight + a0, g_lo + a1, g_hi + a1, g_weight + a1);
             }
             float *restrict o = g_unoccluded + SECTOR_AT(k) + q;
