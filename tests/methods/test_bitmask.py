@@ -219,3 +219,47 @@ def test_bitmask_words_need_hard_mode_and_binary_weights():
     settings = BitmaskSettings(sectors=63, slices=2, steps=3)
     want = bitmask_visibility(frame, radius, settings, Ops(), bits=False)
     assert torch.equal(bitmask_visibility(frame, radius, settings, Ops()), want)
+
+
+@pytest.mark.parametrize("k_count", [8, 32])
+def test_sector_edges_and_weighted_occlusion_equal_their_written_out_forms(k_count):
+    """The sectors' edge arcs from two trigonometric terms per pixel equal ``sign(h) A(h, n)``
+    at every edge (float64), and the weighted occlusion equals ``|pn| sum_k w_k (1 - u_k)``."""
+    from ssao_torch.methods.bitmask import _sector_edges, _weighted_occlusion
+    from ssao_torch.methods.slice_integrals import arc_integral
+
+    g = torch.Generator().manual_seed(3)
+    n = (torch.rand(2, 1, 5, 7, generator=g, dtype=torch.float64) - 0.5) * 3.1  # (-1.55, 1.55) radians
+    k = torch.arange(k_count + 1, dtype=torch.float64).view(1, -1, 1, 1)
+    h = n - 0.5 * math.pi + k * (math.pi / k_count)
+    written = torch.sign(h) * arc_integral(h, n)
+    torch.testing.assert_close(_sector_edges(n, k_count)[0], written, rtol=0, atol=1e-14)
+    leaf = n.clone().requires_grad_(True)
+    hk = leaf - 0.5 * math.pi + k * (math.pi / k_count)
+    (slope,) = torch.autograd.grad((torch.sign(hk) * arc_integral(hk, leaf)).sum(), leaf)  # d sum_k E_k / dn
+    torch.testing.assert_close(_sector_edges(n, k_count, slope=True)[1].sum(dim=1, keepdim=True), slope, rtol=0,
+                               atol=1e-13)
+    unoccluded = torch.rand(2, k_count, 5, 7, generator=g, dtype=torch.float64)
+    length = torch.rand(2, 1, 5, 7, generator=g, dtype=torch.float64)
+    weights = written[:, 1:] - written[:, :-1]
+    want = length * (weights * (1.0 - unoccluded)).sum(dim=1, keepdim=True)
+    torch.testing.assert_close(_weighted_occlusion(n, length, unoccluded, k_count), want, rtol=0, atol=1e-14)
+    # a bare hemisphere at n = 0 weighs 1 in all (both halves of the open hemisphere)
+    torch.testing.assert_close(_weighted_occlusion(torch.zeros(1, 1, 1, 1, dtype=torch.float64),
+                                                   torch.ones(1, 1, 1, 1, dtype=torch.float64),
+                                                   torch.zeros(1, k_count, 1, 1, dtype=torch.float64), k_count),
+                               torch.ones(1, 1, 1, 1, dtype=torch.float64), rtol=0, atol=1e-14)
+
+
+def test_the_weighted_occlusion_backward_passes_gradcheck():
+    """The written-out backward of the sectors' weighting, in the angle, the length and the mask."""
+    from ssao_torch.methods.bitmask import _weighted_occlusion
+
+    g = torch.Generator().manual_seed(4)
+    n = ((torch.rand(1, 1, 3, 4, generator=g, dtype=torch.float64) - 0.5) * 3.0).requires_grad_(True)
+    length = torch.rand(1, 1, 3, 4, generator=g, dtype=torch.float64).requires_grad_(True)
+    unoccluded = torch.rand(1, 8, 3, 4, generator=g, dtype=torch.float64).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda *x: _weighted_occlusion(*x, 8), (n, length, unoccluded))
+    expanded = torch.rand(1, 1, 1, 4, generator=g, dtype=torch.float64).requires_grad_(True)  # broadcast over rows
+    assert torch.autograd.gradcheck(lambda a, b: _weighted_occlusion(n.detach(), a.expand(1, 1, 3, 4), b, 8),
+                                    (expanded, unoccluded))

@@ -44,8 +44,9 @@ Departures from the paper, with reasons:
 * the soft mask's backward pass (an implementation choice, not the paper's): the union is
   :func:`~ssao_torch.methods.sector_union.sector_union`, whose backward recomputes the
   sectors' windows from each tap's ``(lo, hi, weight)`` instead of keeping the ``K``-wide
-  coverage of every tap, and the taps' reads and angles behind those ranges and the
-  sectors' weights are checkpointed per slice (:func:`_slice_occlusion`): the same values,
+  coverage of every tap, the taps' reads and angles behind those ranges are checkpointed
+  per slice and the sectors' weights made again in the backward pass
+  (:func:`_slice_occlusion`): the same values,
   gradients equal to autograd's up to rounding, a graph of three floats per tap candidate
   and the ``K`` of the slice's mask per pixel. In the plain soft mode (float32 CPU, not
   compiled) the chain from a tap's offset to its ``(lo, hi, weight)`` and the union are
@@ -88,7 +89,7 @@ from .falloff import tap_weight
 from .horizon import QUALITY_PRESETS, HorizonSettings
 from .occluders import occluder_in_ball
 from .sector_union import runs_in_blocks, sector_union, sector_union_graph
-from .slice_integrals import arc_integral, horizon_angle
+from .slice_integrals import horizon_angle
 from .slices import Slice, slices
 from .taps import slice_taps, step_jitter, tap_image, tap_source
 
@@ -124,11 +125,6 @@ class BitmaskSettings(HorizonSettings):
     thickness: float | Tensor = setting(1.0, kind=float, range=(0.0, 100.0), open_low=True, learnable=True,
                                         map=True, doc="occluder depth, radii")
     sectors: int = setting(32, kind=int, range=(2, 1024), doc="angular sectors per slice")
-
-
-def _signed_arc(h: Tensor, n: Tensor) -> Tensor:
-    """An antiderivative in ``h`` of ``cos(h - n) |sin h|`` (0 at ``h = 0``)."""
-    return torch.sign(h) * arc_integral(h, n)
 
 
 #: Most sectors the hard mode packs into one int64 word per slice (``1 << sectors`` must fit).
@@ -224,18 +220,99 @@ def _kept_ranges(budget: int, *args) -> tuple[Tensor, ...]:
         return tuple(x for chunk in _tap_ranges(*args) for x in chunk)
 
 
-def _sector_weights(n: Tensor, k_count: int) -> Tensor:
-    """``(B, K, h, W)`` the cosine-weighted measure of each of the ``K`` sectors of the
-    hemisphere around the projected normal angle ``n`` (``(B, 1, h, W)``, radians)."""
-    index = torch.arange(k_count + 1, dtype=n.dtype, device=n.device).view(1, -1, 1, 1)  # (1, K+1, 1, 1)
-    edges = _signed_arc(n - 0.5 * math.pi + index * (math.pi / k_count), n)  # (B, K+1, h, W)
-    return edges[:, 1:] - edges[:, :-1]
+def _edge_constants(k_count: int, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(o, a, b)``, each ``(1, K + 1, 1, 1)`` in ``like``'s dtype: the sectors' edge offsets
+    ``o_k = k pi / K - pi / 2`` from ``n`` and the arc's constants ``a_k = (1 + cos(2 pi k /
+    K)) / 4`` and ``b_k = (2 o_k - sin(2 pi k / K)) / 4`` (:func:`_sector_edges`), made in
+    float64."""
+    k = torch.arange(k_count + 1, dtype=torch.float64)
+    offset = k * (math.pi / k_count) - 0.5 * math.pi
+    phase = k * (2.0 * math.pi / k_count)
+    a, b = (1.0 + torch.cos(phase)) * 0.25, (2.0 * offset - torch.sin(phase)) * 0.25
+    return tuple(x.to(like).view(1, -1, 1, 1) for x in (offset, a, b))
 
 
-def _weighted_occlusion(n: Tensor, normal_length: Tensor, occluded: Tensor, k_count: int) -> Tensor:
+def _sector_edges(n: Tensor, k_count: int, slope: bool = False) -> tuple[Tensor, ...]:
+    """``(B, K + 1, h, W)``: at each edge ``h_k = n + o_k`` (``o_k = k pi / K - pi / 2``) of
+    the ``K`` sectors of the hemisphere around the projected normal angle ``n`` (``(B, 1, h,
+    W)``, radians), the signed arc ``E_k = sign(h) A(h)``, an antiderivative in ``h`` of
+    ``cos(h - n) |sin h|`` (``A``: :func:`~ssao_torch.methods.slice_integrals.arc_integral`);
+    a sector's cosine-weighted measure is the difference at its two edges. A tuple: ``(E,)``,
+    or with ``slope`` ``(E, dE / dn)``.
+
+    With ``2 h_k - n = n + 2 o_k`` and ``cos(n + 2 o_k) = -cos n cos(2 pi k / K) + sin n
+    sin(2 pi k / K)``, the arc at an edge is ``a_k cos n + b_k sin n + n sin n / 2``
+    (:func:`_edge_constants`), and its slope in ``n`` ``b_k cos n - a_k sin n + (sin n + n
+    cos n) / 2``: two cosines and sines per pixel, not one per edge and pixel (the same
+    function; tests/methods/test_bitmask.py checks both against the written-out form).
+    """
+    offset, a, b = _edge_constants(k_count, n)
+    sin_n, cos_n = torch.sin(n), torch.cos(n)  # (B, 1, h, W)
+    sign = torch.sign(n + offset)  # (B, K+1, h, W)
+    edges = sign * torch.addcmul(torch.addcmul(0.5 * n * sin_n, cos_n, a), sin_n, b)
+    if not slope:
+        return (edges,)
+    slopes = torch.addcmul(torch.addcmul(0.5 * torch.addcmul(sin_n, n, cos_n), cos_n, b), sin_n, a, value=-1.0)
+    return edges, slopes.mul_(sign)
+
+
+def _unoccluded_share(edges: Tensor, unoccluded: Tensor) -> tuple[Tensor, Tensor]:
+    """``(share, weights)``: ``share = E_K - E_0 - sum_k w_k u_k`` ``(B, 1, h, W)``, the
+    occluded sectors' measure ``sum_k w_k (1 - u_k)`` written without a pass over ``1 - u``,
+    and the sectors' weights ``w_k = E_{k+1} - E_k`` ``(B, K, h, W)``, from edge values
+    ``edges`` (``(B, K + 1, h, W)``, :func:`_sector_edges` or their slopes) and the
+    unoccluded fractions ``u`` (``(B, K, h, W)``)."""
+    weights = edges[:, 1:] - edges[:, :-1]  # (B, K, h, W)
+    return (edges[:, -1:] - edges[:, :1]) - (weights * unoccluded).sum(dim=1, keepdim=True), weights
+
+
+class _WeightedOcclusion(torch.autograd.Function):
+    """:func:`_weighted_occlusion` with its backward written out: the graph keeps the
+    angle, the length, the mask and the occluded share, and the backward pass makes the
+    edges and their slopes once more (autograd's own graph of the edges would keep several
+    tensors of ``K + 1`` floats per pixel, or recompute them under a checkpoint and then zero
+    one such tensor per slice of them in its backward)."""
+
+    @staticmethod
+    def forward(ctx, n, normal_length, unoccluded, k_count):
+        ctx.k_count = k_count
+        share, _ = _unoccluded_share(*_sector_edges(n, k_count), unoccluded)
+        ctx.save_for_backward(n, normal_length, unoccluded, share)
+        return normal_length * share
+
+    @staticmethod
+    def backward(ctx, grad):
+        n, normal_length, unoccluded, share = ctx.saved_tensors
+        want = ctx.needs_input_grad
+        scaled = grad * normal_length  # (B, 1, h, W)
+        g_n = g_unoccluded = None
+        g_length = _fit_to(grad * share, normal_length) if want[1] else None
+        if want[0] or want[2]:
+            edges, slopes = _sector_edges(n, ctx.k_count, slope=True)
+            if want[2]:
+                g_unoccluded = _fit_to((edges[:, :-1] - edges[:, 1:]) * scaled, unoccluded)
+            del edges
+            if want[0]:
+                g_n = _fit_to(scaled * _unoccluded_share(slopes, unoccluded)[0], n)
+        return g_n, g_length, g_unoccluded, None
+
+
+def _fit_to(grad: Tensor, like: Tensor) -> Tensor:
+    """``grad`` summed over the dimensions ``like`` broadcasts along (a gradient of ``like``)."""
+    dims = tuple(i for i, (g, s) in enumerate(zip(grad.shape, like.shape)) if s == 1 and g != 1)
+    return grad.sum(dim=dims, keepdim=True) if dims else grad
+
+
+def _weighted_occlusion(n: Tensor, normal_length: Tensor, unoccluded: Tensor, k_count: int) -> Tensor:
     """``(B, 1, h, W)``: ``|pn|`` (``normal_length``, ``(B, 1, h, W)``) times the
-    cosine-weighted measure of the ``occluded`` sectors (``(B, K, h, W)`` in [0, 1])."""
-    return normal_length * (_sector_weights(n, k_count) * occluded).sum(dim=1, keepdim=True)
+    cosine-weighted measure of the occluded sectors, ``1 - unoccluded`` (``unoccluded``:
+    ``(B, K, h, W)`` in [0, 1]): the whole hemisphere's measure (the last edge's arc minus
+    the first's) less the unoccluded sectors'. Eager under autograd by
+    :class:`_WeightedOcclusion`'s written-out backward; compiled, autograd's graph, which the
+    fuser partitions."""
+    if torch.is_grad_enabled() and not get_compile() and any(t.requires_grad for t in (n, normal_length, unoccluded)):
+        return _WeightedOcclusion.apply(n, normal_length, unoccluded, k_count)
+    return normal_length * _unoccluded_share(*_sector_edges(n, k_count), unoccluded)[0]
 
 
 def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor, bits: bool,
@@ -247,10 +324,10 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
     Chen et al. 2016): the graph keeps their ``(lo, hi, weight)``, not the taps' reads and
     angles, which the backward pass recomputes; the sectors' coverage is recomputed by
     :func:`~ssao_torch.methods.sector_union.sector_union`, and the sectors' weights (a few
-    trigonometric terms per sector, whose graph would keep ``K + 1`` floats per pixel
-    several times over) by a checkpoint of :func:`_weighted_occlusion`: the graph keeps
-    the mask's ``K`` floats per pixel instead. Compiled, autograd's graph of all three is
-    what the fuser partitions.
+    terms per sector edge, whose graph would keep ``K + 1`` floats per pixel several times
+    over) by the written-out backward of :func:`_weighted_occlusion`: the graph keeps the
+    mask's ``K`` floats per pixel instead. Compiled, autograd's graph of all three is what
+    the fuser partitions.
     """
     k_count = settings.sectors
     dtype, device = frame.depth.dtype, frame.depth.device
@@ -269,7 +346,7 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
             for t in range(word.shape[2]):
                 hidden |= word[0, :, t:t + 1]
         bit_index = torch.arange(k_count, device=device).view(1, -1, 1, 1)  # (1, K, 1, 1) int64
-        occluded = ((hidden >> bit_index) & 1).to(dtype)  # (B, K, h, W)
+        unoccluded = (((hidden >> bit_index) & 1) ^ 1).to(dtype)  # (B, K, h, W)
     else:
         index = torch.arange(k_count, dtype=dtype, device=device)  # (K,)
         centres = ((index + 0.5) / k_count).view(1, 1, -1, 1, 1)  # (1, 1, K, 1, 1) in sector units
@@ -282,11 +359,7 @@ def _slice_occlusion(frame: Frame, radius: Tensor, settings: BitmaskSettings, op
         unoccluded = n.new_ones(()).expand(n.shape[0], k_count, *n.shape[2:])
         for lo, hi, weight in chunks:
             unoccluded = union(unoccluded, lo, hi, weight, centres, ops, 1.0 / math.pi)
-        occluded = 1.0 - unoccluded
-    if checkpointed:
-        return torch.utils.checkpoint.checkpoint(_weighted_occlusion, n, sl.normal_length, occluded, k_count,
-                                                 use_reentrant=False)
-    return _weighted_occlusion(n, sl.normal_length, occluded, k_count)
+    return _weighted_occlusion(n, sl.normal_length, unoccluded, k_count)
 
 
 def _band_visibility(frame: Frame, radius: Tensor, settings: BitmaskSettings, ops: Ops, image: Tensor,

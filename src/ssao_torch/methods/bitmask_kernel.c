@@ -92,7 +92,7 @@ static inline void tap_row(float *const *a, uint64_t *restrict words, const floa
 }
 
 /* The signed arc sign(h) int_0^h cos(t - n) |sin t| dt at sector edge k of the hemisphere
- * around n (bitmask.py's _signed_arc and _sector_weights). */
+ * around n (bitmask.py's _sector_edges). */
 static inline float edge_arc(float start, float n, float sin_n, float cos_n, int k, float sector_angle) {
     const float h = start + (float)k * sector_angle;
     const float arc = ((cos_n + 2.0f * h * sin_n) - cos_f(2.0f * h - n)) * 0.25f;
