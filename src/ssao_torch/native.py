@@ -247,7 +247,7 @@ def openmp(source: Path) -> bool:
 
 
 def run(source: Path, name: str, argtypes: list, height: int, views: int,
-        args: Callable[[int, int, int], tuple], work: int | None = None) -> bool:
+        args: Callable[[int, int, int], tuple], work: int | None = None, threads: int | None = None) -> bool:
     """Call the C function ``name`` of ``source`` (arguments ``argtypes`` and a last int, the
     threads; an int status returned) over the rows of each view,
     ``name(*args(view, start, stop), threads)``; False where the library cannot be built or
@@ -256,6 +256,8 @@ def run(source: Path, name: str, argtypes: list, height: int, views: int,
     Built with OpenMP, one call per view covers all its rows on ``torch.get_num_threads()``
     threads (one below :data:`PARALLEL_WORK` of ``work``, the call's taps times pixels);
     without, :func:`parallel_rows` calls it per band of rows, on one thread each.
+    ``threads``: at most this many threads (1: the calling thread alone, for a kernel whose
+    bands share an output).
 
     Raises:
         MemoryError: the function returned a status other than 0 (memory for a row's
@@ -272,11 +274,12 @@ def run(source: Path, name: str, argtypes: list, height: int, views: int,
             raise MemoryError(f"{source.name} could not allocate its arrays for a row of a view")
 
     if _openmp[str(source)]:
-        threads = 1 if work is not None and work < PARALLEL_WORK else max(1, torch.get_num_threads())
+        count = 1 if work is not None and work < PARALLEL_WORK else max(1, torch.get_num_threads())
+        count = count if threads is None else max(1, min(count, threads))
         for view in range(views):
-            rows(view, 0, height, threads)
+            rows(view, 0, height, count)
     else:
-        parallel_rows(height, rows, views=views, work=work)
+        parallel_rows(height, rows, views=views, threads=threads, work=work)
     return True
 
 

@@ -214,3 +214,24 @@ def test_no_nan_from_invalid_depth():
         vis = ssao(x, k, method=method, radius=radius, soft=True)
         vis.sum().backward()
         assert torch.isfinite(vis).all() and torch.isfinite(x.grad).all() and torch.isfinite(k.grad).all()
+
+
+def test_a_build_without_openmp_gives_the_same_gradients(monkeypatch, tmp_path):
+    """Built without OpenMP the forward's bands run on Python threads and the backward's one
+    band in the calling thread (its copy of the depth's gradient is shared): the same result."""
+    depth, K, radius = scene_view("contact", H, W)
+    want = _vjp(*_taps(depth, K, radius, True, monkeypatch, soft=True))
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_openmp", {})
+    monkeypatch.setattr(native, "OPENMP_FLAGS", ("-fno-such-flag-ssao-torch",))  # the OpenMP build fails
+    monkeypatch.setattr(native, "THREAD_WORK", 0)  # bands on Python threads at any size
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(3)
+        got = _vjp(*_taps(depth, K, radius, True, monkeypatch, soft=True))
+    finally:
+        torch.set_num_threads(threads)
+    assert native.openmp(taps_native._SOURCE) is False
+    for a, b in zip(got, want):
+        _close(a, b, 1e-5)

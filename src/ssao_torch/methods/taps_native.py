@@ -101,8 +101,8 @@ def _run(name: str, argtypes: list, inputs: tuple[Tensor, ...], s: _Shape, mode:
         return (*pointers, s.height, s.width, s.r0, s.rows, s.steps, s.fraction_views, view, s.views, s.candidates,
                 *mode, start, stop, *tail)
 
-    work = 2 * s.steps * s.candidates * s.views * s.pixels if parallel else 0
-    return native.run(_SOURCE, name, argtypes, s.pixels, s.views, args, work=work)
+    work = 2 * s.steps * s.candidates * s.views * s.pixels
+    return native.run(_SOURCE, name, argtypes, s.pixels, s.views, args, work=work, threads=None if parallel else 1)
 
 
 def _mode(ops: Ops) -> tuple:
