@@ -63,6 +63,7 @@ CASES = {
     "soft-bilinear": {"soft": True, "nearest_texel": False},
     "soft-power": {"soft": True, "temperature": 0.2, "sample_power": 2.0},
     "hard": {},
+    "straight-through": {"soft": True, "straight_through": True, "temperature": 0.2},
 }
 
 
@@ -156,8 +157,8 @@ def test_the_chunks_keep_their_layout(monkeypatch):
         _close(a, b, 1e-5)
 
 
-@pytest.mark.parametrize("case", ["orthographic", "mip", "float64", "straight-through", "compile", "native off",
-                                  "power with a gradient", "setting map"])
+@pytest.mark.parametrize("case", ["orthographic", "mip", "float64", "compile", "native off",
+                                  "power with a gradient", "temperature with a gradient", "setting map"])
 def test_where_it_does_not_apply_the_tensor_code_runs(case, monkeypatch):
     depth, K, radius = scene_view("contact", H, W)
     settings = {"soft": True}
@@ -165,8 +166,8 @@ def test_where_it_does_not_apply_the_tensor_code_runs(case, monkeypatch):
         settings["mip"] = True
     if case == "float64":
         depth, K = depth.double(), K.double()
-    if case == "straight-through":
-        settings["straight_through"] = True
+    if case == "temperature with a gradient":
+        settings["temperature"] = torch.tensor(0.1, requires_grad=True)
     if case == "power with a gradient":
         settings["sample_power"] = torch.tensor(1.5, requires_grad=True)
     method = "gtao"

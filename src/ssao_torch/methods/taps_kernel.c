@@ -16,7 +16,8 @@
  *     use = step(reach - centre; 1) step(gap - EDGE r; r), candidate 1 = candidate 0 + use (n - 0);
  * and per candidate c: offset = (npx + z_c rx, npy + z_c ry, z_c + npz).
  * Soft mode: step(x; s) = sigmoid(x / (tau s)) and snap(f) the sigmoid of f - 1/2 rescaled
- * to go from 0 to 1 (depth_mip.py's snap_weight); hard mode: comparisons, without gradient.
+ * to go from 0 to 1 (depth_mip.py's snap_weight); hard mode: comparisons, without gradient;
+ * straight-through: hard mode's values with soft mode's slopes.
  *
  * Layout: the image (B, 2, H, W) (depth, mask); a pixel's planes (B, PIXEL_PLANES, P) for the
  * P pixels of a band of rows starting at image row r0; the fractions (1 or B, steps, P); a
@@ -82,23 +83,28 @@ static inline void scatter(float *restrict plane, const Texels *q, float g) {
     plane[q->i11] += g * (wx * wy);
 }
 
-/* The modes' steps and their slopes (d step / d x, the scale's 1 / (tau s) included);
- * soft is a constant in each copy of a loop. */
+/* The modes: hard (comparisons, no slope), soft (sigmoids) and straight-through (the hard
+ * value, the sigmoid's slope: ops.py's straight_through). */
+enum { HARD, SOFT, STRAIGHT };
+
+/* The mode's step and its slope (d step / d x, the scale's 1 / (tau s) included); soft is
+ * a constant in each copy of a loop. */
 INLINE float step_of(const int soft, float tau, float x, float scale, float *slope) {
-    if (!soft) {
+    if (soft == HARD) {
         *slope = 0.0f;
         return x > 0.0f ? 1.0f : 0.0f;
     }
     const float inv = 1.0f / (tau * scale);
     const float s = sigmoid_f(x * inv);
     *slope = s * (1.0f - s) * inv;
-    return s;
+    return soft == SOFT ? s : (x > 0.0f ? 1.0f : 0.0f);
 }
 
 /* The nearest texel's weight of the upper neighbour at fraction f (depth_mip.py's
- * snap_weight): end0 = sigmoid(-1 / (2 tau)), inv_ends = 1 / (sigmoid(1 / (2 tau)) - end0). */
+ * snap_weight): end0 = sigmoid(-1 / (2 tau)), inv_ends = 1 / (sigmoid(1 / (2 tau)) - end0)
+ * in soft mode; straight-through steps the two ends too, so there 0 and 1. */
 INLINE float snap_of(const int soft, float tau, float end0, float inv_ends, float f, float *slope) {
-    if (!soft) {
+    if (soft == HARD) {
         *slope = 0.0f;
         return f > 0.5f ? 1.0f : 0.0f;
     }
@@ -199,10 +205,10 @@ INLINE void forward_body(ROW_INPUTS, float *restrict ox0, float *restrict oy0, f
     static __attribute__((noinline)) void name(ROW_INPUTS, FORWARD_OUTS) {                           \
         forward_body(ROW_ARGS, FORWARD_OUT_ARGS, candidates, soft);                                  \
     }
-FORWARD_COPY(forward_hard1, 1, 0)
-FORWARD_COPY(forward_hard2, 2, 0)
-FORWARD_COPY(forward_soft1, 1, 1)
-FORWARD_COPY(forward_soft2, 2, 1)
+FORWARD_COPY(forward_hard1, 1, HARD)
+FORWARD_COPY(forward_hard2, 2, HARD)
+FORWARD_COPY(forward_soft1, 1, SOFT)
+FORWARD_COPY(forward_soft2, 2, SOFT)
 
 /* The inputs of one view: the image, the pixel planes, the fractions, the views' radii. */
 #define TAP_INPUTS                                                                                         \
@@ -246,10 +252,10 @@ BAND_FUNCTION taps_band(TAP_INPUTS, int p0, int p1, float *restrict ox, float *r
                         float *restrict ofg, float *restrict omargin, float *restrict orx, float *restrict ory) {
     OVER_SEGMENTS({
         const long a = at0 + q, c = at1 + q, e = tap + q;
-        if (soft && candidates == 2)
+        if (soft == SOFT && candidates == 2)  /* straight-through's values are hard mode's */
             forward_soft2(PLANE_ARGS, ox + a, oy + a, oz + a, ofg + a, ox + c, oy + c, oz + c, ofg + c, omargin + e,
                           orx + e, ory + e);
-        else if (soft)
+        else if (soft == SOFT)
             forward_soft1(PLANE_ARGS, ox + a, oy + a, oz + a, ofg + a, ox + c, oy + c, oz + c, ofg + c, omargin + e,
                           orx + e, ory + e);
         else if (candidates == 2)
@@ -361,10 +367,12 @@ INLINE void backward_body(ROW_INPUTS, GRAD_INS, ACCUMULATORS, const int candidat
     static __attribute__((noinline)) void name(ROW_INPUTS, GRAD_INS, ACCUMULATORS) {                 \
         backward_body(ROW_ARGS, GRAD_IN_ARGS, ACCUMULATOR_ARGS, candidates, soft);                   \
     }
-BACKWARD_COPY(backward_hard1, 1, 0)
-BACKWARD_COPY(backward_hard2, 2, 0)
-BACKWARD_COPY(backward_soft1, 1, 1)
-BACKWARD_COPY(backward_soft2, 2, 1)
+BACKWARD_COPY(backward_hard1, 1, HARD)
+BACKWARD_COPY(backward_hard2, 2, HARD)
+BACKWARD_COPY(backward_soft1, 1, SOFT)
+BACKWARD_COPY(backward_soft2, 2, SOFT)
+BACKWARD_COPY(backward_straight1, 1, STRAIGHT)
+BACKWARD_COPY(backward_straight2, 2, STRAIGHT)
 
 /* The depth gradients of a segment's reads scattered into a thread's copy of the plane. */
 static void scatter_reads(float *restrict gd, const float *x, const float *y, const float *g, int count, int w,
@@ -403,10 +411,14 @@ BAND_FUNCTION taps_backward_band(TAP_INPUTS, int p0, int p1, const float *g_x, c
        GIVEN(g_z, c), GIVEN(g_fg, c), GIVEN(g_margin, e), GIVEN(g_rx, e), GIVEN(g_ry, e), ACC(P_SU), ACC(P_SV),      \
        ACC(P_RPX), ACC(P_RX0), ACC(P_RY0), ACC(P_DRX), ACC(P_DRY), ACC(P_NPX), ACC(P_NPY), ACC(P_NPZ),             \
        ACC(exit_plane), ACC(P_CENTRE), ACC(PIXEL_PLANES), rx_, ry_, rg, nx, ny, ng)
-        if (soft && candidates == 2)
+        if (soft == SOFT && candidates == 2)
             BACKWARD_CALL(backward_soft2);
-        else if (soft)
+        else if (soft == SOFT)
             BACKWARD_CALL(backward_soft1);
+        else if (soft == STRAIGHT && candidates == 2)
+            BACKWARD_CALL(backward_straight2);
+        else if (soft == STRAIGHT)
+            BACKWARD_CALL(backward_straight1);
         else if (candidates == 2)
             BACKWARD_CALL(backward_hard2);
         else

@@ -13,8 +13,8 @@ ranges and weights) stays with autograd, so gradients reach the depth, ``K``, th
 the settings as before.
 
 It runs where :func:`applies`: a perspective camera, no MIP levels, a tap image of depth and
-mask alone (no per-pixel setting maps), hard mode or the plain soft mode
-(:attr:`~ssao_torch.ops.Ops.plain_soft`), a ``sample_power`` without a gradient, float32 CPU
+mask alone (no per-pixel setting maps), hard, soft or straight-through mode at a temperature
+without a gradient, a ``sample_power`` without a gradient, float32 CPU
 tensors, native kernels on (:func:`ssao_torch.native.get_native`) and not ``compile=True``
 (whose graph ``torch.compile`` fuses). Elsewhere, or where no C compiler is found, the
 tensor code runs.
@@ -54,9 +54,16 @@ def applies(frame: Frame, sampling: SliceSampling, ops: Ops, image: Tensor) -> b
     :func:`~ssao_torch.methods.taps.slice_taps` reads."""
     power = sampling.sample_power
     return (native.get_native() and not get_compile() and not frame.orthographic and not sampling.mip
-            and image.shape[1] == 2 and (not ops.soft or ops.plain_soft) and not ops.straight_through
+            and image.shape[1] == 2 and (not ops.soft or _plain_temperature(ops))
             and not (isinstance(power, Tensor) and power.requires_grad)
             and image.dtype == torch.float32 and image.device.type == "cpu" and math.prod(image.shape[2:]) < 2 ** 31)
+
+
+def _plain_temperature(ops: Ops) -> bool:
+    """A soft or straight-through operator set at one temperature without a gradient (the
+    kernel's steps take it as a number)."""
+    tau = ops.temperature
+    return not (isinstance(tau, Tensor) and (tau.requires_grad or tau.numel() > 1))
 
 
 def pixel_planes(su: Tensor, sv: Tensor, rpx: Tensor, rays: tuple[Tensor, Tensor], ray_steps: tuple[Tensor, Tensor],
@@ -72,8 +79,9 @@ def pixel_planes(su: Tensor, sv: Tensor, rpx: Tensor, rays: tuple[Tensor, Tensor
 
 
 def _snap_constants(ops: Ops) -> tuple[float, float]:
-    """Soft mode's snap (:func:`~ssao_torch.methods.depth_mip.snap_weight`): its sigmoid at
-    ``-1/2`` and one over the sigmoid's rise from ``-1/2`` to ``1/2``, in float32."""
+    """The snap's ends (:func:`~ssao_torch.methods.depth_mip.snap_weight`): its step at
+    ``-1/2`` and one over the step's rise from ``-1/2`` to ``1/2``, in float32 (0 and 1 in
+    hard and straight-through mode, whose steps of the two ends are hard)."""
     if not ops.soft:
         return 0.0, 1.0
     ends = ops.step(torch.tensor([-0.5, 0.5], dtype=torch.float32))
@@ -106,7 +114,9 @@ def _run(name: str, argtypes: list, inputs: tuple[Tensor, ...], s: _Shape, mode:
 
 
 def _mode(ops: Ops) -> tuple:
-    return (int(ops.soft), float(ops.temperature) if ops.soft else 1.0, *_snap_constants(ops))
+    """The kernel's mode (0 hard, 1 soft, 2 straight-through), temperature and snap constants."""
+    mode = 2 if ops.straight_through else int(ops.soft)
+    return (mode, float(ops.temperature) if ops.soft else 1.0, *_snap_constants(ops))
 
 
 def _forward(inputs: tuple[Tensor, ...], s: _Shape, mode: tuple) -> tuple[Tensor, ...]:
@@ -163,7 +173,7 @@ def native_taps(image: Tensor, pixel: Tensor, fractions: Tensor, radius: Tensor,
         image: ``(B, 2, H, W)`` the tap image (depth, mask); pixel: ``(B, PLANES, h, W)``
             (:func:`pixel_planes`); fractions: ``(1 or B, k, h, W)`` the steps' fractions of
             the search radius (to the ``sample_power``); radius: ``(B,)``; rows: the band's
-            ``(start, stop)``; candidates: 1 or 2; ops: hard or plain soft.
+            ``(start, stop)``; candidates: 1 or 2; ops: the operator set (:func:`applies`).
 
     Returns:
         ``dx, dy, dz, fg``, each ``(C, B, 2 k, h, W)``, and ``margin, rx, ry``, each ``(B, 2 k, h, W)``.
