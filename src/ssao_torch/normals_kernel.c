@@ -70,7 +70,8 @@ INLINE V3 one_sided(V3 m1, V3 c, V3 p1, float wm2, float wm1, float wc, float wp
         const float ahead = fabsf((2.0f * wp1 - wp2) - wc), behind = fabsf((2.0f * wm1 - wm2) - wc);
         pick = around ? ahead <= behind : pick;
     }
-    return pick ? forward : backward;
+    const V3 picked = {pick ? forward.x : backward.x, pick ? forward.y : backward.y, pick ? forward.z : backward.z};
+    return picked;  /* selected by component: a struct select would be a branch the loop cannot vectorise */
 }
 
 /* Pixel (v, u)'s normal into out (3, H, W), its axes' rules given; wz: 1 / z (z for an
@@ -102,7 +103,7 @@ INLINE void pixel_normal(const float *restrict points, const int *restrict valid
     const float view_length = fmaxf(sqrtf(dot3(view, view)), eps);
     const V3 to_eye = {-view.x / view_length, -view.y / view_length, -view.z / view_length};
     const int degenerate = dot3(n, n) <= eps2;
-    V3 safe = degenerate ? to_eye : n;
+    V3 safe = {degenerate ? to_eye.x : n.x, degenerate ? to_eye.y : n.y, degenerate ? to_eye.z : n.z};
     const float inv = 1.0f / sqrtf(fmaxf(dot3(safe, safe), eps2));
     safe.x = safe.x * inv, safe.y = safe.y * inv, safe.z = safe.z * inv;
     const float sign = dot3(safe, view) > 0.0f ? -1.0f : 1.0f;
