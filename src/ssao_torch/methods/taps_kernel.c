@@ -219,8 +219,10 @@ FORWARD_COPY(forward_soft2, 2, SOFT)
 #define CANDIDATE_AT(c, t) ((((long)(c) * views + b) * taps + (t)) * n)
 #define TAP_AT(t) (((long)b * taps + (t)) * n)
 
-/* Over the row segments of pixels [p0, p1) of view b, for each tap: `body` with the
- * segment's first pixel q, its count, its column u0 and row v; plane(k) is pixel plane k there. */
+/* Over the row segments of pixels [p0, p1) of view b, and each segment's taps: `body` with
+ * the segment's first pixel q, its count, its column u0 and row v; plane(k) is pixel plane k
+ * there. The taps inside: a segment's pixel planes (and the backward pass's accumulators)
+ * stay in the first cache levels from tap to tap. */
 #define OVER_SEGMENTS(...)                                                                                 \
     const long n = (long)rows * w, plane = (long)h * w;                                                   \
     const float *depth = image + (long)b * 2 * plane, *mask = depth + plane;                              \
@@ -228,18 +230,18 @@ FORWARD_COPY(forward_soft2, 2, SOFT)
     const float *fr_view = fractions + (fraction_views > 1 ? (long)b * steps * n : 0);                    \
     const float r = radius[b];                                                                            \
     const int taps = 2 * steps;                                                                           \
-    for (int t = 0; t < taps; ++t) {                                                                      \
-        const int first = t < steps, j = first ? t : t - steps;                                           \
-        const float side = first ? 1.0f : -1.0f;                                                          \
-        const int exit_plane = first ? P_EXIT_POS : P_EXIT_NEG;                                           \
-        const long at0 = CANDIDATE_AT(0, t), at1 = CANDIDATE_AT(candidates - 1, t), tap = TAP_AT(t);      \
-        for (int q = p0; q < p1;) {                                                                       \
-            const int row = q / w, col = q - row * w;                                                     \
-            const int count = min_i(p1 - q, w - col);                                                     \
-            const float u0 = (float)col, v = (float)(r0 + row);                                           \
+    for (int q = p0; q < p1;) {                                                                           \
+        const int row = q / w, col = q - row * w;                                                         \
+        const int count = min_i(p1 - q, w - col);                                                         \
+        const float u0 = (float)col, v = (float)(r0 + row);                                               \
+        for (int t = 0; t < taps; ++t) {                                                                  \
+            const int first = t < steps, j = first ? t : t - steps;                                       \
+            const float side = first ? 1.0f : -1.0f;                                                      \
+            const int exit_plane = first ? P_EXIT_POS : P_EXIT_NEG;                                       \
+            const long at0 = CANDIDATE_AT(0, t), at1 = CANDIDATE_AT(candidates - 1, t), tap = TAP_AT(t);  \
             __VA_ARGS__;                                                                                   \
-            q += count;                                                                                   \
         }                                                                                                 \
+        q += count;                                                                                       \
     }
 
 #define PLANE(k) (px + (long)(k) * n + q)
