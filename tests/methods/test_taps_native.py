@@ -57,13 +57,16 @@ def _counted(monkeypatch) -> list:
     return recorded_outputs(monkeypatch, taps_native, "native_taps")
 
 
+#: gtao's settings per case: the nearest texel's second candidate (bitmask's default; gtao's
+#: is bilinear alone) everywhere but "soft-bilinear" and "straight-through" (whose snapped
+#: reads the kernel leaves to the tensor code: test_where_it_does_not_apply...)
 CASES = {
-    "soft": {"soft": True},
-    "soft-warm": {"soft": True, "temperature": 0.3},
+    "soft": {"soft": True, "nearest_texel": True},
+    "soft-warm": {"soft": True, "temperature": 0.3, "nearest_texel": True},
     "soft-bilinear": {"soft": True, "nearest_texel": False},
-    "soft-power": {"soft": True, "temperature": 0.2, "sample_power": 2.0},
-    "hard": {},
-    "straight-through": {"soft": True, "straight_through": True, "temperature": 0.2},
+    "soft-power": {"soft": True, "temperature": 0.2, "sample_power": 2.0, "nearest_texel": True},
+    "hard": {"nearest_texel": True},
+    "straight-through": {"soft": True, "straight_through": True, "temperature": 0.2, "nearest_texel": False},
 }
 
 
@@ -77,11 +80,18 @@ def test_outputs_and_their_gradients_equal_the_tensor_code(name, case, monkeypat
     calls.clear()
     want, want_leaves = _taps(depth, K, radius, False, monkeypatch, **CASES[case])
     assert not calls
+    # Values within 1e-5 of the largest (float32 rounding), 1e-4 with the nearest texel, whose
+    # blend is a steep sigmoid of the gap between the two reads (an ulp of the gap moves it).
+    # Gradients within 5e-5 of the largest (rounding measured at a few 1e-6), 1e-3 with the
+    # nearest texel, whose saturated snap reads within an ulp of a texel centre, where the read's
+    # slope is one-sided and each side follows its own rounding of the position (measured 2.4e-4).
+    nearest = bool(CASES[case].get("nearest_texel"))
     for a, b in zip(got, want):
-        _close(a.detach(), b.detach(), 1e-5)
+        _close(a.detach(), b.detach(), 1e-4 if nearest else 1e-5)
+    scale = 1e-3 if nearest else 5e-5
     for a, b in zip(_vjp(got, got_leaves), _vjp(want, want_leaves)):
         assert b is not None and torch.isfinite(a).all()
-        _close(a, b)
+        _close(a, b, scale)
 
 
 @pytest.mark.parametrize("method", ["gtao", "hbao", "bitmask"])
@@ -158,7 +168,8 @@ def test_the_chunks_keep_their_layout(monkeypatch):
 
 
 @pytest.mark.parametrize("case", ["orthographic", "mip", "float64", "compile", "native off",
-                                  "power with a gradient", "temperature with a gradient", "setting map"])
+                                  "power with a gradient", "temperature with a gradient", "setting map",
+                                  "straight-through snapped"])
 def test_where_it_does_not_apply_the_tensor_code_runs(case, monkeypatch):
     depth, K, radius = scene_view("contact", H, W)
     settings = {"soft": True}
@@ -168,6 +179,8 @@ def test_where_it_does_not_apply_the_tensor_code_runs(case, monkeypatch):
         depth, K = depth.double(), K.double()
     if case == "temperature with a gradient":
         settings["temperature"] = torch.tensor(0.1, requires_grad=True)
+    if case == "straight-through snapped":
+        settings.update(straight_through=True, nearest_texel=True)
     if case == "power with a gradient":
         settings["sample_power"] = torch.tensor(1.5, requires_grad=True)
     method = "gtao"

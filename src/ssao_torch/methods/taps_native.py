@@ -14,7 +14,9 @@ the settings as before.
 
 It runs where :func:`applies`: a perspective camera, no MIP levels, a tap image of depth and
 mask alone (no per-pixel setting maps), hard, soft or straight-through mode at a temperature
-without a gradient, a ``sample_power`` without a gradient, float32 CPU
+without a gradient (straight-through without ``nearest_texel``: its snapped read lies on a
+texel centre, where the read's slope is one-sided and the tensor code's side follows the
+rounding of its grid), a ``sample_power`` without a gradient, float32 CPU
 tensors, native kernels on (:func:`ssao_torch.native.get_native`) and not ``compile=True``
 (whose graph ``torch.compile`` fuses). Elsewhere, or where no C compiler is found, the
 tensor code runs.
@@ -53,7 +55,10 @@ def applies(frame: Frame, sampling: SliceSampling, ops: Ops, image: Tensor) -> b
     """Whether the kernel computes this call's taps (see the module): ``image`` the tap image
     :func:`~ssao_torch.methods.taps.slice_taps` reads."""
     power = sampling.sample_power
-    return (native.get_native() and not get_compile() and not frame.orthographic and not sampling.mip
+    # straight-through snaps the nearest texel's read to a texel centre, where the read's
+    # slope is one-sided: the tensor code's side follows its grid's rounding, so it runs there
+    snapped = ops.straight_through and sampling.nearest_texel
+    return (native.get_native() and not get_compile() and not frame.orthographic and not sampling.mip and not snapped
             and image.shape[1] == 2 and (not ops.soft or _plain_temperature(ops))
             and not (isinstance(power, Tensor) and power.requires_grad)
             and image.dtype == torch.float32 and image.device.type == "cpu" and math.prod(image.shape[2:]) < 2 ** 31)
