@@ -43,6 +43,17 @@ def native_kernels_off(monkeypatch) -> None:
         monkeypatch.setattr(switch, lambda *args: False)
 
 
+def build_without_openmp(monkeypatch, cache) -> None:
+    """The native kernels built afresh into ``cache`` (a folder) with an OpenMP build that
+    fails, so that each loads its plain build, whose bands run on Python threads at any size
+    (``THREAD_WORK`` 0)."""
+    monkeypatch.setenv("SSAO_TORCH_CACHE", str(cache))
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_openmp", {})
+    monkeypatch.setattr(native, "OPENMP_FLAGS", ("-fno-such-flag-ssao-torch",))  # the OpenMP build fails
+    monkeypatch.setattr(native, "THREAD_WORK", 0)
+
+
 def recorded_outputs(patch, module, name: str) -> list:
     """Patches ``module.name`` (through the monkeypatch ``patch``) to record what each call
     returns (the real function runs): the list of outputs, in call order."""

@@ -21,7 +21,7 @@ import torch
 from ssao_torch import native, ssao
 from ssao_torch.methods import (auerbach, auerbach_native, bitmask, bitmask_native, crytek, crytek_native, gtao,
                                 gtao_native, hbao, hbao_native, hemisphere, hemisphere_native, sao, sao_native)
-from method_checks import scene_view
+from method_checks import build_without_openmp, scene_view
 
 H, W = 48, 64
 
@@ -454,11 +454,7 @@ def test_the_openmp_build_vectorises_the_loops_the_plain_build_does(source, tmp_
 def test_a_build_without_openmp_runs_its_bands_on_python_threads(monkeypatch, tmp_path):
     depth, K, radius = _view("stairs")
     want = ssao(depth, K, method="gtao", radius=radius)  # the library already loaded (OpenMP here)
-    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
-    monkeypatch.setattr(native, "_loaded", {})
-    monkeypatch.setattr(native, "_openmp", {})
-    monkeypatch.setattr(native, "OPENMP_FLAGS", ("-fno-such-flag-ssao-torch",))  # the OpenMP build fails
-    monkeypatch.setattr(native, "THREAD_WORK", 0)  # bands on Python threads at any size
+    build_without_openmp(monkeypatch, tmp_path)
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(3)

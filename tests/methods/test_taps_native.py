@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from method_checks import recorded_outputs, scene_view
+from method_checks import build_without_openmp, recorded_outputs, scene_view
 from ssao_torch import native, ssao
 from ssao_torch.api import prepare
 from ssao_torch.methods import taps_native
@@ -235,11 +235,7 @@ def test_a_build_without_openmp_gives_the_same_gradients(monkeypatch, tmp_path):
     band in the calling thread (its copy of the depth's gradient is shared): the same result."""
     depth, K, radius = scene_view("contact", H, W)
     want = _vjp(*_taps(depth, K, radius, True, monkeypatch, soft=True))
-    monkeypatch.setenv("SSAO_TORCH_CACHE", str(tmp_path))
-    monkeypatch.setattr(native, "_loaded", {})
-    monkeypatch.setattr(native, "_openmp", {})
-    monkeypatch.setattr(native, "OPENMP_FLAGS", ("-fno-such-flag-ssao-torch",))  # the OpenMP build fails
-    monkeypatch.setattr(native, "THREAD_WORK", 0)  # bands on Python threads at any size
+    build_without_openmp(monkeypatch, tmp_path)
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(3)
@@ -249,3 +245,17 @@ def test_a_build_without_openmp_gives_the_same_gradients(monkeypatch, tmp_path):
     assert native.openmp(taps_native._SOURCE) is False
     for a, b in zip(got, want):
         _close(a, b, 1e-5)
+
+
+def test_without_a_compiler_the_taps_are_sized_for_the_tensor_code(monkeypatch):
+    """Where the kernel cannot be built the tensor code runs, and its chunks and bands are
+    sized for its own temporaries, not for the kernel's few outputs."""
+    depth, K, radius = scene_view("contact", H, W)
+    call = prepare(depth, K, method="gtao", radius=radius, soft=True)
+    frame, sampling, ops = call.frame, call.settings.sampling, call.ops
+    image = tap_image(frame)
+    assert taps_native.sizes_native(frame, sampling, ops, image)
+    real = native.load
+    monkeypatch.setattr(native, "load", lambda source: None if source == taps_native._SOURCE else real(source))
+    assert taps_native.applies(frame, sampling, ops, image) and not taps_native.sizes_native(frame, sampling, ops,
+                                                                                             image)

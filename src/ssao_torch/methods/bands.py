@@ -88,7 +88,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
             tensors), so that a graph recorded for them alone is checkpointed too.
         release_heap: give the C heap's free memory back after each recorded band (above).
         image: the tap image the bands' taps read, where the band sizes should know whether
-            the native kernel computes them (:func:`~ssao_torch.methods.taps_native.applies`:
+            the native kernel computes them (:func:`~ssao_torch.methods.taps_native.sizes_native`:
             fewer floats per tap, larger bands); None: the tensor code's sizes.
 
     Returns:
@@ -100,7 +100,7 @@ def over_bands(frame: Frame, radius: Tensor, sampling: SliceSampling, ops: Ops, 
     inputs = (frame.points, frame.normals, frame.K, radius, ops.temperature, *tensors)
     recorded = torch.is_grad_enabled() and any(isinstance(t, Tensor) and t.requires_grad for t in inputs)
     release = recorded and release_heap
-    native = image is not None and taps_native.applies(frame, sampling, ops, image)
+    native = image is not None and taps_native.sizes_native(frame, sampling, ops, image)
     graph_rows = band_bytes(frame, sampling, per_pixel if kept is None else kept, graph=True, native=native)
     budget = get_memory_budget()
     if recorded and graph_rows * h > GRAPH_FACTOR * budget:

@@ -147,11 +147,11 @@ def _per_pixel(frame: Frame, settings: BitmaskSettings, ops: Ops, bits: bool) ->
     mode, eager) the coverage is not of the chunk's size: its few blocks' temporaries are
     bounded by :data:`~ssao_torch.methods.sector_union.BLOCK_ELEMENTS`, and the bands are
     sized by the taps alone (larger bands, fewer eager ops). Where the soft kernels compute
-    the ranges and their union (:func:`~ssao_torch.methods.bitmask_ranges.applies`), a tap
-    candidate holds its ``(lo, hi, weight)`` and no more."""
+    the ranges and their union (:func:`~ssao_torch.methods.bitmask_ranges.applies` and the
+    kernel builds), a tap candidate holds its ``(lo, hi, weight)`` and no more."""
     if bits:
         held = 28
-    elif bitmask_ranges.applies(frame, settings, ops):
+    elif bitmask_ranges.applies(frame, settings, ops) and bitmask_ranges.builds():
         held = 3
     elif not get_compile() and runs_in_blocks(ops):
         held = 16
@@ -286,21 +286,15 @@ class _WeightedOcclusion(torch.autograd.Function):
         want = ctx.needs_input_grad
         scaled = grad * normal_length  # (B, 1, h, W)
         g_n = g_unoccluded = None
-        g_length = _fit_to(grad * share, normal_length) if want[1] else None
+        g_length = (grad * share).sum_to_size(normal_length.shape) if want[1] else None
         if want[0] or want[2]:
             edges, slopes = _sector_edges(n, ctx.k_count, slope=True)
             if want[2]:
-                g_unoccluded = _fit_to((edges[:, :-1] - edges[:, 1:]) * scaled, unoccluded)
+                g_unoccluded = ((edges[:, :-1] - edges[:, 1:]) * scaled).sum_to_size(unoccluded.shape)
             del edges
             if want[0]:
-                g_n = _fit_to(scaled * _unoccluded_share(slopes, unoccluded)[0], n)
+                g_n = (scaled * _unoccluded_share(slopes, unoccluded)[0]).sum_to_size(n.shape)
         return g_n, g_length, g_unoccluded, None
-
-
-def _fit_to(grad: Tensor, like: Tensor) -> Tensor:
-    """``grad`` summed over the dimensions ``like`` broadcasts along (a gradient of ``like``)."""
-    dims = tuple(i for i, (g, s) in enumerate(zip(grad.shape, like.shape)) if s == 1 and g != 1)
-    return grad.sum(dim=dims, keepdim=True) if dims else grad
 
 
 def _weighted_occlusion(n: Tensor, normal_length: Tensor, unoccluded: Tensor, k_count: int) -> Tensor:

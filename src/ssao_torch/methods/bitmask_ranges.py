@@ -39,7 +39,7 @@ from ..settings import is_map, is_plain
 from .slices import Slice
 from .taps import SliceTaps
 
-__all__ = ["applies", "tap_ranges"]
+__all__ = ["applies", "builds", "tap_ranges"]
 
 _SOURCE = Path(__file__).with_name("bitmask_ranges_kernel.c")
 _P, _I, _F = ctypes.c_void_p, ctypes.c_int, ctypes.c_float
@@ -57,6 +57,12 @@ def applies(frame, settings, ops: Ops) -> bool:
     return (native.get_native() and not get_compile() and ops.plain_soft and is_plain(settings.falloff, 0.0)
             and not is_map(thickness) and not frame.orthographic and frame.depth.dtype == torch.float32
             and frame.depth.device.type == "cpu" and math.prod(frame.shape[2:]) < 2 ** 31)
+
+
+def builds() -> bool:
+    """Whether the kernel builds here (a C compiler found; built once, then cached): with
+    :func:`applies`, whether a call's taps hold the kernel's outputs alone (chunk sizing)."""
+    return native.load(_SOURCE) is not None
 
 
 def _flat(x: Tensor, shape: tuple[int, ...]) -> Tensor:

@@ -220,7 +220,8 @@ def slice_taps(frame: Frame, sl: Slice, s: int, radius: Tensor, sampling: SliceS
     candidates = sampling.candidate_count
     radius = radius.view(-1, 1, 1, 1)  # (B, 1, 1, 1)
     native_taps = taps_native.applies(frame, sampling, ops, image)  # the chunks by the native kernel (taps_native)
-    per_step = 2 * candidates * b * (r1 - r0) * w * (tap_floats(sampling, native_taps) + per_pixel) * image.element_size()
+    held = tap_floats(sampling, taps_native.sizes_native(frame, sampling, ops, image))
+    per_step = 2 * candidates * b * (r1 - r0) * w * (held + per_pixel) * image.element_size()
     chunk = max(1, get_memory_budget() // per_step)
     rx0, ry0 = sl.rays
     drx, dry, exit_pos, exit_neg, centre = line_geometry(frame, sl)

@@ -37,7 +37,7 @@ from ..ops import Ops
 from ..sampling import get_compile
 from .slices import SliceSampling
 
-__all__ = ["applies", "pixel_planes", "native_taps"]
+__all__ = ["applies", "sizes_native", "pixel_planes", "native_taps"]
 
 _SOURCE = Path(__file__).with_name("taps_kernel.c")
 _P, _I, _F = ctypes.c_void_p, ctypes.c_int, ctypes.c_float
@@ -62,6 +62,13 @@ def applies(frame: Frame, sampling: SliceSampling, ops: Ops, image: Tensor) -> b
             and image.shape[1] == 2 and (not ops.soft or _plain_temperature(ops))
             and not (isinstance(power, Tensor) and power.requires_grad)
             and image.dtype == torch.float32 and image.device.type == "cpu" and math.prod(image.shape[2:]) < 2 ** 31)
+
+
+def sizes_native(frame: Frame, sampling: SliceSampling, ops: Ops, image: Tensor) -> bool:
+    """Whether the chunks and bands of these taps should be sized for the kernel's outputs
+    (:data:`~ssao_torch.methods.taps.NATIVE_TAP_FLOATS`): it :func:`applies` and it builds.
+    Where no C compiler is found the tensor code runs, and is sized for its own temporaries."""
+    return applies(frame, sampling, ops, image) and native.load(_SOURCE) is not None
 
 
 def _plain_temperature(ops: Ops) -> bool:
